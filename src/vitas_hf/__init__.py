@@ -1,0 +1,24 @@
+"""vitas-hf: ViTAStereo in Hugging Face transformers conventions."""
+
+from transformers import AutoConfig, AutoImageProcessor, AutoModel
+
+from .configuration_vitastereo import ViTAStereoConfig
+from .image_processing_vitastereo import ViTAStereoImageProcessor
+from .modeling_vitastereo import ViTAStereoModel, ViTAStereoOutput, ViTAStereoPreTrainedModel
+
+AutoConfig.register(ViTAStereoConfig.model_type, ViTAStereoConfig, exist_ok=True)
+AutoModel.register(ViTAStereoConfig, ViTAStereoModel, exist_ok=True)
+# The processor is plain torch: it serves both of transformers' backend names, with or without torchvision.
+AutoImageProcessor.register(
+    ViTAStereoConfig,
+    image_processor_classes={"torchvision": ViTAStereoImageProcessor, "pil": ViTAStereoImageProcessor},
+    exist_ok=True,
+)
+
+__all__ = [
+    "ViTAStereoConfig",
+    "ViTAStereoImageProcessor",
+    "ViTAStereoModel",
+    "ViTAStereoOutput",
+    "ViTAStereoPreTrainedModel",
+]

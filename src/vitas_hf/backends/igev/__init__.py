@@ -1,0 +1,5 @@
+"""The IGEV-Stereo back end."""
+
+from .igev import IGEVBackend
+
+__all__ = ["IGEVBackend"]

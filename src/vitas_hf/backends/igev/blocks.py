@@ -1,0 +1,107 @@
+"""Convolution blocks of the IGEV-Stereo back end (module names follow IGEV-Stereo's so its weights map one to one)."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class BasicConv(nn.Module):
+    """
+    A bias-free (transposed) 2D or 3D convolution, then a norm (BatchNorm, or InstanceNorm with `instance_norm`),
+    then LeakyReLU.
+
+    Args:
+        instance_norm: InstanceNorm (no parameters) instead of BatchNorm.
+        norm: apply the norm at all.
+        relu: apply the LeakyReLU.
+        **conv_kwargs: `kernel_size`, `stride`, `padding` of the convolution.
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        deconv: bool = False,
+        is_3d: bool = False,
+        instance_norm: bool = False,
+        norm: bool = True,
+        relu: bool = True,
+        **conv_kwargs,
+    ):
+        super().__init__()
+        if is_3d:
+            conv_class = nn.ConvTranspose3d if deconv else nn.Conv3d
+            norm_class = nn.InstanceNorm3d if instance_norm else nn.BatchNorm3d
+        else:
+            conv_class = nn.ConvTranspose2d if deconv else nn.Conv2d
+            norm_class = nn.InstanceNorm2d if instance_norm else nn.BatchNorm2d
+        self.conv = conv_class(in_channels, out_channels, bias=False, **conv_kwargs)
+        self.norm = norm_class(out_channels) if norm else nn.Identity()
+        self.relu = relu
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.norm(self.conv(x))
+        return F.leaky_relu(x) if self.relu else x
+
+
+class Conv2x(nn.Module):
+    """
+    Upsampling by 2 with a 4x4 stride-2 transposed conv block, concatenation with a skip map of the target size,
+    then a 3x3 conv block on the concatenation (width kept at twice the output width).
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, instance_norm: bool = False):
+        super().__init__()
+        self.conv1 = BasicConv(
+            in_channels, out_channels, deconv=True, instance_norm=instance_norm, kernel_size=4, stride=2, padding=1
+        )
+        self.conv2 = BasicConv(
+            2 * out_channels, 2 * out_channels, instance_norm=instance_norm, kernel_size=3, stride=1, padding=1
+        )
+
+    def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+        """x (B, C_in, H, W), skip (B, C_out, 2H, 2W) -> (B, 2 C_out, 2H, 2W)."""
+        x = self.conv1(x)
+        if x.shape[-2:] != skip.shape[-2:]:
+            x = F.interpolate(x, size=skip.shape[-2:], mode="nearest")
+        return self.conv2(torch.cat((x, skip), dim=1))
+
+
+class FeatureAtt(nn.Module):
+    """Guided cost-volume excitation: a sigmoid gate computed from a 2D feature map scales the 3D cost volume."""
+
+    def __init__(self, volume_channels: int, feature_channels: int):
+        super().__init__()
+        self.feat_att = nn.Sequential(
+            BasicConv(feature_channels, feature_channels // 2, kernel_size=1, stride=1, padding=0),
+            nn.Conv2d(feature_channels // 2, volume_channels, 1),
+        )
+
+    def forward(self, volume: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        """volume (B, C_v, D, H, W), features (B, C_f, H, W) -> (B, C_v, D, H, W)."""
+        return torch.sigmoid(self.feat_att(features)).unsqueeze(2) * volume
+
+
+class ResidualBlock(nn.Module):
+    """Two 3x3 convs with BatchNorm and ReLU, plus a (1x1 projected, when the shape changes) shortcut."""
+
+    def __init__(self, in_channels: int, out_channels: int, stride: int = 1):
+        super().__init__()
+        self.conv1 = nn.Conv2d(in_channels, out_channels, kernel_size=3, padding=1, stride=stride)
+        self.conv2 = nn.Conv2d(out_channels, out_channels, kernel_size=3, padding=1)
+        self.norm1 = nn.BatchNorm2d(out_channels)
+        self.norm2 = nn.BatchNorm2d(out_channels)
+        self.downsample = None
+        if stride != 1 or in_channels != out_channels:
+            self.downsample = nn.Sequential(
+                nn.Conv2d(in_channels, out_channels, kernel_size=1, stride=stride), nn.BatchNorm2d(out_channels)
+            )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = F.relu(self.norm1(self.conv1(x)))
+        y = F.relu(self.norm2(self.conv2(y)))
+        if self.downsample is not None:
+            x = self.downsample(x)
+        return F.relu(x + y)

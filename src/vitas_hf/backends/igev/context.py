@@ -1,0 +1,54 @@
+"""IGEV-Stereo's context network: a BatchNorm ResNet on the left image giving GRU states and context features."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .blocks import ResidualBlock
+
+
+def _stage(in_channels: int, out_channels: int, stride: int) -> nn.Sequential:
+    return nn.Sequential(ResidualBlock(in_channels, out_channels, stride), ResidualBlock(out_channels, out_channels))
+
+
+class MultiBasicEncoder(nn.Module):
+    """
+    The context encoder: for each GRU level (1/4, 1/8, 1/16) a hidden-state map and a context map.
+
+    Args:
+        hidden_dims: GRU widths at 1/4, 1/8 and 1/16 (context maps have the same widths).
+    """
+
+    def __init__(self, hidden_dims: list[int]):
+        super().__init__()
+        dim_4, dim_8, dim_16 = hidden_dims
+        self.conv1 = nn.Conv2d(3, 64, kernel_size=7, stride=1, padding=3)
+        self.norm1 = nn.BatchNorm2d(64)
+        self.layer1 = _stage(64, 64, stride=1)
+        self.layer2 = _stage(64, 96, stride=2)
+        self.layer3 = _stage(96, 128, stride=2)
+        self.layer4 = _stage(128, 128, stride=2)
+        self.layer5 = _stage(128, 128, stride=2)
+        # index 0 of each level is the hidden-state head, index 1 the context head
+        self.outputs04 = nn.ModuleList(
+            [nn.Sequential(ResidualBlock(128, 128), nn.Conv2d(128, dim_4, 3, padding=1)) for _ in range(2)]
+        )
+        self.outputs08 = nn.ModuleList(
+            [nn.Sequential(ResidualBlock(128, 128), nn.Conv2d(128, dim_8, 3, padding=1)) for _ in range(2)]
+        )
+        self.outputs16 = nn.ModuleList([nn.Conv2d(128, dim_16, 3, padding=1) for _ in range(2)])
+
+    def forward(self, image: torch.Tensor, num_levels: int) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """(B, 3, H, W) -> `num_levels` pairs (hidden, context), each (B, C_l, H / 2^(l+2), W / 2^(l+2))."""
+        x = F.relu(self.norm1(self.conv1(image)))
+        x = self.layer3(self.layer2(self.layer1(x)))
+        heads = (self.outputs04, self.outputs08, self.outputs16)
+        downsamples = (nn.Identity(), self.layer4, self.layer5)
+        levels = []
+        for level in range(num_levels):
+            x = downsamples[level](x)
+            hidden_head, context_head = heads[level]
+            levels.append((hidden_head(x), context_head(x)))
+        return levels

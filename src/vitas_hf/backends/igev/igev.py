@@ -1,0 +1,148 @@
+"""The IGEV-Stereo back end of ViTAStereo: IGEV-Stereo with its MobileNet feature net replaced by the ViTAS pyramid."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ...configuration_vitastereo import ViTAStereoConfig
+from ..base import FeaturePyramid, StereoBackendOutput
+from .blocks import BasicConv, Conv2x, FeatureAtt
+from .context import MultiBasicEncoder
+from .cost_volume import (
+    CombinedGeoEncodingVolume,
+    Hourglass,
+    context_upsample,
+    disparity_regression,
+    groupwise_correlation_volume,
+)
+from .update import BasicMultiUpdateBlock
+
+STEM_CHANNELS = (32, 48)  # the CNN stems at 1/2 and 1/4
+VOLUME_CHANNELS = 8  # width of the regularised volumes
+
+
+def _stem(in_channels: int, out_channels: int) -> nn.Sequential:
+    """A stride-2 conv block then a 3x3 conv, both InstanceNorm: one halving of the image."""
+    return nn.Sequential(
+        BasicConv(in_channels, out_channels, instance_norm=True, kernel_size=3, stride=2, padding=1),
+        nn.Conv2d(out_channels, out_channels, 3, 1, 1, bias=False),
+        nn.InstanceNorm2d(out_channels),
+        nn.ReLU(),
+    )
+
+
+class IGEVBackend(nn.Module):
+    """
+    Iterative Geometry Encoding Volume back end (Xu et al., CVPR 2023) on the ViTAS feature pyramid.
+
+    The 1/4 level of the pyramid is joined with a CNN stem of the full-size image; a group-wise correlation volume of
+    matching features built from it is regularised by a 3D hourglass guided by the coarser pyramid levels into the
+    geometry encoding volume, whose soft-argmin is the initial disparity. ConvGRUs then refine the disparity, looking
+    up the geometry volume and an all-pairs correlation around the current estimate; convex upsampling driven by the
+    GRU state and the 1/2 stem brings it to full resolution.
+    """
+
+    def __init__(self, config: ViTAStereoConfig):
+        super().__init__()
+        self.max_disparity = config.max_disparity
+        self.num_groups = config.igev_correlation_groups
+        self.num_levels = config.igev_correlation_levels
+        self.radius = config.igev_correlation_radius
+        self.num_gru_layers = config.igev_num_gru_layers
+        hidden_dims = config.igev_hidden_dims
+        stem_2, stem_4 = STEM_CHANNELS
+        channels_4 = config.sdm_channels[0] + stem_4
+        geometry_channels = self.num_levels * (2 * self.radius + 1) * (VOLUME_CHANNELS + 1)
+
+        self.cnet = MultiBasicEncoder(hidden_dims)
+        self.update_block = BasicMultiUpdateBlock(hidden_dims, self.num_gru_layers, geometry_channels)
+        self.context_zqr_convs = nn.ModuleList(
+            [nn.Conv2d(dim, 3 * dim, 3, padding=1) for dim in hidden_dims[: self.num_gru_layers]]
+        )
+        self.stem_2 = _stem(3, stem_2)
+        self.stem_4 = _stem(stem_2, stem_4)
+        self.spx = nn.Sequential(nn.ConvTranspose2d(2 * stem_2, 9, kernel_size=4, stride=2, padding=1))
+        self.spx_2 = Conv2x(24, stem_2, instance_norm=True)
+        self.spx_4 = nn.Sequential(
+            BasicConv(channels_4, 24, instance_norm=True, kernel_size=3, stride=1, padding=1),
+            nn.Conv2d(24, 24, 3, 1, 1, bias=False),
+            nn.InstanceNorm2d(24),
+            nn.ReLU(),
+        )
+        self.spx_2_gru = Conv2x(32, stem_2)
+        self.spx_gru = nn.Sequential(nn.ConvTranspose2d(2 * stem_2, 9, kernel_size=4, stride=2, padding=1))
+        self.conv = BasicConv(channels_4, channels_4, instance_norm=True, kernel_size=3, padding=1, stride=1)
+        self.desc = nn.Conv2d(channels_4, channels_4, kernel_size=1)
+        self.corr_stem = BasicConv(self.num_groups, VOLUME_CHANNELS, is_3d=True, kernel_size=3, stride=1, padding=1)
+        self.corr_feature_att = FeatureAtt(VOLUME_CHANNELS, channels_4)
+        self.cost_agg = Hourglass(VOLUME_CHANNELS, config.sdm_channels[1:])
+        self.classifier = nn.Conv3d(VOLUME_CHANNELS, 1, 3, 1, 1, bias=False)
+
+    def upsample_disparity(self, disparity: torch.Tensor, mask_features: torch.Tensor, stem_2x: torch.Tensor):
+        """(B, 1, H/4, W/4) disparity at 1/4 scale -> (B, H, W) in full-resolution pixels, guided by the GRU state."""
+        weights = F.softmax(self.spx_gru(self.spx_2_gru(mask_features, stem_2x)), dim=1)
+        return context_upsample(disparity * 4.0, weights.to(disparity.dtype))
+
+    def forward(
+        self,
+        pyramid: FeaturePyramid,
+        image_left: torch.Tensor,
+        image_right: torch.Tensor,
+        num_iterations: int,
+        output_all: bool = False,
+    ) -> StereoBackendOutput:
+        """
+        Args:
+            pyramid: the adapter's features of both views.
+            image_left, image_right: (B, 3, H, W) normalised images.
+            num_iterations: GRU iterations.
+            output_all: also return the upsampled initial disparity and every iteration (training, or when asked);
+                otherwise only the last iteration is upsampled.
+        """
+        stems_2 = self.stem_2(torch.cat((image_left, image_right), dim=0))
+        stems_4 = self.stem_4(stems_2)
+        stem_2x = stems_2.chunk(2, dim=0)[0]
+        features_4 = torch.cat((torch.cat((pyramid.left[0], pyramid.right[0]), dim=0), stems_4), dim=1)
+        match_left, match_right = self.desc(self.conv(features_4)).chunk(2, dim=0)
+        features_left_4 = features_4.chunk(2, dim=0)[0]
+        left_pyramid = [features_left_4, *pyramid.left[1:]]
+
+        volume = groupwise_correlation_volume(match_left, match_right, self.max_disparity // 4, self.num_groups)
+        volume = self.corr_feature_att(self.corr_stem(volume), features_left_4)
+        geometry_volume = self.cost_agg(volume, left_pyramid)
+        probabilities = F.softmax(self.classifier(geometry_volume).squeeze(1), dim=1)
+        disparity = disparity_regression(probabilities)  # (B, 1, H/4, W/4), in 1/4-scale pixels
+        initial_disparity = None
+        if output_all:
+            weights = F.softmax(self.spx(self.spx_2(self.spx_4(features_left_4), stem_2x)), dim=1)
+            initial_disparity = context_upsample(disparity * 4.0, weights.to(disparity.dtype))
+
+        context = self.cnet(image_left, num_levels=self.num_gru_layers)
+        hidden = [torch.tanh(level_hidden) for level_hidden, _ in context]
+        context = [
+            list(conv(torch.relu(level_context)).chunk(3, dim=1))
+            for (_, level_context), conv in zip(context, self.context_zqr_convs, strict=True)
+        ]
+
+        lookup = CombinedGeoEncodingVolume(
+            match_left.float(), match_right.float(), geometry_volume.float(), self.num_levels, self.radius
+        )
+        batch, _, height, width = match_left.shape
+        columns = torch.arange(width, device=match_left.device, dtype=torch.float32)
+        columns = columns.view(1, 1, width).expand(batch, height, width).reshape(-1, 1)
+        predictions = []
+        for iteration in range(num_iterations):
+            disparity = disparity.detach()
+            geometry = lookup(disparity, columns)
+            hidden, mask_features, delta = self.update_block(hidden, context, geometry, disparity)
+            disparity = disparity + delta
+            if output_all or iteration == num_iterations - 1:
+                predictions.append(self.upsample_disparity(disparity, mask_features, stem_2x))
+
+        return StereoBackendOutput(
+            predicted_disparity=predictions[-1],
+            initial_disparity=initial_disparity,
+            disparity_predictions=tuple(predictions) if output_all else None,
+        )

@@ -1,0 +1,206 @@
+"""ViTAStereo model configuration."""
+
+from __future__ import annotations
+
+from huggingface_hub.dataclasses import strict
+from transformers import AutoConfig, PreTrainedConfig
+from transformers.configuration_utils import SubConfigSpec
+
+POSITION_EMBEDDING_INTERPOLATIONS = ("original", "transformers")
+BACKENDS = ("igev",)
+
+
+@strict
+class ViTAStereoConfig(PreTrainedConfig):
+    r"""
+    Configuration of a [`ViTAStereoModel`]: a DINOv2 backbone, the ViTAS adapter (SDM, PAFM, CAM) and a cost-volume
+    back end (IGEV-Stereo). The defaults are the released ViTAStereo model (ViT-L/14, hooks 6/12/18/24).
+
+    Args:
+        backbone_config (`dict` or `Dinov2Config`, *optional*):
+            The DINOv2 backbone. `out_indices` are the hooked blocks in transformers' 1-based stage numbering
+            (stage `i` is the output of block `i - 1`). Defaults to ViT-L/14 at 518 px with hooks `[6, 12, 18, 24]`.
+        position_embedding_interpolation (`str`, *optional*, defaults to `"original"`):
+            How the 37x37 position embeddings are resized to the token grid. `"original"` is the released code's rule
+            (bicubic with `scale_factor=((h + 0.1) / 37, (w + 0.1) / 37)`, no antialias), which the released weights
+            need for parity; `"transformers"` is transformers' Dinov2 rule (`size=(h, w)`).
+        sdm_channels (`list[int]`, *optional*, defaults to `[48, 64, 192, 160]`):
+            Output widths of the Scale Diversity Module (SDM) at 1/4, 1/8, 1/16 and 1/32 scale. These are the widths
+            of the feature pyramid handed to the back end.
+        sdm_hidden_channels (`list[int]`, *optional*):
+            Widths after the SDM's 1x1 projection at 1/4, 1/8 and 1/32 (the 1/16 branch projects straight to its
+            output width). Defaults to half the ViT width at every level, as in the released code.
+        cam_num_splits (`list[int]`, *optional*, defaults to `[8, 4, 2, 2]`):
+            Number of attention windows per axis of the Cross-Attention Module (CAM) at 1/4, 1/8, 1/16 and 1/32.
+        cam_num_layers (`int`, *optional*, defaults to 2):
+            Transformer blocks (self-attention, then cross-attention with FFN) per CAM. Odd blocks shift windows.
+        cam_ffn_expansion (`int`, *optional*, defaults to 2):
+            Expansion of the CAM's FFN, applied to the concatenation of the feature and the message.
+        pafm_num_heads (`int`, *optional*, defaults to 8):
+            Heads of the Preserving Attention Fusion Module (PAFM). Must divide every fine-level SDM width.
+        pafm_channel_reduction (`int`, *optional*, defaults to 2):
+            Reduction of the channel branch of the PAFM's DANE gate.
+        pafm_drop_path (`float`, *optional*, defaults to 0.1):
+            Stochastic depth on the PAFM's residual branch (training only).
+        backend (`str`, *optional*, defaults to `"igev"`):
+            The cost-volume back end that turns the feature pyramid into disparity.
+        max_disparity (`int`, *optional*, defaults to 192):
+            Largest disparity of the geometry volume, in full-resolution pixels; also the largest ground-truth value
+            that counts in the loss.
+        igev_hidden_dims (`list[int]`, *optional*, defaults to `[128, 128, 128]`):
+            Widths of the ConvGRU hidden states (and context features) at 1/4, 1/8 and 1/16.
+        igev_correlation_groups (`int`, *optional*, defaults to 8):
+            Groups of the group-wise correlation volume.
+        igev_correlation_levels (`int`, *optional*, defaults to 2):
+            Levels of the geometry and all-pairs correlation pyramids (pooled along disparity).
+        igev_correlation_radius (`int`, *optional*, defaults to 4):
+            Lookup radius around the current disparity, per pyramid level.
+        igev_num_gru_layers (`int`, *optional*, defaults to 3):
+            ConvGRU levels (1/4 only, 1/4 + 1/8, or 1/4 + 1/8 + 1/16).
+        train_iterations (`int`, *optional*, defaults to 22):
+            GRU iterations in training mode when `num_iterations` is not given.
+        eval_iterations (`int`, *optional*, defaults to 32):
+            GRU iterations in eval mode when `num_iterations` is not given.
+        loss_gamma (`float`, *optional*, defaults to 0.9):
+            Decay of the sequence loss (`gamma ** (15 / (n - 1))` per iteration, as released).
+        num_trainable_backbone_layers (`int`, *optional*, defaults to 5):
+            How many final backbone blocks (with the final norm) stay trainable under
+            [`ViTAStereoModel.freeze_backbone`], the paper's training freeze (all of them if larger than the depth).
+        padding_multiple (`int`, *optional*, defaults to 64):
+            Input height and width must be multiples of this; the image processor pads to it. 64 comes from the
+            1/32 level needing whole 2x2 attention windows.
+
+    Example:
+
+    ```python
+    >>> from vitas_hf import ViTAStereoConfig, ViTAStereoModel
+
+    >>> config = ViTAStereoConfig()  # the released ViTAStereo sizes
+    >>> model = ViTAStereoModel(config)
+    ```
+    """
+
+    model_type = "vitastereo"
+    sub_configs_defaults = {
+        "backbone_config": SubConfigSpec(
+            config_class=AutoConfig,
+            model_type="dinov2",
+            init_kwargs={
+                "hidden_size": 1024,
+                "num_hidden_layers": 24,
+                "num_attention_heads": 16,
+                "patch_size": 14,
+                "image_size": 518,
+                "layerscale_value": 1.0,
+                "out_indices": [6, 12, 18, 24],
+                "apply_layernorm": True,
+                "reshape_hidden_states": True,
+            },
+        ),
+    }
+
+    backbone_config: dict | PreTrainedConfig | None = None
+    position_embedding_interpolation: str = "original"
+    sdm_channels: list[int] | tuple[int, ...] = (48, 64, 192, 160)
+    sdm_hidden_channels: list[int] | tuple[int, ...] | None = None
+    cam_num_splits: list[int] | tuple[int, ...] = (8, 4, 2, 2)
+    cam_num_layers: int = 2
+    cam_ffn_expansion: int = 2
+    pafm_num_heads: int = 8
+    pafm_channel_reduction: int = 2
+    pafm_drop_path: float = 0.1
+    backend: str = "igev"
+    max_disparity: int = 192
+    igev_hidden_dims: list[int] | tuple[int, ...] = (128, 128, 128)
+    igev_correlation_groups: int = 8
+    igev_correlation_levels: int = 2
+    igev_correlation_radius: int = 4
+    igev_num_gru_layers: int = 3
+    train_iterations: int = 22
+    eval_iterations: int = 32
+    loss_gamma: float = 0.9
+    num_trainable_backbone_layers: int = 5
+    padding_multiple: int = 64
+
+    def __post_init__(self, **kwargs):
+        super().__post_init__(**kwargs)
+        self.sdm_channels = list(self.sdm_channels)
+        self.cam_num_splits = list(self.cam_num_splits)
+        self.igev_hidden_dims = list(self.igev_hidden_dims)
+        if self.sdm_hidden_channels is None:
+            self.sdm_hidden_channels = [self.backbone_config.hidden_size // 2] * 3
+        self.sdm_hidden_channels = list(self.sdm_hidden_channels)
+
+    @property
+    def hooked_layers(self) -> list[int]:
+        """The hooked backbone stages, shallow to deep (1-based, as in `backbone_config.out_indices`)."""
+        return list(self.backbone_config.out_indices)
+
+    def validate_architecture(self):
+        """Checks that the sizes fit together; raises a `ValueError` that names the ones that do not."""
+        problems = []
+        if self.backbone_config.model_type != "dinov2":
+            problems.append(f"backbone_config.model_type must be 'dinov2', got {self.backbone_config.model_type!r}")
+        hooks = list(self.backbone_config.out_indices or [])
+        depth = self.backbone_config.num_hidden_layers
+        if len(hooks) != 4 or sorted(set(hooks)) != hooks or not all(1 <= h <= depth for h in hooks):
+            problems.append(
+                f"backbone_config.out_indices must be 4 increasing stages in 1..{depth} (num_hidden_layers), got {hooks}"
+            )
+        if not (self.backbone_config.apply_layernorm and self.backbone_config.reshape_hidden_states):
+            problems.append("backbone_config needs apply_layernorm=True and reshape_hidden_states=True")
+        for name, value, length in (
+            ("sdm_channels", self.sdm_channels, 4),
+            ("sdm_hidden_channels", self.sdm_hidden_channels, 3),
+            ("cam_num_splits", self.cam_num_splits, 4),
+            ("igev_hidden_dims", self.igev_hidden_dims, 3),
+        ):
+            if len(value) != length or any(v <= 0 for v in value):
+                problems.append(f"{name} must hold {length} positive numbers, got {value}")
+        for channels in self.sdm_channels[:3]:
+            if channels % self.pafm_num_heads:
+                problems.append(f"pafm_num_heads={self.pafm_num_heads} must divide the fine SDM width {channels}")
+            elif (channels // self.pafm_num_heads) % self.pafm_channel_reduction:
+                problems.append(
+                    f"pafm_channel_reduction={self.pafm_channel_reduction} must divide the PAFM head width "
+                    f"{channels // self.pafm_num_heads}"
+                )
+        for channels in self.sdm_channels:
+            if channels % 4:
+                problems.append(f"SDM widths must be multiples of 4 for the sine position embedding, got {channels}")
+        for level, splits in enumerate(self.cam_num_splits):
+            scale = 4 * 2**level
+            if self.padding_multiple % (scale * splits):
+                problems.append(
+                    f"padding_multiple={self.padding_multiple} must be a multiple of {scale * splits} so that the "
+                    f"1/{scale} level splits into cam_num_splits[{level}]={splits} whole windows"
+                )
+        if self.position_embedding_interpolation not in POSITION_EMBEDDING_INTERPOLATIONS:
+            problems.append(
+                f"position_embedding_interpolation must be one of {POSITION_EMBEDDING_INTERPOLATIONS}, "
+                f"got {self.position_embedding_interpolation!r}"
+            )
+        if self.backend not in BACKENDS:
+            problems.append(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.max_disparity % 32 or self.max_disparity // 4 < 2 ** (self.igev_correlation_levels - 1):
+            problems.append(
+                f"max_disparity={self.max_disparity} must be a multiple of 32 (the 1/4-scale volume is halved three "
+                f"times by the hourglass) leaving a disparity at every correlation level "
+                f"(igev_correlation_levels={self.igev_correlation_levels})"
+            )
+        if self.igev_num_gru_layers not in (1, 2, 3):
+            problems.append(f"igev_num_gru_layers must be 1, 2 or 3, got {self.igev_num_gru_layers}")
+        if self.igev_correlation_groups <= 0 or (self.sdm_channels[0] + 48) % self.igev_correlation_groups:
+            problems.append(
+                f"igev_correlation_groups={self.igev_correlation_groups} must divide the 1/4 matching width "
+                f"{self.sdm_channels[0] + 48} (sdm_channels[0] + 48 stem channels)"
+            )
+        if self.num_trainable_backbone_layers < 0:
+            problems.append(f"num_trainable_backbone_layers must be >= 0, got {self.num_trainable_backbone_layers}")
+        if self.train_iterations < 1 or self.eval_iterations < 1:
+            problems.append("train_iterations and eval_iterations must be at least 1")
+        if problems:
+            raise ValueError("Inconsistent ViTAStereoConfig: " + "; ".join(problems))
+
+
+__all__ = ["ViTAStereoConfig"]

@@ -1,0 +1,182 @@
+"""Reading and writing stereo images and disparity maps (PNG/JPEG images, PFM, KITTI 16-bit PNG).
+
+Every reader returns arrays with the top row first and raises an error that names the file and the problem:
+[`ImageFileError`] for images, [`DisparityFileError`] for disparity maps.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+
+import cv2
+import numpy as np
+
+KITTI_DISPARITY_SCALE = 256.0
+_PFM_DIMENSIONS = re.compile(rb"^\s*(\d+)\s+(\d+)\s*$")
+
+
+class ImageFileError(ValueError):
+    """An image file is missing, unreadable or not a decodable image."""
+
+
+class DisparityFileError(ValueError):
+    """A disparity file is missing, unreadable or malformed (bad PFM header, truncated data, PNG not 16-bit)."""
+
+
+def _read_bytes(path: str | os.PathLike, error: type[ValueError]) -> bytes:
+    try:
+        with open(path, "rb") as file:
+            return file.read()
+    except OSError as exc:
+        raise error(f"{os.fspath(path)}: cannot be read ({exc.strerror or exc})") from exc
+
+
+def _decode(path: str | os.PathLike, error: type[ValueError]) -> np.ndarray:
+    """Decodes an image file with OpenCV, keeping its bit depth and channels (`cv2.IMREAD_UNCHANGED`)."""
+    data = np.frombuffer(_read_bytes(path, error), dtype=np.uint8)
+    decoded = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if decoded is None:
+        raise error(f"{os.fspath(path)}: not a decodable image (empty, truncated or corrupt)")
+    return decoded
+
+
+def read_image(path: str | os.PathLike) -> np.ndarray:
+    """
+    Reads an image as RGB.
+
+    Grayscale images are repeated to 3 channels, an alpha channel is dropped and 16-bit images are scaled to 8 bits
+    (`round(value / 257)`, so 65535 maps to 255).
+
+    Returns:
+        `np.ndarray` of shape (H, W, 3), dtype uint8, RGB.
+
+    Raises:
+        ImageFileError: the file is missing, unreadable or not a supported image.
+    """
+    image = _decode(path, ImageFileError)
+    if image.dtype == np.uint16:
+        image = np.round(image / 257.0).astype(np.uint8)
+    elif image.dtype != np.uint8:
+        raise ImageFileError(f"{os.fspath(path)}: unsupported pixel type {image.dtype} (expected 8 or 16 bits)")
+    if image.ndim == 2:
+        image = image[:, :, None]
+    channels = image.shape[2]
+    if channels == 1:
+        return np.repeat(image, 3, axis=2)
+    if channels == 3:
+        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    if channels == 4:
+        return cv2.cvtColor(image, cv2.COLOR_BGRA2RGB)
+    raise ImageFileError(f"{os.fspath(path)}: unsupported number of channels {channels}")
+
+
+def read_pfm(path: str | os.PathLike) -> np.ndarray:
+    """
+    Reads a PFM file (Portable Float Map, as in SceneFlow and Middlebury).
+
+    PFM stores rows bottom-up; the returned array has the top row first. A negative scale in the header means
+    little-endian data, a positive one big-endian.
+
+    Returns:
+        `np.ndarray` float32 of shape (H, W) for a `Pf` (one channel) file or (H, W, 3) for a `PF` file.
+
+    Raises:
+        DisparityFileError: the file is missing, unreadable or malformed.
+    """
+    name = os.fspath(path)
+    lines = _read_bytes(path, DisparityFileError).split(b"\n", 3)
+    if len(lines) < 4:
+        raise DisparityFileError(f"{name}: truncated PFM header (expected identifier, size and scale lines)")
+    identifier, dimensions, scale_line, data = lines[0].strip(), lines[1], lines[2], lines[3]
+    channels = {b"PF": 3, b"Pf": 1}.get(identifier)
+    if channels is None:
+        raise DisparityFileError(f"{name}: not a PFM file (identifier {identifier[:16]!r}, expected b'PF' or b'Pf')")
+    match = _PFM_DIMENSIONS.match(dimensions)
+    if match is None:
+        raise DisparityFileError(f"{name}: malformed PFM size line {dimensions[:32]!r} (expected 'width height')")
+    width, height = int(match.group(1)), int(match.group(2))
+    try:
+        scale = float(scale_line)
+    except ValueError:
+        raise DisparityFileError(f"{name}: malformed PFM scale line {scale_line[:32]!r}") from None
+    if scale == 0:
+        raise DisparityFileError(f"{name}: PFM scale is 0 (its sign gives the byte order)")
+    expected = width * height * channels * 4
+    if len(data) < expected:
+        raise DisparityFileError(f"{name}: truncated PFM data ({len(data)} bytes, expected {expected})")
+    dtype = np.dtype("<f4" if scale < 0 else ">f4")
+    array = np.frombuffer(data, dtype=dtype, count=width * height * channels)
+    shape = (height, width) if channels == 1 else (height, width, 3)
+    return np.ascontiguousarray(array.reshape(shape)[::-1], dtype=np.float32)
+
+
+def write_pfm(path: str | os.PathLike, array: np.ndarray) -> None:
+    """
+    Writes a float array of shape (H, W) or (H, W, 3) as PFM (little-endian, rows bottom-up as the format wants).
+
+    [`read_pfm`] gives back exactly the same float32 values.
+    """
+    array = np.asarray(array)
+    if array.ndim == 2:
+        identifier = b"Pf"
+    elif array.ndim == 3 and array.shape[2] == 3:
+        identifier = b"PF"
+    else:
+        raise ValueError(f"write_pfm expects an array of shape (H, W) or (H, W, 3), got {array.shape}")
+    height, width = array.shape[:2]
+    header = identifier + f"\n{width} {height}\n-1.0\n".encode()
+    with open(path, "wb") as file:
+        file.write(header + np.ascontiguousarray(array[::-1], dtype="<f4").tobytes())
+
+
+def read_kitti_disparity(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Reads a KITTI disparity map: a 16-bit one-channel PNG holding `disparity * 256`, 0 where unknown.
+
+    Returns:
+        `(disparity, valid)`: float32 (H, W) disparity in pixels and a bool (H, W) mask of known pixels (value > 0).
+
+    Raises:
+        DisparityFileError: the file is missing, unreadable, not an image, or not a 16-bit one-channel PNG.
+    """
+    encoded = _decode(path, DisparityFileError)
+    if encoded.dtype != np.uint16 or encoded.ndim != 2:
+        channels = 1 if encoded.ndim == 2 else encoded.shape[2]
+        raise DisparityFileError(
+            f"{os.fspath(path)}: not a KITTI disparity map (expected a 16-bit one-channel PNG, got {encoded.dtype} "
+            f"with {channels} channel(s))"
+        )
+    return (encoded / KITTI_DISPARITY_SCALE).astype(np.float32), encoded > 0
+
+
+def write_kitti_disparity(path: str | os.PathLike, disparity: np.ndarray) -> None:
+    """
+    Writes a (H, W) disparity map as a KITTI 16-bit PNG: `round(disparity * 256)`, clipped to 65535.
+
+    Unknown pixels (NaN, zero or negative) are written as 0. Values on the 1/256 grid up to 255.99 round-trip exactly
+    through [`read_kitti_disparity`].
+    """
+    disparity = np.asarray(disparity, dtype=np.float64)
+    if disparity.ndim != 2:
+        raise ValueError(f"write_kitti_disparity expects an array of shape (H, W), got {disparity.shape}")
+    if os.path.splitext(os.fspath(path))[1].lower() != ".png":
+        raise ValueError(f"{os.fspath(path)}: a KITTI disparity map must be written as .png")
+    scaled = np.nan_to_num(disparity * KITTI_DISPARITY_SCALE, nan=0.0, posinf=65535.0, neginf=0.0)
+    encoded = np.clip(np.round(scaled), 0, 65535).astype(np.uint16)
+    ok, data = cv2.imencode(".png", encoded)
+    if not ok:
+        raise OSError(f"{os.fspath(path)}: PNG encoding failed")
+    with open(path, "wb") as file:
+        file.write(data.tobytes())
+
+
+__all__ = [
+    "DisparityFileError",
+    "ImageFileError",
+    "read_image",
+    "read_kitti_disparity",
+    "read_pfm",
+    "write_kitti_disparity",
+    "write_pfm",
+]

@@ -1,0 +1,296 @@
+"""Image processor for ViTAStereo: stereo pairs in, padded normalised tensors out, and disparity back at full size."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, TypedDict
+
+import numpy as np
+import PIL.Image
+import torch
+import torch.nn.functional as F
+from huggingface_hub.dataclasses import validate_typed_dict
+from transformers.image_processing_utils import BaseImageProcessor, BatchFeature
+from transformers.image_utils import IMAGENET_DEFAULT_MEAN, IMAGENET_DEFAULT_STD
+from transformers.processing_utils import Unpack
+from transformers.utils import ModelOutput
+
+StereoImage = PIL.Image.Image | np.ndarray | torch.Tensor
+"""One view: a PIL image, a (H, W) or (H, W, C) array, or a (H, W) or (C, H, W) tensor; C is 1, 3 or 4."""
+
+DISPARITY_RESAMPLING_MODES = {"bilinear": "bilinear", "nearest": "nearest-exact"}
+
+
+class ViTAStereoImageProcessorKwargs(TypedDict, total=False):
+    """The options of [`ViTAStereoImageProcessor`], settable at construction and per call."""
+
+    image_mean: float | list[float] | tuple[float, ...] | None
+    image_std: float | list[float] | tuple[float, ...] | None
+    resize_scale: float | int | None
+    max_size: int | None
+    pad_multiple: int | None
+
+
+def _image_to_tensor(image: Any, name: str) -> torch.Tensor:
+    """
+    Converts one view to a float32 RGB tensor of shape (3, H, W) with values in [0, 1].
+
+    Integer images are divided by their type's maximum (uint8: 255, uint16: 65535); float images must already be in
+    [0, 1]. One channel is repeated to three and a fourth (alpha) channel is dropped.
+    """
+    if isinstance(image, PIL.Image.Image):
+        image = np.asarray(image if image.mode.startswith("I;16") else image.convert("RGB"))
+    if isinstance(image, np.ndarray):
+        if image.ndim not in (2, 3):
+            raise ValueError(f"{name}: a numpy image must have shape (H, W) or (H, W, C), got {image.shape}")
+        tensor = torch.tensor(image)
+        tensor = tensor[None] if tensor.ndim == 2 else tensor.permute(2, 0, 1)
+    elif isinstance(image, torch.Tensor):
+        if image.ndim not in (2, 3):
+            raise ValueError(f"{name}: an image tensor must have shape (H, W) or (C, H, W), got {tuple(image.shape)}")
+        tensor = image.detach().cpu()
+        tensor = tensor[None] if tensor.ndim == 2 else tensor
+    else:
+        raise ValueError(f"{name}: expected a PIL image, numpy array or torch tensor, got {type(image).__name__}")
+
+    channels, height, width = tensor.shape
+    if channels not in (1, 3, 4):
+        raise ValueError(f"{name}: expected 1, 3 or 4 channels (grayscale, RGB, RGBA), got {channels}")
+    if height == 0 or width == 0:
+        raise ValueError(f"{name}: the image is empty ({height}x{width})")
+
+    if tensor.dtype in (torch.uint8, torch.uint16):
+        tensor = (tensor.to(torch.float64) / torch.iinfo(tensor.dtype).max).to(torch.float32)
+    elif tensor.is_floating_point():
+        tensor = tensor.to(torch.float32)
+        low, high = tensor.min().item(), tensor.max().item()
+        if not (low >= 0.0 and high <= 1.0):
+            raise ValueError(
+                f"{name}: float images must have values in [0, 1], got [{low:g}, {high:g}] "
+                "(pass uint8 images, or divide by 255)"
+            )
+    else:
+        raise ValueError(f"{name}: unsupported pixel type {tensor.dtype} (expected uint8, uint16 or float)")
+
+    if channels == 1:
+        return tensor.expand(3, height, width)
+    return tensor[:3]
+
+
+def _as_image_list(images: Any, name: str) -> list[Any]:
+    """One view or a batch of views (a list, or a 4-D array/tensor) as a list of single views."""
+    if isinstance(images, list | tuple):
+        return list(images)
+    if isinstance(images, np.ndarray | torch.Tensor) and images.ndim == 4:
+        return list(images)
+    if isinstance(images, StereoImage):
+        return [images]
+    raise ValueError(f"{name}: expected an image or a list of images, got {type(images).__name__}")
+
+
+def _resize(tensor: torch.Tensor, size: tuple[int, int], mode: str) -> torch.Tensor:
+    """Resizes a (N, C, H, W) tensor; bilinear resizing is antialiased when it shrinks."""
+    if tuple(tensor.shape[-2:]) == tuple(size):
+        return tensor
+    if mode == "bilinear":
+        return F.interpolate(tensor, size=size, mode="bilinear", align_corners=False, antialias=True)
+    return F.interpolate(tensor, size=size, mode=mode)
+
+
+def _as_size_list(sizes: Any, name: str, batch_size: int) -> list[tuple[int, int]]:
+    sizes = [(int(height), int(width)) for height, width in torch.as_tensor(sizes).reshape(-1, 2).tolist()]
+    if len(sizes) != batch_size:
+        raise ValueError(f"{name} has {len(sizes)} sizes for a batch of {batch_size} disparity maps")
+    return sizes
+
+
+class ViTAStereoImageProcessor(BaseImageProcessor):
+    r"""
+    Prepares stereo pairs for [`ViTAStereoModel`] and brings its disparity back to the input images.
+
+    Each view is converted to RGB in [0, 1], optionally resized (both views of a pair alike, bilinear), normalised with
+    `image_mean` and `image_std`, then padded at the bottom and on the right with zeros (in normalised space, as the
+    released code does) to a multiple of `pad_multiple`. Pairs of different sizes in one batch are padded to one
+    shared size, the largest in the batch rounded up to the multiple; each keeps its own valid region.
+
+    Args:
+        image_mean (`float` or `list[float]`, *optional*, defaults to the ImageNet mean `(0.485, 0.456, 0.406)`):
+            Per-channel mean subtracted after scaling to [0, 1].
+        image_std (`float` or `list[float]`, *optional*, defaults to the ImageNet std `(0.229, 0.224, 0.225)`):
+            Per-channel standard deviation divided by after subtracting the mean.
+        resize_scale (`float`, *optional*):
+            Resize both views by this factor (`round(H * s)`, `round(W * s)`) before padding.
+        max_size (`int`, *optional*):
+            Shrink pairs whose longer side exceeds `max_size` so that it equals `max_size` (aspect ratio kept). Pairs
+            that already fit are left alone. Cannot be combined with `resize_scale`.
+        pad_multiple (`int`, *optional*, defaults to 64):
+            Padded height and width are multiples of this; it must be the model's `config.padding_multiple`.
+    """
+
+    model_input_names = ["pixel_values_left", "pixel_values_right"]
+    valid_kwargs = ViTAStereoImageProcessorKwargs
+
+    image_mean = IMAGENET_DEFAULT_MEAN
+    image_std = IMAGENET_DEFAULT_STD
+    resize_scale = None
+    max_size = None
+    pad_multiple = 64
+
+    def __init__(self, **kwargs: Unpack[ViTAStereoImageProcessorKwargs]):
+        super().__init__(**kwargs)
+        self._set_attributes(**kwargs)
+        self._validate_preprocess_kwargs(**{name: getattr(self, name) for name in self._valid_kwargs_names})
+
+    def _standardize_kwargs(self, image_mean=None, image_std=None, **kwargs) -> dict:
+        """Mean and std as tuples (they may come as lists from JSON); this processor has no size options."""
+        image_mean = tuple(image_mean) if isinstance(image_mean, list) else image_mean
+        image_std = tuple(image_std) if isinstance(image_std, list) else image_std
+        return {**kwargs, "image_mean": image_mean, "image_std": image_std}
+
+    def _validate_preprocess_kwargs(self, resize_scale=None, max_size=None, pad_multiple=None, **kwargs) -> None:
+        if resize_scale is not None and max_size is not None:
+            raise ValueError(f"Give resize_scale ({resize_scale}) or max_size ({max_size}), not both")
+        if resize_scale is not None and not resize_scale > 0:
+            raise ValueError(f"resize_scale must be positive, got {resize_scale}")
+        if max_size is not None and max_size < 1:
+            raise ValueError(f"max_size must be at least 1, got {max_size}")
+        if pad_multiple is None or pad_multiple < 1:
+            raise ValueError(f"pad_multiple must be a positive integer, got {pad_multiple}")
+
+    @staticmethod
+    def _resized_size(height: int, width: int, resize_scale: float | None, max_size: int | None) -> tuple[int, int]:
+        scale = resize_scale if resize_scale is not None else 1.0
+        if max_size is not None and max(height, width) > max_size:
+            scale = max_size / max(height, width)
+        return max(1, round(height * scale)), max(1, round(width * scale))
+
+    def __call__(
+        self,
+        left_images: StereoImage | Sequence[StereoImage],
+        right_images: StereoImage | Sequence[StereoImage],
+        **kwargs: Unpack[ViTAStereoImageProcessorKwargs],
+    ) -> BatchFeature:
+        return self.preprocess(left_images, right_images, **kwargs)
+
+    def preprocess(
+        self,
+        left_images: StereoImage | Sequence[StereoImage],
+        right_images: StereoImage | Sequence[StereoImage],
+        **kwargs: Unpack[ViTAStereoImageProcessorKwargs],
+    ) -> BatchFeature:
+        """
+        Prepares one stereo pair or a batch of pairs; the options override the processor's for this call.
+
+        Args:
+            left_images, right_images: one view each, or equally long lists of views (or (B, ...) arrays/tensors).
+                A view is a PIL image, a (H, W) or (H, W, C) numpy array, or a (H, W) or (C, H, W) tensor, uint8,
+                uint16 or float in [0, 1]. Both views of a pair must have the same size.
+
+        Returns:
+            [`BatchFeature`] with
+            - `pixel_values_left`, `pixel_values_right`: float32 (B, 3, Hp, Wp), Hp and Wp multiples of `pad_multiple`;
+            - `original_sizes`: int64 (B, 2), each pair's (height, width) as given;
+            - `resized_sizes`: int64 (B, 2), each pair's (height, width) after resizing, its valid region in the
+              padded tensors (top-left corner).
+            Pass `original_sizes` and `resized_sizes` to [`~ViTAStereoImageProcessor.post_process_disparity`].
+        """
+        validate_typed_dict(self.valid_kwargs, kwargs)
+        options = self._merge_and_standardize_kwargs(**kwargs)
+        self._validate_preprocess_kwargs(**options)
+
+        lefts, rights = _as_image_list(left_images, "left_images"), _as_image_list(right_images, "right_images")
+        if len(lefts) != len(rights):
+            raise ValueError(f"Got {len(lefts)} left images but {len(rights)} right images")
+        if not lefts:
+            raise ValueError("Got no images: pass at least one stereo pair")
+
+        mean = torch.tensor(options["image_mean"], dtype=torch.float32).reshape(-1, 1, 1)
+        std = torch.tensor(options["image_std"], dtype=torch.float32).reshape(-1, 1, 1)
+        pairs, original_sizes, resized_sizes = [], [], []
+        for index, (left, right) in enumerate(zip(lefts, rights, strict=True)):
+            name = f"pair {index}" if len(lefts) > 1 else "pair"
+            left, right = (
+                _image_to_tensor(left, f"{name}, left image"),
+                _image_to_tensor(right, f"{name}, right image"),
+            )
+            if left.shape != right.shape:
+                raise ValueError(
+                    f"{name}: the left image is {left.shape[1]}x{left.shape[2]} (HxW) but the right image is "
+                    f"{right.shape[1]}x{right.shape[2]}; both views must have the same size"
+                )
+            original_size = tuple(left.shape[1:])
+            resized_size = self._resized_size(*original_size, options["resize_scale"], options["max_size"])
+            pairs.append((_resize(torch.stack([left, right]), resized_size, "bilinear") - mean) / std)
+            original_sizes.append(original_size)
+            resized_sizes.append(resized_size)
+
+        multiple = options["pad_multiple"]
+        padded_height = math.ceil(max(height for height, _ in resized_sizes) / multiple) * multiple
+        padded_width = math.ceil(max(width for _, width in resized_sizes) / multiple) * multiple
+        pixel_values = torch.zeros(2, len(pairs), 3, padded_height, padded_width)
+        for index, ((height, width), pair) in enumerate(zip(resized_sizes, pairs, strict=True)):
+            pixel_values[:, index, :, :height, :width] = pair
+        return BatchFeature(
+            data={
+                "pixel_values_left": pixel_values[0],
+                "pixel_values_right": pixel_values[1],
+                "original_sizes": torch.tensor(original_sizes, dtype=torch.int64),
+                "resized_sizes": torch.tensor(resized_sizes, dtype=torch.int64),
+            }
+        )
+
+    def post_process_disparity(
+        self,
+        outputs: ModelOutput | torch.Tensor,
+        original_sizes: torch.Tensor | Sequence[Sequence[int]],
+        resized_sizes: torch.Tensor | Sequence[Sequence[int]] | None = None,
+        resample: str = "bilinear",
+    ) -> list[dict[str, torch.Tensor]]:
+        """
+        Crops the padding off the predicted disparity and undoes the resize of preprocessing.
+
+        Disparity is a horizontal distance in pixels, so when a map is resized back from width `w` to width `W` its
+        values are multiplied by `W / w` as well.
+
+        Args:
+            outputs ([`ViTAStereoOutput`] or `torch.Tensor`):
+                The model output (its `predicted_disparity` is used) or a disparity tensor of shape (B, Hp, Wp).
+            original_sizes (`torch.Tensor` or list of `(height, width)`):
+                Per pair, the size to return, as in the `original_sizes` of [`~ViTAStereoImageProcessor.preprocess`].
+            resized_sizes (`torch.Tensor` or list of `(height, width)`, *optional*):
+                Per pair, the valid region of the padded map, as in `resized_sizes`. Defaults to `original_sizes`
+                (no resize).
+            resample (`str`, *optional*, defaults to `"bilinear"`):
+                How maps are resized back: `"bilinear"` (smooth; antialiased when it shrinks) or `"nearest"` (keeps
+                predicted values, no blending across depth edges).
+
+        Returns:
+            `list[dict]`, one per pair: `{"predicted_disparity": float32 tensor (H, W)}` at its original size.
+        """
+        if resample not in DISPARITY_RESAMPLING_MODES:
+            raise ValueError(f"resample must be one of {sorted(DISPARITY_RESAMPLING_MODES)}, got {resample!r}")
+        disparity = outputs.predicted_disparity if isinstance(outputs, ModelOutput) else outputs
+        if disparity.ndim == 4 and disparity.shape[1] == 1:
+            disparity = disparity[:, 0]
+        if disparity.ndim != 3:
+            raise ValueError(f"Expected disparity of shape (B, H, W), got {tuple(disparity.shape)}")
+        original = _as_size_list(original_sizes, "original_sizes", len(disparity))
+        resized = original if resized_sizes is None else _as_size_list(resized_sizes, "resized_sizes", len(disparity))
+
+        results = []
+        for disparity_map, (height, width), (valid_height, valid_width) in zip(
+            disparity, original, resized, strict=True
+        ):
+            if valid_height > disparity_map.shape[0] or valid_width > disparity_map.shape[1]:
+                raise ValueError(
+                    f"A valid region of {valid_height}x{valid_width} does not fit a disparity map of "
+                    f"{disparity_map.shape[0]}x{disparity_map.shape[1]}"
+                )
+            cropped = disparity_map[:valid_height, :valid_width].float()
+            restored = _resize(cropped[None, None], (height, width), DISPARITY_RESAMPLING_MODES[resample])[0, 0]
+            results.append({"predicted_disparity": restored * (width / valid_width)})
+        return results
+
+
+__all__ = ["ViTAStereoImageProcessor"]

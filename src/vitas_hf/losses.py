@@ -1,0 +1,63 @@
+"""The released ViTAStereo (IGEV-Stereo) training loss."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+
+
+def valid_disparity_mask(target: torch.Tensor, max_disparity: float) -> torch.Tensor:
+    """Pixels whose ground truth counts: finite and `0 < target < max_disparity` (0 marks unknown)."""
+    return torch.isfinite(target) & (target > 0) & (target < max_disparity)
+
+
+def sequence_loss(
+    initial_disparity: torch.Tensor,
+    disparity_predictions: Sequence[torch.Tensor],
+    target: torch.Tensor,
+    max_disparity: float = 192,
+    gamma: float = 0.9,
+    valid_mask: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """
+    The released sequence loss: smooth-L1 on the (upsampled) initial disparity, plus the L1 error of every GRU
+    iteration `i` of `n` weighted by `(gamma ** (15 / (n - 1))) ** (n - i - 1)`, each averaged over valid pixels.
+
+    Args:
+        initial_disparity: (B, H, W) initial disparity from the geometry volume, at full resolution.
+        disparity_predictions: `n` tensors (B, H, W), one per iteration, at full resolution.
+        target: (B, H, W) ground-truth disparity; 0 (or NaN / inf) marks unknown pixels.
+        max_disparity: ground truth at or above this value is ignored.
+        gamma: decay of the iteration weights.
+        valid_mask: optional (B, H, W) boolean mask, combined with the ground-truth validity.
+
+    Returns:
+        A scalar loss. With no valid pixel at all it is 0 (and still connected to the graph).
+    """
+    if initial_disparity.shape != target.shape:
+        raise ValueError(
+            f"labels must have the shape of the predicted disparity {tuple(initial_disparity.shape)}, "
+            f"got {tuple(target.shape)}"
+        )
+    if len(disparity_predictions) == 0:
+        raise ValueError("sequence_loss needs at least one disparity prediction")
+    valid = valid_disparity_mask(target, max_disparity)
+    if valid_mask is not None:
+        valid = valid & valid_mask.bool()
+    target = torch.where(valid, target, torch.zeros_like(target))
+    num_valid = valid.sum().clamp(min=1)
+
+    def masked_mean(error: torch.Tensor) -> torch.Tensor:
+        return torch.where(valid, error, torch.zeros_like(error)).sum() / num_valid
+
+    loss = masked_mean(F.smooth_l1_loss(initial_disparity, target, reduction="none"))
+    n = len(disparity_predictions)
+    decay = gamma ** (15 / (n - 1)) if n > 1 else 1.0
+    for i, prediction in enumerate(disparity_predictions):
+        loss = loss + decay ** (n - i - 1) * masked_mean((prediction - target).abs())
+    return loss
+
+
+__all__ = ["sequence_loss", "valid_disparity_mask"]

@@ -1,0 +1,241 @@
+"""PyTorch ViTAStereo: DINOv2 backbone, ViTAS adapter and a cost-volume back end."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from transformers import PreTrainedModel
+from transformers import initialization as init
+from transformers.models.dinov2.modeling_dinov2 import Dinov2Embeddings, Dinov2LayerScale
+from transformers.utils import ModelOutput
+
+from .adapter import ViTASAdapter
+from .backbone import build_dinov2_backbone
+from .backends import build_backend
+from .configuration_vitastereo import ViTAStereoConfig
+from .losses import sequence_loss
+
+BACKBONE_STRIDE = 16  # the images are resized so that patch tokens land at 1/16 of the input
+
+
+@dataclass
+class ViTAStereoOutput(ModelOutput):
+    """
+    Output of [`ViTAStereoModel`]. Disparities are in pixels at the input resolution, positive for a point that
+    lies further left in the right image.
+
+    Args:
+        loss (`torch.FloatTensor` of shape `()`, *optional*, returned when `labels` are given):
+            The released sequence loss.
+        predicted_disparity (`torch.FloatTensor` of shape `(batch_size, height, width)`):
+            The disparity after the last GRU iteration.
+        initial_disparity (`torch.FloatTensor` of shape `(batch_size, height, width)`, *optional*):
+            The initial disparity from the geometry encoding volume, upsampled; returned in training, with `labels`,
+            or with `output_disparity_predictions=True`.
+        disparity_predictions (`tuple(torch.FloatTensor)`, *optional*):
+            The disparity after every GRU iteration, each `(batch_size, height, width)`; returned in the same cases.
+        backbone_feature_maps (`tuple(torch.FloatTensor)`, *optional*, returned with `output_hidden_states=True`):
+            The four hooked DINOv2 maps, each `(2 * batch_size, hidden_size, height / 16, width / 16)`, final norm
+            applied, left views first.
+        feature_pyramid_left (`tuple(torch.FloatTensor)`, *optional*, returned with `output_hidden_states=True`):
+            The adapter's left pyramid at 1/4, 1/8, 1/16 and 1/32, each `(batch_size, sdm_channels[i], h_i, w_i)`.
+        feature_pyramid_right (`tuple(torch.FloatTensor)`, *optional*, returned with `output_hidden_states=True`):
+            The same for the right view.
+    """
+
+    loss: torch.FloatTensor | None = None
+    predicted_disparity: torch.FloatTensor | None = None
+    initial_disparity: torch.FloatTensor | None = None
+    disparity_predictions: tuple[torch.FloatTensor, ...] | None = None
+    backbone_feature_maps: tuple[torch.FloatTensor, ...] | None = None
+    feature_pyramid_left: tuple[torch.FloatTensor, ...] | None = None
+    feature_pyramid_right: tuple[torch.FloatTensor, ...] | None = None
+
+
+class ViTAStereoPreTrainedModel(PreTrainedModel):
+    """Weight initialisation and the transformers plumbing shared by ViTAStereo models."""
+
+    config: ViTAStereoConfig
+    config_class = ViTAStereoConfig
+    base_model_prefix = "vitastereo"
+    main_input_name = "pixel_values_left"
+    input_modalities = ("image",)
+    _supports_sdpa = True
+
+    @torch.no_grad()
+    def _init_weights(self, module: nn.Module) -> None:
+        backbone_config = self.config.backbone_config
+        if isinstance(module, Dinov2Embeddings):
+            init.trunc_normal_(module.position_embeddings, std=backbone_config.initializer_range)
+            init.trunc_normal_(module.cls_token, std=backbone_config.initializer_range)
+            init.zeros_(module.mask_token)
+        elif isinstance(module, Dinov2LayerScale):
+            init.constant_(module.lambda1, backbone_config.layerscale_value)
+        elif isinstance(module, nn.Linear):
+            init.trunc_normal_(module.weight, std=backbone_config.initializer_range)
+            if module.bias is not None:
+                init.zeros_(module.bias)
+        elif isinstance(module, (nn.Conv2d, nn.Conv3d, nn.ConvTranspose2d, nn.ConvTranspose3d)):
+            init.kaiming_normal_(module.weight, mode="fan_out", nonlinearity="relu")
+            if module.bias is not None:
+                init.zeros_(module.bias)
+        elif isinstance(module, (nn.LayerNorm, nn.BatchNorm2d, nn.BatchNorm3d)):
+            init.ones_(module.weight)
+            init.zeros_(module.bias)
+            if isinstance(module, (nn.BatchNorm2d, nn.BatchNorm3d)):
+                init.zeros_(module.running_mean)
+                init.ones_(module.running_var)
+                init.zeros_(module.num_batches_tracked)
+
+
+class ViTAStereoModel(ViTAStereoPreTrainedModel):
+    """
+    ViTAStereo (Liu, Chen, Fan, IEEE T-IV 2024): DINOv2 features of both views, turned by the ViTAS adapter (SDM,
+    PAFM, CAM) into a twin 1/4..1/32 pyramid, from which the back end (IGEV-Stereo) computes disparity.
+
+    Inputs are RGB images scaled to [0, 1] and normalised with the ImageNet mean and std, padded bottom and right to a
+    multiple of `config.padding_multiple`; [`ViTAStereoImageProcessor`] does all of that.
+
+    Example:
+
+    ```python
+    >>> import torch
+    >>> from vitas_hf import ViTAStereoModel
+
+    >>> model = ViTAStereoModel.from_pretrained("path/to/converted").eval()
+    >>> left, right = torch.randn(1, 3, 384, 1280), torch.randn(1, 3, 384, 1280)
+    >>> with torch.no_grad():
+    ...     disparity = model(left, right).predicted_disparity  # (1, 384, 1280)
+    ```
+    """
+
+    def __init__(self, config: ViTAStereoConfig):
+        super().__init__(config)
+        self.backbone = build_dinov2_backbone(config.backbone_config, config.position_embedding_interpolation)
+        self.adapter = ViTASAdapter(config)
+        self.backend = build_backend(config)
+        self._batch_norm_frozen = False
+        self.post_init()
+
+    def freeze_backbone(self, num_trainable_layers: int | None = None) -> None:
+        """
+        The paper's training freeze: every backbone parameter stops training except those of the last
+        `num_trainable_layers` blocks (default `config.num_trainable_backbone_layers`) and of the final norm.
+        """
+        if num_trainable_layers is None:
+            num_trainable_layers = self.config.num_trainable_backbone_layers
+        self.backbone.requires_grad_(False)
+        layers = self.backbone.encoder.layer
+        for layer in layers[max(len(layers) - num_trainable_layers, 0) :]:
+            layer.requires_grad_(True)
+        self.backbone.layernorm.requires_grad_(True)
+
+    def freeze_batch_norm(self) -> None:
+        """Keeps every BatchNorm in eval mode (running statistics fixed) also under `model.train()`."""
+        self._batch_norm_frozen = True
+        self.train(self.training)
+
+    def train(self, mode: bool = True) -> ViTAStereoModel:
+        super().train(mode)
+        if self._batch_norm_frozen:
+            for module in self.modules():
+                if isinstance(module, nn.modules.batchnorm._BatchNorm):
+                    module.eval()
+        return self
+
+    def _check_inputs(self, left: torch.Tensor, right: torch.Tensor, labels: torch.Tensor | None) -> None:
+        for name, images in (("pixel_values_left", left), ("pixel_values_right", right)):
+            if images.ndim != 4 or images.shape[1] != 3:
+                raise ValueError(f"{name} must have shape (batch_size, 3, height, width), got {tuple(images.shape)}")
+        if left.shape != right.shape:
+            raise ValueError(
+                f"pixel_values_left {tuple(left.shape)} and pixel_values_right {tuple(right.shape)} differ in shape"
+            )
+        multiple = self.config.padding_multiple
+        height, width = left.shape[-2:]
+        if height % multiple or width % multiple:
+            raise ValueError(
+                f"input height and width must be multiples of {multiple} (config.padding_multiple), got "
+                f"{height}x{width}; ViTAStereoImageProcessor pads images to it"
+            )
+        if labels is not None and labels.shape != (left.shape[0], height, width):
+            raise ValueError(
+                f"labels must have shape (batch_size, height, width) = {(left.shape[0], height, width)}, "
+                f"got {tuple(labels.shape)}"
+            )
+
+    def forward(
+        self,
+        pixel_values_left: torch.Tensor,
+        pixel_values_right: torch.Tensor,
+        num_iterations: int | None = None,
+        labels: torch.Tensor | None = None,
+        output_disparity_predictions: bool | None = None,
+        output_hidden_states: bool | None = None,
+        return_dict: bool | None = None,
+    ) -> ViTAStereoOutput | tuple:
+        r"""
+        Args:
+            pixel_values_left (`torch.FloatTensor` of shape `(batch_size, 3, height, width)`):
+                Normalised left images; height and width multiples of `config.padding_multiple`.
+            pixel_values_right (`torch.FloatTensor` of shape `(batch_size, 3, height, width)`):
+                Normalised right images, same shape.
+            num_iterations (`int`, *optional*):
+                GRU iterations; defaults to `config.train_iterations` in training mode and `config.eval_iterations`
+                in eval mode.
+            labels (`torch.FloatTensor` of shape `(batch_size, height, width)`, *optional*):
+                Ground-truth disparity, 0 where unknown. Gives `loss`.
+            output_disparity_predictions (`bool`, *optional*):
+                Also return the initial disparity and every iteration, upsampled (always done in training and with
+                `labels`).
+            output_hidden_states (`bool`, *optional*):
+                Also return the backbone maps and the adapter's feature pyramids.
+            return_dict (`bool`, *optional*):
+                Return a [`ViTAStereoOutput`] rather than a tuple.
+        """
+        return_dict = return_dict if return_dict is not None else self.config.return_dict
+        self._check_inputs(pixel_values_left, pixel_values_right, labels)
+        height, width = pixel_values_left.shape[-2:]
+        if num_iterations is None:
+            num_iterations = self.config.train_iterations if self.training else self.config.eval_iterations
+        if num_iterations < 1:
+            raise ValueError(f"num_iterations must be at least 1, got {num_iterations}")
+        output_all = bool(self.training or labels is not None or output_disparity_predictions)
+
+        patch_size = self.config.backbone_config.patch_size
+        images = torch.cat((pixel_values_left, pixel_values_right), dim=0)
+        images = F.interpolate(
+            images,
+            size=(height * patch_size // BACKBONE_STRIDE, width * patch_size // BACKBONE_STRIDE),
+            mode="bilinear",
+            align_corners=True,
+        )
+        backbone_maps = self.backbone(images).feature_maps
+        pyramid = self.adapter(list(backbone_maps))
+        result = self.backend(pyramid, pixel_values_left, pixel_values_right, num_iterations, output_all)
+
+        loss = None
+        if labels is not None:
+            loss = sequence_loss(
+                result.initial_disparity,
+                result.disparity_predictions,
+                labels,
+                max_disparity=self.config.max_disparity,
+                gamma=self.config.loss_gamma,
+            )
+        output = ViTAStereoOutput(
+            loss=loss,
+            predicted_disparity=result.predicted_disparity,
+            initial_disparity=result.initial_disparity,
+            disparity_predictions=result.disparity_predictions,
+            backbone_feature_maps=tuple(backbone_maps) if output_hidden_states else None,
+            feature_pyramid_left=tuple(pyramid.left) if output_hidden_states else None,
+            feature_pyramid_right=tuple(pyramid.right) if output_hidden_states else None,
+        )
+        return output if return_dict else output.to_tuple()
+
+
+__all__ = ["ViTAStereoModel", "ViTAStereoOutput", "ViTAStereoPreTrainedModel"]

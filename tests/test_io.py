@@ -1,0 +1,145 @@
+"""Image, PFM and KITTI disparity reading and writing: round trips and errors on malformed files."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from vitas_hf.data import (
+    DisparityFileError,
+    ImageFileError,
+    read_image,
+    read_kitti_disparity,
+    read_pfm,
+    write_kitti_disparity,
+    write_pfm,
+)
+
+
+@pytest.fixture
+def rgb() -> np.ndarray:
+    return np.random.default_rng(0).integers(0, 256, (5, 7, 3), dtype=np.uint8)
+
+
+def test_read_image_returns_rgb(tmp_path, rgb):
+    cv2.imwrite(str(tmp_path / "image.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    image = read_image(tmp_path / "image.png")
+    assert image.dtype == np.uint8 and image.shape == (5, 7, 3)
+    np.testing.assert_array_equal(image, rgb)
+
+
+def test_read_image_grayscale_repeats_to_three_channels(tmp_path, rgb):
+    cv2.imwrite(str(tmp_path / "gray.png"), rgb[:, :, 0])
+    image = read_image(tmp_path / "gray.png")
+    assert image.shape == (5, 7, 3)
+    for channel in range(3):
+        np.testing.assert_array_equal(image[:, :, channel], rgb[:, :, 0])
+
+
+def test_read_image_drops_alpha(tmp_path, rgb):
+    alpha = np.full((5, 7, 1), 17, dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "rgba.png"), np.concatenate([cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), alpha], axis=2))
+    np.testing.assert_array_equal(read_image(tmp_path / "rgba.png"), rgb)
+
+
+def test_read_image_scales_16_bit_to_8_bit(tmp_path, rgb):
+    cv2.imwrite(str(tmp_path / "deep.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR).astype(np.uint16) * 257)
+    np.testing.assert_array_equal(read_image(tmp_path / "deep.png"), rgb)
+
+
+def test_read_image_errors_name_the_file(tmp_path):
+    with pytest.raises(ImageFileError, match="missing.png"):
+        read_image(tmp_path / "missing.png")
+    corrupt = tmp_path / "corrupt.png"
+    corrupt.write_bytes(b"\x89PNG\r\n\x1a\n not really a png")
+    with pytest.raises(ImageFileError, match="corrupt.png: not a decodable image"):
+        read_image(corrupt)
+    with pytest.raises(ImageFileError, match="empty.png"):
+        (tmp_path / "empty.png").write_bytes(b"")
+        read_image(tmp_path / "empty.png")
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (4, 9), (9, 4, 3)])
+def test_pfm_round_trip_is_exact(tmp_path, shape):
+    array = np.random.default_rng(1).normal(scale=50, size=shape).astype(np.float32)
+    array.flat[0] = np.inf
+    write_pfm(tmp_path / "map.pfm", array)
+    loaded = read_pfm(tmp_path / "map.pfm")
+    assert loaded.dtype == np.float32 and loaded.shape == shape
+    np.testing.assert_array_equal(loaded, array)
+
+
+@pytest.mark.parametrize("byte_order, scale", [("<f4", b"-1.0"), (">f4", b"1.0")])
+def test_pfm_is_stored_bottom_up_and_scale_sign_is_the_byte_order(tmp_path, byte_order, scale):
+    rows = np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]], dtype=np.float32)
+    path = tmp_path / "map.pfm"
+    path.write_bytes(b"Pf\n2 3\n" + scale + b"\n" + rows[::-1].astype(byte_order).tobytes())
+    np.testing.assert_array_equal(read_pfm(path), rows)
+
+
+@pytest.mark.parametrize(
+    "content, problem",
+    [
+        (b"P6\n2 2\n255\n" + bytes(12), "not a PFM file"),
+        (b"Pf\n2 x\n-1.0\n" + bytes(16), "malformed PFM size line"),
+        (b"Pf\n2 2\nscale\n" + bytes(16), "malformed PFM scale line"),
+        (b"Pf\n2 2\n0\n" + bytes(16), "PFM scale is 0"),
+        (b"Pf\n2 2\n-1.0\n" + bytes(15), r"truncated PFM data \(15 bytes, expected 16\)"),
+        (b"Pf\n2 2\n", "truncated PFM header"),
+    ],
+)
+def test_read_pfm_malformed_files(tmp_path, content, problem):
+    path = tmp_path / "bad.pfm"
+    path.write_bytes(content)
+    with pytest.raises(DisparityFileError, match=f"bad.pfm: {problem}"):
+        read_pfm(path)
+
+
+def test_read_pfm_missing_file(tmp_path):
+    with pytest.raises(DisparityFileError, match="missing.pfm: cannot be read"):
+        read_pfm(tmp_path / "missing.pfm")
+
+
+def test_write_pfm_rejects_bad_shapes(tmp_path):
+    with pytest.raises(ValueError, match=r"\(2, 2, 2\)"):
+        write_pfm(tmp_path / "bad.pfm", np.zeros((2, 2, 2)))
+
+
+def test_kitti_round_trip_is_exact_on_the_1_256_grid(tmp_path):
+    disparity = np.random.default_rng(2).integers(1, 65536, (6, 11)) / 256.0
+    disparity[0, 0] = 0.0
+    write_kitti_disparity(tmp_path / "disp.png", disparity)
+    loaded, valid = read_kitti_disparity(tmp_path / "disp.png")
+    assert loaded.dtype == np.float32 and valid.dtype == np.bool_
+    np.testing.assert_array_equal(loaded, disparity.astype(np.float32))
+    np.testing.assert_array_equal(valid, disparity > 0)
+
+
+def test_write_kitti_disparity_invalid_values_become_zero_and_large_values_clip(tmp_path):
+    disparity = np.array([[np.nan, -3.0, 0.0, 1000.0, np.inf, 1.5]])
+    write_kitti_disparity(tmp_path / "disp.png", disparity)
+    encoded = cv2.imread(str(tmp_path / "disp.png"), cv2.IMREAD_UNCHANGED)
+    assert encoded.dtype == np.uint16
+    np.testing.assert_array_equal(encoded, [[0, 0, 0, 65535, 65535, 384]])
+    _, valid = read_kitti_disparity(tmp_path / "disp.png")
+    np.testing.assert_array_equal(valid, [[False, False, False, True, True, True]])
+
+
+def test_read_kitti_disparity_rejects_8_bit_png(tmp_path):
+    cv2.imwrite(str(tmp_path / "disp.png"), np.zeros((3, 3), dtype=np.uint8))
+    with pytest.raises(DisparityFileError, match="disp.png: not a KITTI disparity map.*uint8"):
+        read_kitti_disparity(tmp_path / "disp.png")
+
+
+def test_read_kitti_disparity_rejects_truncated_png(tmp_path):
+    write_kitti_disparity(tmp_path / "disp.png", np.ones((8, 8)))
+    data = (tmp_path / "disp.png").read_bytes()
+    (tmp_path / "cut.png").write_bytes(data[: len(data) // 2])
+    with pytest.raises(DisparityFileError, match="cut.png: not a decodable image"):
+        read_kitti_disparity(tmp_path / "cut.png")
+
+
+def test_write_kitti_disparity_rejects_other_extensions(tmp_path):
+    with pytest.raises(ValueError, match=r"disp.jpg: .* \.png"):
+        write_kitti_disparity(tmp_path / "disp.jpg", np.ones((2, 2)))
