@@ -89,7 +89,9 @@ class PreservingAttentionFusionModule(nn.Module):
         batch, channels, height, width = fine.shape
         _, coarse_channels, coarse_h, coarse_w = coarse.shape
         if (height, width) != (2 * coarse_h, 2 * coarse_w):
-            raise ValueError(f"PAFM needs a fine map twice the coarse size, got {height}x{width} and {coarse_h}x{coarse_w}")
+            raise ValueError(
+                f"PAFM needs a fine map twice the coarse size, got {height}x{width} and {coarse_h}x{coarse_w}"
+            )
         source = fine + sine_position_embedding(height, width, channels, fine.device).to(fine.dtype)
         target = coarse + sine_position_embedding(coarse_h, coarse_w, coarse_channels, fine.device).to(fine.dtype)
         num_cells = coarse_h * coarse_w

@@ -23,9 +23,7 @@ class ViTASAdapter(nn.Module):
     def __init__(self, config: ViTAStereoConfig):
         super().__init__()
         channels = config.sdm_channels
-        self.sdm = ScaleDiversityModule(
-            config.backbone_config.hidden_size, channels, config.sdm_hidden_channels
-        )
+        self.sdm = ScaleDiversityModule(config.backbone_config.hidden_size, channels, config.sdm_hidden_channels)
         self.pafm = nn.ModuleList(
             [
                 PreservingAttentionFusionModule(

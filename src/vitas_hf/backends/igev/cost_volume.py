@@ -10,7 +10,9 @@ from torch import nn
 from .blocks import BasicConv, FeatureAtt
 
 
-def groupwise_correlation_volume(left: torch.Tensor, right: torch.Tensor, max_disparity: int, groups: int) -> torch.Tensor:
+def groupwise_correlation_volume(
+    left: torch.Tensor, right: torch.Tensor, max_disparity: int, groups: int
+) -> torch.Tensor:
     """
     Group-wise correlation: `volume[b, g, d, y, x] = mean_c(left[b, g, c, y, x] * right[b, g, c, y, x - d])`, zero where
     `x - d` leaves the image.
@@ -31,7 +33,10 @@ def groupwise_correlation_volume(left: torch.Tensor, right: torch.Tensor, max_di
     per_group = channels // groups
     volume = torch.stack(
         [
-            (left[:, g * per_group : (g + 1) * per_group, ..., None] * right_windows[:, g * per_group : (g + 1) * per_group]).mean(1)
+            (
+                left[:, g * per_group : (g + 1) * per_group, ..., None]
+                * right_windows[:, g * per_group : (g + 1) * per_group]
+            ).mean(1)
             for g in range(groups)
         ],
         dim=1,

@@ -1,0 +1,354 @@
+"""Convert a released ViTAStereo checkpoint (CwLiuzzZ/ViTAS layout) into a folder `ViTAStereoModel.from_pretrained`
+loads.
+
+The source may be the released PyTorch Lightning checkpoint (weights under `state_dict`, keys prefixed `model.`), a
+bare state dict (optionally prefixed `module.`), or a `.safetensors` file of either layout. Every source key is mapped
+(DINOv2 included: `qkv` split into query, key and value; chunked block names flattened); a source key left unused or a
+target key left unfilled is an error that lists them. Sizes readable from tensor shapes are inferred; the rest (DINOv2
+heads, hooked blocks, window splits, maximum disparity, correlation levels and radius) come from `--config` or, by
+default, from the released model (with hooks at the quarter points of the depth and 64-wide heads).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import pickle
+import re
+from pathlib import Path
+
+import torch
+
+from .configuration_vitastereo import ViTAStereoConfig
+from .modeling_vitastereo import ViTAStereoModel
+
+logger = logging.getLogger(__name__)
+
+PREFIXES = ("model.", "module.")
+# Parameters the released code creates but never uses (IGEV builds a BatchNorm for its last transposed conv and
+# then skips it).
+UNUSED_SOURCE_KEYS = re.compile(r"^igev\.cost_agg\.conv1_up\.bn\.")
+# IGEV's ResidualBlock registers its shortcut norm twice, as `norm3` and as `downsample.1`; `load_state_dict` fills
+# `norm3` first and `downsample.1` last, so the released code computes with the `downsample.1` values.
+ALIASED_SOURCE_KEYS = (re.compile(r"^(igev\.cnet\..*)\.norm3\.(\w+)$"), r"\1.downsample.1.\2")
+
+_BLOCK = r"^ViTAS\.VFM\.blocks\.(?:\d+\.)?(\d+)\."  # plain `blocks.{i}.` or chunked `blocks.{chunk}.{i}.`
+_RENAMES: list[tuple[str, str]] = [
+    # DINOv2 (facebookresearch names -> transformers' Dinov2Backbone)
+    (r"^ViTAS\.VFM\.cls_token$", "backbone.embeddings.cls_token"),
+    (r"^ViTAS\.VFM\.mask_token$", "backbone.embeddings.mask_token"),
+    (r"^ViTAS\.VFM\.pos_embed$", "backbone.embeddings.position_embeddings"),
+    (r"^ViTAS\.VFM\.patch_embed\.proj\.", "backbone.embeddings.patch_embeddings.projection."),
+    (_BLOCK + r"norm(\d)\.", r"backbone.encoder.layer.\1.norm\2."),
+    (_BLOCK + r"attn\.proj\.", r"backbone.encoder.layer.\1.attention.o_proj."),
+    (_BLOCK + r"ls(\d)\.gamma$", r"backbone.encoder.layer.\1.layer_scale\2.lambda1"),
+    (_BLOCK + r"mlp\.", r"backbone.encoder.layer.\1.mlp."),
+    (r"^ViTAS\.VFM\.norm\.", "backbone.layernorm."),
+    # SDM
+    (r"^ViTAS\.preprocess\.", "adapter.sdm.branches."),
+    # CAM
+    (r"^ViTAS\.CA\.(\d+)\.layers\.(\d+)\.self_attn\.norm1\.", r"adapter.cam.\1.layers.\2.self_attention.norm."),
+    (r"^ViTAS\.CA\.(\d+)\.layers\.(\d+)\.cross_attn_ffn\.norm1\.", r"adapter.cam.\1.layers.\2.cross_attention.norm."),
+    (r"^ViTAS\.CA\.(\d+)\.layers\.(\d+)\.cross_attn_ffn\.norm2\.", r"adapter.cam.\1.layers.\2.ffn_norm."),
+    (r"^ViTAS\.CA\.(\d+)\.layers\.(\d+)\.cross_attn_ffn\.mlp\.", r"adapter.cam.\1.layers.\2.ffn."),
+    (r"^ViTAS\.CA\.(\d+)\.layers\.(\d+)\.self_attn\.(\w)_proj\.", r"adapter.cam.\1.layers.\2.self_attention.\3_proj."),
+    (
+        r"^ViTAS\.CA\.(\d+)\.layers\.(\d+)\.cross_attn_ffn\.(\w)_proj\.",
+        r"adapter.cam.\1.layers.\2.cross_attention.\3_proj.",
+    ),
+    (
+        r"^ViTAS\.CA\.(\d+)\.layers\.(\d+)\.(self|cross)_attn(?:_ffn)?\.merge\.",
+        r"adapter.cam.\1.layers.\2.\3_attention.merge.",
+    ),
+    # PAFM
+    (r"^ViTAS\.fuse_blocks\.SWCA\.(\d+)\.DANE\.fc_spatial\.0\.", r"adapter.pafm.\1.dane.spatial_norm."),
+    (r"^ViTAS\.fuse_blocks\.SWCA\.(\d+)\.DANE\.fc_spatial\.1\.", r"adapter.pafm.\1.dane.spatial_proj."),
+    (r"^ViTAS\.fuse_blocks\.SWCA\.(\d+)\.DANE\.fc_channel\.", r"adapter.pafm.\1.dane.channel_mlp."),
+    (r"^ViTAS\.fuse_blocks\.SWCA\.(\d+)\.projqv\.", r"adapter.pafm.\1.query_value."),
+    (r"^ViTAS\.fuse_blocks\.SWCA\.(\d+)\.projq\.", r"adapter.pafm.\1.query."),
+    (r"^ViTAS\.fuse_blocks\.SWCA\.(\d+)\.projk\.", r"adapter.pafm.\1.key."),
+    (r"^ViTAS\.fuse_blocks\.SWCA\.(\d+)\.projv\.", r"adapter.pafm.\1.value."),
+    (r"^ViTAS\.fuse_blocks\.SWCA\.(\d+)\.(proj|norm)\.", r"adapter.pafm.\1.\2."),
+    # IGEV-Stereo: same module names, BatchNorms of conv blocks called `norm`
+    (r"^igev\.(.*)\.bn\.(\w+)$", r"backend.\1.norm.\2"),
+    (r"^igev\.", "backend."),
+]
+_CAM_PROJECTIONS = {"q_proj": "query", "k_proj": "key", "v_proj": "value"}
+_QKV = re.compile(_BLOCK + r"attn\.qkv\.(weight|bias)$")
+
+
+class CheckpointConversionError(ValueError):
+    """The checkpoint does not fit the ViTAStereo layout (the message lists what does not)."""
+
+
+def load_source_state_dict(path: str | Path, allow_pickle: bool = False) -> dict[str, torch.Tensor]:
+    """
+    Reads a checkpoint file and returns its tensors with the `model.` / `module.` prefixes removed.
+
+    Args:
+        path: a `.ckpt` / `.pth` / `.pt` (torch.save) or `.safetensors` file.
+        allow_pickle: unpickle arbitrary objects (needed for Lightning checkpoints that store hyper-parameters as
+            Python objects). Only for files you trust: unpickling can run code.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    if path.suffix == ".safetensors":
+        from safetensors.torch import load_file
+
+        try:
+            checkpoint = load_file(path)
+        except Exception as error:  # safetensors raises its own error types for corrupt files
+            raise CheckpointConversionError(f"{path} is not a readable safetensors file: {error}") from error
+    else:
+        try:
+            checkpoint = torch.load(path, map_location="cpu", weights_only=not allow_pickle)
+        except pickle.UnpicklingError as error:
+            raise CheckpointConversionError(
+                f"{path} holds Python objects besides tensors, which are not loaded by default because unpickling "
+                f"can execute code. If you trust the file, convert it with `--allow-pickle` "
+                f"(`allow_pickle=True`). Details: {str(error).splitlines()[0]}"
+            ) from error
+        except (RuntimeError, EOFError, OSError) as error:
+            raise CheckpointConversionError(f"{path} is not a readable PyTorch checkpoint: {error}") from error
+    if isinstance(checkpoint, dict) and isinstance(checkpoint.get("state_dict"), dict):
+        checkpoint = checkpoint["state_dict"]
+    if not isinstance(checkpoint, dict) or not all(isinstance(v, torch.Tensor) for v in checkpoint.values()):
+        raise CheckpointConversionError(f"{path} holds no state dict (a mapping of names to tensors)")
+    state_dict = {}
+    for key, tensor in checkpoint.items():
+        for prefix in PREFIXES:
+            key = key.removeprefix(prefix)
+        state_dict[key] = tensor
+    return state_dict
+
+
+def rename_key(key: str) -> str | None:
+    """The target name of one source key (except the fused `qkv`), or None when no rule matches."""
+    for pattern, replacement in _RENAMES:
+        if re.match(pattern, key):
+            renamed = re.sub(pattern, replacement, key)
+            for source, target in _CAM_PROJECTIONS.items():
+                renamed = renamed.replace(f"_attention.{source}.", f"_attention.{target}.")
+            return renamed
+    return None
+
+
+def convert_state_dict(source: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], list[str]]:
+    """
+    Maps source keys to `ViTAStereoModel` keys.
+
+    Returns:
+        The converted state dict and the source keys no rule maps.
+    """
+    converted: dict[str, torch.Tensor] = {}
+    unmapped = []
+    alias_pattern, alias_target = ALIASED_SOURCE_KEYS
+    differing_aliases = []
+    for key, tensor in source.items():
+        if UNUSED_SOURCE_KEYS.match(key):
+            continue
+        if alias_pattern.match(key):
+            twin = alias_pattern.sub(alias_target, key)
+            if twin not in source:
+                raise CheckpointConversionError(f"{key} is an alias of {twin}, which the checkpoint lacks")
+            if not torch.equal(source[twin], tensor):
+                differing_aliases.append(key)
+            continue
+        if match := _QKV.match(key):
+            layer, kind = match.groups()
+            for name, part in zip(("q_proj", "k_proj", "v_proj"), tensor.chunk(3, dim=0), strict=True):
+                converted[f"backbone.encoder.layer.{layer}.attention.{name}.{kind}"] = part.clone()
+            continue
+        target = rename_key(key)
+        if target is None:
+            unmapped.append(key)
+        else:
+            converted[target] = tensor
+    if differing_aliases:
+        logger.warning(
+            "%d `norm3` entries differ from their `downsample.1` aliases (%s, ...); using `downsample.1` as the "
+            "released code does",
+            len(differing_aliases),
+            differing_aliases[0],
+        )
+    return converted, unmapped
+
+
+def _count(source: dict[str, torch.Tensor], pattern: str) -> int:
+    """How many distinct values the first group of `pattern` takes over the source keys."""
+    return len({m.group(1) for key in source if (m := re.match(pattern, key))})
+
+
+def infer_config(source: dict[str, torch.Tensor], base: ViTAStereoConfig | None = None) -> ViTAStereoConfig:
+    """
+    A config for the checkpoint: sizes readable from tensor shapes are taken from them, the rest from `base`
+    (default: the released model, with hooks at the quarter points of the depth and 64-wide DINOv2 heads).
+    """
+
+    def shape(key: str) -> torch.Size:
+        if key not in source:
+            raise CheckpointConversionError(
+                f"the checkpoint has no {key}: is it a ViTAStereo (ViTAS + IGEV) checkpoint?"
+            )
+        return source[key].shape
+
+    hidden = shape("ViTAS.VFM.pos_embed")[-1]
+    depth = _count(source, _BLOCK)
+    patch = shape("ViTAS.VFM.patch_embed.proj.weight")[-1]
+    grid = round((shape("ViTAS.VFM.pos_embed")[1] - 1) ** 0.5)
+    backbone = {
+        "hidden_size": hidden,
+        "num_hidden_layers": depth,
+        "patch_size": patch,
+        "image_size": grid * patch,
+        "mlp_ratio": shape(f"ViTAS.VFM.blocks.{_first_block(source)}.mlp.fc1.weight")[0] // hidden,
+    }
+    if base is None:
+        backbone.update(num_attention_heads=max(hidden // 64, 1), out_indices=[depth * q // 4 for q in range(1, 5)])
+    else:
+        inherited = base.backbone_config.to_dict()
+        for derived in ("out_features", "stage_names", "transformers_version", "architectures"):
+            inherited.pop(derived, None)
+        backbone = {**inherited, **backbone}
+    fields = base.to_dict() if base is not None else {}
+    fields.pop("backbone_config", None)
+    for key in ("architectures", "transformers_version", "model_type"):
+        fields.pop(key, None)
+    fields["backbone_config"] = dict(backbone, model_type="dinov2", apply_layernorm=True, reshape_hidden_states=True)
+
+    sdm = "ViTAS.preprocess.{}.{}.weight"
+    fields["sdm_channels"] = [
+        shape(sdm.format(0, 1))[1],
+        shape(sdm.format(1, 1))[1],
+        shape(sdm.format(2, 0))[0],
+        shape(sdm.format(3, 1))[0],
+    ]
+    fields["sdm_hidden_channels"] = [shape(sdm.format(level, 0))[0] for level in (0, 1, 3)]
+    fields["cam_num_layers"] = _count(source, r"^ViTAS\.CA\.0\.layers\.(\d+)\.")
+    cam_ffn = shape("ViTAS.CA.0.layers.0.cross_attn_ffn.mlp.0.weight")
+    fields["cam_ffn_expansion"] = cam_ffn[0] // cam_ffn[1]
+    head_channels = shape("ViTAS.fuse_blocks.SWCA.0.DANE.fc_spatial.0.weight")[0]
+    fields["pafm_num_heads"] = fields["sdm_channels"][0] // head_channels
+    fields["pafm_channel_reduction"] = head_channels // shape("ViTAS.fuse_blocks.SWCA.0.DANE.fc_channel.0.weight")[0]
+    fields["igev_hidden_dims"] = [
+        shape(f"igev.update_block.gru{level}.convz.weight")[0] for level in ("04", "08", "16")
+    ]
+    fields["igev_num_gru_layers"] = _count(source, r"^igev\.context_zqr_convs\.(\d+)\.")
+    fields["igev_correlation_groups"] = shape("igev.corr_stem.conv.weight")[1]
+    return ViTAStereoConfig(**fields)
+
+
+def _first_block(source: dict[str, torch.Tensor]) -> str:
+    """The name part of the first DINOv2 block (`0` or, in chunked checkpoints, `0.0`)."""
+    for key in source:
+        if match := re.match(r"^ViTAS\.VFM\.blocks\.((?:\d+\.)?\d+)\.mlp\.fc1\.weight$", key):
+            return match.group(1)
+    raise CheckpointConversionError("the checkpoint has no DINOv2 blocks (ViTAS.VFM.blocks.*)")
+
+
+def load_converted_model(source: dict[str, torch.Tensor], config: ViTAStereoConfig | None = None) -> ViTAStereoModel:
+    """
+    Builds a `ViTAStereoModel` and fills it with the converted weights.
+
+    Raises:
+        CheckpointConversionError: listing source keys no rule maps, model keys left unfilled, and shape mismatches.
+    """
+    config = infer_config(source, config)
+    model = ViTAStereoModel(config)
+    converted, unmapped = convert_state_dict(source)
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(converted))
+    unexpected = sorted(set(converted) - set(expected))
+    mismatched = [
+        f"{key}: checkpoint {tuple(converted[key].shape)} vs model {tuple(expected[key].shape)}"
+        for key in sorted(set(converted) & set(expected))
+        if converted[key].shape != expected[key].shape
+    ]
+    problems = []
+    for title, items in (
+        ("source keys no rule maps", unmapped),
+        ("source keys with no place in the model", unexpected),
+        ("model keys the checkpoint does not fill", missing),
+        ("shape mismatches", mismatched),
+    ):
+        if items:
+            problems.append(f"{len(items)} {title}:\n  " + "\n  ".join(items))
+    if problems:
+        raise CheckpointConversionError("the checkpoint does not fit ViTAStereoModel:\n" + "\n".join(problems))
+    model.load_state_dict({key: tensor.to(expected[key].dtype) for key, tensor in converted.items()})
+    return model.eval()
+
+
+def convert_checkpoint(
+    checkpoint_path: str | Path,
+    output_dir: str | Path,
+    config: ViTAStereoConfig | str | Path | None = None,
+    allow_pickle: bool = False,
+    overwrite: bool = False,
+) -> ViTAStereoModel:
+    """
+    Converts a released checkpoint and saves it (safetensors) with its config and image-processor config.
+
+    Args:
+        checkpoint_path: the released checkpoint.
+        output_dir: folder to write; must not exist or be empty unless `overwrite`.
+        config: a `ViTAStereoConfig` or a path to a saved one, for the sizes shapes do not tell.
+        allow_pickle: see [`load_source_state_dict`].
+        overwrite: write into a non-empty `output_dir`.
+
+    Returns:
+        The converted model (eval mode).
+    """
+    output_dir = Path(output_dir)
+    if output_dir.exists() and any(output_dir.iterdir()) and not overwrite:
+        raise FileExistsError(
+            f"{output_dir} exists and is not empty; pass overwrite=True (--overwrite) to write into it"
+        )
+    if isinstance(config, (str, Path)):
+        config = ViTAStereoConfig.from_pretrained(config)
+    model = load_converted_model(load_source_state_dict(checkpoint_path, allow_pickle), config)
+    model.save_pretrained(output_dir)
+    _save_image_processor(model.config, output_dir)
+    reloaded = ViTAStereoModel.from_pretrained(output_dir)
+    reloaded_state = reloaded.state_dict()
+    for key, tensor in model.state_dict().items():
+        if not torch.equal(tensor, reloaded_state[key]):
+            raise RuntimeError(f"{key} changed in the save / load round trip of {output_dir}")
+    logger.info("converted %s into %s", checkpoint_path, output_dir)
+    return model
+
+
+def _save_image_processor(config: ViTAStereoConfig, output_dir: Path) -> None:
+    """Writes `preprocessor_config.json` beside the weights, padding to the model's multiple."""
+    from .image_processing_vitastereo import ViTAStereoImageProcessor
+
+    ViTAStereoImageProcessor(pad_multiple=config.padding_multiple).save_pretrained(output_dir)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The `vitas-hf convert` flags."""
+    parser.add_argument("--checkpoint", required=True, help="released checkpoint (.ckpt, .pth or .safetensors)")
+    parser.add_argument("--output", required=True, help="folder to write the converted model into")
+    parser.add_argument(
+        "--config", help="a saved ViTAStereoConfig (folder or config.json) for sizes shapes do not tell"
+    )
+    parser.add_argument(
+        "--allow-pickle",
+        action="store_true",
+        help="unpickle Python objects in the checkpoint (Lightning hyper-parameters); only for files you trust",
+    )
+    parser.add_argument("--overwrite", action="store_true", help="write into a non-empty output folder")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Runs `vitas-hf convert`; returns the exit code."""
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    try:
+        model = convert_checkpoint(args.checkpoint, args.output, args.config, args.allow_pickle, args.overwrite)
+    except (CheckpointConversionError, FileNotFoundError, FileExistsError) as error:
+        logger.error("vitas-hf convert: %s", error)
+        return 1
+    count = sum(p.numel() for p in model.parameters())
+    print(f"wrote {args.output}: ViTAStereoModel with {count:,} parameters")
+    return 0

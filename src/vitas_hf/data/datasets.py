@@ -1,0 +1,488 @@
+"""
+Stereo datasets in their public layouts, as `datasets.Dataset` records of file paths and metadata.
+
+A record holds paths, not pixels: `left_path`, `right_path`, `disparity_path` (+ `disparity_format`), `noc_path`
+(+ `noc_format`, or None where the dataset publishes no non-occlusion mask), `sparse`, `dataset`, `frame_id` and
+`ndisp` (Middlebury / ETH3D `calib.txt`). [`StereoTransform`] decodes records into model tensors as a
+`Dataset.set_transform` / `with_transform` transform, with the training augmentation when asked.
+
+Each dataset is a [`StereoLayout`]: a glob for its left images and how the right image, the disparity and the mask
+are found from a left image's path. The paper's splits ([`load_stereo_records`]):
+
+| name          | `"train"`                                    | `"eval"`                                    |
+|---------------|----------------------------------------------|---------------------------------------------|
+| `kitti`       | KITTI Train: 2012 + 2015 minus KITTI Eval    | KITTI Eval: every fifth frame (id % 5 == 0) |
+| `kitti2012`   | as `kitti`, 2012 only                        | as `kitti`, 2012 only                       |
+| `kitti2015`   | as `kitti`, 2015 only                        | as `kitti`, 2015 only                       |
+| `sceneflow`   | FlyingThings3D TRAIN + Driving + Monkaa      | FlyingThings3D TEST ("Flying 3D test set")  |
+| `vkitti2`     | every frame                                  | -                                           |
+| `middlebury`  | Midd Train: 2005, 2006, 2014, 2021           | Midd Eval: MiddEval3 training set           |
+| `eth3d`       | - (evaluation only, as in the paper)         | the 27 two-view training pairs              |
+
+`"all"` is every frame of the dataset. The paper splits the KITTI training sets into "KITTI Train" and "KITTI Eval"
+without publishing which frames went where; this library fixes the split to a documented rule: frames whose number
+is a multiple of five (000000, 000005, ...) are KITTI Eval, 39 of 2012's 194 and 40 of 2015's 200 frames.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import datasets
+import numpy as np
+import torch
+from transformers.image_utils import IMAGENET_DEFAULT_MEAN, IMAGENET_DEFAULT_STD
+
+from .augmentation import StereoAugmentation, StereoSample
+from .io import KITTI_DISPARITY_SCALE, DisparityFileError, ImageFileError, read_image, read_kitti_disparity, read_pfm
+
+SPLITS = ("train", "eval", "all")
+TENSOR_KEYS = ("left", "right", "disparity", "valid", "noc_valid")
+KITTI_EVAL_EVERY = 5
+VKITTI2_FOCAL_LENGTH = 725.0087  # pixels
+VKITTI2_BASELINE = 0.532725  # metres
+
+RECORD_FEATURES = datasets.Features(
+    {
+        "left_path": datasets.Value("string"),
+        "right_path": datasets.Value("string"),
+        "disparity_path": datasets.Value("string"),
+        "disparity_format": datasets.Value("string"),
+        "noc_path": datasets.Value("string"),
+        "noc_format": datasets.Value("string"),
+        "sparse": datasets.Value("bool"),
+        "dataset": datasets.Value("string"),
+        "frame_id": datasets.Value("string"),
+        "ndisp": datasets.Value("int32"),
+    }
+)
+"""The columns of every record dataset, so that records of different datasets can be mixed."""
+
+
+class StereoSampleError(ValueError):
+    """A record whose files are missing, corrupt or inconsistent; the message names the frame and the file."""
+
+
+def _swap_part(path: Path, old: str, new: str) -> Path:
+    """`path` with its last component equal to `old` replaced by `new`."""
+    parts = list(path.parts)
+    index = len(parts) - 1 - parts[::-1].index(old)
+    parts[index] = new
+    return Path(*parts)
+
+
+def _first_existing(*candidates: Path) -> Path:
+    """The first candidate that exists, else the first one (so that a missing file is reported by its usual name)."""
+    return next((path for path in candidates if path.exists()), candidates[0])
+
+
+def read_calibration(path: str | os.PathLike) -> dict[str, str]:
+    """
+    Reads a Middlebury / ETH3D `calib.txt` (`key=value` lines: `cam0`, `cam1`, `doffs`, `baseline`, `width`,
+    `height`, `ndisp`, `isint`, `vmin`, `vmax`, ...) into a dict of strings.
+    """
+    calibration = {}
+    for line in Path(path).read_text().splitlines():
+        key, separator, value = line.partition("=")
+        if separator:
+            calibration[key.strip()] = value.strip()
+    return calibration
+
+
+@dataclass(frozen=True)
+class StereoLayout:
+    """
+    Where one dataset keeps its files.
+
+    Args:
+        dataset: the records' `dataset` value.
+        left_pattern: glob of the left images, relative to the dataset root.
+        right: the right image's path from the left one's.
+        disparity: the disparity file's path from the left image's.
+        disparity_format: `"kitti_png"` (16-bit PNG / 256), `"pfm"` or `"vkitti2_depth"` (16-bit PNG depth in cm).
+        frame_id: a frame's id from its left image's path and the root.
+        noc: the non-occlusion file's path from the left image's, where the dataset has one.
+        noc_format: `"kitti_png"` (a non-occluded disparity map) or `"mask_png"` (255 = non-occluded).
+        sparse: whether the ground truth is sparse (LiDAR).
+        calibration: the `calib.txt` path from the left image's, for the `ndisp` column.
+    """
+
+    dataset: str
+    left_pattern: str
+    right: Callable[[Path], Path]
+    disparity: Callable[[Path], Path]
+    disparity_format: str
+    frame_id: Callable[[Path, Path], str]
+    noc: Callable[[Path], Path] | None = None
+    noc_format: str | None = None
+    sparse: bool = False
+    calibration: Callable[[Path], Path] | None = None
+
+    def records(self, root: str | os.PathLike) -> list[dict[str, Any]]:
+        """One record per left image found under `root`, sorted by path."""
+        root = Path(root)
+        records = []
+        for left in sorted(root.glob(self.left_pattern)):
+            calibration = None if self.calibration is None else self.calibration(left)
+            ndisp = read_calibration(calibration).get("ndisp") if calibration and calibration.is_file() else None
+            records.append(
+                {
+                    "left_path": str(left),
+                    "right_path": str(self.right(left)),
+                    "disparity_path": str(self.disparity(left)),
+                    "disparity_format": self.disparity_format,
+                    "noc_path": None if self.noc is None else str(self.noc(left)),
+                    "noc_format": self.noc_format if self.noc is not None else None,
+                    "sparse": self.sparse,
+                    "dataset": self.dataset,
+                    "frame_id": self.frame_id(left, root),
+                    "ndisp": None if ndisp is None else int(float(ndisp)),
+                }
+            )
+        return records
+
+
+def _kitti_layout(year: int) -> StereoLayout:
+    left, right, disparity, noc = {
+        2012: ("colored_0", "colored_1", "disp_occ", "disp_noc"),
+        2015: ("image_2", "image_3", "disp_occ_0", "disp_noc_0"),
+    }[year]
+    return StereoLayout(
+        dataset=f"kitti{year}",
+        left_pattern=f"training/{left}/*_10.png",
+        right=lambda path: _swap_part(path, left, right),
+        disparity=lambda path: _swap_part(path, left, disparity),
+        disparity_format="kitti_png",
+        noc=lambda path: _swap_part(path, left, noc),
+        noc_format="kitti_png",
+        sparse=True,
+        frame_id=lambda path, root: path.stem,
+    )
+
+
+def _sceneflow_layout(subset: str, pattern: str, pass_name: str) -> StereoLayout:
+    frames = f"frames_{pass_name}"
+    return StereoLayout(
+        dataset=f"sceneflow/{subset}",
+        left_pattern=f"{subset}/{frames}/{pattern}/left/*.png",
+        right=lambda path: _swap_part(path, "left", "right"),
+        disparity=lambda path: _swap_part(path, frames, "disparity").with_suffix(".pfm"),
+        disparity_format="pfm",
+        frame_id=lambda path, root: (path.parents[1].relative_to(root / subset / frames) / path.stem).as_posix(),
+    )
+
+
+VKITTI2_LAYOUT = StereoLayout(
+    dataset="vkitti2",
+    left_pattern="Scene*/*/frames/rgb/Camera_0/rgb_*.jpg",
+    right=lambda path: _swap_part(path, "Camera_0", "Camera_1"),
+    disparity=lambda path: _swap_part(path, "rgb", "depth").with_name(path.stem.replace("rgb_", "depth_") + ".png"),
+    disparity_format="vkitti2_depth",
+    frame_id=lambda path, root: f"{path.parents[3].relative_to(root).as_posix()}/{path.stem.removeprefix('rgb_')}",
+)
+
+
+def _middlebury_layout(dataset: str, left_pattern: str, ground_truth: Callable[[Path], Path]) -> StereoLayout:
+    """Middlebury-style scene folders (also ETH3D): im0.png, im1.png, disp0GT.pfm or disp0.pfm, mask0nocc.png."""
+    return StereoLayout(
+        dataset=dataset,
+        left_pattern=left_pattern,
+        right=lambda path: path.with_name("im1.png"),
+        disparity=lambda path: _first_existing(ground_truth(path) / "disp0GT.pfm", ground_truth(path) / "disp0.pfm"),
+        disparity_format="pfm",
+        noc=lambda path: ground_truth(path) / "mask0nocc.png",
+        noc_format="mask_png",
+        calibration=lambda path: path.with_name("calib.txt"),
+        frame_id=lambda path, root: path.parent.relative_to(root).as_posix(),
+    )
+
+
+def _eth3d_ground_truth(left: Path) -> Path:
+    """ETH3D ships its ground truth in `two_view_training_gt/<scene>/`, or extracted beside the images."""
+    beside = left.parent
+    separate = beside.parents[1] / "two_view_training_gt" / beside.name
+    return beside if (beside / "disp0GT.pfm").exists() or not separate.exists() else separate
+
+
+def _records(layouts: Iterable[tuple[StereoLayout, Path]]) -> list[dict[str, Any]]:
+    return [record for layout, root in layouts for record in layout.records(root)]
+
+
+def _kitti_records(root: Path, split: str, years: Sequence[int], eval_every: int = KITTI_EVAL_EVERY) -> list[dict]:
+    layouts = [(_kitti_layout(year), root if len(years) == 1 else root / str(year)) for year in years]
+    records = _records(layouts)
+    if split == "all":
+        return records
+    held_out = split == "eval"
+    return [record for record in records if (int(record["frame_id"].split("_")[0]) % eval_every == 0) == held_out]
+
+
+def _sceneflow_records(root: Path, split: str, pass_name: str = "finalpass") -> list[dict]:
+    if pass_name not in ("finalpass", "cleanpass"):
+        raise ValueError(f"SceneFlow pass_name must be 'finalpass' or 'cleanpass', got {pass_name!r}")
+    train = [("FlyingThings3D", "TRAIN/*/*"), ("Driving", "*/*/*"), ("Monkaa", "*")]
+    test = [("FlyingThings3D", "TEST/*/*")]
+    subsets = {"train": train, "eval": test, "all": train + test}[split]
+    return _records((_sceneflow_layout(subset, pattern, pass_name), root) for subset, pattern in subsets)
+
+
+def _vkitti2_records(root: Path, split: str) -> list[dict]:
+    if split == "eval":
+        raise ValueError("Virtual KITTI 2 has no evaluation split in the paper (it is pre-training data); use 'all'")
+    return VKITTI2_LAYOUT.records(root)
+
+
+MIDDLEBURY_TRAIN_SUBSETS = ("2005", "2006", "2014", "2021")
+
+
+def _middlebury_records(root: Path, split: str, resolution: str = "F") -> list[dict]:
+    if resolution not in ("F", "H", "Q"):
+        raise ValueError(f"MiddEval3 resolution must be 'F', 'H' or 'Q', got {resolution!r}")
+    train = [(f"middlebury/{subset}", f"{subset}/**/im0.png") for subset in MIDDLEBURY_TRAIN_SUBSETS]
+    evaluation = [("middlebury/MiddEval3", f"MiddEval3/training{resolution}/*/im0.png")]
+    subsets = {"train": train, "eval": evaluation, "all": train + evaluation}[split]
+    return _records((_middlebury_layout(name, pattern, lambda path: path.parent), root) for name, pattern in subsets)
+
+
+def _eth3d_records(root: Path, split: str) -> list[dict]:
+    if split == "train":
+        raise ValueError("ETH3D is used for evaluation only in the paper; ask for split 'eval' (or 'all')")
+    return _middlebury_layout("eth3d", "two_view_training/*/im0.png", _eth3d_ground_truth).records(root)
+
+
+DATASET_READERS: dict[str, Callable[..., list[dict]]] = {
+    "kitti": lambda root, split, **options: _kitti_records(root, split, (2012, 2015), **options),
+    "kitti2012": lambda root, split, **options: _kitti_records(root, split, (2012,), **options),
+    "kitti2015": lambda root, split, **options: _kitti_records(root, split, (2015,), **options),
+    "sceneflow": _sceneflow_records,
+    "vkitti2": _vkitti2_records,
+    "middlebury": _middlebury_records,
+    "eth3d": _eth3d_records,
+}
+"""Dataset name -> reader `(root, split, **options) -> records`. Options: `eval_every` (KITTI), `pass_name`
+(SceneFlow: `"finalpass"` or `"cleanpass"`), `resolution` (Middlebury's MiddEval3: `"F"`, `"H"` or `"Q"`)."""
+
+DATASET_LAYOUTS = {
+    "kitti": "<root>/2012/training/colored_0/*_10.png and/or <root>/2015/training/image_2/*_10.png",
+    "kitti2012": "<root>/training/colored_0/*_10.png",
+    "kitti2015": "<root>/training/image_2/*_10.png",
+    "sceneflow": "<root>/{FlyingThings3D,Driving,Monkaa}/frames_<pass>/.../left/*.png",
+    "vkitti2": "<root>/SceneXX/<variation>/frames/rgb/Camera_0/rgb_*.jpg",
+    "middlebury": "<root>/{2005,2006,2014,2021}/**/im0.png and <root>/MiddEval3/training<F|H|Q>/*/im0.png",
+    "eth3d": "<root>/two_view_training/*/im0.png",
+}
+
+
+def load_stereo_records(name: str, root: str | os.PathLike, split: str = "train", **options) -> datasets.Dataset:
+    """
+    The records of one dataset split.
+
+    Args:
+        name: a key of [`DATASET_READERS`] (`"kitti"`, `"kitti2012"`, `"kitti2015"`, `"sceneflow"`, `"vkitti2"`,
+            `"middlebury"`, `"eth3d"`).
+        root: the dataset's folder (layouts in `docs/training.md`).
+        split: `"train"`, `"eval"` or `"all"` (the paper's splits, see the module docstring).
+        options: dataset options, see [`DATASET_READERS`].
+
+    Raises:
+        ValueError: an unknown name or split, or no frame found (the message says where it looked).
+    """
+    if name not in DATASET_READERS:
+        raise ValueError(f"unknown dataset {name!r}; choose from {sorted(DATASET_READERS)}")
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; choose from {SPLITS}")
+    if not Path(root).is_dir():
+        raise ValueError(f"{name}: data root {os.fspath(root)!r} is not a folder")
+    records = DATASET_READERS[name](Path(root), split, **options)
+    if not records:
+        raise ValueError(
+            f"{name}: no frames of split {split!r} found under {os.fspath(root)!r} (expected {DATASET_LAYOUTS[name]})"
+        )
+    return datasets.Dataset.from_list(records, features=RECORD_FEATURES)
+
+
+def mix_datasets(
+    records: Sequence[datasets.Dataset], weights: Sequence[float] | None = None, seed: int = 0
+) -> datasets.Dataset:
+    """
+    Mixes record datasets for pre-training.
+
+    Without weights the datasets are concatenated, each at its own size (the paper's "combined training set").
+    With weights, `datasets.interleave_datasets` draws each record's source with probability proportional to its
+    weight (seeded) until every dataset has been used up at least once, so smaller datasets repeat.
+    """
+    if weights is None:
+        return datasets.concatenate_datasets(list(records))
+    if len(weights) != len(records) or any(w <= 0 for w in weights):
+        raise ValueError(f"need one positive weight per dataset ({len(records)}), got {list(weights)}")
+    total = float(sum(weights))
+    return datasets.interleave_datasets(
+        list(records), probabilities=[w / total for w in weights], seed=seed, stopping_strategy="all_exhausted"
+    )
+
+
+def split_missing_files(records: datasets.Dataset) -> tuple[datasets.Dataset, list[str]]:
+    """
+    Checks that every record's files exist; returns the records whose files all exist and, for each of the others,
+    a message naming the frame and its first missing file.
+    """
+    kept, missing = [], []
+    columns = ("left_path", "right_path", "disparity_path", "noc_path")
+    for index, record in enumerate(records.select_columns([*columns, "dataset", "frame_id"])):
+        absent = next((record[c] for c in columns if record[c] is not None and not os.path.isfile(record[c])), None)
+        if absent is None:
+            kept.append(index)
+        else:
+            missing.append(f"{record['dataset']} {record['frame_id']}: missing file {absent}")
+    return (records if not missing else records.select(kept)), missing
+
+
+def _read_disparity(path: str, file_format: str) -> tuple[np.ndarray, np.ndarray]:
+    """(disparity float32 (H, W), valid bool (H, W)); non-finite and non-positive values are invalid."""
+    if file_format == "kitti_png":
+        disparity, valid = read_kitti_disparity(path)
+    elif file_format == "pfm":
+        disparity = read_pfm(path)
+        disparity = disparity[..., 0] if disparity.ndim == 3 else disparity
+        valid = np.isfinite(disparity) & (disparity > 0)
+    elif file_format == "vkitti2_depth":
+        # The depth PNG holds centimetres in 16 bits, which read_kitti_disparity returns divided by 256.
+        scaled_depth, valid = read_kitti_disparity(path)
+        depth = scaled_depth.astype(np.float64) * KITTI_DISPARITY_SCALE / 100.0
+        disparity = VKITTI2_FOCAL_LENGTH * VKITTI2_BASELINE / np.where(valid, depth, 1.0)
+    else:
+        raise ValueError(f"unknown disparity format {file_format!r}")
+    return np.where(valid, disparity, 0).astype(np.float32), valid
+
+
+def decode_record(record: dict[str, Any]) -> StereoSample:
+    """
+    Reads one record's files.
+
+    Raises:
+        StereoSampleError: a file is missing or corrupt, or the files disagree in size; names the frame and file.
+    """
+    try:
+        left, right = read_image(record["left_path"]), read_image(record["right_path"])
+        disparity, valid = _read_disparity(record["disparity_path"], record["disparity_format"])
+        noc_valid = None
+        if record["noc_format"] == "kitti_png":
+            noc_valid = read_kitti_disparity(record["noc_path"])[1] & valid
+        elif record["noc_format"] == "mask_png":
+            noc_valid = (read_image(record["noc_path"])[..., 0] == 255) & valid
+    except (ImageFileError, DisparityFileError) as error:
+        raise StereoSampleError(f"{record['dataset']} {record['frame_id']}: {error}") from error
+    shapes = {"left": left.shape[:2], "right": right.shape[:2], "disparity": disparity.shape}
+    if noc_valid is not None:
+        shapes["noc mask"] = noc_valid.shape
+    if len(set(shapes.values())) > 1:
+        raise StereoSampleError(f"{record['dataset']} {record['frame_id']}: file sizes differ {shapes}")
+    return StereoSample(left, right, disparity, valid, noc_valid, sparse=record["sparse"])
+
+
+def _normalized_tensor(image: np.ndarray) -> torch.Tensor:
+    """(H, W, 3) RGB in [0, 255] -> (3, H, W) float32, /255 then ImageNet mean / std, as the model expects."""
+    mean = torch.tensor(IMAGENET_DEFAULT_MEAN, dtype=torch.float32)[:, None, None]
+    std = torch.tensor(IMAGENET_DEFAULT_STD, dtype=torch.float32)[:, None, None]
+    return (torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32)).permute(2, 0, 1) / 255.0 - mean) / std
+
+
+class StereoTransform:
+    """
+    Decodes a batch of records into model tensors, for `Dataset.set_transform` / `with_transform`.
+
+    Each example becomes `left`, `right` ((3, H, W) float32, ImageNet-normalised), `disparity` ((H, W) float32,
+    0 = unknown), `valid` ((H, W) bool), `noc_valid` ((H, W) bool, or None where the dataset has no mask), with
+    `dataset`, `frame_id` and `error` (None, or what was wrong with a bad sample when `skip_bad_samples`).
+
+    With an augmentation, example `index` of epoch `epoch` draws from `numpy.random.default_rng((seed, epoch,
+    index))`, so a sample is augmented the same way on any process, in any order and after a resume. The records
+    need an `index` column for it ([`with_stereo_transform`] adds one).
+
+    Args:
+        augmentation: the training augmentation, or None (evaluation) to keep samples as they are.
+        seed: the augmentation seed.
+        skip_bad_samples: turn a bad sample into an `error` message instead of raising [`StereoSampleError`].
+    """
+
+    def __init__(self, augmentation: StereoAugmentation | None = None, seed: int = 0, skip_bad_samples: bool = False):
+        self.augmentation = augmentation
+        self.seed = seed
+        self.skip_bad_samples = skip_bad_samples
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __call__(self, batch: dict[str, list]) -> dict[str, list]:
+        records = [dict(zip(batch, values, strict=True)) for values in zip(*batch.values(), strict=True)]
+        examples = [self.example(record) for record in records]
+        return {key: [example[key] for example in examples] for key in examples[0]}
+
+    def example(self, record: dict[str, Any]) -> dict[str, Any]:
+        example = {"dataset": record["dataset"], "frame_id": record["frame_id"], "error": None}
+        try:
+            sample = decode_record(record)
+            if self.augmentation is not None:
+                if "index" not in record:
+                    raise ValueError("augmented records need an 'index' column (see with_stereo_transform)")
+                rng = np.random.default_rng((self.seed, self.epoch, record["index"]))
+                sample = self.augmentation(sample, rng)
+        except StereoSampleError as error:
+            if not self.skip_bad_samples:
+                raise
+            return {**example, **dict.fromkeys(TENSOR_KEYS), "error": str(error)}
+        return {
+            **example,
+            "left": _normalized_tensor(sample.left),
+            "right": _normalized_tensor(sample.right),
+            "disparity": torch.from_numpy(np.where(sample.valid, sample.disparity, 0).astype(np.float32)),
+            "valid": torch.from_numpy(sample.valid.copy()),
+            "noc_valid": None if sample.noc_valid is None else torch.from_numpy(sample.noc_valid.copy()),
+        }
+
+
+def with_stereo_transform(records: datasets.Dataset, transform: StereoTransform) -> datasets.Dataset:
+    """The records with an `index` column (0..n-1, the augmentation's per-example key) and `transform` set."""
+    if "index" not in records.column_names:
+        records = records.add_column("index", list(range(len(records))))
+    return records.with_transform(transform)
+
+
+def collate_stereo_batch(examples: list[dict[str, Any]]) -> dict[str, Any]:
+    """
+    Stacks transformed examples into a batch: `left`, `right` (B, 3, H, W), `disparity` (B, H, W), `valid` and
+    `noc_valid` (B, H, W) bool (`noc_valid` is None unless every example has one), `dataset` and `frame_id` lists.
+    Bad examples (with an `error`) are left out and listed in `bad_samples`; if none is left, the tensors are None.
+    """
+    good = [example for example in examples if example["error"] is None]
+    batch: dict[str, Any] = {
+        "dataset": [example["dataset"] for example in good],
+        "frame_id": [example["frame_id"] for example in good],
+        "bad_samples": [example["error"] for example in examples if example["error"] is not None],
+    }
+    for key in TENSOR_KEYS:
+        values = [example[key] for example in good]
+        batch[key] = torch.stack(values) if values and all(v is not None for v in values) else None
+    return batch
+
+
+__all__ = [
+    "DATASET_READERS",
+    "RECORD_FEATURES",
+    "SPLITS",
+    "StereoLayout",
+    "StereoSampleError",
+    "StereoTransform",
+    "collate_stereo_batch",
+    "decode_record",
+    "load_stereo_records",
+    "mix_datasets",
+    "read_calibration",
+    "split_missing_files",
+    "with_stereo_transform",
+]

@@ -1,0 +1,229 @@
+"""The `stereo-matching` pipeline: stereo pairs (paths, PIL images or arrays) in, disparity (and depth) out."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import PIL.Image
+import torch
+from transformers import Pipeline, PreTrainedModel
+
+from .data.io import read_image
+from .image_processing_vitastereo import ViTAStereoImageProcessor
+from .visualization import colorize_disparity
+
+ImageSource = str | os.PathLike | PIL.Image.Image | np.ndarray | torch.Tensor
+"""One view for the pipeline: an image file path, or anything [`ViTAStereoImageProcessor`] takes."""
+
+AUTOCAST_DTYPES = {"bfloat16": torch.bfloat16, "float16": torch.float16}
+
+
+def disparity_to_depth(disparity: torch.Tensor, focal_length: float, baseline: float) -> torch.Tensor:
+    """
+    Depth in metres from disparity in pixels: `focal_length * baseline / disparity`.
+
+    Args:
+        disparity: disparity map in pixels, any shape.
+        focal_length: focal length of the rectified cameras in pixels (at the resolution of `disparity`).
+        baseline: distance between the two camera centres in metres.
+
+    Returns:
+        A tensor like `disparity`; 0 where the disparity is not positive (no finite depth), never inf or NaN.
+    """
+    valid = torch.isfinite(disparity) & (disparity > 0)
+    return torch.where(valid, focal_length * baseline / torch.where(valid, disparity, 1.0), 0.0)
+
+
+def _autocast_dtype(dtype: str | torch.dtype | None) -> torch.dtype | None:
+    """The autocast dtype for a `dtype` option: bfloat16 or float16, None for full precision."""
+    if dtype is None or dtype in ("auto", "float32", torch.float32):
+        return None
+    if isinstance(dtype, str):
+        if dtype not in AUTOCAST_DTYPES:
+            raise ValueError(f"dtype must be one of float32, {', '.join(AUTOCAST_DTYPES)}; got {dtype!r}")
+        return AUTOCAST_DTYPES[dtype]
+    if dtype not in AUTOCAST_DTYPES.values():
+        raise ValueError(f"dtype must be torch.float32, torch.bfloat16 or torch.float16, got {dtype}")
+    return dtype
+
+
+def _is_view(value: Any) -> bool:
+    return isinstance(value, ImageSource)
+
+
+def _load_view(view: ImageSource) -> PIL.Image.Image | np.ndarray | torch.Tensor:
+    return read_image(view) if isinstance(view, str | os.PathLike) else view
+
+
+class StereoMatchingPipeline(Pipeline):
+    """
+    Disparity for rectified stereo pairs, at the size of the input images.
+
+    ```python
+    >>> from transformers import pipeline
+    >>> import vitas_hf  # registers the task
+
+    >>> stereo = pipeline("stereo-matching", model="path/to/vitastereo")
+    >>> result = stereo(("left.png", "right.png"), focal_length=721.5, baseline=0.54)
+    >>> result["predicted_disparity"].shape, result["depth"].shape  # (H, W) each
+    >>> result["disparity"].save("disparity.png")  # colourised
+    ```
+
+    Inputs are one pair `(left, right)`, a list of pairs, or `pipe(left, right)` / `pipe(lefts, rights)`; each view is
+    an image path, a PIL image, a numpy array or a tensor. A single pair gives one dict, a list gives a list of dicts:
+
+    - `"predicted_disparity"`: float32 tensor (H, W), disparity in pixels at the original image size;
+    - `"disparity"`: a `PIL.Image` of it, colourised by [`colorize_disparity`];
+    - `"depth"`: float32 tensor (H, W) in metres, only when `focal_length` and `baseline` are given (0 where the
+      disparity is not positive).
+
+    Options (at construction or per call):
+        batch_size (`int`): pairs per forward pass (pairs of different sizes are padded to a shared size).
+        num_iterations (`int`): GRU refinement iterations (the model's `eval_iterations` by default).
+        resize_scale (`float`) or max_size (`int`): resize pairs before the model; disparity is brought back to the
+            original size and scale.
+        dtype (`"bfloat16"`, `"float16"` or `torch.dtype`): autocast the forward pass to this dtype.
+        focal_length (`float`, pixels) and baseline (`float`, metres): also return depth.
+        colormap (`str`) and max_disparity (`float`): the colour scale of `"disparity"`.
+    """
+
+    _load_processor = False
+    _load_image_processor = None
+    _load_feature_extractor = False
+    _load_tokenizer = False
+
+    def __init__(
+        self,
+        model: PreTrainedModel,
+        image_processor: ViTAStereoImageProcessor | None = None,
+        dtype: str | torch.dtype | None = None,
+        **kwargs,
+    ):
+        if image_processor is None:
+            image_processor = ViTAStereoImageProcessor(pad_multiple=model.config.padding_multiple)
+        super().__init__(model=model, image_processor=image_processor, **kwargs)
+        # The base class takes `dtype` as the dtype the model was loaded in; here it also sets the autocast dtype.
+        self._forward_params.update(self._sanitize_parameters(dtype=dtype)[1])
+
+    def _sanitize_parameters(
+        self,
+        num_iterations: int | None = None,
+        resize_scale: float | None = None,
+        max_size: int | None = None,
+        dtype: str | torch.dtype | None = None,
+        focal_length: float | None = None,
+        baseline: float | None = None,
+        colormap: str | None = None,
+        max_disparity: float | None = None,
+    ) -> tuple[dict, dict, dict]:
+        preprocess_params = {
+            name: value for name, value in (("resize_scale", resize_scale), ("max_size", max_size)) if value is not None
+        }
+        forward_params = {} if num_iterations is None else {"num_iterations": num_iterations}
+        if dtype is not None:
+            forward_params["autocast_dtype"] = _autocast_dtype(dtype)
+        if (focal_length is None) != (baseline is None):
+            raise ValueError("Depth needs both focal_length (pixels) and baseline (metres); got only one of them")
+        postprocess_params = {
+            name: value
+            for name, value in (
+                ("focal_length", focal_length),
+                ("baseline", baseline),
+                ("colormap", colormap),
+                ("max_disparity", max_disparity),
+            )
+            if value is not None
+        }
+        return preprocess_params, forward_params, postprocess_params
+
+    def __call__(
+        self,
+        inputs: tuple[ImageSource, ImageSource] | Sequence[tuple[ImageSource, ImageSource]] | ImageSource,
+        right_images: ImageSource | Sequence[ImageSource] | None = None,
+        batch_size: int | None = None,
+        **kwargs,
+    ) -> dict[str, Any] | list[dict[str, Any]]:
+        """
+        Predicts disparity for one pair or a list of pairs; see the class docstring for inputs, options and outputs.
+        """
+        pairs, is_single_pair = self._as_pairs(inputs, right_images)
+        batch_size = batch_size or self._batch_size or 1
+        batches = [pairs[start : start + batch_size] for start in range(0, len(pairs), batch_size)]
+        results = [result for batch in super().__call__(batches, batch_size=1, **kwargs) for result in batch]
+        return results[0] if is_single_pair else results
+
+    @staticmethod
+    def _as_pairs(inputs: Any, right_images: Any) -> tuple[list[tuple[ImageSource, ImageSource]], bool]:
+        """The inputs as a list of (left, right) pairs, and whether they were a single pair."""
+        if right_images is not None:
+            if _is_view(inputs) and _is_view(right_images):
+                return [(inputs, right_images)], True
+            if isinstance(inputs, list | tuple) and isinstance(right_images, list | tuple):
+                if len(inputs) != len(right_images):
+                    raise ValueError(f"Got {len(inputs)} left images but {len(right_images)} right images")
+                pairs = list(zip(inputs, right_images, strict=True))
+            else:
+                raise ValueError("pipe(left, right) takes two images or two equally long lists of images")
+        elif isinstance(inputs, list | tuple) and len(inputs) == 2 and all(_is_view(view) for view in inputs):
+            return [tuple(inputs)], True
+        elif isinstance(inputs, list | tuple):
+            pairs = list(inputs)
+        else:
+            raise ValueError(f"Expected a (left, right) pair or a list of pairs, got {type(inputs).__name__}")
+
+        if not pairs:
+            raise ValueError("Got no stereo pairs")
+        for index, pair in enumerate(pairs):
+            if not (isinstance(pair, list | tuple) and len(pair) == 2 and all(_is_view(view) for view in pair)):
+                raise ValueError(
+                    f"Pair {index} is not a (left, right) pair of images (paths, PIL images, arrays or tensors)"
+                )
+        return [tuple(pair) for pair in pairs], False
+
+    def preprocess(self, pairs: list[tuple[ImageSource, ImageSource]], **processor_options) -> dict[str, Any]:
+        lefts, rights = zip(*((_load_view(left), _load_view(right)) for left, right in pairs), strict=True)
+        return self.image_processor(list(lefts), list(rights), **processor_options)
+
+    def _forward(
+        self, model_inputs: dict[str, Any], num_iterations: int | None = None, autocast_dtype: torch.dtype | None = None
+    ) -> dict[str, torch.Tensor]:
+        if autocast_dtype is not None and not torch.amp.is_autocast_available(self.device.type):
+            raise ValueError(f"Autocast to {autocast_dtype} is not available on {self.device.type}")
+        autocast = (
+            torch.autocast(self.device.type, dtype=autocast_dtype)
+            if autocast_dtype is not None
+            else contextlib.nullcontext()
+        )
+        pixel_values = [model_inputs[name].to(self.model.dtype) for name in self.image_processor.model_input_names]
+        with autocast:
+            outputs = self.model(*pixel_values, num_iterations=num_iterations)
+        return {
+            "predicted_disparity": outputs.predicted_disparity.float(),
+            "original_sizes": model_inputs["original_sizes"],
+            "resized_sizes": model_inputs["resized_sizes"],
+        }
+
+    def postprocess(
+        self,
+        model_outputs: dict[str, torch.Tensor],
+        focal_length: float | None = None,
+        baseline: float | None = None,
+        colormap: str = "turbo",
+        max_disparity: float | None = None,
+    ) -> list[dict[str, Any]]:
+        results = self.image_processor.post_process_disparity(
+            model_outputs["predicted_disparity"], model_outputs["original_sizes"], model_outputs["resized_sizes"]
+        )
+        for result in results:
+            disparity = result["predicted_disparity"]
+            result["disparity"] = colorize_disparity(disparity, max_disparity=max_disparity, colormap=colormap)
+            if focal_length is not None:
+                result["depth"] = disparity_to_depth(disparity, focal_length, baseline)
+        return results
+
+
+__all__ = ["StereoMatchingPipeline", "disparity_to_depth"]
