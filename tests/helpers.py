@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import importlib.util
+import json
+from pathlib import Path
+
 import torch
 
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel
+
+FIXTURES = Path(__file__).parent / "fixtures"
 
 
 def tiny_config(**overrides) -> ViTAStereoConfig:
@@ -47,3 +53,41 @@ def random_pair(batch_size: int = 1, height: int = 64, width: int = 128, seed: i
     left = torch.randn(batch_size, 3, height, width, generator=generator)
     right = torch.roll(left, shifts=-3, dims=-1) + 0.05 * torch.randn(left.shape, generator=generator)
     return left, right
+
+
+def official_fixture() -> tuple[dict, dict[str, torch.Tensor]]:
+    """The parity fixture's manifest and its official-layout state dict, rebuilt by `fixtures/weights.py`."""
+    manifest = json.loads((FIXTURES / "vitas_igev_tiny" / "manifest.json").read_text())
+    spec = importlib.util.spec_from_file_location("parity_weights", FIXTURES / "weights.py")
+    weights = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(weights)
+    return manifest, weights.state_dict_from_manifest(manifest["state_dict"])
+
+
+def fixture_config(manifest: dict) -> ViTAStereoConfig:
+    """The sizes the fixture's manifest records, as a ViTAStereoConfig (hooks 0-based there, 1-based here)."""
+    backbone, adapter, igev = manifest["backbone"], manifest["adapter"], manifest["igev"]
+    return ViTAStereoConfig(
+        backbone_config=dict(
+            model_type="dinov2",
+            hidden_size=backbone["embed_dim"],
+            num_hidden_layers=backbone["depth"],
+            num_attention_heads=backbone["num_heads"],
+            patch_size=backbone["patch_size"],
+            image_size=backbone["img_size"],
+            mlp_ratio=backbone["mlp_ratio"],
+            out_indices=[index + 1 for index in backbone["hooks_0_based_block_indices"]],
+            apply_layernorm=True,
+            reshape_hidden_states=True,
+        ),
+        sdm_hidden_channels=[adapter["sdm_mid_channels"]] * 3,
+        sdm_channels=adapter["out_channels"],
+        cam_num_splits=adapter["attn_splits"],
+        cam_num_layers=adapter["cam_layers"],
+        pafm_num_heads=adapter["pafm_heads"],
+        max_disparity=igev["max_disp"],
+        igev_hidden_dims=igev["hidden_dims"],
+        igev_correlation_levels=igev["corr_levels"],
+        igev_correlation_radius=igev["corr_radius"],
+        igev_num_gru_layers=igev["n_gru_layers"],
+    )

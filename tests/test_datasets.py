@@ -75,7 +75,7 @@ def test_vkitti2_depth_becomes_disparity(tmp_path):
     assert record["right_path"].endswith("Scene01/clone/frames/rgb/Camera_1/rgb_00007.jpg")
     assert record["disparity_path"].endswith("Scene01/clone/frames/depth/Camera_0/depth_00007.png")
     sample = decode_record(record)
-    expected = 725.0087 * 0.532725 / (depth_cm.astype(np.float64) / 100)
+    expected = 725.0087 * 0.532725 / (np.maximum(depth_cm, 1) / 100)
     assert not sample.valid[0, 0] and sample.disparity[0, 0] == 0  # depth 0: unknown
     np.testing.assert_allclose(sample.disparity[sample.valid], expected[sample.valid], rtol=1e-6)
     with pytest.raises(ValueError, match="no evaluation split"):
@@ -171,7 +171,7 @@ def test_mixing_by_weight_and_by_concatenation(tmp_path):
     assert len(mix_datasets([small, large])) == 10
     mixed = mix_datasets([small, large], weights=[1, 1], seed=0)
     from_small = sum(path.startswith(str(tmp_path / "a")) for path in mixed["left_path"])
-    assert from_small >= 4 and set(large["left_path"]) <= set(mixed["left_path"])  # the small one repeats
+    assert from_small > len(small) and set(large["left_path"]) <= set(mixed["left_path"])  # the small one repeats
     assert mixed["left_path"] == mix_datasets([small, large], weights=[1, 1], seed=0)["left_path"]
     with pytest.raises(ValueError, match="one positive weight per dataset"):
         mix_datasets([small, large], weights=[1])

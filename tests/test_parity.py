@@ -6,55 +6,17 @@ checkpoint, converted with the library's converter, and the converted model must
 
 from __future__ import annotations
 
-import importlib.util
-import json
 from pathlib import Path
 
 import pytest
 import torch
 from safetensors.torch import load_file
 
-from vitas_hf import ViTAStereoConfig
 from vitas_hf.conversion import convert_checkpoint, convert_state_dict
 
-FIXTURES = Path(__file__).parent / "fixtures"
+from tests.helpers import FIXTURES, fixture_config, official_fixture
+
 FIXTURE = FIXTURES / "vitas_igev_tiny"
-
-
-def _load_weights_module():
-    spec = importlib.util.spec_from_file_location("parity_weights", FIXTURES / "weights.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def fixture_config(manifest: dict) -> ViTAStereoConfig:
-    """The sizes the manifest records, as a ViTAStereoConfig (hooks 0-based there, 1-based here)."""
-    backbone, adapter, igev = manifest["backbone"], manifest["adapter"], manifest["igev"]
-    return ViTAStereoConfig(
-        backbone_config=dict(
-            model_type="dinov2",
-            hidden_size=backbone["embed_dim"],
-            num_hidden_layers=backbone["depth"],
-            num_attention_heads=backbone["num_heads"],
-            patch_size=backbone["patch_size"],
-            image_size=backbone["img_size"],
-            mlp_ratio=backbone["mlp_ratio"],
-            out_indices=[index + 1 for index in backbone["hooks_0_based_block_indices"]],
-            apply_layernorm=True,
-            reshape_hidden_states=True,
-        ),
-        sdm_hidden_channels=[adapter["sdm_mid_channels"]] * 3,
-        sdm_channels=adapter["out_channels"],
-        cam_num_splits=adapter["attn_splits"],
-        cam_num_layers=adapter["cam_layers"],
-        pafm_num_heads=adapter["pafm_heads"],
-        max_disparity=igev["max_disp"],
-        igev_hidden_dims=igev["hidden_dims"],
-        igev_correlation_levels=igev["corr_levels"],
-        igev_correlation_radius=igev["corr_radius"],
-        igev_num_gru_layers=igev["n_gru_layers"],
-    )
 
 
 def relative_error(actual: torch.Tensor, expected: torch.Tensor) -> float:
@@ -64,8 +26,7 @@ def relative_error(actual: torch.Tensor, expected: torch.Tensor) -> float:
 @pytest.fixture(scope="module")
 def parity(tmp_path_factory):
     """Converts the fixture checkpoint, runs it in eval mode on the fixture pair, and backpropagates the loss."""
-    manifest = json.loads((FIXTURE / "manifest.json").read_text())
-    official = _load_weights_module().state_dict_from_manifest(manifest["state_dict"])
+    manifest, official = official_fixture()
     tmp = tmp_path_factory.mktemp("parity")
     checkpoint = tmp / "vitas_tiny.ckpt"
     torch.save({"state_dict": {f"model.{key}": value for key, value in official.items()}}, checkpoint)

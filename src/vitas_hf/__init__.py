@@ -1,10 +1,13 @@
 """vitas-hf: ViTAStereo in Hugging Face transformers conventions."""
 
 from transformers import AutoConfig, AutoImageProcessor, AutoModel
+from transformers.pipelines import PIPELINE_REGISTRY
 
 from .configuration_vitastereo import ViTAStereoConfig
 from .image_processing_vitastereo import ViTAStereoImageProcessor
 from .modeling_vitastereo import ViTAStereoModel, ViTAStereoOutput, ViTAStereoPreTrainedModel
+from .pipeline_stereo_matching import StereoMatchingPipeline, disparity_to_depth
+from .visualization import colorize_disparity
 
 AutoConfig.register(ViTAStereoConfig.model_type, ViTAStereoConfig, exist_ok=True)
 AutoModel.register(ViTAStereoConfig, ViTAStereoModel, exist_ok=True)
@@ -14,6 +17,9 @@ AutoImageProcessor.register(
     image_processor_classes={"torchvision": ViTAStereoImageProcessor, "pil": ViTAStereoImageProcessor},
     exist_ok=True,
 )
+PIPELINE_REGISTRY.register_pipeline(
+    "stereo-matching", pipeline_class=StereoMatchingPipeline, pt_model=AutoModel, type="image"
+)
 
 __all__ = [
     "ViTAStereoConfig",
@@ -21,4 +27,7 @@ __all__ = [
     "ViTAStereoModel",
     "ViTAStereoOutput",
     "ViTAStereoPreTrainedModel",
+    "StereoMatchingPipeline",
+    "colorize_disparity",
+    "disparity_to_depth",
 ]

@@ -14,7 +14,7 @@ from transformers import Pipeline, PreTrainedModel
 
 from .data.io import read_image
 from .image_processing_vitastereo import ViTAStereoImageProcessor
-from .visualization import colorize_disparity
+from .visualization import DEFAULT_COLORMAP, colorize_disparity
 
 ImageSource = str | os.PathLike | PIL.Image.Image | np.ndarray | torch.Tensor
 """One view for the pipeline: an image file path, or anything [`ViTAStereoImageProcessor`] takes."""
@@ -121,13 +121,17 @@ class StereoMatchingPipeline(Pipeline):
         max_disparity: float | None = None,
     ) -> tuple[dict, dict, dict]:
         preprocess_params = {
-            name: value for name, value in (("resize_scale", resize_scale), ("max_size", max_size)) if value is not None
+            name: value
+            for name, value in (("resize_scale", resize_scale), ("max_size", max_size))
+            if value is not None
         }
         forward_params = {} if num_iterations is None else {"num_iterations": num_iterations}
         if dtype is not None:
             forward_params["autocast_dtype"] = _autocast_dtype(dtype)
         if (focal_length is None) != (baseline is None):
             raise ValueError("Depth needs both focal_length (pixels) and baseline (metres); got only one of them")
+        if focal_length is not None and not (focal_length > 0 and baseline > 0):
+            raise ValueError(f"focal_length and baseline must be positive, got {focal_length} and {baseline}")
         postprocess_params = {
             name: value
             for name, value in (
@@ -189,7 +193,10 @@ class StereoMatchingPipeline(Pipeline):
         return self.image_processor(list(lefts), list(rights), **processor_options)
 
     def _forward(
-        self, model_inputs: dict[str, Any], num_iterations: int | None = None, autocast_dtype: torch.dtype | None = None
+        self,
+        model_inputs: dict[str, Any],
+        num_iterations: int | None = None,
+        autocast_dtype: torch.dtype | None = None,
     ) -> dict[str, torch.Tensor]:
         if autocast_dtype is not None and not torch.amp.is_autocast_available(self.device.type):
             raise ValueError(f"Autocast to {autocast_dtype} is not available on {self.device.type}")
@@ -212,7 +219,7 @@ class StereoMatchingPipeline(Pipeline):
         model_outputs: dict[str, torch.Tensor],
         focal_length: float | None = None,
         baseline: float | None = None,
-        colormap: str = "turbo",
+        colormap: str = DEFAULT_COLORMAP,
         max_disparity: float | None = None,
     ) -> list[dict[str, Any]]:
         results = self.image_processor.post_process_disparity(

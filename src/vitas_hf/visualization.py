@@ -16,13 +16,14 @@ COLORMAPS = {
 }
 """Colour scales by name; each runs from its low end at disparity 0 to its high end at `max_disparity`."""
 
+DEFAULT_COLORMAP = "turbo"
 MAX_DISPARITY_PERCENTILE = 99.0
 
 
 def colorize_disparity(
     disparity: torch.Tensor | np.ndarray,
     max_disparity: float | None = None,
-    colormap: str = "turbo",
+    colormap: str = DEFAULT_COLORMAP,
 ) -> PIL.Image.Image:
     """
     Renders a disparity map with a colour scale: 0 px at the scale's low end (dark blue for `"turbo"`), `max_disparity`
@@ -57,4 +58,4 @@ def colorize_disparity(
     return PIL.Image.fromarray(colours)
 
 
-__all__ = ["COLORMAPS", "colorize_disparity"]
+__all__ = ["COLORMAPS", "DEFAULT_COLORMAP", "colorize_disparity"]

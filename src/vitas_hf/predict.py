@@ -1,0 +1,266 @@
+"""Predict disparity (and depth) for stereo pairs with a ViTAStereo model and write it to files.
+
+Pairs come from `--left L --right R` (two files; two folders, paired by file name; or two globs, paired in sorted
+order) or from `--input DIR`, a dataset folder in a known layout: KITTI 2015 (`image_2/`, `image_3/`), KITTI 2012
+(`colored_0/`, `colored_1/`), Middlebury or ETH3D (`<scene>/im0.png`, `<scene>/im1.png`, named by scene).
+
+Per pair `<name>`, the output folder gets `<name>_color.png` (colourised disparity), `<name>_disp.png` (KITTI 16-bit
+PNG, disparity x 256, 0 where not positive), `<name>_disp.pfm` (float32), with `--save-npy` also `<name>_disp.npy`,
+and with `--focal-length` and `--baseline` also `<name>_depth.pfm` (metres; and `.npy`). Existing files are never
+replaced without `--overwrite`. An unreadable pair is reported and skipped; the exit code is 1 if any pair failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from .data.io import ImageFileError, read_image, write_kitti_disparity, write_pfm
+from .visualization import COLORMAPS, DEFAULT_COLORMAP
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp")
+FOLDER_LAYOUTS = (("image_2", "image_3"), ("colored_0", "colored_1"))
+"""Dataset layouts with one folder per view, paired by file name: KITTI 2015, then KITTI 2012."""
+SCENE_VIEWS = ("im0.png", "im1.png")
+"""Middlebury and ETH3D: one folder per scene holding both views."""
+GLOB_CHARACTERS = frozenset("*?[")
+MAX_LISTED = 10
+
+
+@dataclass(frozen=True)
+class StereoPairFiles:
+    """One stereo pair on disk and the name its outputs get."""
+
+    name: str
+    left: Path
+    right: Path
+
+
+def _listing(paths: list) -> str:
+    shown = ", ".join(str(path) for path in paths[:MAX_LISTED])
+    return shown + (f" and {len(paths) - MAX_LISTED} more" if len(paths) > MAX_LISTED else "")
+
+
+def _images_in(folder: Path) -> list[Path]:
+    return sorted(path for path in folder.iterdir() if path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def _output_names(lefts: list[Path]) -> list[str]:
+    """File stems, or, where stems repeat, the paths below the common folder joined by `_` (`a/im0.png` -> `a_im0`)."""
+    stems = [path.stem for path in lefts]
+    if len(set(stems)) == len(stems):
+        return stems
+    common = Path(os.path.commonpath([path.resolve().parent for path in lefts]))
+    return ["_".join(path.resolve().relative_to(common).with_suffix("").parts) for path in lefts]
+
+
+def pair_folders(left_folder: Path, right_folder: Path) -> list[StereoPairFiles]:
+    """Pairs the images of two folders by file name; every left image needs its right image."""
+    lefts = _images_in(left_folder)
+    if not lefts:
+        raise ValueError(f"No images ({', '.join(IMAGE_SUFFIXES)}) in {left_folder}")
+    unmatched = [path.name for path in lefts if not (right_folder / path.name).is_file()]
+    if unmatched:
+        raise ValueError(f"No right image in {right_folder} for {_listing(unmatched)}")
+    return [StereoPairFiles(left.stem, left, right_folder / left.name) for left in lefts]
+
+
+def pair_globs(left_pattern: str, right_pattern: str) -> list[StereoPairFiles]:
+    """Pairs the files two glob patterns match, in sorted order; both must match equally many."""
+    lefts, rights = (
+        sorted(Path(path) for path in glob.glob(pattern) if os.path.isfile(path))
+        for pattern in (left_pattern, right_pattern)
+    )
+    if not lefts:
+        raise ValueError(f"No files match {left_pattern}")
+    if len(lefts) != len(rights):
+        raise ValueError(f"{left_pattern} matches {len(lefts)} files but {right_pattern} matches {len(rights)}")
+    names = _output_names(lefts)
+    return [StereoPairFiles(name, left, right) for name, left, right in zip(names, lefts, rights, strict=True)]
+
+
+def pair_arguments(left: str, right: str) -> list[StereoPairFiles]:
+    """Pairs from `--left` and `--right`: two files, two folders or two glob patterns."""
+    if GLOB_CHARACTERS & set(left) or GLOB_CHARACTERS & set(right):
+        return pair_globs(left, right)
+    left_path, right_path = Path(left), Path(right)
+    for path in (left_path, right_path):
+        if not path.exists():
+            raise ValueError(f"{path} does not exist")
+    if left_path.is_dir() and right_path.is_dir():
+        return pair_folders(left_path, right_path)
+    if left_path.is_file() and right_path.is_file():
+        return [StereoPairFiles(left_path.stem, left_path, right_path)]
+    raise ValueError(f"--left and --right must both be files, both folders or both globs ({left}, {right})")
+
+
+def pair_dataset(folder: Path) -> list[StereoPairFiles]:
+    """Pairs of a dataset folder in a known layout (see the module docstring)."""
+    if not folder.is_dir():
+        raise ValueError(f"{folder} is not a folder")
+    for left_name, right_name in FOLDER_LAYOUTS:
+        if (folder / left_name).is_dir() and (folder / right_name).is_dir():
+            return pair_folders(folder / left_name, folder / right_name)
+    scenes = (
+        [folder]
+        if (folder / SCENE_VIEWS[0]).is_file()
+        else sorted(p.parent for p in folder.glob(f"*/{SCENE_VIEWS[0]}"))
+    )
+    if not scenes:
+        layouts = ", ".join(f"{left}/ + {right}/" for left, right in FOLDER_LAYOUTS)
+        raise ValueError(f"No known stereo layout in {folder} (looked for {layouts}, */{' + */'.join(SCENE_VIEWS)})")
+    unmatched = [scene / SCENE_VIEWS[1] for scene in scenes if not (scene / SCENE_VIEWS[1]).is_file()]
+    if unmatched:
+        raise ValueError(f"Missing right views: {_listing(unmatched)}")
+    return [StereoPairFiles(scene.resolve().name, scene / SCENE_VIEWS[0], scene / SCENE_VIEWS[1]) for scene in scenes]
+
+
+def output_paths(name: str, output: Path, save_npy: bool, with_depth: bool) -> dict[str, Path]:
+    """The files written for one pair, by kind."""
+    paths = {
+        "color": output / f"{name}_color.png",
+        "kitti": output / f"{name}_disp.png",
+        "pfm": output / f"{name}_disp.pfm",
+    }
+    if save_npy:
+        paths["npy"] = output / f"{name}_disp.npy"
+    if with_depth:
+        paths["depth_pfm"] = output / f"{name}_depth.pfm"
+        if save_npy:
+            paths["depth_npy"] = output / f"{name}_depth.npy"
+    return paths
+
+
+def write_prediction(result: dict, paths: dict[str, Path]) -> None:
+    """Writes one pipeline result to the files `output_paths` named."""
+    disparity = result["predicted_disparity"].numpy()
+    result["disparity"].save(paths["color"])
+    write_kitti_disparity(paths["kitti"], disparity)
+    write_pfm(paths["pfm"], disparity)
+    if "npy" in paths:
+        np.save(paths["npy"], disparity)
+    if "depth_pfm" in paths:
+        depth = result["depth"].numpy()
+        write_pfm(paths["depth_pfm"], depth)
+        if "depth_npy" in paths:
+            np.save(paths["depth_npy"], depth)
+
+
+def _load_pair(pair: StereoPairFiles) -> tuple[np.ndarray, np.ndarray]:
+    left, right = read_image(pair.left), read_image(pair.right)
+    if left.shape != right.shape:
+        raise ImageFileError(
+            f"{pair.left} is {left.shape[0]}x{left.shape[1]} but {pair.right} is {right.shape[0]}x{right.shape[1]}"
+        )
+    return left, right
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The `vitas-hf predict` flags."""
+    parser.add_argument("--model", required=True, help="folder of a saved ViTAStereoModel (config.json, weights)")
+    parser.add_argument("--left", help="left image, folder of left images, or glob pattern (quote it)")
+    parser.add_argument("--right", help="right image, folder of right images, or glob pattern (quote it)")
+    parser.add_argument("--input", type=Path, help="dataset folder: KITTI 2015/2012, Middlebury or ETH3D layout")
+    parser.add_argument("--output", type=Path, required=True, help="folder to write the predictions into")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    parser.add_argument("--save-npy", action="store_true", help="also write float32 .npy files")
+    parser.add_argument("--num-iterations", type=int, help="GRU iterations (default: the model's eval_iterations)")
+    resize = parser.add_mutually_exclusive_group()
+    resize.add_argument("--max-size", type=int, help="shrink pairs whose longer side is larger than this")
+    resize.add_argument("--resize-scale", type=float, help="resize pairs by this factor before the model")
+    parser.add_argument("--device", help="torch device, e.g. cpu or cuda:0 (default: the first GPU, else CPU)")
+    parser.add_argument("--dtype", choices=("float32", "bfloat16", "float16"), default="float32", help="compute dtype")
+    parser.add_argument("--batch-size", type=int, default=1, help="pairs per forward pass")
+    parser.add_argument("--focal-length", type=float, help="focal length in pixels; with --baseline writes depth")
+    parser.add_argument("--baseline", type=float, help="camera baseline in metres; with --focal-length writes depth")
+    parser.add_argument("--colormap", choices=sorted(COLORMAPS), default=DEFAULT_COLORMAP, help="colour scale")
+    parser.add_argument("--max-disparity", type=float, help="top of the colour scale (default: 99th percentile)")
+
+
+def _find_pairs(args: argparse.Namespace) -> list[StereoPairFiles]:
+    if args.input is not None:
+        if args.left is not None or args.right is not None:
+            raise ValueError("Give --input, or --left and --right, not both")
+        pairs = pair_dataset(args.input)
+    elif args.left is not None and args.right is not None:
+        pairs = pair_arguments(args.left, args.right)
+    else:
+        raise ValueError("Give --left and --right, or --input")
+    names = [pair.name for pair in pairs]
+    repeated = sorted({name for name in names if names.count(name) > 1})
+    if repeated:
+        raise ValueError(f"Pairs would write to the same output names: {_listing(repeated)}")
+    return pairs
+
+
+def _check_options(args: argparse.Namespace) -> None:
+    if (args.focal_length is None) != (args.baseline is None):
+        raise ValueError("Depth needs both --focal-length and --baseline")
+    for flag in ("batch_size", "num_iterations", "max_size", "resize_scale", "focal_length", "baseline"):
+        value = getattr(args, flag)
+        if value is not None and not value > 0:
+            raise ValueError(f"--{flag.replace('_', '-')} must be positive, got {value}")
+    if args.output.exists() and not args.output.is_dir():
+        raise ValueError(f"--output {args.output} exists and is not a folder")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Runs `vitas-hf predict`; returns the exit code (0: all written, 1: some pair failed, 2: nothing run)."""
+    try:
+        _check_options(args)
+        pairs = _find_pairs(args)
+    except ValueError as error:
+        print(f"vitas-hf predict: {error}", file=sys.stderr)
+        return 2
+
+    with_depth = args.focal_length is not None
+    outputs = {pair.name: output_paths(pair.name, args.output, args.save_npy, with_depth) for pair in pairs}
+    existing = [path for paths in outputs.values() for path in paths.values() if path.exists()]
+    if existing and not args.overwrite:
+        print(f"vitas-hf predict: refusing to overwrite {_listing(existing)} (pass --overwrite)", file=sys.stderr)
+        return 2
+
+    from transformers import pipeline
+
+    try:
+        stereo = pipeline("stereo-matching", model=args.model, device=args.device)
+    except (OSError, ValueError) as error:
+        print(f"vitas-hf predict: cannot load a model from {args.model}: {error}", file=sys.stderr)
+        return 2
+    options = {
+        name: getattr(args, name)
+        for name in ("num_iterations", "max_size", "resize_scale", "focal_length", "baseline", "max_disparity")
+        if getattr(args, name) is not None
+    }
+    args.output.mkdir(parents=True, exist_ok=True)
+
+    failed = []
+    with tqdm(total=len(pairs), desc="predict", unit="pair") as progress:
+        for start in range(0, len(pairs), args.batch_size):
+            batch, views = [], []
+            for pair in pairs[start : start + args.batch_size]:
+                try:
+                    views.append(_load_pair(pair))
+                    batch.append(pair)
+                except ImageFileError as error:
+                    failed.append(pair)
+                    tqdm.write(f"failed {pair.name}: {error}", file=sys.stderr)
+                    progress.update()
+            if batch:
+                results = stereo(views, batch_size=len(batch), dtype=args.dtype, colormap=args.colormap, **options)
+                for pair, result in zip(batch, results, strict=True):
+                    write_prediction(result, outputs[pair.name])
+                progress.update(len(batch))
+
+    written = len(pairs) - len(failed)
+    print(f"{written} written, {len(failed)} failed (outputs in {args.output})")
+    if failed:
+        print(f"failed: {_listing([pair.name for pair in failed])}", file=sys.stderr)
+    return 1 if failed else 0

@@ -1,0 +1,56 @@
+"""ViTAStereoConfig: released defaults, derived sizes, serialisation, and errors on inconsistent sizes."""
+
+from __future__ import annotations
+
+import pytest
+from huggingface_hub.errors import StrictDataclassClassValidationError
+
+from tests.helpers import tiny_config
+from vitas_hf import ViTAStereoConfig
+
+
+def test_defaults_are_the_released_model():
+    config = ViTAStereoConfig()
+    backbone = config.backbone_config
+    assert (backbone.hidden_size, backbone.num_hidden_layers, backbone.num_attention_heads) == (1024, 24, 16)
+    assert backbone.patch_size == 14 and backbone.image_size == 518
+    assert config.hooked_layers == [6, 12, 18, 24]
+    assert config.sdm_channels == [48, 64, 192, 160]
+    assert config.sdm_hidden_channels == [512, 512, 512]  # half the ViT width
+    assert config.cam_num_splits == [8, 4, 2, 2]
+    assert (config.train_iterations, config.eval_iterations, config.max_disparity) == (22, 32, 192)
+    assert config.padding_multiple == 64 and config.num_trainable_backbone_layers == 5
+
+
+def test_sdm_hidden_width_follows_the_backbone_unless_set():
+    assert tiny_config().sdm_hidden_channels == [16, 16, 16]
+    assert tiny_config(sdm_hidden_channels=[8, 12, 16]).sdm_hidden_channels == [8, 12, 16]
+
+
+def test_round_trip(tmp_path):
+    config = tiny_config(cam_num_layers=1)
+    config.save_pretrained(tmp_path)
+    reloaded = ViTAStereoConfig.from_pretrained(tmp_path)
+    assert reloaded.to_dict() == config.to_dict()
+    assert reloaded.backbone_config.out_indices == [1, 2, 3, 4]
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"pafm_num_heads": 3}, "pafm_num_heads=3 must divide the fine SDM width 16"),
+        ({"backbone": {"out_indices": [1, 2, 3]}}, "out_indices must be 4 increasing stages in 1..4"),
+        ({"backbone": {"out_indices": [0, 1, 2, 3]}}, "out_indices must be 4 increasing stages in 1..4"),
+        ({"cam_num_splits": [8, 4, 2, 4]}, "cam_num_splits\\[3\\]=4"),
+        ({"max_disparity": 48}, "max_disparity=48 must be a multiple of 32"),
+        ({"sdm_channels": [16, 16, 32]}, "sdm_channels must hold 4 positive numbers"),
+        ({"sdm_channels": [18, 16, 32, 32], "pafm_num_heads": 2}, "multiples of 4"),
+        ({"backend": "gmstereo"}, "backend must be one of"),
+        ({"position_embedding_interpolation": "nearest"}, "position_embedding_interpolation must be one of"),
+        ({"igev_correlation_groups": 5}, "igev_correlation_groups=5 must divide"),
+    ],
+)
+def test_inconsistent_sizes_fail_at_construction(overrides, message):
+    """Each inconsistency is named in the error (the backbone's own checks reject out-of-range stages earlier)."""
+    with pytest.raises(StrictDataclassClassValidationError, match=message):
+        tiny_config(**overrides)

@@ -1,0 +1,162 @@
+"""The converter: checkpoint layouts it reads, what it infers, and the errors it gives."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+
+import pytest
+import torch
+from safetensors.torch import save_file
+
+from tests.helpers import fixture_config, official_fixture
+from vitas_hf import ViTAStereoConfig, ViTAStereoModel
+from vitas_hf.cli import main as cli_main
+from vitas_hf.conversion import (
+    CheckpointConversionError,
+    convert_checkpoint,
+    infer_config,
+    load_converted_model,
+    load_source_state_dict,
+)
+
+
+@pytest.fixture(scope="module")
+def official():
+    manifest, state_dict = official_fixture()
+    return fixture_config(manifest), state_dict
+
+
+@pytest.fixture(scope="module")
+def reference_state(official):
+    config, state_dict = official
+    return load_converted_model(state_dict, config).state_dict()
+
+
+def assert_same_weights(model: ViTAStereoModel, reference: dict[str, torch.Tensor]) -> None:
+    state = model.state_dict()
+    assert state.keys() == reference.keys()
+    for key, tensor in reference.items():
+        assert torch.equal(state[key], tensor), key
+
+
+def chunked(state_dict: dict[str, torch.Tensor], chunk_size: int = 2) -> dict[str, torch.Tensor]:
+    """The same weights with DINOv2's block chunking (`blocks.{chunk}.{i}`)."""
+
+    def rename(key: str) -> str:
+        match = re.match(r"ViTAS\.VFM\.blocks\.(\d+)\.(.*)", key)
+        if not match:
+            return key
+        index = int(match.group(1))
+        return f"ViTAS.VFM.blocks.{index // chunk_size}.{index}.{match.group(2)}"
+
+    return {rename(key): value for key, value in state_dict.items()}
+
+
+@pytest.mark.parametrize(
+    ("layout", "suffix"),
+    [("lightning", ".ckpt"), ("bare", ".pth"), ("module", ".pth"), ("chunked", ".pth"), ("bare", ".safetensors")],
+)
+def test_checkpoint_layouts_convert_to_the_same_weights(official, reference_state, tmp_path, layout, suffix):
+    config, state_dict = official
+    if layout == "lightning":
+        content = {"state_dict": {f"model.{k}": v for k, v in state_dict.items()}, "epoch": 3}
+    elif layout == "module":
+        content = {f"module.{k}": v for k, v in state_dict.items()}
+    elif layout == "chunked":
+        content = chunked(state_dict)
+    else:
+        content = dict(state_dict)
+    path = tmp_path / f"checkpoint{suffix}"
+    if suffix == ".safetensors":
+        save_file({k: v.contiguous() for k, v in content.items()}, path)
+    else:
+        torch.save(content, path)
+    model = load_converted_model(load_source_state_dict(path), config)
+    assert_same_weights(model, reference_state)
+
+
+def test_sizes_are_inferred_from_shapes(official):
+    config, state_dict = official
+    inferred = infer_config(state_dict)  # no base config: hooks at the depth's quarter points
+    assert inferred.backbone_config.hidden_size == 64 and inferred.backbone_config.num_hidden_layers == 4
+    assert inferred.hooked_layers == [1, 2, 3, 4]
+    assert inferred.sdm_channels == [48, 64, 192, 160] and inferred.sdm_hidden_channels == [32, 32, 32]
+    assert inferred.pafm_num_heads == 8 and inferred.cam_num_layers == 2 and inferred.cam_ffn_expansion == 2
+    assert inferred.igev_hidden_dims == [128, 128, 128] and inferred.igev_correlation_groups == 8
+    # what shapes cannot tell comes from the given config
+    assert infer_config(state_dict, config).backbone_config.num_attention_heads == 2
+
+
+def test_unused_source_key_is_an_error_that_names_it(official):
+    config, state_dict = official
+    with pytest.raises(CheckpointConversionError, match="source keys no rule maps:\n  ViTAS.extra.weight"):
+        load_converted_model({**state_dict, "ViTAS.extra.weight": torch.zeros(2)}, config)
+
+
+def test_unfilled_model_key_is_an_error_that_names_it(official):
+    config, state_dict = official
+    partial = {k: v for k, v in state_dict.items() if k != "igev.classifier.weight"}
+    with pytest.raises(
+        CheckpointConversionError, match="model keys the checkpoint does not fill:\n  backend.classifier"
+    ):
+        load_converted_model(partial, config)
+
+
+def test_shape_mismatch_is_an_error(official):
+    config, state_dict = official
+    broken = dict(state_dict, **{"igev.desc.bias": torch.zeros(5)})
+    with pytest.raises(CheckpointConversionError, match=r"backend.desc.bias: checkpoint \(5,\) vs model \(96,\)"):
+        load_converted_model(broken, config)
+
+
+def test_not_a_vitastereo_checkpoint(tmp_path):
+    path = tmp_path / "other.pth"
+    torch.save({"encoder.weight": torch.zeros(3)}, path)
+    with pytest.raises(CheckpointConversionError, match="has no ViTAS.VFM.pos_embed"):
+        load_converted_model(load_source_state_dict(path))
+
+
+def test_pickled_objects_need_the_explicit_opt_in(official, reference_state, tmp_path):
+    config, state_dict = official
+    path = tmp_path / "lightning.ckpt"
+    torch.save({"state_dict": state_dict, "hyper_parameters": argparse.Namespace(lr=1e-4)}, path)
+    with pytest.raises(CheckpointConversionError, match="--allow-pickle"):
+        load_source_state_dict(path)
+    assert_same_weights(load_converted_model(load_source_state_dict(path, allow_pickle=True), config), reference_state)
+
+
+def test_corrupt_and_missing_files(tmp_path):
+    corrupt = tmp_path / "corrupt.ckpt"
+    corrupt.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(CheckpointConversionError, match="corrupt.ckpt"):
+        load_source_state_dict(corrupt)
+    with pytest.raises(FileNotFoundError, match="missing.ckpt"):
+        load_source_state_dict(tmp_path / "missing.ckpt")
+
+
+def test_cli_convert_writes_a_loadable_folder_and_never_overwrites(official, reference_state, tmp_path):
+    config, state_dict = official
+    checkpoint = tmp_path / "vitas.ckpt"
+    torch.save({"state_dict": {f"model.{k}": v for k, v in state_dict.items()}}, checkpoint)
+    config.save_pretrained(tmp_path / "config")
+    output = tmp_path / "converted"
+    args = ["convert", "--checkpoint", str(checkpoint), "--output", str(output), "--config", str(tmp_path / "config")]
+    assert cli_main(args) == 0
+    assert_same_weights(ViTAStereoModel.from_pretrained(output), reference_state)
+    assert json.loads((output / "preprocessor_config.json").read_text())["pad_multiple"] == config.padding_multiple
+
+    keep = tmp_path / "occupied"
+    keep.mkdir()
+    (keep / "notes.txt").write_text("mine")
+    assert cli_main(["convert", "--checkpoint", str(checkpoint), "--output", str(keep)]) == 1
+    assert (keep / "notes.txt").read_text() == "mine" and len(list(keep.iterdir())) == 1
+
+
+def test_convert_checkpoint_accepts_a_config_object(official, reference_state, tmp_path):
+    config, state_dict = official
+    checkpoint = tmp_path / "vitas.pth"
+    torch.save(state_dict, checkpoint)
+    model = convert_checkpoint(checkpoint, tmp_path / "out", config=ViTAStereoConfig(**config.to_dict()))
+    assert_same_weights(model, reference_state)

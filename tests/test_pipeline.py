@@ -1,0 +1,194 @@
+"""The stereo-matching pipeline end to end on a tiny random-init model, plus depth and colourisation."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import PIL.Image
+import pytest
+import torch
+from transformers import pipeline
+
+from tests.helpers import tiny_model
+from vitas_hf import StereoMatchingPipeline, ViTAStereoImageProcessor, colorize_disparity, disparity_to_depth
+from vitas_hf.data import ImageFileError
+from vitas_hf.visualization import COLORMAPS
+
+SIZE = (40, 90)  # not a multiple of 64: exercises padding and cropping
+
+
+def random_view(height: int, width: int, seed: int) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, 256, (height, width, 3), dtype=np.uint8)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return tiny_model(seed=0)
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory, model):
+    path = tmp_path_factory.mktemp("tiny_vitastereo")
+    model.save_pretrained(path)
+    ViTAStereoImageProcessor(pad_multiple=model.config.padding_multiple).save_pretrained(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def stereo(model):
+    return StereoMatchingPipeline(model=model, image_processor=ViTAStereoImageProcessor(), device="cpu")
+
+
+@pytest.fixture(scope="module")
+def pair_files(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("pair")
+    left, right = random_view(*SIZE, seed=1), random_view(*SIZE, seed=2)
+    cv2.imwrite(str(folder / "left.png"), cv2.cvtColor(left, cv2.COLOR_RGB2BGR))
+    cv2.imwrite(str(folder / "right.png"), cv2.cvtColor(right, cv2.COLOR_RGB2BGR))
+    return folder / "left.png", folder / "right.png", left, right
+
+
+def expected_disparity(model, lefts, rights, **options) -> list[torch.Tensor]:
+    """The model + processor path, written out by hand."""
+    processor = ViTAStereoImageProcessor()
+    inputs = processor(lefts, rights, **options)
+    with torch.no_grad():
+        outputs = model(inputs["pixel_values_left"], inputs["pixel_values_right"])
+    results = processor.post_process_disparity(outputs, inputs["original_sizes"], inputs["resized_sizes"])
+    return [result["predicted_disparity"] for result in results]
+
+
+def test_pipeline_factory_loads_the_task_from_a_folder(model_dir, pair_files):
+    stereo = pipeline("stereo-matching", model=str(model_dir), device="cpu")
+    assert isinstance(stereo, StereoMatchingPipeline)
+    assert isinstance(stereo.image_processor, ViTAStereoImageProcessor)
+    result = stereo(pair_files[:2])
+    assert set(result) == {"predicted_disparity", "disparity"}
+    assert result["predicted_disparity"].shape == SIZE and result["predicted_disparity"].dtype == torch.float32
+    assert result["disparity"].mode == "RGB" and result["disparity"].size == SIZE[::-1]
+
+
+def test_pipeline_matches_model_and_processor(stereo, model, pair_files):
+    left_path, right_path, left, right = pair_files
+    (expected,) = expected_disparity(model, left, right)
+    assert torch.equal(stereo((left_path, right_path))["predicted_disparity"], expected)
+    assert torch.equal(stereo(left, right)["predicted_disparity"], expected)
+    assert torch.equal(stereo((PIL.Image.fromarray(left), str(right_path)))["predicted_disparity"], expected)
+
+
+def test_batches_of_pairs_of_different_sizes_keep_order_and_sizes(stereo, model):
+    sizes = [(40, 90), (20, 30), (64, 64)]
+    lefts = [random_view(*size, seed=index) for index, size in enumerate(sizes)]
+    rights = [random_view(*size, seed=10 + index) for index, size in enumerate(sizes)]
+    results = stereo(list(zip(lefts, rights, strict=True)), batch_size=2)
+    assert [tuple(result["predicted_disparity"].shape) for result in results] == sizes
+    expected = expected_disparity(model, lefts[:2], rights[:2]) + expected_disparity(model, lefts[2:], rights[2:])
+    for result, disparity in zip(results, expected, strict=True):
+        assert torch.equal(result["predicted_disparity"], disparity)
+    assert len(stereo(lefts, rights)) == 3
+
+
+def test_resize_returns_the_original_size(stereo, model, pair_files):
+    _, _, left, right = pair_files
+    result = stereo((left, right), max_size=48)
+    (expected,) = expected_disparity(model, left, right, max_size=48)
+    assert result["predicted_disparity"].shape == SIZE
+    assert torch.equal(result["predicted_disparity"], expected)
+
+
+def test_depth_from_focal_length_and_baseline(stereo, pair_files):
+    result = stereo(pair_files[:2], focal_length=500.0, baseline=0.2)
+    disparity, depth = result["predicted_disparity"], result["depth"]
+    assert depth.shape == SIZE and torch.isfinite(depth).all()
+    positive = disparity > 0
+    torch.testing.assert_close(depth[positive], 100.0 / disparity[positive])
+    assert (depth[~positive] == 0).all()
+
+
+def test_num_iterations_and_dtype_reach_the_model(stereo):
+    seen = {}
+
+    def record_call(module, args, kwargs):
+        seen["num_iterations"] = kwargs.get("num_iterations")
+
+    def record_dtype(module, args, output):
+        seen["dtype"] = output.dtype
+
+    first_layer = next(m for m in stereo.model.modules() if isinstance(m, torch.nn.Conv2d | torch.nn.Linear))
+    hooks = [
+        stereo.model.register_forward_pre_hook(record_call, with_kwargs=True),
+        first_layer.register_forward_hook(record_dtype),
+    ]
+    try:
+        view = random_view(16, 16, seed=3)
+        result = stereo((view, view), num_iterations=1, dtype="bfloat16")
+        assert seen == {"num_iterations": 1, "dtype": torch.bfloat16}
+        assert result["predicted_disparity"].dtype == torch.float32
+        stereo((view, view))
+        assert seen == {"num_iterations": None, "dtype": torch.float32}
+    finally:
+        for hook in hooks:
+            hook.remove()
+
+
+def test_pipeline_without_a_saved_processor_uses_the_model_padding(model):
+    stereo = StereoMatchingPipeline(model=model, device="cpu")
+    assert stereo.image_processor.pad_multiple == model.config.padding_multiple
+
+
+def test_unreadable_file_names_the_path(stereo, tmp_path, pair_files):
+    with pytest.raises(ImageFileError, match="missing.png"):
+        stereo((pair_files[0], tmp_path / "missing.png"))
+
+
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (lambda stereo, view: stereo([]), "Got no stereo pairs"),
+        (lambda stereo, view: stereo(view), "Expected a \\(left, right\\) pair or a list of pairs, got ndarray"),
+        (lambda stereo, view: stereo([(view, view), (view,)]), "Pair 1 is not a \\(left, right\\) pair"),
+        (lambda stereo, view: stereo([view, view], [view]), "Got 2 left images but 1 right images"),
+        (lambda stereo, view: stereo((view, view), focal_length=500.0), "needs both focal_length"),
+        (lambda stereo, view: stereo((view, view), focal_length=5.0, baseline=-1.0), "must be positive"),
+        (lambda stereo, view: stereo((view, view), dtype="int8"), "dtype must be one of"),
+    ],
+)
+def test_bad_pipeline_inputs(stereo, call, message):
+    with pytest.raises(ValueError, match=message):
+        call(stereo, random_view(8, 8, seed=0))
+
+
+def test_disparity_to_depth_is_finite_and_zero_where_invalid():
+    disparity = torch.tensor([10.0, 0.0, -2.0, float("nan"), float("inf"), 0.5])
+    depth = disparity_to_depth(disparity, focal_length=100.0, baseline=0.5)
+    assert torch.equal(depth, torch.tensor([5.0, 0.0, 0.0, 0.0, 0.0, 100.0]))
+
+
+def test_colorize_disparity_scale_and_invalid_pixels():
+    disparity = np.array([[0.0, 10.0, 20.0, 40.0, np.nan, -1.0]], dtype=np.float32)
+    picture = np.asarray(colorize_disparity(disparity, max_disparity=20.0, colormap="turbo"))
+    assert picture.shape == (1, 6, 3) and picture.dtype == np.uint8
+    scale = cv2.cvtColor(
+        cv2.applyColorMap(np.array([[128, 255]], dtype=np.uint8), COLORMAPS["turbo"]), cv2.COLOR_BGR2RGB
+    )
+    np.testing.assert_array_equal(picture[0, 1], scale[0, 0])  # 10 / 20 of the scale
+    np.testing.assert_array_equal(picture[0, 2], scale[0, 1])  # the top of the scale
+    np.testing.assert_array_equal(picture[0, 3], scale[0, 1])  # above the top: clipped
+    assert not picture[0, [0, 4, 5]].any()  # zero, NaN and negative disparity are black
+
+
+def test_colorize_disparity_defaults_to_the_99th_percentile():
+    disparity = torch.linspace(1, 100, 100).reshape(10, 10)
+    percentile = float(np.percentile(disparity.numpy(), 99))
+    assert colorize_disparity(disparity) == colorize_disparity(disparity.numpy(), max_disparity=percentile)
+    assert colorize_disparity(disparity) != colorize_disparity(disparity, max_disparity=100.0)
+    assert not np.asarray(colorize_disparity(np.zeros((3, 4)))).any()
+
+
+def test_colorize_disparity_errors():
+    with pytest.raises(ValueError, match="Unknown colormap 'rainbow'"):
+        colorize_disparity(np.ones((2, 2)), colormap="rainbow")
+    with pytest.raises(ValueError, match=r"\(H, W\) disparity map, got shape \(1, 2, 2\)"):
+        colorize_disparity(np.ones((1, 2, 2)))
+    with pytest.raises(ValueError, match="max_disparity must be positive"):
+        colorize_disparity(np.ones((2, 2)), max_disparity=0.0)
