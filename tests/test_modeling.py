@@ -6,7 +6,7 @@ import pytest
 import torch
 from transformers import AutoConfig, AutoModel
 
-from tests.helpers import random_pair, tiny_config, tiny_model
+from tests.helpers import random_pair, tiny_model
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel
 
 

@@ -6,15 +6,12 @@ checkpoint, converted with the library's converter, and the converted model must
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 import torch
 from safetensors.torch import load_file
 
-from vitas_hf.conversion import convert_checkpoint, convert_state_dict
-
 from tests.helpers import FIXTURES, fixture_config, official_fixture
+from vitas_hf.conversion import convert_checkpoint, convert_state_dict
 
 FIXTURE = FIXTURES / "vitas_igev_tiny"
 
