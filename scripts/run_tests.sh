@@ -1,10 +1,7 @@
 #!/usr/bin/env bash
-# Installs vitas-hf with its test tools into ./.venv (CPU torch first) and runs the test suite.
+# Installs vitas-hf with its test tools into ./.venv, lints, and runs the test suite. Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-python3 -m venv .venv
-.venv/bin/python -m pip install --quiet --upgrade pip
-.venv/bin/python -m pip install --quiet torch==2.13.0
-.venv/bin/python -m pip install --quiet -e ".[dev]"
-.venv/bin/ruff check src tests examples benchmarks
+bash scripts/install.sh dev
+.venv/bin/ruff check src tests examples benchmarks scripts
 .venv/bin/python -m pytest -q "$@"

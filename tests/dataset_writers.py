@@ -60,7 +60,12 @@ def write_kitti(
 def write_sceneflow(root: Path, height: int = 32, width: int = 48, seed: int = 0) -> Path:
     """One frame per SceneFlow subset and split (FlyingThings3D TRAIN and TEST, Driving, Monkaa), both passes."""
     rng = np.random.default_rng(seed)
-    sequences = ["FlyingThings3D/{}/TRAIN/A/0000", "FlyingThings3D/{}/TEST/B/0001", "Driving/{}/15mm/fwd/fast", "Monkaa/{}/eating"]
+    sequences = [
+        "FlyingThings3D/{}/TRAIN/A/0000",
+        "FlyingThings3D/{}/TEST/B/0001",
+        "Driving/{}/15mm/fwd/fast",
+        "Monkaa/{}/eating",
+    ]
     for sequence in sequences:
         for pass_name in ("frames_finalpass", "frames_cleanpass"):
             frames = Path(root) / sequence.format(pass_name)

@@ -49,7 +49,9 @@ def test_sparse_rescaling_moves_points_without_inventing_values():
 def test_random_rescale_multiplies_disparity_by_the_horizontal_factor():
     sample = make_sample()
     sample.disparity[sample.valid] = 5.0
-    augmentation = StereoAugmentation(crop_size=None, color_jitter=None, erase_prob=0, scale_range=(1, 1), stretch_prob=0)
+    augmentation = StereoAugmentation(
+        crop_size=None, color_jitter=None, erase_prob=0, scale_range=(1, 1), stretch_prob=0
+    )
     out = augmentation(sample, np.random.default_rng(0))
     assert out.size == (80, 120)
     np.testing.assert_allclose(out.disparity[out.valid], 10.0, rtol=1e-5)
@@ -96,7 +98,9 @@ def test_erasing_touches_only_the_right_image():
     np.testing.assert_array_equal(out.left, sample.left)
     changed = (out.right != sample.right).any(-1)
     assert changed.any()
-    np.testing.assert_allclose(out.right[changed], np.broadcast_to(sample.right.reshape(-1, 3).mean(0), (changed.sum(), 3)))
+    np.testing.assert_allclose(
+        out.right[changed], np.broadcast_to(sample.right.reshape(-1, 3).mean(0), (changed.sum(), 3))
+    )
     assert sample.right.dtype == np.uint8  # the input sample is not modified
 
 

@@ -153,6 +153,10 @@ def test_16_bit_inputs_scale_by_65535(processor):
     image = random_image(6, 6)
     deep = image.astype(np.uint16) * 257
     assert torch.equal(processor(deep, deep)["pixel_values_left"], processor(image, image)["pixel_values_left"])
+    gray = PIL.Image.fromarray(deep[:, :, 0])
+    assert gray.mode.startswith("I;16")
+    expected = processor(image[:, :, 0], image[:, :, 0])["pixel_values_left"]
+    assert torch.equal(processor(gray, gray)["pixel_values_left"], expected)
 
 
 def test_batch_of_pairs_of_different_sizes(processor):

@@ -67,7 +67,10 @@ def test_statistics_add_up_across_processes():
     single.update(PREDICTION * 2, TARGET)
     gathered = StereoMetrics()
     statistics = torch.cat(
-        [gathered.image_statistics(PREDICTION, TARGET, noc_valid=NOC), gathered.image_statistics(PREDICTION * 2, TARGET)]
+        [
+            gathered.image_statistics(PREDICTION, TARGET, noc_valid=NOC),
+            gathered.image_statistics(PREDICTION * 2, TARGET),
+        ]
     )
     gathered.add_statistics(statistics)
     assert gathered.compute() == pytest.approx(single.compute(), nan_ok=True)

@@ -88,6 +88,14 @@ def test_batches_of_pairs_of_different_sizes_keep_order_and_sizes(stereo, model)
     assert len(stereo(lefts, rights)) == 3
 
 
+def test_stacked_views_are_a_batch_of_pairs(stereo, model):
+    lefts, rights = torch.rand(2, 3, 20, 30), torch.rand(2, 3, 20, 30)
+    results = stereo(lefts, rights)
+    assert len(results) == 2
+    for result, left, right in zip(results, lefts, rights, strict=True):
+        assert torch.equal(result["predicted_disparity"], expected_disparity(model, left, right)[0])
+
+
 def test_resize_returns_the_original_size(stereo, model, pair_files):
     _, _, left, right = pair_files
     result = stereo((left, right), max_size=48)

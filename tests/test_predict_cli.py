@@ -92,6 +92,14 @@ def test_existing_outputs_are_not_overwritten(model_dir, pair, tmp_path, capsys)
     assert read_pfm(output / "scene_L_disp.pfm").shape == (HEIGHT, WIDTH)
 
 
+def test_input_images_are_never_overwritten(model_dir, tmp_path, capsys):
+    left, right = write_view(tmp_path / "a.png", 0), write_view(tmp_path / "a_disp.png", 1)
+    original = right.read_bytes()
+    assert predict(model_dir, "--left", left, "--right", right, "--output", tmp_path, "--overwrite") == 2
+    assert "outputs would replace input images" in capsys.readouterr().err
+    assert right.read_bytes() == original
+
+
 def test_kitti_layout_with_a_corrupt_image_reports_it_and_writes_the_rest(model_dir, tmp_path, capsys):
     for index in range(3):
         write_view(tmp_path / "kitti" / "image_2" / f"00000{index}_10.png", index)

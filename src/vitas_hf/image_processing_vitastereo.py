@@ -40,7 +40,9 @@ def _image_to_tensor(image: Any, name: str) -> torch.Tensor:
     [0, 1]. One channel is repeated to three and a fourth (alpha) channel is dropped.
     """
     if isinstance(image, PIL.Image.Image):
-        image = np.asarray(image if image.mode.startswith("I;16") else image.convert("RGB"))
+        image = (
+            np.asarray(image, dtype=np.uint16) if image.mode.startswith("I;16") else np.asarray(image.convert("RGB"))
+        )
     if isinstance(image, np.ndarray):
         if image.ndim not in (2, 3):
             raise ValueError(f"{name}: a numpy image must have shape (H, W) or (H, W, C), got {image.shape}")

@@ -51,8 +51,13 @@ def _autocast_dtype(dtype: str | torch.dtype | None) -> torch.dtype | None:
     return dtype
 
 
+def _is_batch(value: Any) -> bool:
+    """A (B, ...) stack of views: a 4-D array or tensor."""
+    return isinstance(value, np.ndarray | torch.Tensor) and value.ndim == 4
+
+
 def _is_view(value: Any) -> bool:
-    return isinstance(value, ImageSource)
+    return isinstance(value, ImageSource) and not _is_batch(value)
 
 
 def _load_view(view: ImageSource) -> PIL.Image.Image | np.ndarray | torch.Tensor:
@@ -164,6 +169,8 @@ class StereoMatchingPipeline(Pipeline):
     def _as_pairs(inputs: Any, right_images: Any) -> tuple[list[tuple[ImageSource, ImageSource]], bool]:
         """The inputs as a list of (left, right) pairs, and whether they were a single pair."""
         if right_images is not None:
+            if _is_batch(inputs) and _is_batch(right_images):
+                inputs, right_images = list(inputs), list(right_images)
             if _is_view(inputs) and _is_view(right_images):
                 return [(inputs, right_images)], True
             if isinstance(inputs, list | tuple) and isinstance(right_images, list | tuple):

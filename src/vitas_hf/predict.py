@@ -7,7 +7,8 @@ order) or from `--input DIR`, a dataset folder in a known layout: KITTI 2015 (`i
 Per pair `<name>`, the output folder gets `<name>_color.png` (colourised disparity), `<name>_disp.png` (KITTI 16-bit
 PNG, disparity x 256, 0 where not positive), `<name>_disp.pfm` (float32), with `--save-npy` also `<name>_disp.npy`,
 and with `--focal-length` and `--baseline` also `<name>_depth.pfm` (metres; and `.npy`). Existing files are never
-replaced without `--overwrite`. An unreadable pair is reported and skipped; the exit code is 1 if any pair failed.
+replaced without `--overwrite`, and input files never. An unreadable pair is reported and skipped. Exit code: 0 when
+every pair was written, 1 when some failed, 2 when the arguments were refused before running.
 """
 
 from __future__ import annotations
@@ -222,6 +223,11 @@ def main(args: argparse.Namespace) -> int:
 
     with_depth = args.focal_length is not None
     outputs = {pair.name: output_paths(pair.name, args.output, args.save_npy, with_depth) for pair in pairs}
+    inputs = {path.resolve() for pair in pairs for path in (pair.left, pair.right)}
+    clobbered = [path for paths in outputs.values() for path in paths.values() if path.resolve() in inputs]
+    if clobbered:
+        print(f"vitas-hf predict: outputs would replace input images: {_listing(clobbered)}", file=sys.stderr)
+        return 2
     existing = [path for paths in outputs.values() for path in paths.values() if path.exists()]
     if existing and not args.overwrite:
         print(f"vitas-hf predict: refusing to overwrite {_listing(existing)} (pass --overwrite)", file=sys.stderr)

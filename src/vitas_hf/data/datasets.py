@@ -266,6 +266,14 @@ DATASET_READERS: dict[str, Callable[..., list[dict]]] = {
 """Dataset name -> reader `(root, split, **options) -> records`. Options: `eval_every` (KITTI), `pass_name`
 (SceneFlow: `"finalpass"` or `"cleanpass"`), `resolution` (Middlebury's MiddEval3: `"F"`, `"H"` or `"Q"`)."""
 
+
+def reader_options(name: str, sceneflow_pass: str = "finalpass", middlebury_resolution: str = "F") -> dict[str, str]:
+    """The options of [`DATASET_READERS`] that dataset `name` takes, from the scripts' common flags."""
+    return {"sceneflow": {"pass_name": sceneflow_pass}, "middlebury": {"resolution": middlebury_resolution}}.get(
+        name, {}
+    )
+
+
 DATASET_LAYOUTS = {
     "kitti": "<root>/2012/training/colored_0/*_10.png and/or <root>/2015/training/image_2/*_10.png",
     "kitti2012": "<root>/training/colored_0/*_10.png",
@@ -483,6 +491,7 @@ __all__ = [
     "load_stereo_records",
     "mix_datasets",
     "read_calibration",
+    "reader_options",
     "split_missing_files",
     "with_stereo_transform",
 ]

@@ -1,0 +1,395 @@
+#!/usr/bin/env python
+"""
+Fine-tune (or pre-train) ViTAStereo with Accelerate, following the paper: AdamW (weight decay 1e-5) with a one-cycle
+schedule (IGEV-Stereo's: 1% warm-up, linear decay, lr 2e-4), the backbone frozen except its last blocks, BatchNorm
+frozen, 22 GRU iterations, random 320 x 720 crops with colour, rescaling and erasing augmentation.
+
+    accelerate launch examples/finetune_kitti.py \
+        --model_name_or_path converted/vitastereo --dataset kitti --data_root /data/KITTI --output_dir runs/kitti
+
+See docs/training.md for the data layouts, the flags and multi-GPU / multi-node launches.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import datasets
+import torch
+from accelerate import Accelerator
+from accelerate.logging import get_logger
+from accelerate.utils import set_seed
+from tqdm.auto import tqdm
+
+from vitas_hf import ViTAStereoConfig, ViTAStereoModel
+from vitas_hf.data.augmentation import ColorJitter, StereoAugmentation
+from vitas_hf.data.datasets import (
+    DATASET_READERS,
+    StereoTransform,
+    collate_stereo_batch,
+    load_stereo_records,
+    mix_datasets,
+    reader_options,
+    split_missing_files,
+    with_stereo_transform,
+)
+from vitas_hf.metrics import StereoMetrics
+from vitas_hf.training import (
+    NAN_POLICIES,
+    TRAINING_STATE_NAME,
+    EpochSampler,
+    GuardedOptimizationStep,
+    TrainingState,
+    checkpoint_dirs,
+    evaluate_stereo,
+    prune_checkpoints,
+    resolve_checkpoint,
+    save_checkpoint,
+    save_pretrained_atomically,
+    seconds_per_pair,
+)
+
+logger = get_logger(__name__)
+TRAIN_LOG_NAME = "train_log.jsonl"
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    model = parser.add_argument_group("model")
+    model.add_argument("--model_name_or_path", help="a folder saved with save_pretrained (e.g. a converted model)")
+    model.add_argument("--config_name", help="a config.json (or its folder) for a randomly initialised model")
+    model.add_argument("--num_iterations", type=int, help="GRU iterations in training (default config: 22)")
+    model.add_argument("--eval_iterations", type=int, help="GRU iterations at evaluation (default config: 32)")
+    model.add_argument("--train_batch_norm", action="store_true", help="update BatchNorm (frozen by default)")
+
+    data = parser.add_argument_group("data")
+    data.add_argument(
+        "--dataset",
+        nargs="+",
+        required=True,
+        choices=sorted(DATASET_READERS),
+        metavar="NAME",
+        help=f"training dataset(s), mixed when several: {', '.join(sorted(DATASET_READERS))}",
+    )
+    data.add_argument("--data_root", nargs="+", required=True, help="one root folder per --dataset")
+    data.add_argument(
+        "--dataset_weights",
+        nargs="+",
+        type=float,
+        help="mixing weights, one per --dataset (default: concatenate at natural sizes)",
+    )
+    data.add_argument("--train_split", default="train", choices=("train", "all"))
+    data.add_argument(
+        "--eval_dataset",
+        choices=sorted(DATASET_READERS),
+        help="evaluation dataset (default: the first --dataset, if it has an eval split)",
+    )
+    data.add_argument("--eval_data_root", help="its root (default: the first --data_root)")
+    data.add_argument("--max_eval_samples", type=int, help="evaluate on the first N pairs only")
+    data.add_argument("--sceneflow_pass", default="finalpass", choices=("finalpass", "cleanpass"))
+    data.add_argument("--middlebury_resolution", default="F", choices=("F", "H", "Q"))
+    data.add_argument(
+        "--crop_size",
+        nargs=2,
+        type=int,
+        default=(320, 720),
+        metavar=("HEIGHT", "WIDTH"),
+        help="random crop (padded to the model's padding_multiple for the forward pass)",
+    )
+    data.add_argument("--no_augmentation", action="store_true", help="random crops only (no colour, scale, erasing)")
+    data.add_argument(
+        "--skip_bad_samples",
+        action="store_true",
+        help="skip and count missing or corrupt samples instead of stopping with an error",
+    )
+    data.add_argument("--dataloader_num_workers", type=int, default=0)
+
+    optimization = parser.add_argument_group("optimisation")
+    optimization.add_argument("--max_steps", type=int, help="optimisation steps (default: from --num_train_epochs)")
+    optimization.add_argument("--num_train_epochs", type=float, default=200, help="paper: 200 for KITTI fine-tuning")
+    optimization.add_argument("--per_device_train_batch_size", type=int, default=2)
+    optimization.add_argument("--gradient_accumulation_steps", type=int, default=1)
+    optimization.add_argument("--learning_rate", type=float, default=2e-4, help="peak of the one-cycle schedule")
+    optimization.add_argument("--weight_decay", type=float, default=1e-5)
+    optimization.add_argument("--warmup_fraction", type=float, default=0.01, help="OneCycleLR pct_start")
+    optimization.add_argument("--max_grad_norm", type=float, default=1.0, help="<= 0: no clipping")
+    optimization.add_argument(
+        "--nan_policy",
+        default="skip",
+        choices=NAN_POLICIES,
+        help="on a NaN / inf loss: skip the step (loudly) or stop",
+    )
+    optimization.add_argument(
+        "--mixed_precision", choices=("no", "fp16", "bf16"), help="default: accelerate launch's setting"
+    )
+    optimization.add_argument("--seed", type=int, default=0)
+
+    run = parser.add_argument_group("run")
+    run.add_argument("--output_dir", required=True)
+    run.add_argument("--overwrite_output_dir", action="store_true", help="allow starting afresh over an earlier run")
+    run.add_argument("--checkpointing_steps", type=int, default=500)
+    run.add_argument("--checkpoints_total_limit", type=int, help="keep only the N latest checkpoints")
+    run.add_argument("--resume_from_checkpoint", help="'latest' (in --output_dir; starts afresh if none) or a path")
+    run.add_argument("--eval_steps", type=int, default=500, help="evaluate (and keep the best model) every N steps")
+    run.add_argument("--eval_max_disparity", type=float, help="ground truth limit of the metrics (default: config)")
+    default_tracker = "tensorboard" if importlib.util.find_spec("tensorboard") else "none"
+    run.add_argument("--report_to", default=default_tracker, help=f"Accelerate tracker(s) (default {default_tracker})")
+    args = parser.parse_args(argv)
+
+    if (args.model_name_or_path is None) == (args.config_name is None):
+        parser.error("give exactly one of --model_name_or_path and --config_name")
+    if len(args.data_root) != len(args.dataset):
+        parser.error(f"--data_root needs one folder per --dataset ({len(args.dataset)}), got {len(args.data_root)}")
+    if args.dataset_weights is not None and len(args.dataset_weights) != len(args.dataset):
+        parser.error("--dataset_weights needs one weight per --dataset")
+    return args
+
+
+def dataset_options(name: str, args: argparse.Namespace) -> dict[str, str]:
+    return reader_options(name, args.sceneflow_pass, args.middlebury_resolution)
+
+
+def load_records(
+    names: list[str], roots: list[str], split: str, args: argparse.Namespace
+) -> tuple[datasets.Dataset, int]:
+    """The records of each dataset's split, mixed; missing files fail here (or are dropped with --skip_bad_samples)."""
+    parts = [load_stereo_records(n, r, split, **dataset_options(n, args)) for n, r in zip(names, roots, strict=True)]
+    records = parts[0] if len(parts) == 1 else mix_datasets(parts, args.dataset_weights, seed=args.seed)
+    records, missing = split_missing_files(records)
+    if missing and not args.skip_bad_samples:
+        listed = "\n  ".join(missing[:10]) + (f"\n  ... and {len(missing) - 10} more" if len(missing) > 10 else "")
+        raise FileNotFoundError(
+            f"{len(missing)} sample(s) with missing files:\n  {listed}\n(--skip_bad_samples skips)"
+        )
+    if missing:
+        logger.warning(f"skipping {len(missing)} sample(s) with missing files, e.g. {missing[0]}")
+    if len(records) == 0:
+        raise ValueError(f"no usable samples in {names} ({split}) after dropping {len(missing)} with missing files")
+    return records, len(missing)
+
+
+def training_augmentation(args: argparse.Namespace) -> StereoAugmentation:
+    crop_size = tuple(args.crop_size)
+    if args.no_augmentation:
+        return StereoAugmentation(crop_size=crop_size, color_jitter=None, erase_prob=0.0, scale_prob=0.0)
+    return StereoAugmentation(crop_size=crop_size, color_jitter=ColorJitter())
+
+
+def load_model(args: argparse.Namespace) -> ViTAStereoModel:
+    if args.model_name_or_path:
+        return ViTAStereoModel.from_pretrained(args.model_name_or_path)
+    return ViTAStereoModel(ViTAStereoConfig.from_pretrained(args.config_name))
+
+
+def check_output_dir(output_dir: Path, args: argparse.Namespace) -> None:
+    """Refuses to start afresh over an earlier run's results unless --overwrite_output_dir."""
+    earlier = [p.name for p in (output_dir / "best", output_dir / "final", output_dir / TRAIN_LOG_NAME) if p.exists()]
+    earlier += [path.name for _, path in checkpoint_dirs(output_dir)]
+    if earlier and not args.overwrite_output_dir:
+        raise FileExistsError(
+            f"{output_dir} holds an earlier run ({', '.join(sorted(earlier))}); pass --resume_from_checkpoint latest "
+            "to continue it, or --overwrite_output_dir to start afresh"
+        )
+
+
+def keep_log_until(path: Path, step: int) -> None:
+    """Drops log lines of steps after `step` (written after the checkpoint a resumed run starts from)."""
+    if path.exists():
+        lines = [line for line in path.read_text().splitlines() if json.loads(line)["step"] <= step]
+        path.write_text("".join(line + "\n" for line in lines))
+
+
+def evaluate(model, eval_loader, accelerator, args, config) -> dict:
+    max_disparity = args.eval_max_disparity or config.max_disparity
+    metrics = StereoMetrics(max_disparity=max_disparity)
+    rows = evaluate_stereo(model, eval_loader, accelerator, metrics, args.eval_iterations, config.padding_multiple)
+    results = metrics.compute()
+    results["seconds_per_pair"] = seconds_per_pair(rows)
+    results["bad_samples"] = sum(row["error"] is not None for row in rows)
+    return results
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    output_dir = Path(args.output_dir)
+    accelerator_kwargs = {} if args.mixed_precision is None else {"mixed_precision": args.mixed_precision}
+    accelerator = Accelerator(
+        gradient_accumulation_steps=args.gradient_accumulation_steps,
+        log_with=None if args.report_to == "none" else args.report_to,
+        project_dir=str(output_dir),
+        step_scheduler_with_optimizer=False,  # stepped once per optimisation step, whatever the process count
+        **accelerator_kwargs,
+    )
+    set_seed(args.seed)
+    checkpoint = resolve_checkpoint(output_dir, args.resume_from_checkpoint)
+    if checkpoint is None:
+        check_output_dir(output_dir, args)
+
+    # Data: records of paths, decoded and augmented on the fly by the transform.
+    train_records, missing = load_records(args.dataset, args.data_root, args.train_split, args)
+    transform = StereoTransform(training_augmentation(args), seed=args.seed, skip_bad_samples=args.skip_bad_samples)
+    train_dataset = with_stereo_transform(train_records, transform)
+    sampler = EpochSampler(len(train_dataset), seed=args.seed)
+    train_loader = torch.utils.data.DataLoader(
+        train_dataset,
+        batch_size=args.per_device_train_batch_size,
+        sampler=sampler,
+        collate_fn=collate_stereo_batch,
+        num_workers=args.dataloader_num_workers,
+        drop_last=True,
+    )
+    eval_loader = None
+    eval_name, eval_root = args.eval_dataset or args.dataset[0], args.eval_data_root or args.data_root[0]
+    if args.eval_steps:
+        try:
+            eval_records = load_stereo_records(eval_name, eval_root, "eval", **dataset_options(eval_name, args))
+        except ValueError as error:
+            if args.eval_dataset:
+                raise
+            logger.warning(f"no evaluation during training: {error}")
+        else:
+            if args.max_eval_samples:
+                eval_records = eval_records.select(range(min(args.max_eval_samples, len(eval_records))))
+            eval_transform = StereoTransform(skip_bad_samples=args.skip_bad_samples)
+            eval_loader = torch.utils.data.DataLoader(
+                eval_records.with_transform(eval_transform), batch_size=1, collate_fn=collate_stereo_batch
+            )
+
+    train_loader = accelerator.prepare(train_loader)
+    steps_per_epoch = len(train_loader) // args.gradient_accumulation_steps
+    if steps_per_epoch == 0:
+        raise ValueError(
+            f"{len(train_dataset)} training samples do not fill one step of {args.per_device_train_batch_size} "
+            f"x {accelerator.num_processes} processes x {args.gradient_accumulation_steps} accumulation steps"
+        )
+    max_steps = args.max_steps or math.ceil(args.num_train_epochs * steps_per_epoch)
+
+    # Model, optimiser and schedule.
+    model = load_model(args)
+    config = model.config
+    model.freeze_backbone()
+    if not args.train_batch_norm:
+        model.freeze_batch_norm()
+    model.train()
+    optimizer = torch.optim.AdamW(
+        [p for p in model.parameters() if p.requires_grad],
+        lr=args.learning_rate,
+        weight_decay=args.weight_decay,
+        eps=1e-8,
+    )
+    scheduler = torch.optim.lr_scheduler.OneCycleLR(
+        optimizer,
+        max_lr=args.learning_rate,
+        total_steps=max_steps,
+        pct_start=args.warmup_fraction,
+        cycle_momentum=False,
+        anneal_strategy="linear",
+    )
+    model, optimizer, scheduler = accelerator.prepare(model, optimizer, scheduler)
+    if eval_loader is not None:
+        eval_loader = accelerator.prepare(eval_loader)
+
+    state = TrainingState(bad_samples=missing)
+    log_path = output_dir / TRAIN_LOG_NAME
+    if checkpoint is not None:
+        accelerator.load_state(str(checkpoint))
+        state = TrainingState.load(checkpoint / TRAINING_STATE_NAME)
+        logger.info(f"resumed from {checkpoint} at step {state.global_step}", main_process_only=True)
+    if accelerator.is_main_process:
+        output_dir.mkdir(parents=True, exist_ok=True)
+        if checkpoint is None:
+            log_path.unlink(missing_ok=True)
+            (output_dir / "training_args.json").write_text(json.dumps(vars(args), indent=2) + "\n")
+        keep_log_until(log_path, state.global_step)
+    tracker_config = {k: v if isinstance(v, int | float | str | bool) else str(v) for k, v in vars(args).items()}
+    accelerator.init_trackers("vitastereo", config=tracker_config)
+
+    trainer = GuardedOptimizationStep(
+        accelerator,
+        model,
+        optimizer,
+        scheduler,
+        max_grad_norm=args.max_grad_norm,
+        nan_policy=args.nan_policy,
+        num_iterations=args.num_iterations,
+        padding_multiple=config.padding_multiple,
+    )
+    logger.info(
+        f"{len(train_dataset)} training pairs, {steps_per_epoch} steps per epoch, {max_steps} steps, global batch "
+        f"{args.per_device_train_batch_size * accelerator.num_processes * args.gradient_accumulation_steps}",
+        main_process_only=True,
+    )
+    progress = tqdm(total=max_steps, initial=state.global_step, disable=not accelerator.is_local_main_process)
+    local_bad_samples = 0
+    while state.global_step < max_steps:
+        epoch, steps_done = divmod(state.global_step, steps_per_epoch)
+        transform.set_epoch(epoch)
+        skipped_batches = steps_done * args.gradient_accumulation_steps
+        loader = accelerator.skip_first_batches(train_loader, skipped_batches) if skipped_batches else train_loader
+        loader.set_epoch(epoch)  # seeds the sampler: the same order on every process and after a resume
+        micro_batches_left = (steps_per_epoch - steps_done) * args.gradient_accumulation_steps
+        for _, batch in zip(range(micro_batches_left), loader, strict=False):  # leftovers that fill no step: unused
+            local_bad_samples += len(batch["bad_samples"])
+            for message in batch["bad_samples"]:
+                logger.warning(f"skipping a bad sample: {message}", main_process_only=False)
+            result = trainer.micro_batch(batch, state.global_step + 1)
+            if result is None:
+                continue
+            state.global_step += 1
+            state.skipped_steps += result.skipped
+            progress.update(1)
+            entry = {
+                "step": state.global_step,
+                "epoch": epoch,
+                "loss": result.loss,
+                "learning_rate": result.learning_rate,
+                "skipped": result.skipped,
+                "frames": result.frame_ids,
+            }
+            accelerator.log(
+                {k: entry[k] for k in ("loss", "learning_rate") if entry[k] is not None}, step=state.global_step
+            )
+            if accelerator.is_main_process:
+                with log_path.open("a") as log:
+                    log.write(json.dumps(entry) + "\n")
+                progress.set_postfix(loss=result.loss, lr=result.learning_rate)
+
+            done = state.global_step >= max_steps
+            if eval_loader is not None and (state.global_step % args.eval_steps == 0 or done):
+                results = evaluate(model, eval_loader, accelerator, args, config)
+                accelerator.log({f"eval/{k}": v for k, v in results.items()}, step=state.global_step)
+                logger.info(f"step {state.global_step}: {json.dumps(results)}", main_process_only=True)
+                if accelerator.is_main_process:
+                    with log_path.open("a") as log:
+                        log.write(json.dumps({"step": state.global_step, "eval": results}) + "\n")
+                if math.isfinite(results["epe_all"]) and (
+                    state.best_epe is None or results["epe_all"] < state.best_epe
+                ):
+                    state.best_epe, state.best_step = results["epe_all"], state.global_step
+                    save_pretrained_atomically(accelerator, model, output_dir / "best")
+            if state.global_step % args.checkpointing_steps == 0 or done:
+                bad_so_far = int(accelerator.reduce(torch.tensor(local_bad_samples, device=accelerator.device)).item())
+                local_bad_samples = 0
+                state.bad_samples += bad_so_far
+                save_checkpoint(accelerator, output_dir, state)
+                if accelerator.is_main_process and args.checkpoints_total_limit:
+                    prune_checkpoints(output_dir, args.checkpoints_total_limit)
+            if done:
+                break
+    progress.close()
+
+    save_pretrained_atomically(accelerator, model, output_dir / "final")
+    accelerator.end_training()
+    logger.info(
+        f"done: {state.global_step} steps ({state.skipped_steps} skipped), {state.bad_samples} bad sample(s) "
+        f"skipped, best EPE {state.best_epe} at step {state.best_step}; saved {output_dir / 'final'}",
+        main_process_only=True,
+    )
+
+
+if __name__ == "__main__":
+    main()

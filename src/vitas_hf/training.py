@@ -1,0 +1,387 @@
+"""
+Pieces of the ViTAStereo training loop on Accelerate, shared by `examples/finetune_kitti.py`,
+`examples/evaluate.py` and the tests.
+
+- [`EpochSampler`]: a shuffle per epoch from `(seed, epoch)`, the same on every process and after a resume.
+- [`GuardedOptimizationStep`]: forward and backward of each micro-batch under `accelerator.accumulate`, a NaN / inf
+  guard decided the same on every process before anything touches the weights, gradient clipping, the optimiser and
+  scheduler steps.
+- [`save_checkpoint`] (atomic: written to a hidden folder, then renamed), [`find_latest_checkpoint`] (only complete
+  checkpoints), [`TrainingState`] (step counters saved in each checkpoint).
+- [`evaluate_stereo`]: the metrics of [`~vitas_hf.metrics.StereoMetrics`] over a split, sharded across processes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shutil
+import statistics
+import time
+import warnings
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from accelerate import Accelerator
+from accelerate.logging import get_logger
+from accelerate.utils import gather_object
+
+from .metrics import StereoMetrics
+
+logger = get_logger(__name__)
+
+CHECKPOINT_PATTERN = re.compile(r"^checkpoint-(\d+)$")
+TRAINING_STATE_NAME = "training_state.json"
+NAN_POLICIES = ("skip", "stop")
+
+
+class NonFiniteLossError(RuntimeError):
+    """A NaN or infinite training loss under `nan_policy="stop"`."""
+
+
+class EpochSampler(torch.utils.data.Sampler[int]):
+    """
+    A random order of `num_samples` indices per epoch, drawn from `numpy.random.default_rng((seed, epoch))`: the
+    same on every process (Accelerate then shards the batches) and for a resumed run. Call `set_epoch` before
+    iterating.
+    """
+
+    def __init__(self, num_samples: int, seed: int = 0):
+        self.num_samples = num_samples
+        self.seed = seed
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return self.num_samples
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(np.random.default_rng((self.seed, self.epoch)).permutation(self.num_samples).tolist())
+
+
+@dataclass
+class TrainingState:
+    """The counters a checkpoint needs besides model, optimiser, scheduler and RNG states (saved as JSON)."""
+
+    global_step: int = 0
+    skipped_steps: int = 0
+    bad_samples: int = 0
+    best_epe: float | None = None
+    best_step: int | None = None
+
+    def save(self, path: str | os.PathLike) -> None:
+        Path(path).write_text(json.dumps(asdict(self), indent=2) + "\n")
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> TrainingState:
+        return cls(**json.loads(Path(path).read_text()))
+
+
+def checkpoint_dirs(output_dir: str | os.PathLike) -> list[tuple[int, Path]]:
+    """Complete checkpoints `checkpoint-<step>` (with their training state) in `output_dir`, by step."""
+    found = []
+    for path in Path(output_dir).glob("checkpoint-*"):
+        match = CHECKPOINT_PATTERN.match(path.name)
+        if match and (path / TRAINING_STATE_NAME).is_file():
+            found.append((int(match.group(1)), path))
+    return sorted(found)
+
+
+def find_latest_checkpoint(output_dir: str | os.PathLike) -> Path | None:
+    """The complete checkpoint with the highest step; half-written folders (hidden, no training state) never count."""
+    found = checkpoint_dirs(output_dir)
+    return found[-1][1] if found else None
+
+
+def resolve_checkpoint(output_dir: str | os.PathLike, resume_from_checkpoint: str | None) -> Path | None:
+    """
+    `"latest"`: the latest complete checkpoint in `output_dir` (None if there is none, to start afresh); a path: that
+    checkpoint, which must be complete.
+    """
+    if resume_from_checkpoint is None:
+        return None
+    if resume_from_checkpoint == "latest":
+        return find_latest_checkpoint(output_dir)
+    path = Path(resume_from_checkpoint)
+    if not (path / TRAINING_STATE_NAME).is_file():
+        raise FileNotFoundError(f"{path} is not a complete checkpoint (no {TRAINING_STATE_NAME} in it)")
+    return path
+
+
+def save_checkpoint(accelerator: Accelerator, output_dir: str | os.PathLike, state: TrainingState) -> Path:
+    """
+    `accelerator.save_state` into `output_dir/checkpoint-<step>`, atomically: every process writes into a hidden
+    `.partial-checkpoint-<step>` folder, the main process adds the training state last and renames the folder. A crash
+    before the rename leaves only the hidden folder, which [`find_latest_checkpoint`] ignores. Call on every process.
+    """
+    output_dir = Path(output_dir)
+    final = output_dir / f"checkpoint-{state.global_step}"
+    partial = output_dir / f".partial-checkpoint-{state.global_step}"
+    if accelerator.is_main_process and partial.exists():
+        shutil.rmtree(partial)  # left over from a crash
+    accelerator.wait_for_everyone()
+    accelerator.save_state(str(partial))
+    accelerator.wait_for_everyone()
+    if accelerator.is_main_process:
+        state.save(partial / TRAINING_STATE_NAME)
+        if final.exists():  # only when the caller allowed overwriting a previous run's checkpoint of this step
+            shutil.rmtree(final)
+        os.replace(partial, final)
+    accelerator.wait_for_everyone()
+    return final
+
+
+def save_pretrained_atomically(accelerator: Accelerator, model: torch.nn.Module, path: str | os.PathLike) -> Path:
+    """
+    `save_pretrained` of the unwrapped model into `path`, replacing an earlier save there only once the new one is
+    complete (written to a hidden sibling folder, then renamed). Call on every process.
+    """
+    path = Path(path)
+    partial, previous = path.with_name(f".partial-{path.name}"), path.with_name(f".previous-{path.name}")
+    if accelerator.is_main_process:
+        for leftover in (partial, previous):
+            if leftover.exists():
+                shutil.rmtree(leftover)
+    accelerator.wait_for_everyone()
+    accelerator.unwrap_model(model).save_pretrained(
+        partial, is_main_process=accelerator.is_main_process, save_function=accelerator.save
+    )
+    accelerator.wait_for_everyone()
+    if accelerator.is_main_process:
+        if path.exists():
+            os.replace(path, previous)
+        os.replace(partial, path)
+        if previous.exists():
+            shutil.rmtree(previous)
+    accelerator.wait_for_everyone()
+    return path
+
+
+def prune_checkpoints(output_dir: str | os.PathLike, keep: int) -> list[Path]:
+    """Deletes all but the `keep` latest complete checkpoints; returns the deleted folders."""
+    deleted = [path for _, path in checkpoint_dirs(output_dir)[:-keep]] if keep > 0 else []
+    for path in deleted:
+        shutil.rmtree(path)
+    return deleted
+
+
+def any_process(accelerator: Accelerator, flag: bool) -> bool:
+    """Whether `flag` is True on at least one process (a collective: call it on every process)."""
+    flags = accelerator.gather(torch.tensor([int(flag)], device=accelerator.device))
+    return bool(flags.any().item())
+
+
+def pad_to_multiple(tensor: torch.Tensor, multiple: int, value: float = 0.0) -> torch.Tensor:
+    """Pads the last two dims (H, W) at the bottom and right to multiples of `multiple` with `value`."""
+    height, width = tensor.shape[-2:]
+    pad_height, pad_width = -height % multiple, -width % multiple
+    if not (pad_height or pad_width):
+        return tensor
+    return F.pad(tensor, (0, pad_width, 0, pad_height), value=value)
+
+
+def padded_model_inputs(batch: dict[str, Any], multiple: int) -> dict[str, torch.Tensor]:
+    """
+    The model's keyword arguments for a collated batch: both views padded bottom/right with 0 (in normalised space,
+    as the released code) to multiples of `multiple`, and the labels padded with 0 (unknown). Unknown pixels of
+    the batch are 0 in `disparity` already.
+    """
+    return {
+        "pixel_values_left": pad_to_multiple(batch["left"], multiple),
+        "pixel_values_right": pad_to_multiple(batch["right"], multiple),
+        "labels": pad_to_multiple(batch["disparity"], multiple),
+    }
+
+
+@dataclass
+class StepResult:
+    """What one optimisation step did: `loss` (mean over its micro-batches and processes; None if skipped)."""
+
+    loss: float | None
+    learning_rate: float
+    skipped: bool
+    reason: str | None = None
+    frame_ids: list[str] = field(default_factory=list)
+
+
+class GuardedOptimizationStep:
+    """
+    Runs micro-batches through the model and steps the optimiser once per accumulation window, under a NaN guard.
+
+    Call [`~GuardedOptimizationStep.micro_batch`] for each batch of the (prepared) dataloader; it returns a
+    [`StepResult`] when a window ends, else None. A window is skipped as a whole (gradients zeroed, no optimiser
+    step; the scheduler still steps so that the schedule stays tied to the step count) when, on any process, a
+    batch has no usable sample or the loss is NaN / inf; the check is gathered, so every process decides the same,
+    and it happens before `backward`, so a bad loss never reaches the weights. Under `nan_policy="stop"` a non-finite
+    loss raises [`NonFiniteLossError`] instead.
+
+    Args:
+        accelerator: the run's `Accelerator` (with `gradient_accumulation_steps` set).
+        model, optimizer, scheduler: prepared by the accelerator.
+        max_grad_norm: clip the gradient norm to this (None or <= 0: no clipping).
+        nan_policy: `"skip"` or `"stop"`.
+        num_iterations: GRU iterations (None: `config.train_iterations`).
+        padding_multiple: inputs are padded to it (the model's `config.padding_multiple`).
+    """
+
+    def __init__(
+        self,
+        accelerator: Accelerator,
+        model: torch.nn.Module,
+        optimizer: torch.optim.Optimizer,
+        scheduler: Any,
+        max_grad_norm: float | None = 1.0,
+        nan_policy: str = "skip",
+        num_iterations: int | None = None,
+        padding_multiple: int = 64,
+    ):
+        if nan_policy not in NAN_POLICIES:
+            raise ValueError(f"nan_policy must be one of {NAN_POLICIES}, got {nan_policy!r}")
+        self.accelerator = accelerator
+        self.model = model
+        self.optimizer = optimizer
+        self.scheduler = scheduler
+        self.max_grad_norm = max_grad_norm
+        self.nan_policy = nan_policy
+        self.num_iterations = num_iterations
+        self.padding_multiple = padding_multiple
+        self._losses: list[torch.Tensor] = []
+        self._frame_ids: list[str] = []
+        self._problem: str | None = None
+
+    def micro_batch(self, batch: dict[str, Any], step: int) -> StepResult | None:
+        """Forward / backward of one batch (`step`: the number of the optimisation step it belongs to, for messages)."""
+        self._frame_ids += batch["frame_id"]
+        with self.accelerator.accumulate(self.model):
+            if any_process(self.accelerator, batch["left"] is None):
+                self._problem = self._problem or "a process had no usable sample in its batch"
+            elif self._problem is None:
+                self._forward_backward(batch, step)
+            if not self.accelerator.sync_gradients:
+                return None
+            return self._finish_window()
+
+    def _forward_backward(self, batch: dict[str, Any], step: int) -> None:
+        loss = self.model(**padded_model_inputs(batch, self.padding_multiple), num_iterations=self.num_iterations).loss
+        if any_process(self.accelerator, not torch.isfinite(loss.detach()).item()):
+            message = f"step {step}: non-finite training loss (local value {loss.item()}, frames {batch['frame_id']})"
+            if self.nan_policy == "stop":
+                raise NonFiniteLossError(message + "; stopping (use --nan_policy skip to skip such steps)")
+            self._problem = message
+            return
+        self.accelerator.backward(loss)
+        self._losses.append(loss.detach())
+
+    def _finish_window(self) -> StepResult:
+        learning_rate = self.optimizer.param_groups[0]["lr"]
+        if self._problem is None:
+            if self.max_grad_norm and self.max_grad_norm > 0:
+                self.accelerator.clip_grad_norm_(self.model.parameters(), self.max_grad_norm)
+            self.optimizer.step()
+            loss = self.accelerator.reduce(torch.stack(self._losses).mean(), reduction="mean").item()
+        else:
+            logger.warning(f"skipping the optimisation step: {self._problem}", main_process_only=True)
+            loss = None
+        self.optimizer.zero_grad(set_to_none=True)
+        with warnings.catch_warnings():  # a skipped step on purpose still advances the schedule
+            warnings.filterwarnings("ignore", message="Detected call of `lr_scheduler.step\\(\\)` before")
+            self.scheduler.step()
+        frame_ids = gather_object(self._frame_ids)
+        result = StepResult(loss, learning_rate, self._problem is not None, self._problem, frame_ids)
+        self._losses, self._frame_ids, self._problem = [], [], None
+        return result
+
+
+@torch.inference_mode()
+def evaluate_stereo(
+    model: torch.nn.Module,
+    dataloader: torch.utils.data.DataLoader,
+    accelerator: Accelerator,
+    metrics: StereoMetrics,
+    num_iterations: int | None = None,
+    padding_multiple: int = 64,
+) -> list[dict[str, Any]]:
+    """
+    Runs `model` (in eval mode) over a prepared dataloader of collated batches and adds every image to `metrics`.
+
+    Inputs are padded bottom/right to `padding_multiple` and predictions cropped back. The statistics are gathered
+    from all processes (duplicates of Accelerate's even batches dropped), so `metrics.compute()` gives the same
+    result on every process.
+
+    Returns:
+        One dict per image, on every process: `dataset`, `frame_id`, `seconds` (model time for the pair) and its
+        metrics; a bad sample (skipped by the transform) appears with its `error` instead.
+    """
+    model = accelerator.unwrap_model(model)  # no DDP collectives: a process may have fewer usable images
+    was_training = model.training
+    model.eval()
+    rows = []
+    for batch in dataloader:
+        local = [{"dataset": None, "frame_id": None, "error": error} for error in batch["bad_samples"]]
+        if batch["left"] is not None:
+            height, width = batch["left"].shape[-2:]
+            if accelerator.device.type == "cuda":
+                torch.cuda.synchronize(accelerator.device)
+            start = time.perf_counter()
+            inputs = padded_model_inputs(batch, padding_multiple)
+            output = model(inputs["pixel_values_left"], inputs["pixel_values_right"], num_iterations=num_iterations)
+            prediction = output.predicted_disparity[..., :height, :width].float()
+            if accelerator.device.type == "cuda":
+                torch.cuda.synchronize(accelerator.device)
+            seconds = (time.perf_counter() - start) / len(prediction)
+            image_statistics = metrics.image_statistics(
+                prediction, batch["disparity"], batch["valid"], batch["noc_valid"]
+            ).cpu()
+            for index, frame_id in enumerate(batch["frame_id"]):
+                local.append(
+                    {
+                        "dataset": batch["dataset"][index],
+                        "frame_id": frame_id,
+                        "seconds": seconds,
+                        "statistics": image_statistics[index].tolist(),
+                        "error": None,
+                    }
+                )
+        rows += accelerator.gather_for_metrics(local, use_gather_object=True)
+    model.train(was_training)
+    for row in rows:
+        if row["error"] is None:
+            statistics_tensor = torch.tensor(row.pop("statistics"), dtype=torch.float64)
+            metrics.add_statistics(statistics_tensor[None])
+            row.update(metrics.metrics_from_statistics(statistics_tensor))
+    return rows
+
+
+def seconds_per_pair(rows: list[dict[str, Any]]) -> float:
+    """The median model time per pair of [`evaluate_stereo`]'s rows (the median leaves out the warm-up of the first)."""
+    times = [row["seconds"] for row in rows if row.get("error") is None]
+    return statistics.median(times) if times else math.nan
+
+
+__all__ = [
+    "EpochSampler",
+    "GuardedOptimizationStep",
+    "NonFiniteLossError",
+    "StepResult",
+    "TrainingState",
+    "any_process",
+    "checkpoint_dirs",
+    "evaluate_stereo",
+    "find_latest_checkpoint",
+    "pad_to_multiple",
+    "padded_model_inputs",
+    "prune_checkpoints",
+    "resolve_checkpoint",
+    "save_checkpoint",
+    "save_pretrained_atomically",
+    "seconds_per_pair",
+]

@@ -1,0 +1,185 @@
+"""
+End to end on CPU: `examples/finetune_kitti.py` under `accelerate launch --cpu --num_processes 2` scales like one
+process with the global batch, resumes a killed run exactly, and `examples/evaluate.py` agrees with its evaluation;
+the NaN guard decides alike on every process.
+
+The tiny KITTI 2015 folder has dense ground truth and the runs crop only (`--no_augmentation`): the loss is a mean
+over valid pixels, so one process with batch 2 equals two processes with batch 1 (gradients averaged) only when
+every sample has as many valid pixels.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from tests.dataset_writers import write_kitti
+from tests.helpers import tiny_model
+
+REPO = Path(__file__).resolve().parents[1]
+FINETUNE = REPO / "examples/finetune_kitti.py"
+EVALUATE = REPO / "examples/evaluate.py"
+MAX_STEPS = 3
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def command(script: Path, *arguments: str, num_processes: int = 1) -> list[str]:
+    if num_processes == 1:
+        return [sys.executable, str(script), *arguments]
+    launch = ["-m", "accelerate.commands.launch", "--cpu", "--num_processes", str(num_processes)]
+    launch += ["--num_machines", "1", "--mixed_precision", "no", "--dynamo_backend", "no"]
+    return [sys.executable, *launch, "--main_process_port", str(free_port()), str(script), *arguments]
+
+
+def environment() -> dict:
+    # One thread per process: the machine's cores are shared by both processes (and by other test runs).
+    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO), "TOKENIZERS_PARALLELISM": "false"}
+
+
+def run(script: Path, *arguments: str, num_processes: int = 1) -> subprocess.CompletedProcess:
+    result = subprocess.run(
+        command(script, *arguments, num_processes=num_processes),
+        env=environment(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-6000:]
+    return result
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    root = tmp_path_factory.mktemp("finetune")
+    tiny_model(pafm_drop_path=0.0).save_pretrained(root / "model")
+    write_kitti(root / "kitti", num_frames=6, density=1.0)  # KITTI Train: 000001-000004, KITTI Eval: 000000, 000005
+    return root
+
+
+def training_arguments(workspace: Path, output_dir: Path, batch_size: int) -> list[str]:
+    return [
+        "--model_name_or_path", str(workspace / "model"), "--dataset", "kitti2015",
+        "--data_root", str(workspace / "kitti"), "--output_dir", str(output_dir), "--max_steps", str(MAX_STEPS),
+        "--per_device_train_batch_size", str(batch_size), "--crop_size", "64", "128", "--no_augmentation",
+        "--checkpointing_steps", "1", "--eval_steps", str(MAX_STEPS), "--learning_rate", "1e-3",
+        "--report_to", "none", "--seed", "3",
+    ]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def two_processes(workspace):
+    """The reference run: 2 processes x batch 1, uninterrupted."""
+    output_dir = workspace / "two_processes"
+    run(FINETUNE, *training_arguments(workspace, output_dir, 1), num_processes=2)
+    return output_dir
+
+
+def weights(path: Path) -> dict[str, torch.Tensor]:
+    return load_file(path / "model.safetensors")
+
+
+def assert_same_weights(first: Path, second: Path) -> None:
+    a, b = weights(first), weights(second)
+    assert a.keys() == b.keys()
+    for name in a:
+        torch.testing.assert_close(a[name], b[name], rtol=1e-4, atol=1e-6, msg=name)
+
+
+def training_log(output_dir: Path) -> dict[int, dict]:
+    entries = [json.loads(line) for line in (output_dir / "train_log.jsonl").read_text().splitlines()]
+    return {entry["step"]: entry for entry in entries if "eval" not in entry}
+
+
+def test_two_processes_with_batch_1_match_one_process_with_batch_2(workspace, two_processes):
+    one_process = workspace / "one_process"
+    run(FINETUNE, *training_arguments(workspace, one_process, 2))
+    initial = weights(workspace / "model")
+    after_first_step = weights(two_processes / "checkpoint-1")
+    assert any(not torch.equal(initial[name], after_first_step[name]) for name in initial)  # training happened
+    for step in range(1, MAX_STEPS + 1):
+        assert_same_weights(two_processes / f"checkpoint-{step}", one_process / f"checkpoint-{step}")
+    assert_same_weights(two_processes / "final", one_process / "final")
+    two, one = training_log(two_processes), training_log(one_process)
+    assert [two[s]["frames"] for s in two] == [one[s]["frames"] for s in one]
+    assert all(len(entry["frames"]) == 2 for entry in two.values())
+    assert [two[s]["learning_rate"] for s in two] == pytest.approx([one[s]["learning_rate"] for s in one])
+
+
+def test_a_killed_run_resumes_with_the_same_steps_schedule_and_data(workspace, two_processes):
+    output_dir = workspace / "killed"
+    arguments = training_arguments(workspace, output_dir, 1)
+    process = subprocess.Popen(
+        command(FINETUNE, *arguments, num_processes=2),
+        env=environment(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        deadline = time.monotonic() + 240
+        while not (output_dir / "checkpoint-1/training_state.json").exists():
+            assert process.poll() is None, "the run ended before its first checkpoint"
+            assert time.monotonic() < deadline, "no checkpoint within the time limit"
+            time.sleep(0.05)
+    finally:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
+    assert not (output_dir / "final").exists(), "the run finished before it was killed"
+
+    run(FINETUNE, *arguments, "--resume_from_checkpoint", "latest", num_processes=2)
+    assert_same_weights(two_processes / "final", output_dir / "final")
+    resumed, reference = training_log(output_dir), training_log(two_processes)
+    assert sorted(resumed) == list(range(1, MAX_STEPS + 1))
+    for step in reference:
+        assert resumed[step]["frames"] == reference[step]["frames"], step
+        assert resumed[step]["learning_rate"] == pytest.approx(reference[step]["learning_rate"]), step
+    final_state = json.loads((output_dir / f"checkpoint-{MAX_STEPS}/training_state.json").read_text())
+    assert final_state["global_step"] == MAX_STEPS
+    assert not list(output_dir.glob(".partial-*"))
+
+
+def test_evaluate_script_matches_the_evaluation_during_training(workspace, two_processes):
+    output_dir = workspace / "evaluation"
+    result = run(
+        EVALUATE, "--model_name_or_path", str(two_processes / "best"), "--dataset", "kitti2015",
+        "--data_root", str(workspace / "kitti"), "--output_dir", str(output_dir),
+    )  # fmt: skip
+    metrics = json.loads((output_dir / "metrics.json").read_text())
+    logged = [json.loads(line) for line in (two_processes / "train_log.jsonl").read_text().splitlines()]
+    during_training = next(entry["eval"] for entry in logged if "eval" in entry)  # 2 processes, 1 image each
+    assert metrics["num_images"] == during_training["num_images"] == 2
+    for name in ("epe_all", "d1_all", "bad_2_noc", "bad_3_all", "image_mean_epe_all"):
+        assert metrics[name] == pytest.approx(during_training[name], rel=1e-5), name
+    table = (output_dir / "metrics.md").read_text()
+    assert "EPE (px)" in table and "bad-2 noc (%)" in table and "Time (s/pair)" in table and table in result.stdout
+    per_image = [json.loads(line) for line in (output_dir / "per_image.jsonl").read_text().splitlines()]
+    assert [row["frame_id"] for row in per_image] == ["000000_10", "000005_10"]
+
+
+@pytest.mark.parametrize("nan_policy", ["skip", "stop"])
+def test_a_nan_on_one_process_is_handled_alike_on_every_process(tmp_path, nan_policy):
+    run(REPO / "tests/training_helpers.py", str(tmp_path), nan_policy, num_processes=2)
+    ranks = [json.loads((tmp_path / f"rank{rank}.json").read_text()) for rank in (0, 1)]
+    assert ranks[0]["before"] == ranks[1]["before"]
+    if nan_policy == "stop":
+        assert all("non-finite training loss" in rank["raised"] for rank in ranks)
+        return
+    for rank in ranks:
+        assert rank["skipped"] and rank["after_skip"] == rank["before"] and rank["finite"]
+        assert rank["after_step"] != rank["before"]
+    assert ranks[0]["after_step"] == pytest.approx(ranks[1]["after_step"], rel=1e-9)

@@ -1,0 +1,170 @@
+"""Training pieces in one process: checkpoint discovery and atomic saves, the NaN guard, sampling, bad data."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from accelerate import Accelerator
+from accelerate.state import AcceleratorState, GradientState
+
+from tests.dataset_writers import write_kitti
+from tests.helpers import tiny_model
+from tests.training_helpers import guarded_step, make_batch
+from vitas_hf.training import (
+    EpochSampler,
+    NonFiniteLossError,
+    TrainingState,
+    find_latest_checkpoint,
+    pad_to_multiple,
+    resolve_checkpoint,
+    save_checkpoint,
+)
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+@pytest.fixture
+def fresh_accelerate_state():
+    """Accelerate's process-wide state, reset around a test that builds its own Accelerator."""
+    AcceleratorState._reset_state(True)
+    GradientState._reset_state()
+    yield
+    AcceleratorState._reset_state(True)
+    GradientState._reset_state()
+
+
+@pytest.fixture
+def accelerator(fresh_accelerate_state):
+    return Accelerator(cpu=True)
+
+
+def load_finetune_script():
+    spec = importlib.util.spec_from_file_location("finetune_kitti", EXAMPLES / "finetune_kitti.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def make_checkpoint(path: Path, step: int, complete: bool = True) -> Path:
+    path.mkdir(parents=True)
+    (path / "model.safetensors").write_bytes(b"weights")
+    if complete:
+        TrainingState(global_step=step).save(path / "training_state.json")
+    return path
+
+
+def test_latest_checkpoint_ignores_half_written_folders(tmp_path):
+    assert find_latest_checkpoint(tmp_path) is None
+    make_checkpoint(tmp_path / "checkpoint-3", 3)
+    make_checkpoint(tmp_path / "checkpoint-20", 20)
+    make_checkpoint(tmp_path / "checkpoint-30", 30, complete=False)  # e.g. copied in part
+    make_checkpoint(tmp_path / ".partial-checkpoint-40", 40)  # a crash before the rename
+    make_checkpoint(tmp_path / "checkpoint-50-old", 50)
+    assert find_latest_checkpoint(tmp_path) == tmp_path / "checkpoint-20"  # 20 > 3: numeric, not by name
+    assert resolve_checkpoint(tmp_path, "latest") == tmp_path / "checkpoint-20"
+    assert resolve_checkpoint(tmp_path, str(tmp_path / "checkpoint-3")) == tmp_path / "checkpoint-3"
+    with pytest.raises(FileNotFoundError, match="not a complete checkpoint"):
+        resolve_checkpoint(tmp_path, str(tmp_path / "checkpoint-30"))
+
+
+def test_a_crash_while_saving_leaves_no_checkpoint_behind(tmp_path, accelerator, monkeypatch):
+    model = accelerator.prepare(torch.nn.Linear(2, 2))
+    first = save_checkpoint(accelerator, tmp_path, TrainingState(global_step=1))
+    assert first == tmp_path / "checkpoint-1" and (first / "training_state.json").is_file()
+    assert json.loads((first / "training_state.json").read_text())["global_step"] == 1
+    assert any(first.glob("model*.safetensors")) or any(first.glob("pytorch_model*.bin"))
+
+    def crash(output_dir, **kwargs):
+        Path(output_dir).mkdir(parents=True)
+        (Path(output_dir) / "model.safetensors").write_bytes(b"half")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(accelerator, "save_state", crash)
+    with pytest.raises(OSError, match="disk full"):
+        save_checkpoint(accelerator, tmp_path, TrainingState(global_step=2))
+    assert not (tmp_path / "checkpoint-2").exists() and (tmp_path / ".partial-checkpoint-2").exists()
+    assert find_latest_checkpoint(tmp_path) == first
+    del model
+
+
+def test_epoch_sampler_is_seeded_per_epoch():
+    sampler = EpochSampler(10, seed=4)
+    first = list(sampler)
+    assert sorted(first) == list(range(10)) and list(sampler) == first
+    sampler.set_epoch(1)
+    assert list(sampler) != first
+    assert list(EpochSampler(10, seed=5)) != first
+
+
+def test_pad_to_multiple_pads_bottom_and_right_with_zeros():
+    padded = pad_to_multiple(torch.ones(1, 3, 70, 130), 64)
+    assert padded.shape == (1, 3, 128, 192)
+    assert padded[..., :70, :130].eq(1).all() and padded[..., 70:, :].eq(0).all() and padded[..., 130:].eq(0).all()
+    assert pad_to_multiple(torch.ones(2, 64, 128), 64).shape == (2, 64, 128)
+
+
+def test_a_nan_loss_is_skipped_loudly_and_never_reaches_the_weights(accelerator, caplog):
+    model, step = guarded_step(accelerator, "skip")
+    before = {name: p.detach().clone() for name, p in model.named_parameters()}
+    with caplog.at_level("WARNING"):
+        result = step.micro_batch(make_batch(nan=True), step=1)
+    assert result.skipped and result.loss is None and "non-finite training loss" in result.reason
+    assert "skipping the optimisation step" in caplog.text and "step 1" in caplog.text
+    for name, parameter in model.named_parameters():
+        assert torch.equal(parameter, before[name]), name
+        assert parameter.grad is None
+    result = step.micro_batch(make_batch(), step=2)
+    assert not result.skipped and result.loss is not None and result.frame_ids == ["frame"]
+    assert all(torch.isfinite(p).all() for p in model.parameters())
+    assert any(not torch.equal(p, before[name]) for name, p in model.named_parameters())
+
+
+def test_a_nan_loss_stops_training_under_the_stop_policy(accelerator):
+    _, step = guarded_step(accelerator, "stop")
+    with pytest.raises(NonFiniteLossError, match=r"step 7: non-finite training loss .*frames \['frame'\]"):
+        step.micro_batch(make_batch(nan=True), step=7)
+
+
+def finetune_args(data_root, model_dir, output_dir, *extra):
+    return ["--model_name_or_path", str(model_dir), "--dataset", "kitti2015", "--data_root", str(data_root),
+            "--output_dir", str(output_dir), "--crop_size", "64", "128", "--per_device_train_batch_size", "1",
+            "--eval_steps", "0", "--report_to", "none", *extra]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def tiny_model_dir(tmp_path_factory):
+    path = tmp_path_factory.mktemp("model")
+    tiny_model(pafm_drop_path=0.0).save_pretrained(path)
+    return path
+
+
+def test_script_fails_at_start_on_an_empty_dataset_or_a_missing_file(tmp_path, tiny_model_dir, fresh_accelerate_state):
+    script = load_finetune_script()
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no frames of split 'train' found"):
+        script.main(finetune_args(tmp_path / "empty", tiny_model_dir, tmp_path / "out"))
+    write_kitti(tmp_path / "kitti", num_frames=3)
+    (tmp_path / "kitti/training/disp_occ_0/000002_10.png").unlink()
+    with pytest.raises(FileNotFoundError, match=r"kitti2015 000002_10: missing file .*disp_occ_0/000002_10.png"):
+        script.main(finetune_args(tmp_path / "kitti", tiny_model_dir, tmp_path / "out"))
+
+
+def test_script_skips_and_counts_bad_samples(tmp_path, tiny_model_dir, fresh_accelerate_state, caplog):
+    write_kitti(tmp_path / "kitti", num_frames=4)
+    (tmp_path / "kitti/training/image_3/000001_10.png").unlink()  # missing: dropped at start
+    (tmp_path / "kitti/training/disp_occ_0/000002_10.png").write_bytes(b"corrupt")  # found while training
+    script = load_finetune_script()
+    arguments = finetune_args(tmp_path / "kitti", tiny_model_dir, tmp_path / "out", "--skip_bad_samples",
+                              "--max_steps", "2", "--num_iterations", "1")  # fmt: skip
+    with caplog.at_level("WARNING"):
+        script.main(arguments)
+    state = json.loads((tmp_path / "out/checkpoint-2/training_state.json").read_text())
+    assert state["global_step"] == 2 and state["bad_samples"] == 2 and state["skipped_steps"] == 1
+    assert "missing file" in caplog.text and "disp_occ_0/000002_10.png" in caplog.text
+    assert (tmp_path / "out/final/config.json").is_file()
+    with pytest.raises(FileExistsError, match="holds an earlier run"):  # a second run never overwrites the first
+        script.main(arguments)

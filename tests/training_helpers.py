@@ -1,0 +1,73 @@
+"""
+Helpers for the training tests: a stereo batch and a guarded optimisation step on a tiny model.
+
+Run as a script under `accelerate launch --cpu --num_processes 2 tests/training_helpers.py OUTPUT_DIR POLICY`, it
+checks the NaN guard across processes: process 1 alone sees a NaN loss, and every process must skip (or stop)
+alike, then take the next step alike. Each process writes what it saw to `OUTPUT_DIR/rank<i>.json`.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import torch
+from accelerate import Accelerator
+
+from tests.helpers import tiny_model
+from vitas_hf.training import GuardedOptimizationStep, NonFiniteLossError
+
+
+def make_batch(nan: bool = False) -> dict:
+    """A collated batch of one 64 x 128 pair with dense ground truth; `nan` puts a NaN into the left image."""
+    left = torch.randn(1, 3, 64, 128, generator=torch.Generator().manual_seed(0))
+    if nan:
+        left[0, 0, 0, 0] = float("nan")
+    disparity = torch.full((1, 64, 128), 10.0)
+    return {
+        "left": left,
+        "right": left.roll(-3, -1),
+        "disparity": disparity,
+        "valid": disparity > 0,
+        "noc_valid": None,
+        "frame_id": ["frame"],
+        "dataset": ["test"],
+        "bad_samples": [],
+    }
+
+
+def guarded_step(accelerator: Accelerator, nan_policy: str) -> tuple[torch.nn.Module, GuardedOptimizationStep]:
+    """A prepared tiny model (BatchNorm frozen) with AdamW at a constant lr, wrapped in a guarded step."""
+    model = tiny_model(pafm_drop_path=0.0)
+    model.freeze_batch_norm()
+    model.train()
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: 1.0)
+    model, optimizer, scheduler = accelerator.prepare(model, optimizer, scheduler)
+    return model, GuardedOptimizationStep(accelerator, model, optimizer, scheduler, nan_policy=nan_policy)
+
+
+def parameter_sum(model: torch.nn.Module) -> float:
+    return float(sum(p.detach().double().sum() for p in model.parameters()))
+
+
+def check_nan_guard_across_processes(output_dir: Path, nan_policy: str) -> None:
+    accelerator = Accelerator(cpu=True)
+    model, step = guarded_step(accelerator, nan_policy)
+    seen = {"before": parameter_sum(model)}
+    try:
+        result = step.micro_batch(make_batch(nan=accelerator.process_index == 1), step=1)
+        seen["skipped"] = result.skipped
+    except NonFiniteLossError as error:
+        seen["raised"] = str(error)
+    else:
+        seen["after_skip"] = parameter_sum(model)
+        result = step.micro_batch(make_batch(), step=2)
+        seen["after_step"] = parameter_sum(model)
+        seen["finite"] = all(bool(torch.isfinite(p).all()) for p in model.parameters())
+    (output_dir / f"rank{accelerator.process_index}.json").write_text(json.dumps(seen))
+
+
+if __name__ == "__main__":
+    check_nan_guard_across_processes(Path(sys.argv[1]), sys.argv[2])
