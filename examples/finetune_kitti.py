@@ -115,6 +115,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     optimization.add_argument("--gradient_accumulation_steps", type=int, default=1)
     optimization.add_argument("--learning_rate", type=float, default=2e-4, help="peak of the one-cycle schedule")
     optimization.add_argument("--weight_decay", type=float, default=1e-5)
+    optimization.add_argument("--adam_epsilon", type=float, default=1e-8)
     optimization.add_argument("--warmup_fraction", type=float, default=0.01, help="OneCycleLR pct_start")
     optimization.add_argument("--max_grad_norm", type=float, default=1.0, help="<= 0: no clipping")
     optimization.add_argument(
@@ -279,7 +280,7 @@ def main(argv: list[str] | None = None) -> None:
         [p for p in model.parameters() if p.requires_grad],
         lr=args.learning_rate,
         weight_decay=args.weight_decay,
-        eps=1e-8,
+        eps=args.adam_epsilon,
     )
     scheduler = torch.optim.lr_scheduler.OneCycleLR(
         optimizer,

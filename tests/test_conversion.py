@@ -10,7 +10,7 @@ import pytest
 import torch
 from safetensors.torch import save_file
 
-from tests.helpers import fixture_config, official_fixture
+from tests.helpers import fixture_config, official_fixture, random_pair, tiny_model
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel
 from vitas_hf.cli import main as cli_main
 from vitas_hf.conversion import (
@@ -160,3 +160,114 @@ def test_convert_checkpoint_accepts_a_config_object(official, reference_state, t
     torch.save(state_dict, checkpoint)
     model = convert_checkpoint(checkpoint, tmp_path / "out", config=ViTAStereoConfig(**config.to_dict()))
     assert_same_weights(model, reference_state)
+
+
+# Our names -> the released code's names: the converter's mapping run backwards, to write official-layout checkpoints
+# of any size from a random-init model.
+_TO_OFFICIAL = [
+    (r"^backbone\.embeddings\.cls_token$", "ViTAS.VFM.cls_token"),
+    (r"^backbone\.embeddings\.mask_token$", "ViTAS.VFM.mask_token"),
+    (r"^backbone\.embeddings\.position_embeddings$", "ViTAS.VFM.pos_embed"),
+    (r"^backbone\.embeddings\.patch_embeddings\.projection\.", "ViTAS.VFM.patch_embed.proj."),
+    (r"^backbone\.encoder\.layer\.(\d+)\.attention\.o_proj\.", r"ViTAS.VFM.blocks.\1.attn.proj."),
+    (r"^backbone\.encoder\.layer\.(\d+)\.layer_scale(\d)\.lambda1$", r"ViTAS.VFM.blocks.\1.ls\2.gamma"),
+    (r"^backbone\.encoder\.layer\.(\d+)\.", r"ViTAS.VFM.blocks.\1."),
+    (r"^backbone\.layernorm\.", "ViTAS.VFM.norm."),
+    (r"^adapter\.sdm\.branches\.", "ViTAS.preprocess."),
+    (r"^adapter\.cam\.(\d+)\.layers\.(\d+)\.self_attention\.norm\.", r"ViTAS.CA.\1.layers.\2.self_attn.norm1."),
+    (r"^adapter\.cam\.(\d+)\.layers\.(\d+)\.cross_attention\.norm\.", r"ViTAS.CA.\1.layers.\2.cross_attn_ffn.norm1."),
+    (r"^adapter\.cam\.(\d+)\.layers\.(\d+)\.self_attention\.", r"ViTAS.CA.\1.layers.\2.self_attn."),
+    (r"^adapter\.cam\.(\d+)\.layers\.(\d+)\.cross_attention\.", r"ViTAS.CA.\1.layers.\2.cross_attn_ffn."),
+    (r"^adapter\.cam\.(\d+)\.layers\.(\d+)\.ffn_norm\.", r"ViTAS.CA.\1.layers.\2.cross_attn_ffn.norm2."),
+    (r"^adapter\.cam\.(\d+)\.layers\.(\d+)\.ffn\.", r"ViTAS.CA.\1.layers.\2.cross_attn_ffn.mlp."),
+    (r"^adapter\.pafm\.(\d+)\.dane\.spatial_norm\.", r"ViTAS.fuse_blocks.SWCA.\1.DANE.fc_spatial.0."),
+    (r"^adapter\.pafm\.(\d+)\.dane\.spatial_proj\.", r"ViTAS.fuse_blocks.SWCA.\1.DANE.fc_spatial.1."),
+    (r"^adapter\.pafm\.(\d+)\.dane\.channel_mlp\.", r"ViTAS.fuse_blocks.SWCA.\1.DANE.fc_channel."),
+    (r"^adapter\.pafm\.(\d+)\.query_value\.", r"ViTAS.fuse_blocks.SWCA.\1.projqv."),
+    (r"^adapter\.pafm\.(\d+)\.(query|key|value)\.", lambda m: f"ViTAS.fuse_blocks.SWCA.{m[1]}.proj{m[2][0]}."),
+    (r"^adapter\.pafm\.", "ViTAS.fuse_blocks.SWCA."),
+    (r"^backend\.(.*)\.norm\.(\w+)$", r"igev.\1.bn.\2"),
+    (r"^backend\.", "igev."),
+]
+
+
+def to_official_layout(state_dict: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A state dict in the released layout: fused qkv, the released names, the aliased and unused IGEV entries."""
+    official = {}
+    for key, tensor in state_dict.items():
+        if match := re.match(r"^backbone\.encoder\.layer\.(\d+)\.attention\.q_proj\.(\w+)$", key):
+            layer, kind = match.groups()
+            parts = [state_dict[f"backbone.encoder.layer.{layer}.attention.{n}_proj.{kind}"] for n in "qkv"]
+            official[f"ViTAS.VFM.blocks.{layer}.attn.qkv.{kind}"] = torch.cat(parts)
+            continue
+        if re.match(r"^backbone\.encoder\.layer\.\d+\.attention\.[kv]_proj\.", key):
+            continue
+        for pattern, replacement in _TO_OFFICIAL:
+            if re.match(pattern, key):
+                name = re.sub(pattern, replacement, key)
+                name = re.sub(
+                    r"_attn(_ffn)?\.(query|key|value)\.", lambda m: f"_attn{m[1] or ''}.{m[2][0]}_proj.", name
+                )
+                official[name] = tensor
+                break
+        else:
+            raise AssertionError(f"no inverse rule for {key}")
+        if match := re.match(r"^(igev\.cnet\..*)\.downsample\.1\.(\w+)$", name):
+            official[f"{match[1]}.norm3.{match[2]}"] = tensor
+    for kind, value in (("weight", 1.0), ("bias", 0.0), ("running_mean", 0.0), ("running_var", 1.0)):
+        official[f"igev.cost_agg.conv1_up.bn.{kind}"] = torch.full((8,), value)
+    official["igev.cost_agg.conv1_up.bn.num_batches_tracked"] = torch.tensor(0)
+    return official
+
+
+def test_official_fixture_layout_is_reproduced_by_the_inverse_mapping(official, reference_state):
+    _, state_dict = official
+    assert set(to_official_layout(reference_state)) == set(state_dict)
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        dict(
+            backbone={"hidden_size": 48, "num_hidden_layers": 6, "num_attention_heads": 3, "out_indices": [2, 4, 5, 6]}
+        ),
+        dict(
+            sdm_channels=[24, 32, 48, 40],
+            sdm_hidden_channels=[8, 12, 20],
+            cam_num_layers=3,
+            cam_ffn_expansion=3,
+            pafm_num_heads=2,
+            igev_hidden_dims=[32, 48, 64],
+            igev_num_gru_layers=2,
+            igev_correlation_groups=4,
+        ),
+    ],
+)
+def test_other_sizes_convert_exactly(overrides, tmp_path):
+    """Official-layout checkpoints of other widths, depths, hooks and back-end sizes convert to identical models."""
+    model = tiny_model(seed=3, **overrides)
+    checkpoint = tmp_path / "other.ckpt"
+    torch.save(
+        {"state_dict": {f"model.{k}": v for k, v in to_official_layout(model.state_dict()).items()}}, checkpoint
+    )
+    model.config.save_pretrained(tmp_path / "config")
+    converted = convert_checkpoint(checkpoint, tmp_path / "converted", config=tmp_path / "config")
+    assert_same_weights(converted, model.state_dict())
+    left, right = random_pair(height=64, width=192)
+    with torch.no_grad():
+        expected = model(left, right, num_iterations=2).predicted_disparity
+        assert torch.equal(converted(left, right, num_iterations=2).predicted_disparity, expected)
+    inferred = infer_config(load_source_state_dict(checkpoint))
+    for field in (
+        "sdm_channels",
+        "sdm_hidden_channels",
+        "cam_num_layers",
+        "cam_ffn_expansion",
+        "pafm_num_heads",
+        "igev_hidden_dims",
+        "igev_num_gru_layers",
+        "igev_correlation_groups",
+    ):
+        assert getattr(inferred, field) == getattr(model.config, field), field
+    assert inferred.backbone_config.hidden_size == model.config.backbone_config.hidden_size
+    assert inferred.backbone_config.num_hidden_layers == model.config.backbone_config.num_hidden_layers

@@ -5,7 +5,9 @@ the NaN guard decides alike on every process.
 
 The tiny KITTI 2015 folder has dense ground truth and the runs crop only (`--no_augmentation`): the loss is a mean
 over valid pixels, so one process with batch 2 equals two processes with batch 1 (gradients averaged) only when
-every sample has as many valid pixels.
+every sample has as many valid pixels. Adam's epsilon is set far above the gradients, which makes its update
+proportional to the gradient (lr * g / eps): with the default epsilon the update is scale-free, and a gradient off
+by the process count would go unnoticed.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from safetensors.torch import load_file
 
 from tests.dataset_writers import write_kitti
 from tests.helpers import tiny_model
+from vitas_hf import ViTAStereoModel
 
 REPO = Path(__file__).resolve().parents[1]
 FINETUNE = REPO / "examples/finetune_kitti.py"
@@ -76,7 +79,8 @@ def training_arguments(workspace: Path, output_dir: Path, batch_size: int) -> li
         "--model_name_or_path", str(workspace / "model"), "--dataset", "kitti2015",
         "--data_root", str(workspace / "kitti"), "--output_dir", str(output_dir), "--max_steps", str(MAX_STEPS),
         "--per_device_train_batch_size", str(batch_size), "--crop_size", "64", "128", "--no_augmentation",
-        "--checkpointing_steps", "1", "--eval_steps", str(MAX_STEPS), "--learning_rate", "1e-3",
+        "--checkpointing_steps", "1", "--eval_steps", str(MAX_STEPS), "--learning_rate", "10",
+        "--adam_epsilon", "1e3",
         "--report_to", "none", "--seed", "3",
     ]  # fmt: skip
 
@@ -90,14 +94,23 @@ def two_processes(workspace):
 
 
 def weights(path: Path) -> dict[str, torch.Tensor]:
+    """The parameters of a `save_pretrained` folder or of an Accelerate checkpoint, by their names in the model."""
+    if (path / "config.json").is_file():
+        return ViTAStereoModel.from_pretrained(path).state_dict()
     return load_file(path / "model.safetensors")
 
 
-def assert_same_weights(first: Path, second: Path) -> None:
-    a, b = weights(first), weights(second)
-    assert a.keys() == b.keys()
+def assert_same_weights(first: Path, second: Path, initial: Path) -> None:
+    """
+    The same training updates (within 1% of each tensor's update): float32 sums in another order differ slightly,
+    and the GRU iterations amplify that.
+    """
+    a, b, start = weights(first), weights(second), weights(initial)
+    assert a.keys() == b.keys() == start.keys()
     for name in a:
-        torch.testing.assert_close(a[name], b[name], rtol=1e-4, atol=1e-6, msg=name)
+        update = (a[name] - start[name]).abs().max().item()
+        difference = (a[name] - b[name]).abs().max().item()
+        assert difference <= 0.01 * update + 1e-7, f"{name}: updates differ by {difference:.3g} (update {update:.3g})"
 
 
 def training_log(output_dir: Path) -> dict[int, dict]:
@@ -112,8 +125,10 @@ def test_two_processes_with_batch_1_match_one_process_with_batch_2(workspace, tw
     after_first_step = weights(two_processes / "checkpoint-1")
     assert any(not torch.equal(initial[name], after_first_step[name]) for name in initial)  # training happened
     for step in range(1, MAX_STEPS + 1):
-        assert_same_weights(two_processes / f"checkpoint-{step}", one_process / f"checkpoint-{step}")
-    assert_same_weights(two_processes / "final", one_process / "final")
+        assert_same_weights(
+            two_processes / f"checkpoint-{step}", one_process / f"checkpoint-{step}", workspace / "model"
+        )
+    assert_same_weights(two_processes / "final", one_process / "final", workspace / "model")
     two, one = training_log(two_processes), training_log(one_process)
     assert [two[s]["frames"] for s in two] == [one[s]["frames"] for s in one]
     assert all(len(entry["frames"]) == 2 for entry in two.values())
@@ -142,7 +157,7 @@ def test_a_killed_run_resumes_with_the_same_steps_schedule_and_data(workspace, t
     assert not (output_dir / "final").exists(), "the run finished before it was killed"
 
     run(FINETUNE, *arguments, "--resume_from_checkpoint", "latest", num_processes=2)
-    assert_same_weights(two_processes / "final", output_dir / "final")
+    assert_same_weights(two_processes / "final", output_dir / "final", workspace / "model")
     resumed, reference = training_log(output_dir), training_log(two_processes)
     assert sorted(resumed) == list(range(1, MAX_STEPS + 1))
     for step in reference:
