@@ -168,3 +168,15 @@ def test_loss_ignores_unknown_pixels():
     with_unknown = model(left, right, labels=labels, num_iterations=2).loss
     labels[:, :, :64] = float("nan")
     assert torch.equal(with_unknown, model(left, right, labels=labels, num_iterations=2).loss)
+
+
+def test_bfloat16_weights_and_autocast_run_with_float32_disparities():
+    left, right = random_pair()
+    with torch.no_grad():
+        reference = tiny_model()(left, right, num_iterations=2).predicted_disparity
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            autocast = tiny_model()(left, right, num_iterations=2).predicted_disparity
+        bf16 = tiny_model().to(torch.bfloat16)(left.bfloat16(), right.bfloat16(), num_iterations=2)
+    for disparity in (autocast, bf16.predicted_disparity):
+        assert disparity.dtype == torch.float32 and torch.isfinite(disparity).all()
+        assert (disparity - reference).abs().mean() < 0.1 * reference.abs().mean()

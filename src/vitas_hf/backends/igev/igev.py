@@ -82,8 +82,8 @@ class IGEVBackend(nn.Module):
 
     def upsample_disparity(self, disparity: torch.Tensor, mask_features: torch.Tensor, stem_2x: torch.Tensor):
         """(B, 1, H/4, W/4) disparity at 1/4 scale -> (B, H, W) in full-resolution pixels, guided by the GRU state."""
-        weights = F.softmax(self.spx_gru(self.spx_2_gru(mask_features, stem_2x)), dim=1)
-        return context_upsample(disparity * 4.0, weights.to(disparity.dtype))
+        weights = F.softmax(self.spx_gru(self.spx_2_gru(mask_features, stem_2x)).float(), dim=1)
+        return context_upsample(disparity * 4.0, weights)
 
     def forward(
         self,
@@ -113,11 +113,12 @@ class IGEVBackend(nn.Module):
         volume = self.corr_feature_att(self.corr_stem(volume), features_left_4)
         geometry_volume = self.cost_agg(volume, left_pyramid)
         probabilities = F.softmax(self.classifier(geometry_volume).squeeze(1), dim=1)
-        disparity = disparity_regression(probabilities)  # (B, 1, H/4, W/4), in 1/4-scale pixels
+        # disparities stay in float32 whatever the compute dtype: bfloat16 would round 192 px to steps of 1 px
+        disparity = disparity_regression(probabilities.float())  # (B, 1, H/4, W/4), in 1/4-scale pixels
         initial_disparity = None
         if output_all:
-            weights = F.softmax(self.spx(self.spx_2(self.spx_4(features_left_4), stem_2x)), dim=1)
-            initial_disparity = context_upsample(disparity * 4.0, weights.to(disparity.dtype))
+            weights = F.softmax(self.spx(self.spx_2(self.spx_4(features_left_4), stem_2x)).float(), dim=1)
+            initial_disparity = context_upsample(disparity * 4.0, weights)
 
         context = self.cnet(image_left, num_levels=self.num_gru_layers)
         hidden = [torch.tanh(level_hidden) for level_hidden, _ in context]
@@ -135,9 +136,10 @@ class IGEVBackend(nn.Module):
         predictions = []
         for iteration in range(num_iterations):
             disparity = disparity.detach()
-            geometry = lookup(disparity, columns)
-            hidden, mask_features, delta = self.update_block(hidden, context, geometry, disparity)
-            disparity = disparity + delta
+            compute_dtype = hidden[0].dtype
+            geometry = lookup(disparity, columns).to(compute_dtype)
+            hidden, mask_features, delta = self.update_block(hidden, context, geometry, disparity.to(compute_dtype))
+            disparity = disparity + delta.float()
             if output_all or iteration == num_iterations - 1:
                 predictions.append(self.upsample_disparity(disparity, mask_features, stem_2x))
 
