@@ -180,3 +180,17 @@ def test_bfloat16_weights_and_autocast_run_with_float32_disparities():
     for disparity in (autocast, bf16.predicted_disparity):
         assert disparity.dtype == torch.float32 and torch.isfinite(disparity).all()
         assert (disparity - reference).abs().mean() < 0.1 * reference.abs().mean()
+
+
+def test_gradient_checkpointing_of_the_backbone_gives_the_same_gradients():
+    model = tiny_model(pafm_drop_path=0.0).train()
+    model.freeze_batch_norm()
+    left, right = random_pair()
+    labels = torch.rand(1, 64, 128) * 30
+    model(left, right, labels=labels, num_iterations=2).loss.backward()
+    expected = model.backbone.encoder.layer[0].mlp.fc1.weight.grad.clone()
+    model.zero_grad()
+    model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+    assert all(layer.gradient_checkpointing for layer in model.backbone.encoder.layer)
+    model(left, right, labels=labels, num_iterations=2).loss.backward()
+    torch.testing.assert_close(model.backbone.encoder.layer[0].mlp.fc1.weight.grad, expected)

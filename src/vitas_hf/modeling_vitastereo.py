@@ -63,6 +63,7 @@ class ViTAStereoPreTrainedModel(PreTrainedModel):
     base_model_prefix = "vitastereo"
     main_input_name = "pixel_values_left"
     input_modalities = ("image",)
+    supports_gradient_checkpointing = True  # the DINOv2 blocks
     _supports_sdpa = True
 
     @torch.no_grad()
