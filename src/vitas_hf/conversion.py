@@ -33,6 +33,26 @@ UNUSED_SOURCE_KEYS = re.compile(r"^igev\.cost_agg\.conv1_up\.bn\.")
 ALIASED_SOURCE_KEYS = (re.compile(r"^(igev\.cnet\..*)\.norm3\.(\w+)$"), r"\1.downsample.1.\2")
 
 _BLOCK = r"^ViTAS\.VFM\.blocks\.(?:\d+\.)?(\d+)\."  # plain `blocks.{i}.` or chunked `blocks.{chunk}.{i}.`
+_CAM_BLOCK = r"^ViTAS\.CA\.(\d+)\.layers\.(\d+)\."
+_CAM_ATTENTION_NAMES = {"q_proj": "query", "k_proj": "key", "v_proj": "value", "merge": "merge", "norm1": "norm"}
+_CAM_NAMES = {  # released -> port, inside one CAM block
+    **{f"self_attn.{released}": f"self_attention.{port}" for released, port in _CAM_ATTENTION_NAMES.items()},
+    **{f"cross_attn_ffn.{released}": f"cross_attention.{port}" for released, port in _CAM_ATTENTION_NAMES.items()},
+    "cross_attn_ffn.mlp": "ffn",
+    "cross_attn_ffn.norm2": "ffn_norm",
+}
+_PAFM = r"^ViTAS\.fuse_blocks\.SWCA\.(\d+)\."
+_PAFM_NAMES = {  # released -> port, inside one PAFM
+    "projq": "query",
+    "projqv": "query_value",
+    "projk": "key",
+    "projv": "value",
+    "proj": "proj",
+    "norm": "norm",
+    "DANE.fc_spatial.0": "dane.spatial_norm",
+    "DANE.fc_spatial.1": "dane.spatial_proj",
+    "DANE.fc_channel": "dane.channel_mlp",
+}
 _RENAMES: list[tuple[str, str]] = [
     # DINOv2 (facebookresearch names -> transformers' Dinov2Backbone)
     (r"^ViTAS\.VFM\.cls_token$", "backbone.embeddings.cls_token"),
@@ -46,34 +66,16 @@ _RENAMES: list[tuple[str, str]] = [
     (r"^ViTAS\.VFM\.norm\.", "backbone.layernorm."),
     # SDM
     (r"^ViTAS\.preprocess\.", "adapter.sdm.branches."),
-    # CAM
-    (r"^ViTAS\.CA\.(\d+)\.layers\.(\d+)\.self_attn\.norm1\.", r"adapter.cam.\1.layers.\2.self_attention.norm."),
-    (r"^ViTAS\.CA\.(\d+)\.layers\.(\d+)\.cross_attn_ffn\.norm1\.", r"adapter.cam.\1.layers.\2.cross_attention.norm."),
-    (r"^ViTAS\.CA\.(\d+)\.layers\.(\d+)\.cross_attn_ffn\.norm2\.", r"adapter.cam.\1.layers.\2.ffn_norm."),
-    (r"^ViTAS\.CA\.(\d+)\.layers\.(\d+)\.cross_attn_ffn\.mlp\.", r"adapter.cam.\1.layers.\2.ffn."),
-    (r"^ViTAS\.CA\.(\d+)\.layers\.(\d+)\.self_attn\.(\w)_proj\.", r"adapter.cam.\1.layers.\2.self_attention.\3_proj."),
-    (
-        r"^ViTAS\.CA\.(\d+)\.layers\.(\d+)\.cross_attn_ffn\.(\w)_proj\.",
-        r"adapter.cam.\1.layers.\2.cross_attention.\3_proj.",
-    ),
-    (
-        r"^ViTAS\.CA\.(\d+)\.layers\.(\d+)\.(self|cross)_attn(?:_ffn)?\.merge\.",
-        r"adapter.cam.\1.layers.\2.\3_attention.merge.",
-    ),
-    # PAFM
-    (r"^ViTAS\.fuse_blocks\.SWCA\.(\d+)\.DANE\.fc_spatial\.0\.", r"adapter.pafm.\1.dane.spatial_norm."),
-    (r"^ViTAS\.fuse_blocks\.SWCA\.(\d+)\.DANE\.fc_spatial\.1\.", r"adapter.pafm.\1.dane.spatial_proj."),
-    (r"^ViTAS\.fuse_blocks\.SWCA\.(\d+)\.DANE\.fc_channel\.", r"adapter.pafm.\1.dane.channel_mlp."),
-    (r"^ViTAS\.fuse_blocks\.SWCA\.(\d+)\.projqv\.", r"adapter.pafm.\1.query_value."),
-    (r"^ViTAS\.fuse_blocks\.SWCA\.(\d+)\.projq\.", r"adapter.pafm.\1.query."),
-    (r"^ViTAS\.fuse_blocks\.SWCA\.(\d+)\.projk\.", r"adapter.pafm.\1.key."),
-    (r"^ViTAS\.fuse_blocks\.SWCA\.(\d+)\.projv\.", r"adapter.pafm.\1.value."),
-    (r"^ViTAS\.fuse_blocks\.SWCA\.(\d+)\.(proj|norm)\.", r"adapter.pafm.\1.\2."),
+    # CAM and PAFM: one rule per sub-module name
+    *[
+        (_CAM_BLOCK + re.escape(released) + r"\.", rf"adapter.cam.\1.layers.\2.{port}.")
+        for released, port in _CAM_NAMES.items()
+    ],
+    *[(_PAFM + re.escape(released) + r"\.", rf"adapter.pafm.\1.{port}.") for released, port in _PAFM_NAMES.items()],
     # IGEV-Stereo: same module names, BatchNorms of conv blocks called `norm`
     (r"^igev\.(.*)\.bn\.(\w+)$", r"backend.\1.norm.\2"),
     (r"^igev\.", "backend."),
 ]
-_CAM_PROJECTIONS = {"q_proj": "query", "k_proj": "key", "v_proj": "value"}
 _QKV = re.compile(_BLOCK + r"attn\.qkv\.(weight|bias)$")
 
 
@@ -127,10 +129,7 @@ def rename_key(key: str) -> str | None:
     """The target name of one source key (except the fused `qkv`), or None when no rule matches."""
     for pattern, replacement in _RENAMES:
         if re.match(pattern, key):
-            renamed = re.sub(pattern, replacement, key)
-            for source, target in _CAM_PROJECTIONS.items():
-                renamed = renamed.replace(f"_attention.{source}.", f"_attention.{target}.")
-            return renamed
+            return re.sub(pattern, replacement, key)
     return None
 
 
