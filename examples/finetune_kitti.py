@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import logging
 import math
 from pathlib import Path
 
@@ -204,74 +205,45 @@ def keep_log_until(path: Path, step: int) -> None:
         path.write_text("".join(line + "\n" for line in lines))
 
 
-def evaluate(model, eval_loader, accelerator, args, config) -> dict:
-    max_disparity = args.eval_max_disparity or config.max_disparity
-    metrics = StereoMetrics(max_disparity=max_disparity)
-    rows = evaluate_stereo(model, eval_loader, accelerator, metrics, args.eval_iterations, config.padding_multiple)
-    results = metrics.compute()
-    results["seconds_per_pair"] = seconds_per_pair(rows)
-    results["bad_samples"] = sum(row["error"] is not None for row in rows)
-    return results
-
-
-def main(argv: list[str] | None = None) -> None:
-    args = parse_args(argv)
-    output_dir = Path(args.output_dir)
-    accelerator_kwargs = {} if args.mixed_precision is None else {"mixed_precision": args.mixed_precision}
-    accelerator = Accelerator(
-        gradient_accumulation_steps=args.gradient_accumulation_steps,
-        log_with=None if args.report_to == "none" else args.report_to,
-        project_dir=str(output_dir),
-        step_scheduler_with_optimizer=False,  # stepped once per optimisation step, whatever the process count
-        **accelerator_kwargs,
-    )
-    set_seed(args.seed)
-    checkpoint = resolve_checkpoint(output_dir, args.resume_from_checkpoint)
-    if checkpoint is None:
-        check_output_dir(output_dir, args)
-
-    # Data: records of paths, decoded and augmented on the fly by the transform.
-    train_records, missing = load_records(args.dataset, args.data_root, args.train_split, args)
+def build_train_loader(args: argparse.Namespace) -> tuple[torch.utils.data.DataLoader, StereoTransform, int]:
+    """The training loader (seeded order per epoch), its transform (for `set_epoch`) and the missing-file count."""
+    records, missing = load_records(args.dataset, args.data_root, args.train_split, args)
     transform = StereoTransform(training_augmentation(args), seed=args.seed, skip_bad_samples=args.skip_bad_samples)
-    train_dataset = with_stereo_transform(train_records, transform)
-    sampler = EpochSampler(len(train_dataset), seed=args.seed)
-    train_loader = torch.utils.data.DataLoader(
-        train_dataset,
+    dataset = with_stereo_transform(records, transform)
+    loader = torch.utils.data.DataLoader(
+        dataset,
         batch_size=args.per_device_train_batch_size,
-        sampler=sampler,
+        sampler=EpochSampler(len(dataset), seed=args.seed),
         collate_fn=collate_stereo_batch,
         num_workers=args.dataloader_num_workers,
         drop_last=True,
     )
-    eval_loader = None
-    eval_name, eval_root = args.eval_dataset or args.dataset[0], args.eval_data_root or args.data_root[0]
-    if args.eval_steps:
-        try:
-            eval_records = load_stereo_records(eval_name, eval_root, "eval", **dataset_options(eval_name, args))
-        except ValueError as error:
-            if args.eval_dataset:
-                raise
-            logger.warning(f"no evaluation during training: {error}")
-        else:
-            if args.max_eval_samples:
-                eval_records = eval_records.select(range(min(args.max_eval_samples, len(eval_records))))
-            eval_transform = StereoTransform(skip_bad_samples=args.skip_bad_samples)
-            eval_loader = torch.utils.data.DataLoader(
-                eval_records.with_transform(eval_transform), batch_size=1, collate_fn=collate_stereo_batch
-            )
+    return loader, transform, missing
 
-    train_loader = accelerator.prepare(train_loader)
-    steps_per_epoch = len(train_loader) // args.gradient_accumulation_steps
-    if steps_per_epoch == 0:
-        raise ValueError(
-            f"{len(train_dataset)} training samples do not fill one step of {args.per_device_train_batch_size} "
-            f"x {accelerator.num_processes} processes x {args.gradient_accumulation_steps} accumulation steps"
-        )
-    max_steps = args.max_steps or math.ceil(args.num_train_epochs * steps_per_epoch)
 
-    # Model, optimiser and schedule.
+def build_eval_loader(args: argparse.Namespace) -> torch.utils.data.DataLoader | None:
+    """One pair per batch from the evaluation split; None without evaluation."""
+    if not args.eval_steps:
+        return None
+    name, root = args.eval_dataset or args.dataset[0], args.eval_data_root or args.data_root[0]
+    try:
+        records = load_stereo_records(name, root, "eval", **dataset_options(name, args))
+    except ValueError as error:
+        if args.eval_dataset:
+            raise
+        logger.warning(f"no evaluation during training: {error}")
+        return None
+    if args.max_eval_samples:
+        records = records.select(range(min(args.max_eval_samples, len(records))))
+    transform = StereoTransform(skip_bad_samples=args.skip_bad_samples)
+    return torch.utils.data.DataLoader(
+        records.with_transform(transform), batch_size=1, collate_fn=collate_stereo_batch
+    )
+
+
+def build_model_and_optimizer(args: argparse.Namespace, max_steps: int):
+    """The model with the paper's freeze, AdamW over what stays trainable, and the one-cycle schedule."""
     model = load_model(args)
-    config = model.config
     model.freeze_backbone()
     if not args.train_batch_norm:
         model.freeze_batch_norm()
@@ -290,15 +262,65 @@ def main(argv: list[str] | None = None) -> None:
         cycle_momentum=False,
         anneal_strategy="linear",
     )
-    model, optimizer, scheduler = accelerator.prepare(model, optimizer, scheduler)
+    return model, optimizer, scheduler
+
+
+def evaluate(model, eval_loader, accelerator: Accelerator, args: argparse.Namespace) -> dict:
+    config = accelerator.unwrap_model(model).config
+    metrics = StereoMetrics(max_disparity=args.eval_max_disparity or config.max_disparity)
+    rows = evaluate_stereo(model, eval_loader, accelerator, metrics, args.eval_iterations, config.padding_multiple)
+    results = metrics.compute()
+    results["seconds_per_pair"] = seconds_per_pair(rows)
+    results["bad_samples"] = sum(row["error"] is not None for row in rows)
+    return results
+
+
+def append_to_log(accelerator: Accelerator, path: Path, entry: dict) -> None:
+    if accelerator.is_main_process:
+        with path.open("a") as log:
+            log.write(json.dumps(entry) + "\n")
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    logging.basicConfig(format="%(asctime)s %(levelname)s %(name)s: %(message)s", level=logging.INFO)
+    output_dir, log_path = Path(args.output_dir), Path(args.output_dir) / TRAIN_LOG_NAME
+    accelerator = Accelerator(
+        gradient_accumulation_steps=args.gradient_accumulation_steps,
+        log_with=None if args.report_to == "none" else args.report_to,
+        project_dir=str(output_dir),
+        step_scheduler_with_optimizer=False,  # stepped once per optimisation step, whatever the process count
+        **({} if args.mixed_precision is None else {"mixed_precision": args.mixed_precision}),
+    )
+    set_seed(args.seed)
+    checkpoint = resolve_checkpoint(output_dir, args.resume_from_checkpoint)
+    if checkpoint is None:
+        check_output_dir(output_dir, args)
+
+    train_loader, transform, missing = build_train_loader(args)
+    eval_loader = build_eval_loader(args)
+    train_loader = accelerator.prepare(train_loader)
+    steps_per_epoch = len(train_loader) // args.gradient_accumulation_steps
+    if steps_per_epoch == 0:
+        raise ValueError(
+            f"{len(train_loader.dataset)} training samples do not fill one step of "
+            f"{args.per_device_train_batch_size} x {accelerator.num_processes} processes x "
+            f"{args.gradient_accumulation_steps} accumulation steps"
+        )
+    max_steps = args.max_steps or math.ceil(args.num_train_epochs * steps_per_epoch)
+    model, optimizer, scheduler = accelerator.prepare(*build_model_and_optimizer(args, max_steps))
     if eval_loader is not None:
         eval_loader = accelerator.prepare(eval_loader)
 
     state = TrainingState(bad_samples=missing)
-    log_path = output_dir / TRAIN_LOG_NAME
     if checkpoint is not None:
         accelerator.load_state(str(checkpoint))
         state = TrainingState.load(checkpoint / TRAINING_STATE_NAME)
+        if scheduler.scheduler.total_steps != max_steps:
+            raise ValueError(
+                f"{checkpoint} was trained for {scheduler.scheduler.total_steps} steps; resume with the flags of that "
+                f"run (--max_steps / --num_train_epochs, batch size, processes), not {max_steps} steps"
+            )
         logger.info(f"resumed from {checkpoint} at step {state.global_step}", main_process_only=True)
     if accelerator.is_main_process:
         output_dir.mkdir(parents=True, exist_ok=True)
@@ -306,9 +328,10 @@ def main(argv: list[str] | None = None) -> None:
             log_path.unlink(missing_ok=True)
             (output_dir / "training_args.json").write_text(json.dumps(vars(args), indent=2) + "\n")
         keep_log_until(log_path, state.global_step)
-    tracker_config = {k: v if isinstance(v, int | float | str | bool) else str(v) for k, v in vars(args).items()}
-    accelerator.init_trackers("vitastereo", config=tracker_config)
-
+    accelerator.init_trackers(
+        "vitastereo",
+        config={k: v if isinstance(v, int | float | str | bool) else str(v) for k, v in vars(args).items()},
+    )
     trainer = GuardedOptimizationStep(
         accelerator,
         model,
@@ -317,22 +340,24 @@ def main(argv: list[str] | None = None) -> None:
         max_grad_norm=args.max_grad_norm,
         nan_policy=args.nan_policy,
         num_iterations=args.num_iterations,
-        padding_multiple=config.padding_multiple,
+        padding_multiple=accelerator.unwrap_model(model).config.padding_multiple,
     )
     logger.info(
-        f"{len(train_dataset)} training pairs, {steps_per_epoch} steps per epoch, {max_steps} steps, global batch "
-        f"{args.per_device_train_batch_size * accelerator.num_processes * args.gradient_accumulation_steps}",
+        f"{len(train_loader.dataset)} training pairs, {steps_per_epoch} steps per epoch, {max_steps} steps, global "
+        f"batch {args.per_device_train_batch_size * accelerator.num_processes * args.gradient_accumulation_steps}",
         main_process_only=True,
     )
+
     progress = tqdm(total=max_steps, initial=state.global_step, disable=not accelerator.is_local_main_process)
     local_bad_samples = 0
     while state.global_step < max_steps:
+        # Resuming mid-epoch: skip the batches this epoch has used; the order is seeded by the epoch.
         epoch, steps_done = divmod(state.global_step, steps_per_epoch)
         transform.set_epoch(epoch)
-        skipped_batches = steps_done * args.gradient_accumulation_steps
-        loader = accelerator.skip_first_batches(train_loader, skipped_batches) if skipped_batches else train_loader
-        loader.set_epoch(epoch)  # seeds the sampler: the same order on every process and after a resume
-        micro_batches_left = (steps_per_epoch - steps_done) * args.gradient_accumulation_steps
+        used_batches = steps_done * args.gradient_accumulation_steps
+        loader = accelerator.skip_first_batches(train_loader, used_batches) if used_batches else train_loader
+        loader.set_epoch(epoch)
+        micro_batches_left = steps_per_epoch * args.gradient_accumulation_steps - used_batches
         for _, batch in zip(range(micro_batches_left), loader, strict=False):  # leftovers that fill no step: unused
             local_bad_samples += len(batch["bad_samples"])
             for message in batch["bad_samples"]:
@@ -342,40 +367,29 @@ def main(argv: list[str] | None = None) -> None:
                 continue
             state.global_step += 1
             state.skipped_steps += result.skipped
-            progress.update(1)
-            entry = {
-                "step": state.global_step,
-                "epoch": epoch,
-                "loss": result.loss,
-                "learning_rate": result.learning_rate,
-                "skipped": result.skipped,
-                "frames": result.frame_ids,
-            }
-            accelerator.log(
-                {k: entry[k] for k in ("loss", "learning_rate") if entry[k] is not None}, step=state.global_step
-            )
-            if accelerator.is_main_process:
-                with log_path.open("a") as log:
-                    log.write(json.dumps(entry) + "\n")
-                progress.set_postfix(loss=result.loss, lr=result.learning_rate)
-
             done = state.global_step >= max_steps
+            progress.update(1)
+            progress.set_postfix(loss=result.loss, lr=result.learning_rate)
+            entry = {"step": state.global_step, "epoch": epoch, "loss": result.loss}
+            entry.update(learning_rate=result.learning_rate, skipped=result.skipped, frames=result.frame_ids)
+            append_to_log(accelerator, log_path, entry)
+            scalars = {"learning_rate": result.learning_rate} | ({} if result.skipped else {"loss": result.loss})
+            accelerator.log(scalars, step=state.global_step)
+
             if eval_loader is not None and (state.global_step % args.eval_steps == 0 or done):
-                results = evaluate(model, eval_loader, accelerator, args, config)
+                results = evaluate(model, eval_loader, accelerator, args)
+                append_to_log(accelerator, log_path, {"step": state.global_step, "eval": results})
                 accelerator.log({f"eval/{k}": v for k, v in results.items()}, step=state.global_step)
                 logger.info(f"step {state.global_step}: {json.dumps(results)}", main_process_only=True)
-                if accelerator.is_main_process:
-                    with log_path.open("a") as log:
-                        log.write(json.dumps({"step": state.global_step, "eval": results}) + "\n")
-                if math.isfinite(results["epe_all"]) and (
-                    state.best_epe is None or results["epe_all"] < state.best_epe
-                ):
-                    state.best_epe, state.best_step = results["epe_all"], state.global_step
+                epe = results["epe_all"]
+                if math.isfinite(epe) and (state.best_epe is None or epe < state.best_epe):
+                    state.best_epe, state.best_step = epe, state.global_step
                     save_pretrained_atomically(accelerator, model, output_dir / "best")
-            if state.global_step % args.checkpointing_steps == 0 or done:
-                bad_so_far = int(accelerator.reduce(torch.tensor(local_bad_samples, device=accelerator.device)).item())
+            if (args.checkpointing_steps and state.global_step % args.checkpointing_steps == 0) or done:
+                state.bad_samples += int(
+                    accelerator.reduce(torch.tensor(local_bad_samples, device=accelerator.device))
+                )
                 local_bad_samples = 0
-                state.bad_samples += bad_so_far
                 save_checkpoint(accelerator, output_dir, state)
                 if accelerator.is_main_process and args.checkpoints_total_limit:
                     prune_checkpoints(output_dir, args.checkpoints_total_limit)

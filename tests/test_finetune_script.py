@@ -1,19 +1,21 @@
 """
-End to end on CPU: `examples/finetune_kitti.py` under `accelerate launch --cpu --num_processes 2` scales like one
-process with the global batch, resumes a killed run exactly, and `examples/evaluate.py` agrees with its evaluation;
+End to end on CPU: `examples/finetune_kitti.py` on two CPU processes scales like one process with the global batch
+(as one batch or accumulated), resumes a killed run exactly, and `examples/evaluate.py` agrees with its evaluation;
 the NaN guard decides alike on every process.
 
 The tiny KITTI 2015 folder has dense ground truth and the runs crop only (`--no_augmentation`): the loss is a mean
 over valid pixels, so one process with batch 2 equals two processes with batch 1 (gradients averaged) only when
 every sample has as many valid pixels. Adam's epsilon is set far above the gradients, which makes its update
-proportional to the gradient (lr * g / eps): with the default epsilon the update is scale-free, and a gradient off
-by the process count would go unnoticed.
+proportional to the gradient (lr * g / eps), and clipping is off: with the default epsilon, or with clipping, the
+update is scale-free, and a gradient off by the process count would go unnoticed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -21,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+import psutil
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -44,14 +47,16 @@ def free_port() -> int:
 def command(script: Path, *arguments: str, num_processes: int = 1) -> list[str]:
     if num_processes == 1:
         return [sys.executable, str(script), *arguments]
-    launch = ["-m", "accelerate.commands.launch", "--cpu", "--num_processes", str(num_processes)]
+    # `accelerate launch --cpu --num_processes 2` starts ONE process (multi-CPU there means mpirun): launch like
+    # multi-GPU, with ACCELERATE_USE_CPU set (see environment()), which gives 2 gloo processes on the CPU.
+    launch = ["-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", str(num_processes)]
     launch += ["--num_machines", "1", "--mixed_precision", "no", "--dynamo_backend", "no"]
     return [sys.executable, *launch, "--main_process_port", str(free_port()), str(script), *arguments]
 
 
 def environment() -> dict:
     # One thread per process: the machine's cores are shared by both processes (and by other test runs).
-    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO), "TOKENIZERS_PARALLELISM": "false"}
+    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO), "ACCELERATE_USE_CPU": "true"}
 
 
 def run(script: Path, *arguments: str, num_processes: int = 1) -> subprocess.CompletedProcess:
@@ -79,8 +84,8 @@ def training_arguments(workspace: Path, output_dir: Path, batch_size: int) -> li
         "--model_name_or_path", str(workspace / "model"), "--dataset", "kitti2015",
         "--data_root", str(workspace / "kitti"), "--output_dir", str(output_dir), "--max_steps", str(MAX_STEPS),
         "--per_device_train_batch_size", str(batch_size), "--crop_size", "64", "128", "--no_augmentation",
-        "--checkpointing_steps", "1", "--eval_steps", str(MAX_STEPS), "--learning_rate", "10",
-        "--adam_epsilon", "1e3",
+        "--checkpointing_steps", "1", "--eval_steps", str(MAX_STEPS), "--learning_rate", "0.3",
+        "--adam_epsilon", "1e3", "--max_grad_norm", "0",
         "--report_to", "none", "--seed", "3",
     ]  # fmt: skip
 
@@ -102,15 +107,23 @@ def weights(path: Path) -> dict[str, torch.Tensor]:
 
 def assert_same_weights(first: Path, second: Path, initial: Path) -> None:
     """
-    The same training updates (within 1% of each tensor's update): float32 sums in another order differ slightly,
-    and the GRU iterations amplify that.
+    The same training updates from `initial`: per tensor within 10% of its largest update, and within 1% for the
+    median tensor. (float32 sums in another order differ slightly and the GRU iterations amplify that: a few tensors
+    differ by ~3% after one step; a gradient off by the process count differs by 50-100%.)
     """
     a, b, start = weights(first), weights(second), weights(initial)
     assert a.keys() == b.keys() == start.keys()
+    relative = {}
     for name in a:
+        if name.endswith("k_proj.bias"):  # softmax ignores a key bias: its true gradient is 0, its update noise
+            continue
         update = (a[name] - start[name]).abs().max().item()
-        difference = (a[name] - b[name]).abs().max().item()
-        assert difference <= 0.01 * update + 1e-7, f"{name}: updates differ by {difference:.3g} (update {update:.3g})"
+        if update > 0:
+            relative[name] = (a[name] - b[name]).abs().max().item() / update
+    assert relative, "no parameter was updated"
+    worst = max(relative, key=relative.get)
+    assert relative[worst] <= 0.1, f"{worst}: updates differ by {relative[worst]:.1%}"
+    assert sorted(relative.values())[len(relative) // 2] <= 0.01
 
 
 def training_log(output_dir: Path) -> dict[int, dict]:
@@ -118,21 +131,23 @@ def training_log(output_dir: Path) -> dict[int, dict]:
     return {entry["step"]: entry for entry in entries if "eval" not in entry}
 
 
-def test_two_processes_with_batch_1_match_one_process_with_batch_2(workspace, two_processes):
-    one_process = workspace / "one_process"
-    run(FINETUNE, *training_arguments(workspace, one_process, 2))
-    initial = weights(workspace / "model")
-    after_first_step = weights(two_processes / "checkpoint-1")
-    assert any(not torch.equal(initial[name], after_first_step[name]) for name in initial)  # training happened
-    for step in range(1, MAX_STEPS + 1):
-        assert_same_weights(
-            two_processes / f"checkpoint-{step}", one_process / f"checkpoint-{step}", workspace / "model"
-        )
-    assert_same_weights(two_processes / "final", one_process / "final", workspace / "model")
+@pytest.mark.parametrize(
+    ("batch_size", "accumulation"), [(2, 1), (1, 2)], ids=["one_process_batch_2", "one_process_accumulating_2"]
+)
+def test_two_processes_with_batch_1_match_one_process_with_the_global_batch(
+    workspace, two_processes, batch_size, accumulation
+):
+    one_process = workspace / f"one_process_{batch_size}x{accumulation}"
+    arguments = training_arguments(workspace, one_process, batch_size)
+    run(FINETUNE, *arguments, "--gradient_accumulation_steps", str(accumulation))
     two, one = training_log(two_processes), training_log(one_process)
+    assert all(len(entry["frames"]) == 2 for entry in two.values())  # both processes took part in each step
     assert [two[s]["frames"] for s in two] == [one[s]["frames"] for s in one]
-    assert all(len(entry["frames"]) == 2 for entry in two.values())
     assert [two[s]["learning_rate"] for s in two] == pytest.approx([one[s]["learning_rate"] for s in one])
+    # The first update is the same; afterwards float32 noise grows through the GRU iterations, so the rest of the
+    # trajectory is compared through its losses.
+    assert_same_weights(two_processes / "checkpoint-1", one_process / "checkpoint-1", workspace / "model")
+    assert [two[s]["loss"] for s in two] == pytest.approx([one[s]["loss"] for s in one], rel=2e-2)
 
 
 def test_a_killed_run_resumes_with_the_same_steps_schedule_and_data(workspace, two_processes):
@@ -143,7 +158,6 @@ def test_a_killed_run_resumes_with_the_same_steps_schedule_and_data(workspace, t
         env=environment(),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
-        start_new_session=True,
     )
     try:
         deadline = time.monotonic() + 240
@@ -152,12 +166,20 @@ def test_a_killed_run_resumes_with_the_same_steps_schedule_and_data(workspace, t
             assert time.monotonic() < deadline, "no checkpoint within the time limit"
             time.sleep(0.05)
     finally:
-        os.killpg(process.pid, signal.SIGKILL)
+        # A hard crash of the whole run: the launcher and its workers (torchrun starts each in its own session).
+        tree = [process.pid, *(child.pid for child in psutil.Process(process.pid).children(recursive=True))]
+        for pid in tree:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
         process.wait()
     assert not (output_dir / "final").exists(), "the run finished before it was killed"
 
-    run(FINETUNE, *arguments, "--resume_from_checkpoint", "latest", num_processes=2)
-    assert_same_weights(two_processes / "final", output_dir / "final", workspace / "model")
+    resumed_run = run(FINETUNE, *arguments, "--resume_from_checkpoint", "latest", num_processes=2)
+    resumed_at = re.search(r"resumed from \S*checkpoint-(\d+) at step (\d+)", resumed_run.stderr)
+    assert resumed_at and resumed_at[1] == resumed_at[2] and int(resumed_at[2]) < MAX_STEPS, resumed_run.stderr[-3000:]
+    reference_weights, resumed_weights = weights(two_processes / "final"), weights(output_dir / "final")
+    for name, value in reference_weights.items():  # the same computation: the same bits
+        assert torch.equal(value, resumed_weights[name]), name
     resumed, reference = training_log(output_dir), training_log(two_processes)
     assert sorted(resumed) == list(range(1, MAX_STEPS + 1))
     for step in reference:

@@ -5,6 +5,7 @@ from transformers.pipelines import PIPELINE_REGISTRY
 
 from .configuration_vitastereo import ViTAStereoConfig
 from .image_processing_vitastereo import ViTAStereoImageProcessor
+from .metrics import StereoMetrics
 from .modeling_vitastereo import ViTAStereoModel, ViTAStereoOutput, ViTAStereoPreTrainedModel
 from .pipeline_stereo_matching import StereoMatchingPipeline, disparity_to_depth
 from .visualization import colorize_disparity
@@ -28,6 +29,7 @@ __all__ = [
     "ViTAStereoOutput",
     "ViTAStereoPreTrainedModel",
     "StereoMatchingPipeline",
+    "StereoMetrics",
     "colorize_disparity",
     "disparity_to_depth",
 ]
