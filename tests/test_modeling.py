@@ -190,7 +190,7 @@ def test_gradient_checkpointing_of_the_backbone_gives_the_same_gradients():
     model(left, right, labels=labels, num_iterations=2).loss.backward()
     expected = model.backbone.encoder.layer[0].mlp.fc1.weight.grad.clone()
     model.zero_grad()
-    model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+    model.activation_checkpointing_enable(activation_checkpointing_kwargs={"use_reentrant": False})
     assert all(layer.gradient_checkpointing for layer in model.backbone.encoder.layer)
     model(left, right, labels=labels, num_iterations=2).loss.backward()
     torch.testing.assert_close(model.backbone.encoder.layer[0].mlp.fc1.weight.grad, expected)
