@@ -97,7 +97,14 @@ def main() -> None:
     for dtype_name in args.dtypes:
         for upsample_all in (False, True):
             result = time_forward(
-                model, left, right, args.iterations, getattr(torch, dtype_name), upsample_all, args.repeats, args.warmup
+                model,
+                left,
+                right,
+                args.iterations,
+                getattr(torch, dtype_name),
+                upsample_all,
+                args.repeats,
+                args.warmup,
             )
             results.append(result)
             print(
@@ -105,7 +112,9 @@ def main() -> None:
                 f"(min {result['seconds_min'] * 1000:.1f})  peak {result['peak_memory_mib']:.0f} MiB"
             )
     report = {
-        "device": torch.cuda.get_device_name(device) if device.type == "cuda" else f"cpu ({torch.get_num_threads()} threads)",
+        "device": torch.cuda.get_device_name(device)
+        if device.type == "cuda"
+        else f"cpu ({torch.get_num_threads()} threads)",
         "input": [args.height, args.width],
         "iterations": args.iterations,
         "parameters": sum(p.numel() for p in model.parameters()),
