@@ -271,3 +271,13 @@ def test_other_sizes_convert_exactly(overrides, tmp_path):
         assert getattr(inferred, field) == getattr(model.config, field), field
     assert inferred.backbone_config.hidden_size == model.config.backbone_config.hidden_size
     assert inferred.backbone_config.num_hidden_layers == model.config.backbone_config.num_hidden_layers
+
+
+def test_cli_reports_a_missing_config_without_a_traceback(official, tmp_path, caplog):
+    _, state_dict = official
+    checkpoint = tmp_path / "vitas.pth"
+    torch.save(state_dict, checkpoint)
+    args = ["convert", "--checkpoint", str(checkpoint), "--output", str(tmp_path / "out")]
+    assert cli_main([*args, "--config", str(tmp_path / "no-such-config")]) == 1
+    assert "no-such-config" in caplog.text
+    assert not (tmp_path / "out").exists()

@@ -18,6 +18,7 @@ import re
 from pathlib import Path
 
 import torch
+from huggingface_hub.errors import StrictDataclassClassValidationError
 
 from .configuration_vitastereo import ViTAStereoConfig
 from .modeling_vitastereo import ViTAStereoModel
@@ -345,7 +346,7 @@ def main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
         model = convert_checkpoint(args.checkpoint, args.output, args.config, args.allow_pickle, args.overwrite)
-    except (CheckpointConversionError, FileNotFoundError, FileExistsError) as error:
+    except (CheckpointConversionError, OSError, StrictDataclassClassValidationError) as error:
         logger.error("vitas-hf convert: %s", error)
         return 1
     count = sum(p.numel() for p in model.parameters())
