@@ -1,5 +1,7 @@
-"""Convert a released ViTAStereo checkpoint (CwLiuzzZ/ViTAS layout) into a folder `ViTAStereoModel.from_pretrained`
-loads.
+"""Convert a released ViTAStereo checkpoint (CwLiuzzZ/ViTAS layout) into a vitas-hf model folder.
+
+The folder holds `config.json`, `model.safetensors` and `preprocessor_config.json`: what
+`ViTAStereoModel.from_pretrained` and `ViTAStereoImageProcessor.from_pretrained` load.
 
 The source may be the released PyTorch Lightning checkpoint (weights under `state_dict`, keys prefixed `model.`), a
 bare state dict (optionally prefixed `module.`), or a `.safetensors` file of either layout. Every source key is mapped
