@@ -11,14 +11,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import torch
-from tests.helpers import fixture_config, official_fixture
+from tests.helpers import fixture_config, official_fixture, write_lightning_checkpoint
 
 
 def main(output_dir: Path) -> None:
     manifest, state_dict = official_fixture()
     output_dir.mkdir(parents=True, exist_ok=True)
-    torch.save({"state_dict": {f"model.{k}": v for k, v in state_dict.items()}}, output_dir / "vitas_igev_tiny.ckpt")
+    write_lightning_checkpoint(state_dict, output_dir / "vitas_igev_tiny.ckpt")
     fixture_config(manifest).save_pretrained(output_dir / "config")
     print(f"wrote {output_dir / 'vitas_igev_tiny.ckpt'} ({len(state_dict)} tensors) and its config")
 

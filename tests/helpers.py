@@ -64,6 +64,12 @@ def official_fixture() -> tuple[dict, dict[str, torch.Tensor]]:
     return manifest, weights.state_dict_from_manifest(manifest["state_dict"])
 
 
+def write_lightning_checkpoint(state_dict: dict[str, torch.Tensor], path: Path) -> Path:
+    """Saves official-layout weights as the released Lightning checkpoint does: under `state_dict`, keys `model.*`."""
+    torch.save({"state_dict": {f"model.{key}": value for key, value in state_dict.items()}}, path)
+    return path
+
+
 def fixture_config(manifest: dict) -> ViTAStereoConfig:
     """The sizes the fixture's manifest records, as a ViTAStereoConfig (hooks 0-based there, 1-based here)."""
     backbone, adapter, igev = manifest["backbone"], manifest["adapter"], manifest["igev"]

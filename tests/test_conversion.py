@@ -10,7 +10,7 @@ import pytest
 import torch
 from safetensors.torch import save_file
 
-from tests.helpers import fixture_config, official_fixture, random_pair, tiny_model
+from tests.helpers import fixture_config, official_fixture, random_pair, tiny_model, write_lightning_checkpoint
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel
 from vitas_hf.cli import main as cli_main
 from vitas_hf.conversion import (
@@ -139,7 +139,7 @@ def test_corrupt_and_missing_files(tmp_path):
 def test_cli_convert_writes_a_loadable_folder_and_never_overwrites(official, reference_state, tmp_path):
     config, state_dict = official
     checkpoint = tmp_path / "vitas.ckpt"
-    torch.save({"state_dict": {f"model.{k}": v for k, v in state_dict.items()}}, checkpoint)
+    write_lightning_checkpoint(state_dict, checkpoint)
     config.save_pretrained(tmp_path / "config")
     output = tmp_path / "converted"
     args = ["convert", "--checkpoint", str(checkpoint), "--output", str(output), "--config", str(tmp_path / "config")]
@@ -247,9 +247,7 @@ def test_other_sizes_convert_exactly(overrides, tmp_path):
     """Official-layout checkpoints of other widths, depths, hooks and back-end sizes convert to identical models."""
     model = tiny_model(seed=3, **overrides)
     checkpoint = tmp_path / "other.ckpt"
-    torch.save(
-        {"state_dict": {f"model.{k}": v for k, v in to_official_layout(model.state_dict()).items()}}, checkpoint
-    )
+    write_lightning_checkpoint(to_official_layout(model.state_dict()), checkpoint)
     model.config.save_pretrained(tmp_path / "config")
     converted = convert_checkpoint(checkpoint, tmp_path / "converted", config=tmp_path / "config")
     assert_same_weights(converted, model.state_dict())

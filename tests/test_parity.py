@@ -10,7 +10,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from tests.helpers import FIXTURES, fixture_config, official_fixture
+from tests.helpers import FIXTURES, fixture_config, official_fixture, write_lightning_checkpoint
 from vitas_hf.conversion import convert_checkpoint, convert_state_dict
 
 FIXTURE = FIXTURES / "vitas_igev_tiny"
@@ -26,7 +26,7 @@ def parity(tmp_path_factory):
     manifest, official = official_fixture()
     tmp = tmp_path_factory.mktemp("parity")
     checkpoint = tmp / "vitas_tiny.ckpt"
-    torch.save({"state_dict": {f"model.{key}": value for key, value in official.items()}}, checkpoint)
+    write_lightning_checkpoint(official, checkpoint)
     config_dir = tmp / "config"
     fixture_config(manifest).save_pretrained(config_dir)
 

@@ -134,9 +134,9 @@ class IGEVBackend(nn.Module):
         columns = torch.arange(width, device=match_left.device, dtype=torch.float32)
         columns = columns.view(1, 1, width).expand(batch, height, width).reshape(-1, 1)
         predictions = []
+        compute_dtype = hidden[0].dtype
         for iteration in range(num_iterations):
             disparity = disparity.detach()
-            compute_dtype = hidden[0].dtype
             geometry = lookup(disparity, columns).to(compute_dtype)
             hidden, mask_features, delta = self.update_block(hidden, context, geometry, disparity.to(compute_dtype))
             disparity = disparity + delta.float()
