@@ -66,6 +66,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     model.add_argument("--num_iterations", type=int, help="GRU iterations in training (default config: 22)")
     model.add_argument("--eval_iterations", type=int, help="GRU iterations at evaluation (default config: 32)")
     model.add_argument("--train_batch_norm", action="store_true", help="update BatchNorm (frozen by default)")
+    model.add_argument(
+        "--num_trainable_backbone_layers",
+        type=int,
+        help="backbone blocks left trainable (default: config.num_trainable_backbone_layers; -1: all)",
+    )
+    model.add_argument(
+        "--channels_last", action="store_true", help="channels-last memory format (faster convolutions on CPU)"
+    )
 
     data = parser.add_argument_group("data")
     data.add_argument(
@@ -76,7 +84,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         metavar="NAME",
         help=f"training dataset(s), mixed when several: {', '.join(sorted(DATASET_READERS))}",
     )
-    data.add_argument("--data_root", nargs="+", required=True, help="one root folder per --dataset")
+    data.add_argument(
+        "--data_root",
+        nargs="+",
+        help="one root folder per --dataset (optional for 'synthetic' alone: scenes are rendered, not read)",
+    )
     data.add_argument(
         "--dataset_weights",
         nargs="+",
@@ -93,6 +105,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     data.add_argument("--max_eval_samples", type=int, help="evaluate on the first N pairs only")
     data.add_argument("--sceneflow_pass", default="finalpass", choices=("finalpass", "cleanpass"))
     data.add_argument("--middlebury_resolution", default="F", choices=("F", "H", "Q"))
+    data.add_argument(
+        "--synthetic_size",
+        nargs=2,
+        type=int,
+        default=(320, 640),
+        metavar=("HEIGHT", "WIDTH"),
+        help="size of the rendered synthetic scenes (before augmentation and cropping)",
+    )
+    data.add_argument("--synthetic_num_samples", type=int, help="synthetic scenes per split (default 200000 / 48)")
+    data.add_argument("--synthetic_max_disparity", type=float, default=128.0, help="largest synthetic disparity")
     data.add_argument(
         "--crop_size",
         nargs=2,
@@ -144,6 +166,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
     if (args.model_name_or_path is None) == (args.config_name is None):
         parser.error("give exactly one of --model_name_or_path and --config_name")
+    if args.data_root is None:
+        if set(args.dataset) != {"synthetic"}:
+            parser.error("--data_root is required for datasets other than 'synthetic'")
+        args.data_root = [None] * len(args.dataset)
     if len(args.data_root) != len(args.dataset):
         parser.error(f"--data_root needs one folder per --dataset ({len(args.dataset)}), got {len(args.data_root)}")
     if args.dataset_weights is not None and len(args.dataset_weights) != len(args.dataset):
@@ -151,8 +177,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def dataset_options(name: str, args: argparse.Namespace) -> dict[str, str]:
-    return reader_options(name, args.sceneflow_pass, args.middlebury_resolution)
+def dataset_options(name: str, args: argparse.Namespace) -> dict:
+    return reader_options(
+        name,
+        args.sceneflow_pass,
+        args.middlebury_resolution,
+        synthetic_size=tuple(args.synthetic_size),
+        synthetic_num_samples=args.synthetic_num_samples,
+        synthetic_max_disparity=args.synthetic_max_disparity,
+    )
 
 
 def load_records(
@@ -244,10 +277,13 @@ def build_eval_loader(args: argparse.Namespace) -> torch.utils.data.DataLoader |
 def build_model_and_optimizer(args: argparse.Namespace, max_steps: int):
     """The model with the paper's freeze, AdamW over what stays trainable, and the one-cycle schedule."""
     model = load_model(args)
-    model.freeze_backbone()
+    trainable = args.num_trainable_backbone_layers
+    model.freeze_backbone(len(model.backbone.encoder.layer) if trainable == -1 else trainable)
     if not args.train_batch_norm:
         model.freeze_batch_norm()
     model.train()
+    if args.channels_last:
+        model.to_channels_last()
     optimizer = torch.optim.AdamW(
         [p for p in model.parameters() if p.requires_grad],
         lr=args.learning_rate,

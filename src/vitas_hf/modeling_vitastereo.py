@@ -134,6 +134,18 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
             layer.requires_grad_(True)
         self.backbone.layernorm.requires_grad_(True)
 
+    def to_channels_last(self) -> ViTAStereoModel:
+        """
+        Stores every 2D convolution weight channels-last and every 3D one channels-last-3d (oneDNN's preferred
+        layouts: faster convolutions on CPU, above all under bf16). Values are unchanged.
+        """
+        for module in self.modules():
+            if isinstance(module, (nn.Conv2d, nn.ConvTranspose2d)):
+                module.to(memory_format=torch.channels_last)
+            elif isinstance(module, (nn.Conv3d, nn.ConvTranspose3d)):
+                module.to(memory_format=torch.channels_last_3d)
+        return self
+
     def freeze_batch_norm(self) -> None:
         """Keeps every BatchNorm in eval mode (running statistics fixed) also under `model.train()`."""
         self._batch_norm_frozen = True

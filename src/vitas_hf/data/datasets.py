@@ -39,6 +39,7 @@ from transformers.image_utils import IMAGENET_DEFAULT_MEAN, IMAGENET_DEFAULT_STD
 
 from .augmentation import StereoAugmentation, StereoSample
 from .io import KITTI_DISPARITY_SCALE, DisparityFileError, ImageFileError, read_image, read_kitti_disparity, read_pfm
+from .synthetic import render_synthetic_record, synthetic_records
 
 SPLITS = ("train", "eval", "all")
 TENSOR_KEYS = ("left", "right", "disparity", "valid", "noc_valid")
@@ -58,6 +59,7 @@ RECORD_FEATURES = datasets.Features(
         "dataset": datasets.Value("string"),
         "frame_id": datasets.Value("string"),
         "ndisp": datasets.Value("int32"),
+        "synthetic_scene": datasets.Value("string"),
     }
 )
 """The columns of every record dataset, so that records of different datasets can be mixed."""
@@ -141,6 +143,7 @@ class StereoLayout:
                     "dataset": self.dataset,
                     "frame_id": self.frame_id(left, root),
                     "ndisp": None if ndisp is None else int(float(ndisp)),
+                    "synthetic_scene": None,
                 }
             )
         return records
@@ -262,16 +265,34 @@ DATASET_READERS: dict[str, Callable[..., list[dict]]] = {
     "vkitti2": _vkitti2_records,
     "middlebury": _middlebury_records,
     "eth3d": _eth3d_records,
+    "synthetic": synthetic_records,
 }
 """Dataset name -> reader `(root, split, **options) -> records`. Options: `eval_every` (KITTI), `pass_name`
-(SceneFlow: `"finalpass"` or `"cleanpass"`), `resolution` (Middlebury's MiddEval3: `"F"`, `"H"` or `"Q"`)."""
+(SceneFlow: `"finalpass"` or `"cleanpass"`), `resolution` (Middlebury's MiddEval3: `"F"`, `"H"` or `"Q"`),
+`num_samples`, `height`, `width`, `max_disparity` (synthetic scenes, rendered on the fly; the root, which may be
+None, is an optional folder of extra texture photographs)."""
 
 
-def reader_options(name: str, sceneflow_pass: str = "finalpass", middlebury_resolution: str = "F") -> dict[str, str]:
+def reader_options(
+    name: str,
+    sceneflow_pass: str = "finalpass",
+    middlebury_resolution: str = "F",
+    synthetic_size: tuple[int, int] = (320, 640),
+    synthetic_num_samples: int | None = None,
+    synthetic_max_disparity: float = 128.0,
+) -> dict[str, Any]:
     """The options of [`DATASET_READERS`] that dataset `name` takes, from the scripts' common flags."""
-    return {"sceneflow": {"pass_name": sceneflow_pass}, "middlebury": {"resolution": middlebury_resolution}}.get(
-        name, {}
-    )
+    synthetic = {
+        "height": synthetic_size[0],
+        "width": synthetic_size[1],
+        "num_samples": synthetic_num_samples,
+        "max_disparity": synthetic_max_disparity,
+    }
+    return {
+        "sceneflow": {"pass_name": sceneflow_pass},
+        "middlebury": {"resolution": middlebury_resolution},
+        "synthetic": synthetic,
+    }.get(name, {})
 
 
 DATASET_LAYOUTS = {
@@ -282,17 +303,20 @@ DATASET_LAYOUTS = {
     "vkitti2": "<root>/SceneXX/<variation>/frames/rgb/Camera_0/rgb_*.jpg",
     "middlebury": "<root>/{2005,2006,2014,2021}/**/im0.png and <root>/MiddEval3/training<F|H|Q>/*/im0.png",
     "eth3d": "<root>/two_view_training/*/im0.png",
+    "synthetic": "no files: scenes are rendered from their seeds (<root>: optional texture photographs)",
 }
 
 
-def load_stereo_records(name: str, root: str | os.PathLike, split: str = "train", **options) -> datasets.Dataset:
+def load_stereo_records(
+    name: str, root: str | os.PathLike | None, split: str = "train", **options
+) -> datasets.Dataset:
     """
     The records of one dataset split.
 
     Args:
         name: a key of [`DATASET_READERS`] (`"kitti"`, `"kitti2012"`, `"kitti2015"`, `"sceneflow"`, `"vkitti2"`,
-            `"middlebury"`, `"eth3d"`).
-        root: the dataset's folder (layouts in `docs/training.md`).
+            `"middlebury"`, `"eth3d"`, `"synthetic"`).
+        root: the dataset's folder (layouts in `docs/training.md`); None for `"synthetic"` with its own textures.
         split: `"train"`, `"eval"` or `"all"` (the paper's splits, see the module docstring).
         options: dataset options, see [`DATASET_READERS`].
 
@@ -303,9 +327,9 @@ def load_stereo_records(name: str, root: str | os.PathLike, split: str = "train"
         raise ValueError(f"unknown dataset {name!r}; choose from {sorted(DATASET_READERS)}")
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; choose from {SPLITS}")
-    if not Path(root).is_dir():
-        raise ValueError(f"{name}: data root {os.fspath(root)!r} is not a folder")
-    records = DATASET_READERS[name](Path(root), split, **options)
+    if (root is not None or name != "synthetic") and not (root is not None and Path(root).is_dir()):
+        raise ValueError(f"{name}: data root {None if root is None else os.fspath(root)!r} is not a folder")
+    records = DATASET_READERS[name](None if root is None else Path(root), split, **options)
     if not records:
         raise ValueError(
             f"{name}: no frames of split {split!r} found under {os.fspath(root)!r} (expected {DATASET_LAYOUTS[name]})"
@@ -374,6 +398,9 @@ def decode_record(record: dict[str, Any]) -> StereoSample:
     Raises:
         StereoSampleError: a file is missing or corrupt, or the files disagree in size; names the frame and file.
     """
+    if record["disparity_format"] == "synthetic":
+        scene = render_synthetic_record(record["synthetic_scene"])
+        return StereoSample(scene.left, scene.right, scene.disparity, scene.valid, scene.noc_valid)
     try:
         left, right = read_image(record["left_path"]), read_image(record["right_path"])
         disparity, valid = _read_disparity(record["disparity_path"], record["disparity_format"])
