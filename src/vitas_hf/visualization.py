@@ -1,4 +1,4 @@
-"""Colour pictures of disparity maps."""
+"""Colour pictures of disparity maps, error maps, and a side-by-side panel to judge a prediction at a glance."""
 
 from __future__ import annotations
 
@@ -58,4 +58,77 @@ def colorize_disparity(
     return PIL.Image.fromarray(colours)
 
 
-__all__ = ["COLORMAPS", "DEFAULT_COLORMAP", "colorize_disparity"]
+def colorize_error(
+    error: torch.Tensor | np.ndarray, max_error: float = 8.0, valid: np.ndarray | None = None
+) -> PIL.Image.Image:
+    """
+    Renders an absolute disparity error map (pixels): black at 0, through red and yellow, white at `max_error`
+    and above (OpenCV's "hot" scale). Pixels outside `valid` (and non-finite errors) are dark blue.
+
+    Returns:
+        An RGB `PIL.Image.Image` of size (W, H).
+    """
+    error = np.asarray(error.detach().float().cpu() if isinstance(error, torch.Tensor) else error, dtype=np.float32)
+    if error.ndim != 2:
+        raise ValueError(f"colorize_error expects a (H, W) error map, got shape {error.shape}")
+    shown = np.isfinite(error) if valid is None else np.isfinite(error) & valid
+    levels = np.round(np.clip(np.where(shown, error, 0) / max_error, 0, 1) * 255).astype(np.uint8)
+    colours = cv2.cvtColor(cv2.applyColorMap(levels, cv2.COLORMAP_HOT), cv2.COLOR_BGR2RGB)
+    colours[~shown] = (0, 0, 96)
+    return PIL.Image.fromarray(colours)
+
+
+def comparison_panel(
+    left: np.ndarray | PIL.Image.Image,
+    prediction: np.ndarray,
+    ground_truth: np.ndarray | None = None,
+    title: str | None = None,
+    max_error: float = 8.0,
+) -> PIL.Image.Image:
+    """
+    One picture to judge a prediction: the left view, the ground truth, the prediction (both on the same colour
+    scale) and the error map side by side in a 2 x 2 grid, each captioned; without ground truth, left view and
+    prediction only.
+
+    Args:
+        left: (H, W, 3) uint8 RGB left view.
+        prediction: (H, W) predicted disparity in pixels.
+        ground_truth: (H, W) ground-truth disparity, non-finite or <= 0 where unknown.
+        title: a line printed above the grid (for example the scores).
+        max_error: the error at the top of the error map's scale, in pixels.
+    """
+    left = np.asarray(left.convert("RGB") if isinstance(left, PIL.Image.Image) else left, dtype=np.uint8)
+    prediction = np.asarray(prediction, dtype=np.float32)
+    if left.shape[:2] != prediction.shape:
+        raise ValueError(f"left view {left.shape[:2]} and prediction {prediction.shape} differ in size")
+    tiles = [(left, "left view")]
+    if ground_truth is None:
+        tiles.append((np.asarray(colorize_disparity(prediction)), "prediction"))
+    else:
+        ground_truth = np.asarray(ground_truth, dtype=np.float32)
+        if ground_truth.shape != prediction.shape:
+            raise ValueError(f"ground truth {ground_truth.shape} and prediction {prediction.shape} differ in size")
+        valid = np.isfinite(ground_truth) & (ground_truth > 0)
+        scale = float(np.percentile(ground_truth[valid], MAX_DISPARITY_PERCENTILE)) if valid.any() else None
+        error = np.abs(prediction - np.where(valid, ground_truth, 0))
+        tiles += [
+            (np.asarray(colorize_disparity(np.where(valid, ground_truth, 0), scale)), "ground truth"),
+            (np.asarray(colorize_disparity(prediction, scale)), "prediction"),
+            (np.asarray(colorize_error(error, max_error, valid)), f"|error|, white >= {max_error:g} px"),
+        ]
+    captioned = [_captioned(tile, caption) for tile, caption in tiles]
+    rows = [np.concatenate(captioned[i : i + 2], axis=1) for i in range(0, len(captioned), 2)]
+    grid = np.concatenate(rows, axis=0)
+    if title:
+        grid = _captioned(grid, title)
+    return PIL.Image.fromarray(grid)
+
+
+def _captioned(image: np.ndarray, caption: str) -> np.ndarray:
+    """`image` with a white band on top holding `caption` in black."""
+    band = np.full((28, image.shape[1], 3), 255, dtype=np.uint8)
+    cv2.putText(band, caption, (6, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.concatenate([band, image], axis=0)
+
+
+__all__ = ["COLORMAPS", "DEFAULT_COLORMAP", "colorize_disparity", "colorize_error", "comparison_panel"]

@@ -467,7 +467,12 @@ def synthetic_records(
         for index in range(count):
             scene = {
                 "seed": [SYNTHETIC_SPLIT_KEYS[name], index],
-                "config": {"height": height, "width": width, "max_disparity": float(max_disparity)},
+                "config": {
+                    "height": height,
+                    "width": width,
+                    "max_disparity": float(max_disparity),
+                    "min_disparity_range": min(SyntheticSceneConfig.min_disparity_range, float(max_disparity)),
+                },
                 "texture_dir": None if root is None else os.fspath(root),
             }
             records.append(

@@ -1,0 +1,165 @@
+"""The synthetic stereo scenes: ground truth proven by warping, occlusions by layer order, seeds, records."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from vitas_hf.data.augmentation import StereoAugmentation
+from vitas_hf.data.datasets import StereoTransform, load_stereo_records, with_stereo_transform
+from vitas_hf.data.synthetic import (
+    SyntheticSceneConfig,
+    SyntheticStereoGenerator,
+    load_texture_photos,
+    synthetic_iterable_dataset,
+)
+
+CONFIG = SyntheticSceneConfig(height=96, width=192, max_disparity=48.0, min_disparity_range=16.0)
+SEEDS = range(4)
+
+
+@pytest.fixture(scope="module")
+def generator() -> SyntheticStereoGenerator:
+    return SyntheticStereoGenerator(CONFIG)
+
+
+def warp_right_to_left(right: np.ndarray, disparity: np.ndarray) -> np.ndarray:
+    """The right view sampled at x - d(x, y): the left view wherever the point is seen in both."""
+    height, width = disparity.shape
+    xs, ys = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
+    return cv2.remap(right.astype(np.float32), xs - disparity, ys, cv2.INTER_LINEAR)
+
+
+def interior(layers: np.ndarray, margin: int = 2) -> np.ndarray:
+    """Pixels at least `margin` px away from any layer boundary (where coverage is mixed)."""
+    edges = np.zeros(layers.shape, bool)
+    edges[:, 1:] |= layers[:, 1:] != layers[:, :-1]
+    edges[:, :-1] |= layers[:, 1:] != layers[:, :-1]
+    edges[1:] |= layers[1:] != layers[:-1]
+    edges[:-1] |= layers[1:] != layers[:-1]
+    return ~cv2.dilate(edges.astype(np.uint8), np.ones((2 * margin + 1, 2 * margin + 1), np.uint8)).astype(bool)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_warping_the_right_view_reproduces_the_left_on_non_occluded_pixels(generator, seed):
+    scene = generator.render(seed, photometric=False)
+    xs = np.arange(CONFIG.width)[None, :]
+    # Non-occluded, away from layer boundaries in both views, and with both bilinear taps inside the right view.
+    right_interior = interior(scene.right_layers)
+    right_x = np.clip(np.rint(xs - scene.disparity).astype(int), 0, CONFIG.width - 1)
+    seen_interior = right_interior[np.arange(CONFIG.height)[:, None], right_x]
+    check = scene.noc_valid & interior(scene.left_layers) & seen_interior & (xs - scene.disparity >= 1)
+    assert check.mean() > 0.4
+    left = scene.left.astype(np.float32)
+
+    def warp_error(offset: float) -> np.ndarray:
+        return np.abs(warp_right_to_left(scene.right, scene.disparity + offset) - left).max(-1)[check]
+
+    error = warp_error(0.0)
+    # Intensities are 0..255: what is left is bilinear resampling of the textures (larger on fine photo detail).
+    assert np.median(error) <= 4.0
+    # Sub-pixel exact: half a pixel either way matches clearly worse (the check has teeth).
+    assert error.mean() < 0.5 * min(warp_error(0.5).mean(), warp_error(-0.5).mean())
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_occluded_pixels_are_covered_by_a_nearer_layer_in_the_right_view(generator, seed):
+    scene = generator.render(seed, photometric=False)
+    height, width = scene.disparity.shape
+    right_x = np.rint(np.arange(width)[None, :] - scene.disparity).astype(int)
+    inside = right_x >= 0
+    seen = scene.right_layers[np.arange(height)[:, None], np.clip(right_x, 0, width - 1)]
+    # Away from the right view's layer boundaries (where the nearest pixel may fall on either side of an edge).
+    clear = interior(scene.right_layers)[np.arange(height)[:, None], np.clip(right_x, 0, width - 1)]
+    occluded = inside & ~scene.noc_valid & clear
+    assert occluded.any()
+    # Layers are numbered in painting order, far to near: an occluder is always painted after (in front of) the
+    # layer it hides.
+    assert (seen[occluded] > scene.left_layers[occluded]).all()
+    assert (seen[scene.noc_valid] == scene.left_layers[scene.noc_valid]).all()
+    assert not scene.noc_valid[~inside].any()  # points that leave the right view are not "non-occluded"
+
+
+def test_scenes_cover_the_disparity_range_and_are_all_valid(generator):
+    maxima = []
+    for seed in SEEDS:
+        scene = generator.render(seed)
+        assert scene.left.shape == scene.right.shape == (CONFIG.height, CONFIG.width, 3)
+        assert scene.left.dtype == np.uint8 and scene.disparity.dtype == np.float32
+        assert scene.valid.all()
+        assert scene.disparity.min() >= 0 and scene.disparity.max() <= CONFIG.max_disparity + 1e-3
+        assert len(np.unique(scene.left_layers)) > 3  # a background and several objects
+        assert not np.allclose(scene.disparity, np.round(scene.disparity))  # sub-pixel, not rounded
+        maxima.append(scene.disparity.max())
+    assert max(maxima) > 0.6 * CONFIG.max_disparity
+
+
+def test_seeds_reproduce_and_photometry_changes_only_the_images(generator):
+    first, again, other = generator.render(3), generator.render(3), generator.render(4)
+    for name in ("left", "right", "disparity", "noc_valid", "left_layers"):
+        np.testing.assert_array_equal(getattr(first, name), getattr(again, name))
+    assert not np.array_equal(first.disparity, other.disparity)
+    clean = generator.render(3, photometric=False)
+    np.testing.assert_array_equal(clean.disparity, first.disparity)
+    assert not np.array_equal(clean.left, first.left)
+    assert not np.array_equal(clean.left - clean.right, first.left - first.right)  # each view its own camera
+
+
+def test_motorcycle_is_never_a_texture(tmp_path):
+    skimage_data = pytest.importorskip("skimage.data")
+    motorcycle_left, motorcycle_right, _ = skimage_data.stereo_motorcycle()
+    photos = load_texture_photos()
+    assert photos, "scikit-image's photographs should be available in the test environment"
+    for photo in photos:
+        for view in (motorcycle_left, motorcycle_right):
+            assert photo.shape != view.shape or not np.array_equal(photo, view)
+    cv2.imwrite(str(tmp_path / "motorcycle_left.png"), motorcycle_left)
+    with pytest.raises(ValueError, match="Motorcycle evaluation pair"):
+        load_texture_photos(str(tmp_path))
+
+
+def test_texture_folder_adds_photographs(tmp_path):
+    cv2.imwrite(str(tmp_path / "wall.png"), np.full((40, 50, 3), 77, np.uint8))
+    photos = load_texture_photos(str(tmp_path))
+    assert len(photos) == len(load_texture_photos()) + 1
+    assert photos[-1].shape == (40, 50, 3)
+    with pytest.raises(ValueError, match="does not exist"):
+        load_texture_photos(str(tmp_path / "missing"))
+
+
+def test_config_refuses_impossible_scenes():
+    with pytest.raises(ValueError, match="16x16"):
+        SyntheticSceneConfig(height=8)
+    with pytest.raises(ValueError, match="min_disparity_range"):
+        SyntheticSceneConfig(max_disparity=10.0, min_disparity_range=20.0)
+    with pytest.raises(ValueError, match="texture_probs"):
+        SyntheticSceneConfig(texture_probs=(1.0, 0.0))
+
+
+def test_records_decode_like_any_dataset_and_splits_never_share_a_scene():
+    options = dict(num_samples=3, height=64, width=128, max_disparity=32.0)
+    train = load_stereo_records("synthetic", None, "train", **options)
+    evaluation = load_stereo_records("synthetic", None, "eval", **options)
+    assert len(train) == len(evaluation) == 3
+    assert train[0]["dataset"] == "synthetic" and train[0]["left_path"] is None
+    transform = StereoTransform()
+    train_example = transform(train[:1])
+    eval_example = transform(evaluation[:1])
+    assert train_example["left"][0].shape == (3, 64, 128)
+    assert train_example["noc_valid"][0].dtype == torch.bool and train_example["valid"][0].all()
+    assert not torch.equal(train_example["disparity"][0], eval_example["disparity"][0])
+    again = StereoTransform()(train[:1])
+    torch.testing.assert_close(again["left"][0], train_example["left"][0], rtol=0, atol=0)
+    augmented = with_stereo_transform(train, StereoTransform(StereoAugmentation(crop_size=(48, 96)), seed=1))
+    assert augmented[0]["left"].shape == (3, 48, 96)
+
+
+def test_iterable_dataset_yields_rendered_scenes():
+    dataset = synthetic_iterable_dataset(
+        SyntheticSceneConfig(32, 64, max_disparity=16.0, min_disparity_range=8.0), 2, "eval"
+    )
+    examples = list(dataset)
+    assert [example["frame_id"] for example in examples] == ["eval/000000", "eval/000001"]
+    assert examples[0]["left"].shape == (32, 64, 3) and examples[0]["disparity"].shape == (32, 64)
