@@ -35,8 +35,11 @@ from pathlib import Path
 import cv2
 import datasets
 import numpy as np
+from transformers.utils import logging
 
 from .io import ImageFileError, read_image
+
+logger = logging.get_logger(__name__)
 
 PHOTO_TEXTURES = (
     "astronaut",
@@ -153,6 +156,10 @@ def load_texture_photos(texture_dir: str | None = None) -> tuple[np.ndarray, ...
         from skimage import data as skimage_data
     except ImportError:
         skimage_data = None
+        logger.warning(
+            "scikit-image is not installed: synthetic scenes get no photographic textures (procedural ones only); "
+            "`pip install vitas-hf[train]` brings them"
+        )
     if skimage_data is not None:
         for name in PHOTO_TEXTURES:
             image = np.asarray(getattr(skimage_data, name)())
