@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import glob
 import os
+import re
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +34,8 @@ SCENE_VIEWS = ("im0.png", "im1.png")
 """Middlebury and ETH3D: one folder per scene holding both views."""
 GLOB_CHARACTERS = frozenset("*?[")
 MAX_LISTED = 10
+HUB_ID = re.compile(r"[\w.-]+(/[\w.-]+)?")
+"""A Hugging Face Hub repository id: `name` or `namespace/name`."""
 
 
 @dataclass(frozen=True)
@@ -163,9 +166,18 @@ def _load_pair(pair: StereoPairFiles) -> tuple[np.ndarray, np.ndarray]:
     return left, right
 
 
+SHIPPED_MODEL = Path(__file__).resolve().parents[2] / "models" / "vitastereo-small-synthetic"
+"""The model that ships with the repository (`models/vitastereo-small-synthetic`), the default of `--model`."""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The `vitas-hf predict` flags."""
-    parser.add_argument("--model", required=True, help="folder of a saved ViTAStereoModel (config.json, weights)")
+    parser.add_argument(
+        "--model",
+        default=str(SHIPPED_MODEL),
+        help="folder of a saved ViTAStereoModel (config.json, weights); default: the model shipped in the "
+        "repository's models/ folder (trained on synthetic scenes, see its model card)",
+    )
     parser.add_argument("--left", help="left image, folder of left images, or glob pattern (quote it)")
     parser.add_argument("--right", help="right image, folder of right images, or glob pattern (quote it)")
     parser.add_argument("--input", type=Path, help="dataset folder: KITTI 2015/2012, Middlebury or ETH3D layout")
@@ -201,6 +213,38 @@ def _find_pairs(args: argparse.Namespace) -> list[StereoPairFiles]:
     return pairs
 
 
+def _check_device(device: str | None) -> None:
+    """Refuses a `--device` that is no torch device or that this machine does not have."""
+    if device is None:
+        return
+    import torch
+
+    try:
+        requested = torch.device(device)
+    except RuntimeError:
+        raise ValueError(f"--device {device!r} is not a torch device (e.g. cpu, cuda, cuda:1, mps)") from None
+    if requested.type == "cpu":
+        return
+    accelerator = torch.accelerator.current_accelerator()
+    if accelerator is None or accelerator.type != requested.type:
+        available = "only the CPU" if accelerator is None else f"cpu and {accelerator.type}"
+        raise ValueError(f"--device {device}: this machine has no {requested.type} device ({available})")
+    count = torch.accelerator.device_count()
+    if requested.index is not None and requested.index >= count:
+        raise ValueError(f"--device {device}: this machine has {count} {requested.type} device(s)")
+
+
+def _check_model(model: str) -> None:
+    """Refuses a `--model` that is neither a local folder nor shaped like a Hub id, with what was wrong."""
+    path = Path(model)
+    if path.is_file():
+        raise ValueError(
+            f"--model {model} is a file; give the folder saved with save_pretrained (config.json, weights)"
+        )
+    if not path.exists() and not HUB_ID.fullmatch(model):
+        raise ValueError(f"--model {model}: no such local folder (and not a Hub id, 'name' or 'namespace/name')")
+
+
 def _check_options(args: argparse.Namespace) -> None:
     if (args.focal_length is None) != (args.baseline is None):
         raise ValueError("Depth needs both --focal-length and --baseline")
@@ -216,6 +260,8 @@ def main(args: argparse.Namespace) -> int:
     """Runs `vitas-hf predict`; returns the exit code (0: all written, 1: some pair failed, 2: nothing run)."""
     try:
         _check_options(args)
+        _check_device(args.device)
+        _check_model(args.model)
         pairs = _find_pairs(args)
     except ValueError as error:
         print(f"vitas-hf predict: {error}", file=sys.stderr)
@@ -238,7 +284,13 @@ def main(args: argparse.Namespace) -> int:
     try:
         stereo = pipeline("stereo-matching", model=args.model, device=args.device)
     except (OSError, ValueError) as error:
-        print(f"vitas-hf predict: cannot load a model from {args.model}: {error}", file=sys.stderr)
+        where = "" if Path(args.model).exists() else " (no such local folder; Hub ids need a network connection)"
+        print(f"vitas-hf predict: cannot load a model from {args.model}{where}: {error}", file=sys.stderr)
+        return 2
+    try:
+        stereo.image_processor.check_resize_options(args.resize_scale, args.max_size)
+    except ValueError as error:
+        print(f"vitas-hf predict: {error}", file=sys.stderr)
         return 2
     options = {
         name: getattr(args, name)
