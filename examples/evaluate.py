@@ -100,9 +100,16 @@ def main(argv: list[str] | None = None) -> dict:
         max_disparity=args.max_disparity or config.max_disparity, inclusive_thresholds=args.inclusive_thresholds
     )
     rows = evaluate_stereo(model, loader, accelerator, metrics, args.num_iterations, config.padding_multiple)
+    no_ground_truth = sum(row.get("no_ground_truth", False) for row in rows)
+    if all(row["error"] is not None or row["no_ground_truth"] for row in rows):
+        raise ValueError(
+            f"none of the {len(rows)} pairs can be measured: each is unreadable or has no valid ground-truth pixel "
+            f"(0 < disparity < {metrics.max_disparity})"
+        )
     results = metrics.compute()
     results["seconds_per_pair"] = seconds_per_pair(rows)
     results["bad_samples"] = len(missing) + sum(row["error"] is not None for row in rows)
+    results["no_ground_truth"] = no_ground_truth
     results["settings"] = {
         "model": args.model_name_or_path,
         "dataset": args.dataset,
@@ -123,6 +130,8 @@ def main(argv: list[str] | None = None) -> dict:
         print(table, end="")
         if results["bad_samples"]:
             print(f"skipped {results['bad_samples']} bad pair(s); see per_image.jsonl")
+        if no_ground_truth:
+            print(f"left out {no_ground_truth} pair(s) without a valid ground-truth pixel; see per_image.jsonl")
     return results
 
 

@@ -17,21 +17,24 @@ import importlib.util
 import json
 import logging
 import math
+import shutil
 from pathlib import Path
 
 import datasets
 import torch
 from accelerate import Accelerator
 from accelerate.logging import get_logger
-from accelerate.utils import set_seed
+from accelerate.utils import gather_object, set_seed
 from tqdm.auto import tqdm
 
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel
 from vitas_hf.data.augmentation import ColorJitter, StereoAugmentation
 from vitas_hf.data.datasets import (
     DATASET_READERS,
+    StereoSampleError,
     StereoTransform,
     collate_stereo_batch,
+    has_valid_ground_truth,
     load_stereo_records,
     mix_datasets,
     reader_options,
@@ -40,11 +43,14 @@ from vitas_hf.data.datasets import (
 )
 from vitas_hf.metrics import StereoMetrics
 from vitas_hf.training import (
+    CHECKPOINT_PATTERN,
     NAN_POLICIES,
     TRAINING_STATE_NAME,
     EpochSampler,
     GuardedOptimizationStep,
+    LauncherWatch,
     TrainingState,
+    any_process,
     checkpoint_dirs,
     evaluate_stereo,
     prune_checkpoints,
@@ -56,6 +62,10 @@ from vitas_hf.training import (
 
 logger = get_logger(__name__)
 TRAIN_LOG_NAME = "train_log.jsonl"
+TRAINING_ARGS_NAME = "training_args.json"
+TRACKER_PROJECT = "vitastereo"  # the trackers' run folder in --output_dir
+RUN_LOGS = (TRAIN_LOG_NAME, TRAINING_ARGS_NAME, TRACKER_PROJECT)
+RUN_MODELS = ("best", "final")
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -188,6 +198,36 @@ def dataset_options(name: str, args: argparse.Namespace) -> dict:
     )
 
 
+def without_empty_ground_truth(
+    records: datasets.Dataset, max_disparity: float, use: str, accelerator: Accelerator
+) -> tuple[datasets.Dataset, int]:
+    """
+    The records whose ground truth has a valid pixel below `max_disparity`, and how many were left out (warned about
+    once per dataset). Each process reads the disparity files of its share of the records. A corrupt file is kept
+    here for the transform to report (or skip, with --skip_bad_samples).
+    """
+
+    def is_empty(index: int) -> bool:
+        try:
+            return not has_valid_ground_truth(records[index], max_disparity)
+        except StereoSampleError:
+            return False
+
+    shard = range(accelerator.process_index, len(records), accelerator.num_processes)
+    empty = set(gather_object([index for index in shard if is_empty(index)]))
+    if not empty:
+        return records, 0
+    names, frame_ids = records["dataset"], records["frame_id"]
+    for name in sorted({names[index] for index in empty}):
+        left_out = sorted(frame_ids[index] for index in empty if names[index] == name)
+        logger.warning(
+            f"{name}: {len(left_out)} of {names.count(name)} samples have no valid ground-truth pixel "
+            f"(0 < disparity < {max_disparity}); left out of {use}, e.g. {', '.join(left_out[:3])}",
+            main_process_only=True,
+        )
+    return records.select([index for index in range(len(records)) if index not in empty]), len(empty)
+
+
 def load_records(
     names: list[str], roots: list[str], split: str, args: argparse.Namespace
 ) -> tuple[datasets.Dataset, int]:
@@ -214,21 +254,74 @@ def training_augmentation(args: argparse.Namespace) -> StereoAugmentation:
     return StereoAugmentation(crop_size=crop_size, color_jitter=ColorJitter())
 
 
+def load_config(args: argparse.Namespace) -> ViTAStereoConfig:
+    return ViTAStereoConfig.from_pretrained(args.model_name_or_path or args.config_name)
+
+
 def load_model(args: argparse.Namespace) -> ViTAStereoModel:
     if args.model_name_or_path:
         return ViTAStereoModel.from_pretrained(args.model_name_or_path)
-    return ViTAStereoModel(ViTAStereoConfig.from_pretrained(args.config_name))
+    return ViTAStereoModel(load_config(args))
 
 
-def check_output_dir(output_dir: Path, args: argparse.Namespace) -> None:
-    """Refuses to start afresh over an earlier run's results unless --overwrite_output_dir."""
-    earlier = [p.name for p in (output_dir / "best", output_dir / "final", output_dir / TRAIN_LOG_NAME) if p.exists()]
-    earlier += [path.name for _, path in checkpoint_dirs(output_dir)]
-    if earlier and not args.overwrite_output_dir:
+def metrics_max_disparity(args: argparse.Namespace, config: ViTAStereoConfig) -> float:
+    """The ground-truth limit of the evaluation metrics."""
+    return args.eval_max_disparity or config.max_disparity
+
+
+def earlier_run(output_dir: Path) -> list[Path]:
+    """
+    What an earlier run left in `output_dir` that this one could be mistaken for: its models, its checkpoints
+    (complete or not), half-written folders, its log, flags and tracker logs.
+    """
+    if not output_dir.is_dir():
+        return []
+    return sorted(
+        path
+        for path in output_dir.iterdir()
+        if path.name in RUN_LOGS + RUN_MODELS
+        or CHECKPOINT_PATTERN.match(path.name)
+        or path.name.startswith((".partial-", ".previous-"))
+    )
+
+
+def prepare_fresh_start(output_dir: Path, args: argparse.Namespace, accelerator: Accelerator) -> None:
+    """
+    Before a run that starts afresh, clears what an earlier run left in `output_dir`: everything with
+    --overwrite_output_dir; with --resume_from_checkpoint latest and no checkpoint or model to continue, the log of
+    a run that failed before its first checkpoint; always, the files of a run that trained no step. Otherwise
+    (models, checkpoints or a training log of an earlier run) refuses, saying which flag to pass. Call on every
+    process.
+    """
+    earlier = earlier_run(output_dir)
+    if not earlier:
+        return
+    listed = ", ".join(path.name for path in earlier)
+    results = [path for path in earlier if path.name in RUN_MODELS or CHECKPOINT_PATTERN.match(path.name)]
+    trained = results or (output_dir / TRAIN_LOG_NAME).exists()
+    if args.overwrite_output_dir:
+        reason = "--overwrite_output_dir"
+    elif args.resume_from_checkpoint == "latest" and not results:
+        reason = "--resume_from_checkpoint latest found no checkpoint"
+    elif not trained:
+        reason = "the earlier run trained no step"
+    else:
+        if checkpoint_dirs(output_dir):
+            advice = "pass --resume_from_checkpoint latest to continue it, or --overwrite_output_dir to start afresh"
+        else:
+            advice = "it has no complete checkpoint to continue from; pass --overwrite_output_dir to start afresh"
         raise FileExistsError(
-            f"{output_dir} holds an earlier run ({', '.join(sorted(earlier))}); pass --resume_from_checkpoint latest "
-            "to continue it, or --overwrite_output_dir to start afresh"
+            f"{output_dir} holds an earlier run ({listed}); {advice} (removes them), or choose another --output_dir"
         )
+    accelerator.wait_for_everyone()  # every process has looked before anything is removed
+    if accelerator.is_main_process:
+        for path in earlier:
+            if path.is_dir():
+                shutil.rmtree(path)
+            else:
+                path.unlink()
+        logger.warning(f"{reason}: starting afresh; removed the earlier run's {listed} from {output_dir}")
+    accelerator.wait_for_everyone()
 
 
 def keep_log_until(path: Path, step: int) -> None:
@@ -238,9 +331,17 @@ def keep_log_until(path: Path, step: int) -> None:
         path.write_text("".join(line + "\n" for line in lines))
 
 
-def build_train_loader(args: argparse.Namespace) -> tuple[torch.utils.data.DataLoader, StereoTransform, int]:
-    """The training loader (seeded order per epoch), its transform (for `set_epoch`) and the missing-file count."""
+def build_train_loader(
+    args: argparse.Namespace, config: ViTAStereoConfig, accelerator: Accelerator
+) -> tuple[torch.utils.data.DataLoader, StereoTransform, int, int]:
+    """
+    The training loader (seeded order per epoch), its transform (for `set_epoch`), the number of samples left out
+    for missing files and for ground truth without a valid pixel.
+    """
     records, missing = load_records(args.dataset, args.data_root, args.train_split, args)
+    records, no_ground_truth = without_empty_ground_truth(records, config.max_disparity, "training", accelerator)
+    if len(records) == 0:
+        raise ValueError(f"no training sample of {args.dataset} has a valid ground-truth pixel")
     transform = StereoTransform(training_augmentation(args), seed=args.seed, skip_bad_samples=args.skip_bad_samples)
     dataset = with_stereo_transform(records, transform)
     loader = torch.utils.data.DataLoader(
@@ -251,11 +352,13 @@ def build_train_loader(args: argparse.Namespace) -> tuple[torch.utils.data.DataL
         num_workers=args.dataloader_num_workers,
         drop_last=True,
     )
-    return loader, transform, missing
+    return loader, transform, missing, no_ground_truth
 
 
-def build_eval_loader(args: argparse.Namespace) -> torch.utils.data.DataLoader | None:
-    """One pair per batch from the evaluation split; None without evaluation."""
+def build_eval_loader(
+    args: argparse.Namespace, config: ViTAStereoConfig, accelerator: Accelerator
+) -> torch.utils.data.DataLoader | None:
+    """One pair per batch from the evaluation split (pairs with ground truth only); None without evaluation."""
     if not args.eval_steps:
         return None
     name, root = args.eval_dataset or args.dataset[0], args.eval_data_root or args.data_root[0]
@@ -268,6 +371,10 @@ def build_eval_loader(args: argparse.Namespace) -> torch.utils.data.DataLoader |
         return None
     if args.max_eval_samples:
         records = records.select(range(min(args.max_eval_samples, len(records))))
+    records, _ = without_empty_ground_truth(records, metrics_max_disparity(args, config), "evaluation", accelerator)
+    if len(records) == 0:
+        logger.warning(f"no evaluation during training: no {name} evaluation pair has valid ground truth")
+        return None
     transform = StereoTransform(skip_bad_samples=args.skip_bad_samples)
     return torch.utils.data.DataLoader(
         records.with_transform(transform), batch_size=1, collate_fn=collate_stereo_batch
@@ -303,11 +410,12 @@ def build_model_and_optimizer(args: argparse.Namespace, max_steps: int):
 
 def evaluate(model, eval_loader, accelerator: Accelerator, args: argparse.Namespace) -> dict:
     config = accelerator.unwrap_model(model).config
-    metrics = StereoMetrics(max_disparity=args.eval_max_disparity or config.max_disparity)
+    metrics = StereoMetrics(max_disparity=metrics_max_disparity(args, config))
     rows = evaluate_stereo(model, eval_loader, accelerator, metrics, args.eval_iterations, config.padding_multiple)
     results = metrics.compute()
     results["seconds_per_pair"] = seconds_per_pair(rows)
     results["bad_samples"] = sum(row["error"] is not None for row in rows)
+    results["no_ground_truth"] = sum(row.get("no_ground_truth", False) for row in rows)
     return results
 
 
@@ -331,10 +439,11 @@ def main(argv: list[str] | None = None) -> None:
     set_seed(args.seed)
     checkpoint = resolve_checkpoint(output_dir, args.resume_from_checkpoint)
     if checkpoint is None:
-        check_output_dir(output_dir, args)
+        prepare_fresh_start(output_dir, args, accelerator)
 
-    train_loader, transform, missing = build_train_loader(args)
-    eval_loader = build_eval_loader(args)
+    config = load_config(args)
+    train_loader, transform, missing, no_ground_truth = build_train_loader(args, config, accelerator)
+    eval_loader = build_eval_loader(args, config, accelerator)
     train_loader = accelerator.prepare(train_loader)
     steps_per_epoch = len(train_loader) // args.gradient_accumulation_steps
     if steps_per_epoch == 0:
@@ -348,7 +457,7 @@ def main(argv: list[str] | None = None) -> None:
     if eval_loader is not None:
         eval_loader = accelerator.prepare(eval_loader)
 
-    state = TrainingState(bad_samples=missing)
+    state = TrainingState(bad_samples=missing, no_ground_truth_samples=no_ground_truth)
     if checkpoint is not None:
         accelerator.load_state(str(checkpoint))
         state = TrainingState.load(checkpoint / TRAINING_STATE_NAME)
@@ -361,11 +470,10 @@ def main(argv: list[str] | None = None) -> None:
     if accelerator.is_main_process:
         output_dir.mkdir(parents=True, exist_ok=True)
         if checkpoint is None:
-            log_path.unlink(missing_ok=True)
-            (output_dir / "training_args.json").write_text(json.dumps(vars(args), indent=2) + "\n")
+            (output_dir / TRAINING_ARGS_NAME).write_text(json.dumps(vars(args), indent=2) + "\n")
         keep_log_until(log_path, state.global_step)
     accelerator.init_trackers(
-        "vitastereo",
+        TRACKER_PROJECT,
         config={k: v if isinstance(v, int | float | str | bool) else str(v) for k, v in vars(args).items()},
     )
     trainer = GuardedOptimizationStep(
@@ -385,14 +493,18 @@ def main(argv: list[str] | None = None) -> None:
     )
 
     progress = tqdm(total=max_steps, initial=state.global_step, disable=not accelerator.is_local_main_process)
+    launcher = LauncherWatch()
     local_bad_samples = 0
+    warned_no_ground_truth = set()
     while state.global_step < max_steps:
-        # Resuming mid-epoch: skip the batches this epoch has used; the order is seeded by the epoch.
+        # Resuming mid-epoch: skip the batches this epoch has used; the order is seeded by the epoch. The epoch is set
+        # on the prepared loader, whose `set_epoch` reaches the sampler: the skipping loader shares that sampler, but
+        # its own `set_epoch` stops short of it with several processes (one more wrapper in between).
         epoch, steps_done = divmod(state.global_step, steps_per_epoch)
         transform.set_epoch(epoch)
+        train_loader.set_epoch(epoch)
         used_batches = steps_done * args.gradient_accumulation_steps
         loader = accelerator.skip_first_batches(train_loader, used_batches) if used_batches else train_loader
-        loader.set_epoch(epoch)
         micro_batches_left = steps_per_epoch * args.gradient_accumulation_steps - used_batches
         for _, batch in zip(range(micro_batches_left), loader, strict=False):  # leftovers that fill no step: unused
             local_bad_samples += len(batch["bad_samples"])
@@ -403,11 +515,21 @@ def main(argv: list[str] | None = None) -> None:
                 continue
             state.global_step += 1
             state.skipped_steps += result.skipped
+            state.no_ground_truth_samples += len(result.no_ground_truth)
+            for name, frame_id in result.no_ground_truth:
+                if name not in warned_no_ground_truth:
+                    warned_no_ground_truth.add(name)
+                    logger.warning(
+                        f"{name} {frame_id}: no valid ground-truth pixel in its training crop; left out of the loss "
+                        "(said once per dataset; the count is in the summary)",
+                        main_process_only=True,
+                    )
             done = state.global_step >= max_steps
             progress.update(1)
             progress.set_postfix(loss=result.loss, lr=result.learning_rate)
             entry = {"step": state.global_step, "epoch": epoch, "loss": result.loss}
             entry.update(learning_rate=result.learning_rate, skipped=result.skipped, frames=result.frame_ids)
+            entry.update(no_ground_truth=len(result.no_ground_truth))
             append_to_log(accelerator, log_path, entry)
             scalars = {"learning_rate": result.learning_rate} | ({} if result.skipped else {"loss": result.loss})
             accelerator.log(scalars, step=state.global_step)
@@ -418,7 +540,13 @@ def main(argv: list[str] | None = None) -> None:
                 accelerator.log({f"eval/{k}": v for k, v in results.items()}, step=state.global_step)
                 logger.info(f"step {state.global_step}: {json.dumps(results)}", main_process_only=True)
                 epe = results["epe_all"]
-                if math.isfinite(epe) and (state.best_epe is None or epe < state.best_epe):
+                if not math.isfinite(epe):
+                    logger.warning(
+                        f"step {state.global_step}: evaluation EPE is {epe}; best/ is chosen on finite EPEs only and "
+                        "stays as it was",
+                        main_process_only=True,
+                    )
+                elif state.best_epe is None or epe < state.best_epe:
                     state.best_epe, state.best_step = epe, state.global_step
                     save_pretrained_atomically(accelerator, model, output_dir / "best")
             if (args.checkpointing_steps and state.global_step % args.checkpointing_steps == 0) or done:
@@ -431,13 +559,19 @@ def main(argv: list[str] | None = None) -> None:
                     prune_checkpoints(output_dir, args.checkpoints_total_limit)
             if done:
                 break
+            if any_process(accelerator, launcher.launcher_died()):
+                raise SystemExit(
+                    f"step {state.global_step}: the launcher (process {launcher.launcher_pid}) has died; stopping "
+                    "this worker (resume with --resume_from_checkpoint latest)"
+                )
     progress.close()
 
     save_pretrained_atomically(accelerator, model, output_dir / "final")
     accelerator.end_training()
     logger.info(
         f"done: {state.global_step} steps ({state.skipped_steps} skipped), {state.bad_samples} bad sample(s) "
-        f"skipped, best EPE {state.best_epe} at step {state.best_step}; saved {output_dir / 'final'}",
+        f"skipped, {state.no_ground_truth_samples} without valid ground truth left out, best EPE {state.best_epe} "
+        f"at step {state.best_step}; saved {output_dir / 'final'}",
         main_process_only=True,
     )
 

@@ -1,7 +1,8 @@
 """
 End to end on CPU: `examples/finetune_kitti.py` on two CPU processes scales like one process with the global batch
-(as one batch or accumulated), resumes a killed run exactly, and `examples/evaluate.py` agrees with its evaluation;
-the NaN guard decides alike on every process.
+(as one batch or accumulated), resumes a killed run exactly (from any step, in any epoch), stops its workers when
+the launcher is killed, and `examples/evaluate.py` agrees with its evaluation; the NaN guard decides alike on every
+process.
 
 The tiny KITTI 2015 folder has dense ground truth and the runs crop only (`--no_augmentation`): the loss is a mean
 over valid pixels, so one process with batch 2 equals two processes with batch 1 (gradients averaged) only when
@@ -16,6 +17,7 @@ import contextlib
 import json
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -36,6 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 FINETUNE = REPO / "examples/finetune_kitti.py"
 EVALUATE = REPO / "examples/evaluate.py"
 MAX_STEPS = 3
+STEPS_PER_EPOCH = 2  # 4 KITTI Train frames, 2 processes x batch 1
 
 
 def free_port() -> int:
@@ -79,12 +82,12 @@ def workspace(tmp_path_factory):
     return root
 
 
-def training_arguments(workspace: Path, output_dir: Path, batch_size: int) -> list[str]:
+def training_arguments(workspace: Path, output_dir: Path, batch_size: int, max_steps: int = MAX_STEPS) -> list[str]:
     return [
         "--model_name_or_path", str(workspace / "model"), "--dataset", "kitti2015",
-        "--data_root", str(workspace / "kitti"), "--output_dir", str(output_dir), "--max_steps", str(MAX_STEPS),
+        "--data_root", str(workspace / "kitti"), "--output_dir", str(output_dir), "--max_steps", str(max_steps),
         "--per_device_train_batch_size", str(batch_size), "--crop_size", "64", "128", "--no_augmentation",
-        "--checkpointing_steps", "1", "--eval_steps", str(MAX_STEPS), "--learning_rate", "0.3",
+        "--checkpointing_steps", "1", "--eval_steps", str(max_steps), "--learning_rate", "0.3",
         "--adam_epsilon", "1e3", "--max_grad_norm", "0",
         "--report_to", "none", "--seed", "3",
     ]  # fmt: skip
@@ -129,6 +132,29 @@ def assert_same_weights(first: Path, second: Path, initial: Path) -> None:
 def training_log(output_dir: Path) -> dict[int, dict]:
     entries = [json.loads(line) for line in (output_dir / "train_log.jsonl").read_text().splitlines()]
     return {entry["step"]: entry for entry in entries if "eval" not in entry}
+
+
+def exited(process: psutil.Process) -> bool:
+    """Whether a process (not necessarily our child: it may be a zombie nobody reaps yet) has ended."""
+    try:
+        return process.status() == psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return True
+
+
+def assert_resumed_exactly(reference_dir: Path, resumed_dir: Path, max_steps: int) -> None:
+    """The resumed run ends with the same weights, bit for bit, having trained every step on the same frames."""
+    reference_weights, resumed_weights = weights(reference_dir / "final"), weights(resumed_dir / "final")
+    for name, value in reference_weights.items():  # the same computation: the same bits
+        assert torch.equal(value, resumed_weights[name]), name
+    resumed, reference = training_log(resumed_dir), training_log(reference_dir)
+    assert sorted(resumed) == list(range(1, max_steps + 1))
+    for step in reference:
+        assert resumed[step]["frames"] == reference[step]["frames"], step
+        assert resumed[step]["learning_rate"] == pytest.approx(reference[step]["learning_rate"]), step
+    final_state = json.loads((resumed_dir / f"checkpoint-{max_steps}/training_state.json").read_text())
+    assert final_state["global_step"] == max_steps
+    assert not list(resumed_dir.glob(".partial-*"))
 
 
 @pytest.mark.parametrize(
@@ -177,17 +203,68 @@ def test_a_killed_run_resumes_with_the_same_steps_schedule_and_data(workspace, t
     resumed_run = run(FINETUNE, *arguments, "--resume_from_checkpoint", "latest", num_processes=2)
     resumed_at = re.search(r"resumed from \S*checkpoint-(\d+) at step (\d+)", resumed_run.stderr)
     assert resumed_at and resumed_at[1] == resumed_at[2] and int(resumed_at[2]) < MAX_STEPS, resumed_run.stderr[-3000:]
-    reference_weights, resumed_weights = weights(two_processes / "final"), weights(output_dir / "final")
-    for name, value in reference_weights.items():  # the same computation: the same bits
-        assert torch.equal(value, resumed_weights[name]), name
-    resumed, reference = training_log(output_dir), training_log(two_processes)
-    assert sorted(resumed) == list(range(1, MAX_STEPS + 1))
-    for step in reference:
-        assert resumed[step]["frames"] == reference[step]["frames"], step
-        assert resumed[step]["learning_rate"] == pytest.approx(reference[step]["learning_rate"]), step
-    final_state = json.loads((output_dir / f"checkpoint-{MAX_STEPS}/training_state.json").read_text())
-    assert final_state["global_step"] == MAX_STEPS
-    assert not list(output_dir.glob(".partial-*"))
+    assert_resumed_exactly(two_processes, output_dir, MAX_STEPS)
+
+
+@pytest.fixture(scope="module")
+def two_epochs(workspace):
+    """An uninterrupted 2-process run over two epochs."""
+    output_dir = workspace / "two_epochs"
+    run(FINETUNE, *training_arguments(workspace, output_dir, 1, max_steps=2 * STEPS_PER_EPOCH), num_processes=2)
+    return output_dir
+
+
+@pytest.mark.parametrize("resume_step", [1, 2, 3], ids=["mid_epoch_0", "epoch_boundary", "mid_epoch_1"])
+def test_a_run_resumed_at_any_step_is_bit_identical(workspace, two_epochs, resume_step):
+    """
+    The run as a kill after checkpoint `resume_step` leaves it (later checkpoints, models and log lines are the
+    resumed run's to write) continues exactly; mid-epoch after epoch 0 it must skip into that epoch's own order.
+    """
+    max_steps = 2 * STEPS_PER_EPOCH
+    output_dir = workspace / f"resumed_at_{resume_step}"
+    shutil.copytree(two_epochs, output_dir)
+    for path in output_dir.iterdir():
+        step = re.fullmatch(r"checkpoint-(\d+)", path.name)
+        if path.name in ("best", "final") or (step and int(step[1]) > resume_step):
+            shutil.rmtree(path)
+    arguments = training_arguments(workspace, output_dir, 1, max_steps=max_steps)
+    resumed_run = run(FINETUNE, *arguments, "--resume_from_checkpoint", "latest", num_processes=2)
+    assert f"at step {resume_step}" in resumed_run.stderr
+    assert_resumed_exactly(two_epochs, output_dir, max_steps)
+
+
+def test_workers_stop_when_their_launcher_is_killed(workspace):
+    """`kill -9` of the launcher's process group (the workers run in sessions of their own) stops the workers too."""
+    output_dir = workspace / "orphaned"
+    arguments = [*training_arguments(workspace, output_dir, 1, max_steps=1000), "--checkpoints_total_limit", "1"]
+    launcher = subprocess.Popen(
+        command(FINETUNE, *arguments, num_processes=2),
+        env=environment(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    workers = []
+    try:
+        deadline = time.monotonic() + 240
+        while not list(output_dir.glob("checkpoint-*/training_state.json")):  # the workers are training
+            assert launcher.poll() is None, "the run ended before its first checkpoint"
+            assert time.monotonic() < deadline, "no checkpoint within the time limit"
+            time.sleep(0.05)
+        workers = psutil.Process(launcher.pid).children(recursive=True)
+        assert len(workers) == 2
+        os.killpg(launcher.pid, signal.SIGKILL)  # the launcher's own group: the launcher alone
+        launcher.wait()
+        deadline = time.monotonic() + 120  # a step and its checkpoint on a busy machine; else 1000 steps
+        while not all(map(exited, workers)):
+            assert time.monotonic() < deadline, "the workers outlived their launcher by two minutes"
+            time.sleep(0.2)
+    finally:
+        for process in (launcher, *workers):
+            with contextlib.suppress(ProcessLookupError, psutil.NoSuchProcess):
+                process.kill()
+        launcher.wait()
+    assert not (output_dir / "final").exists()
 
 
 def test_evaluate_script_matches_the_evaluation_during_training(workspace, two_processes):

@@ -1,11 +1,16 @@
-"""Training pieces in one process: checkpoint discovery and atomic saves, the NaN guard, sampling, bad data."""
+"""
+Training pieces in one process: checkpoint discovery and atomic saves, the NaN guard, sampling, bad data, ground
+truth without a valid pixel, and how the script starts afresh over an earlier run.
+"""
 
 from __future__ import annotations
 
 import importlib.util
 import json
+import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from accelerate import Accelerator
@@ -13,11 +18,14 @@ from accelerate.state import AcceleratorState, GradientState
 
 from tests.dataset_writers import write_kitti
 from tests.helpers import tiny_model
-from tests.training_helpers import guarded_step, make_batch
+from tests.training_helpers import guarded_step, make_batch, stack_batches
+from vitas_hf.data.io import write_kitti_disparity
+from vitas_hf.metrics import StereoMetrics
 from vitas_hf.training import (
     EpochSampler,
     NonFiniteLossError,
     TrainingState,
+    evaluate_stereo,
     find_latest_checkpoint,
     pad_to_multiple,
     resolve_checkpoint,
@@ -25,6 +33,15 @@ from vitas_hf.training import (
 )
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One torch thread, as the multi-process tests run: on a busy machine more threads are many times slower."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 @pytest.fixture
@@ -168,3 +185,136 @@ def test_script_skips_and_counts_bad_samples(tmp_path, tiny_model_dir, fresh_acc
     assert (tmp_path / "out/final/config.json").is_file()
     with pytest.raises(FileExistsError, match="holds an earlier run"):  # a second run never overwrites the first
         script.main(arguments)
+
+
+def test_samples_without_valid_ground_truth_are_left_out_of_the_loss(accelerator):
+    model, step = guarded_step(accelerator, "skip")
+    before = {name: p.detach().clone() for name, p in model.named_parameters()}
+    result = step.micro_batch(make_batch(ground_truth=0.0), step=1)  # nothing known: no step, not a loss of 0
+    assert result.skipped and result.loss is None and "without valid ground truth" in result.reason
+    assert result.no_ground_truth == [("test", "frame")]
+    assert all(torch.equal(p, before[name]) for name, p in model.named_parameters())
+    beyond = make_batch(ground_truth=100.0, frame_id="far")  # all at or above the tiny model's max_disparity, 64
+    result = step.micro_batch(stack_batches(make_batch(), beyond), step=2)
+    assert not result.skipped and result.frame_ids == ["frame"] and result.no_ground_truth == [("test", "far")]
+    assert math.isfinite(result.loss) and result.loss > 0
+
+
+def test_evaluation_leaves_out_images_without_valid_ground_truth(accelerator):
+    model = accelerator.prepare(tiny_model())
+    metrics = StereoMetrics(max_disparity=64)
+    batches = [make_batch(), make_batch(ground_truth=0.0, frame_id="empty")]
+    rows = evaluate_stereo(model, batches, accelerator, metrics, num_iterations=1)
+    assert [row["no_ground_truth"] for row in rows] == [False, True] and "epe_all" not in rows[1]
+    results = metrics.compute()
+    assert results["num_images"] == 1 and math.isfinite(results["epe_all"])
+
+
+def write_ground_truth(kitti: Path, frame: str, value: float) -> None:
+    """Replaces a KITTI 2015 frame's ground truth by `value` everywhere (0: nothing known)."""
+    disparity = np.full((96, 160), value)
+    for folder in ("disp_occ_0", "disp_noc_0"):
+        write_kitti_disparity(kitti / "training" / folder / f"{frame}.png", disparity)
+
+
+def training_log(output_dir: Path) -> list[dict]:
+    return [json.loads(line) for line in (output_dir / "train_log.jsonl").read_text().splitlines()]
+
+
+def test_script_warns_about_and_leaves_out_samples_without_valid_ground_truth(
+    tmp_path, tiny_model_dir, fresh_accelerate_state, caplog
+):
+    kitti = write_kitti(tmp_path / "kitti", num_frames=6)  # KITTI Train: 000001-000004, KITTI Eval: 000000, 000005
+    write_ground_truth(kitti, "000002_10", 0.0)
+    write_ground_truth(kitti, "000003_10", 100.0)  # all beyond the tiny model's max_disparity, 64
+    write_ground_truth(kitti, "000005_10", 0.0)
+    arguments = finetune_args(kitti, tiny_model_dir, tmp_path / "out", "--max_steps", "2", "--eval_steps", "2",
+                              "--num_iterations", "1", "--eval_iterations", "1")  # fmt: skip
+    with caplog.at_level("WARNING"):
+        load_finetune_script().main(arguments)
+    assert (
+        "kitti2015: 2 of 4 samples have no valid ground-truth pixel (0 < disparity < 64); left out of training, "
+        "e.g. 000002_10, 000003_10" in caplog.text
+    )
+    assert "kitti2015: 1 of 2 samples have no valid ground-truth pixel" in caplog.text
+    assert "left out of evaluation, e.g. 000005_10" in caplog.text
+    log = training_log(tmp_path / "out")
+    steps = [entry for entry in log if "eval" not in entry]
+    assert {frame for entry in steps for frame in entry["frames"]} == {"000001_10", "000004_10"}
+    assert all(math.isfinite(entry["loss"]) and entry["loss"] > 0 for entry in steps)
+    (evaluation,) = [entry["eval"] for entry in log if "eval" in entry]
+    assert evaluation["num_images"] == 1 and math.isfinite(evaluation["epe_all"])
+    assert (tmp_path / "out/best/config.json").is_file()
+    state = json.loads((tmp_path / "out/checkpoint-2/training_state.json").read_text())
+    assert state["no_ground_truth_samples"] == 2
+
+    for frame in ("000001_10", "000004_10"):
+        write_ground_truth(kitti, frame, 0.0)
+    with pytest.raises(ValueError, match="no training sample of \\['kitti2015'\\] has a valid ground-truth pixel"):
+        load_finetune_script().main([*arguments, "--overwrite_output_dir"])
+
+
+def test_best_is_chosen_on_a_finite_evaluation_epe_only(
+    tmp_path, tiny_model_dir, fresh_accelerate_state, caplog, monkeypatch
+):
+    kitti = write_kitti(tmp_path / "kitti", num_frames=3)
+    script = load_finetune_script()
+    monkeypatch.setattr(script, "evaluate", lambda *args: {"epe_all": math.nan, "num_images": 1})
+    arguments = finetune_args(kitti, tiny_model_dir, tmp_path / "out", "--max_steps", "1", "--eval_steps", "1",
+                              "--num_iterations", "1")  # fmt: skip
+    with caplog.at_level("WARNING"):
+        script.main(arguments)
+    assert "step 1: evaluation EPE is nan; best/ is chosen on finite EPEs only" in caplog.text
+    assert not (tmp_path / "out/best").exists() and (tmp_path / "out/final").is_dir()
+
+
+def test_overwrite_output_dir_removes_everything_of_the_earlier_run(
+    tmp_path, tiny_model_dir, fresh_accelerate_state, caplog
+):
+    kitti = write_kitti(tmp_path / "kitti", num_frames=3)
+    output_dir = tmp_path / "out"
+    script = load_finetune_script()
+    first = finetune_args(kitti, tiny_model_dir, output_dir, "--max_steps", "2", "--eval_steps", "2",
+                          "--checkpointing_steps", "1", "--num_iterations", "1", "--eval_iterations", "1")  # fmt: skip
+    script.main(first)
+    (output_dir / ".partial-checkpoint-3").mkdir()  # a crash while saving
+    assert (output_dir / "best").is_dir() and (output_dir / "checkpoint-2").is_dir()
+
+    second = finetune_args(kitti, tiny_model_dir, output_dir, "--max_steps", "1", "--overwrite_output_dir",
+                           "--num_iterations", "1")  # fmt: skip
+    with caplog.at_level("WARNING"):
+        script.main(second)
+    assert (
+        "--overwrite_output_dir: starting afresh; removed the earlier run's .partial-checkpoint-3, best, "
+        "checkpoint-1, checkpoint-2, final, train_log.jsonl, training_args.json" in caplog.text
+    )
+    assert sorted(path.name for path in output_dir.iterdir()) == [
+        "checkpoint-1", "final", "train_log.jsonl", "training_args.json"
+    ]  # fmt: skip
+    assert [entry["step"] for entry in training_log(output_dir)] == [1]
+    assert json.loads((output_dir / "training_args.json").read_text())["max_steps"] == 1
+    assert find_latest_checkpoint(output_dir) == output_dir / "checkpoint-1"  # what `latest` now resumes
+
+
+def test_resume_latest_without_a_checkpoint_starts_afresh(tmp_path, tiny_model_dir, fresh_accelerate_state, caplog):
+    """A run that failed before its first checkpoint left its log: `latest` has nothing to resume and starts afresh."""
+    kitti = write_kitti(tmp_path / "kitti", num_frames=3)
+    output_dir = tmp_path / "out"
+    output_dir.mkdir()
+    (output_dir / "train_log.jsonl").write_text(json.dumps({"step": 1, "loss": 1.0, "frames": ["old"]}) + "\n")
+    (output_dir / "training_args.json").write_text("{}\n")
+    script = load_finetune_script()
+    arguments = finetune_args(kitti, tiny_model_dir, output_dir, "--max_steps", "1", "--num_iterations", "1")
+    with pytest.raises(FileExistsError) as refused:  # without the flag: says what to pass
+        script.main(arguments)
+    assert "no complete checkpoint to continue from; pass --overwrite_output_dir" in str(refused.value)
+    assert "--resume_from_checkpoint latest" not in str(refused.value)
+
+    with caplog.at_level("WARNING"):
+        script.main([*arguments, "--resume_from_checkpoint", "latest"])
+    assert "--resume_from_checkpoint latest found no checkpoint: starting afresh" in caplog.text
+    assert [entry["frames"] for entry in training_log(output_dir)] == [["000001_10"]]
+
+    (output_dir / "checkpoint-1" / "training_state.json").unlink()  # now incomplete, beside a model in final/
+    with pytest.raises(FileExistsError, match="no complete checkpoint to continue from; pass --overwrite_output_dir"):
+        script.main([*arguments, "--resume_from_checkpoint", "latest"])

@@ -19,22 +19,36 @@ from tests.helpers import tiny_model
 from vitas_hf.training import GuardedOptimizationStep, NonFiniteLossError
 
 
-def make_batch(nan: bool = False) -> dict:
-    """A collated batch of one 64 x 128 pair with dense ground truth; `nan` puts a NaN into the left image."""
+def make_batch(nan: bool = False, ground_truth: float = 10.0, frame_id: str = "frame") -> dict:
+    """
+    A collated batch of one 64 x 128 pair with dense ground truth `ground_truth` (0: none known); `nan` puts a NaN
+    into the left image.
+    """
     left = torch.randn(1, 3, 64, 128, generator=torch.Generator().manual_seed(0))
     if nan:
         left[0, 0, 0, 0] = float("nan")
-    disparity = torch.full((1, 64, 128), 10.0)
+    disparity = torch.full((1, 64, 128), ground_truth)
     return {
         "left": left,
         "right": left.roll(-3, -1),
         "disparity": disparity,
         "valid": disparity > 0,
         "noc_valid": None,
-        "frame_id": ["frame"],
+        "frame_id": [frame_id],
         "dataset": ["test"],
         "bad_samples": [],
     }
+
+
+def stack_batches(*batches: dict) -> dict:
+    """Batches of [`make_batch`] as one: tensors concatenated, lists joined (`noc_valid` stays None)."""
+    stacked = {}
+    for key, value in batches[0].items():
+        if isinstance(value, torch.Tensor):
+            stacked[key] = torch.cat([batch[key] for batch in batches])
+        else:
+            stacked[key] = None if value is None else [item for batch in batches for item in batch[key]]
+    return stacked
 
 
 def guarded_step(accelerator: Accelerator, nan_policy: str) -> tuple[torch.nn.Module, GuardedOptimizationStep]:

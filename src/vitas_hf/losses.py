@@ -34,7 +34,9 @@ def sequence_loss(
         valid_mask: optional (B, H, W) boolean mask, combined with the ground-truth validity.
 
     Returns:
-        A scalar loss. With no valid pixel at all it is 0 (and still connected to the graph).
+        A scalar loss. With no valid pixel at all it is NaN, a mean over nothing: such labels hold nothing to learn
+        from, and a loss of 0 would pass for a perfect prediction. Leave those samples out (as
+        `vitas_hf.training.GuardedOptimizationStep` does) or skip non-finite losses.
     """
     if initial_disparity.shape != target.shape:
         raise ValueError(
@@ -47,7 +49,7 @@ def sequence_loss(
     if valid_mask is not None:
         valid = valid & valid_mask.bool()
     target = torch.where(valid, target, torch.zeros_like(target))
-    num_valid = valid.sum().clamp(min=1)
+    num_valid = valid.sum()  # 0: every mean below is 0 / 0 = NaN
 
     def masked_mean(error: torch.Tensor) -> torch.Tensor:
         return torch.where(valid, error, torch.zeros_like(error)).sum() / num_valid

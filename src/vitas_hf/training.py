@@ -9,6 +9,7 @@ Pieces of the ViTAStereo training loop on Accelerate, shared by `examples/finetu
 - [`save_checkpoint`] (atomic: written to a hidden folder, then renamed), [`find_latest_checkpoint`] (only complete
   checkpoints), [`TrainingState`] (step counters saved in each checkpoint).
 - [`evaluate_stereo`]: the metrics of [`~vitas_hf.metrics.StereoMetrics`] over a split, sharded across processes.
+- [`LauncherWatch`]: notices that the launcher (`accelerate launch`, `torchrun`) of a worker process has died.
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ from accelerate import Accelerator
 from accelerate.logging import get_logger
 from accelerate.utils import gather_object
 
+from .data.datasets import TENSOR_KEYS
+from .losses import valid_disparity_mask
 from .metrics import StereoMetrics
 
 logger = get_logger(__name__)
@@ -75,6 +78,7 @@ class TrainingState:
     global_step: int = 0
     skipped_steps: int = 0
     bad_samples: int = 0
+    no_ground_truth_samples: int = 0
     best_epe: float | None = None
     best_step: int | None = None
 
@@ -180,6 +184,24 @@ def any_process(accelerator: Accelerator, flag: bool) -> bool:
     return bool(flags.any().item())
 
 
+class LauncherWatch:
+    """
+    Notices that the launcher of this worker process has died, e.g. after `kill -9` of `accelerate launch` (with
+    several processes) or `torchrun`: their workers run in sessions of their own, so they outlive a killed launcher
+    and would train on. A dead parent shows as a changed parent process id (the orphan is re-parented).
+
+    Only workers of torchrun's elastic agent (`TORCHELASTIC_RUN_ID` set) are watched, since there the parent is the
+    launcher; a script started directly never stops because the shell that started it exited.
+    """
+
+    def __init__(self):
+        self.launcher_pid = os.getppid() if "TORCHELASTIC_RUN_ID" in os.environ else None
+
+    def launcher_died(self) -> bool:
+        """Whether the launcher this process was started by has exited."""
+        return self.launcher_pid is not None and os.getppid() != self.launcher_pid
+
+
 def pad_to_multiple(tensor: torch.Tensor, multiple: int, value: float = 0.0) -> torch.Tensor:
     """Pads the last two dims (H, W) at the bottom and right to multiples of `multiple` with `value`."""
     height, width = tensor.shape[-2:]
@@ -202,15 +224,43 @@ def padded_model_inputs(batch: dict[str, Any], multiple: int) -> dict[str, torch
     }
 
 
+def drop_samples_without_ground_truth(
+    batch: dict[str, Any], max_disparity: float
+) -> tuple[dict[str, Any], list[tuple[str, str]]]:
+    """
+    A collated batch without its samples that have no valid ground-truth pixel (finite, `0 < gt < max_disparity` and
+    in `valid`; e.g. a training crop of sparse LiDAR ground truth that holds no point), which carry nothing to learn
+    from. Returns the batch (its tensors None if no sample is left, as
+    [`~vitas_hf.data.datasets.collate_stereo_batch`] leaves them) and the `(dataset, frame_id)` of each sample dropped.
+    """
+    if batch["left"] is None:
+        return batch, []
+    keep = (valid_disparity_mask(batch["disparity"], max_disparity) & batch["valid"]).flatten(1).any(dim=1)
+    if keep.all():
+        return batch, []
+    kept = dict(batch)
+    for key in ("dataset", "frame_id"):
+        kept[key] = [value for value, use in zip(batch[key], keep.tolist(), strict=True) if use]
+    for key in TENSOR_KEYS:
+        kept[key] = batch[key][keep] if batch[key] is not None and keep.any() else None
+    samples = zip(batch["dataset"], batch["frame_id"], strict=True)
+    return kept, [sample for sample, use in zip(samples, keep.tolist(), strict=True) if not use]
+
+
 @dataclass
 class StepResult:
-    """What one optimisation step did: `loss` (mean over its micro-batches and processes; None if skipped)."""
+    """
+    What one optimisation step did: `loss` (mean over its micro-batches and processes; None if skipped), the frames
+    it trained on and, in `no_ground_truth`, the `(dataset, frame_id)` of samples left out for having no valid
+    ground-truth pixel (both over every process).
+    """
 
     loss: float | None
     learning_rate: float
     skipped: bool
     reason: str | None = None
     frame_ids: list[str] = field(default_factory=list)
+    no_ground_truth: list[tuple[str, str]] = field(default_factory=list)
 
 
 class GuardedOptimizationStep:
@@ -222,7 +272,8 @@ class GuardedOptimizationStep:
     step; the scheduler still steps so that the schedule stays tied to the step count) when, on any process, a
     batch has no usable sample or the loss is NaN / inf; the check is gathered, so every process decides the same,
     and it happens before `backward`, so a bad loss never reaches the weights. Under `nan_policy="stop"` a non-finite
-    loss raises [`NonFiniteLossError`] instead.
+    loss raises [`NonFiniteLossError`] instead. Samples without a valid ground-truth pixel (below the model's
+    `config.max_disparity`) are left out of the forward pass and listed in the result, never trained on as a 0 loss.
 
     Args:
         accelerator: the run's `Accelerator` (with `gradient_accumulation_steps` set).
@@ -254,16 +305,22 @@ class GuardedOptimizationStep:
         self.nan_policy = nan_policy
         self.num_iterations = num_iterations
         self.padding_multiple = padding_multiple
+        self.max_disparity = accelerator.unwrap_model(model).config.max_disparity
         self._losses: list[torch.Tensor] = []
         self._frame_ids: list[str] = []
+        self._no_ground_truth: list[tuple[str, str]] = []
         self._problem: str | None = None
 
     def micro_batch(self, batch: dict[str, Any], step: int) -> StepResult | None:
         """Forward / backward of one batch (`step`: the number of the optimisation step it belongs to, for messages)."""
+        batch, no_ground_truth = drop_samples_without_ground_truth(batch, self.max_disparity)
+        self._no_ground_truth += no_ground_truth
         self._frame_ids += batch["frame_id"]
         with self.accelerator.accumulate(self.model):
             if any_process(self.accelerator, batch["left"] is None):
-                self._problem = self._problem or "a process had no usable sample in its batch"
+                self._problem = self._problem or (
+                    "a process had no usable sample in its batch (all unreadable or without valid ground truth)"
+                )
             elif self._problem is None:
                 self._forward_backward(batch, step)
             if not self.accelerator.sync_gradients:
@@ -295,9 +352,9 @@ class GuardedOptimizationStep:
         with warnings.catch_warnings():  # a skipped step on purpose still advances the schedule
             warnings.filterwarnings("ignore", message="Detected call of `lr_scheduler.step\\(\\)` before")
             self.scheduler.step()
-        frame_ids = gather_object(self._frame_ids)
-        result = StepResult(loss, learning_rate, self._problem is not None, self._problem, frame_ids)
-        self._losses, self._frame_ids, self._problem = [], [], None
+        frame_ids, no_ground_truth = gather_object(self._frame_ids), gather_object(self._no_ground_truth)
+        result = StepResult(loss, learning_rate, self._problem is not None, self._problem, frame_ids, no_ground_truth)
+        self._losses, self._frame_ids, self._no_ground_truth, self._problem = [], [], [], None
         return result
 
 
@@ -318,8 +375,10 @@ def evaluate_stereo(
     result on every process.
 
     Returns:
-        One dict per image, on every process: `dataset`, `frame_id`, `seconds` (model time for the pair) and its
-        metrics; a bad sample (skipped by the transform) appears with its `error` instead.
+        One dict per image, on every process: `dataset`, `frame_id`, `seconds` (model time for the pair),
+        `no_ground_truth` and its metrics; an image without a valid ground-truth pixel (below `metrics.max_disparity`)
+        has `no_ground_truth=True`, no metrics, and is left out of `metrics`; a bad sample (skipped by the transform)
+        appears with its `error` instead.
     """
     model = accelerator.unwrap_model(model)  # no DDP collectives: a process may have fewer usable images
     was_training = model.training
@@ -356,8 +415,10 @@ def evaluate_stereo(
     for row in rows:
         if row["error"] is None:
             statistics_tensor = torch.tensor(row.pop("statistics"), dtype=torch.float64)
-            metrics.add_statistics(statistics_tensor[None])
-            row.update(metrics.metrics_from_statistics(statistics_tensor))
+            row["no_ground_truth"] = bool(statistics_tensor[0, 0] == 0)  # no valid pixel: nothing to measure
+            if not row["no_ground_truth"]:
+                metrics.add_statistics(statistics_tensor[None])
+                row.update(metrics.metrics_from_statistics(statistics_tensor))
     return rows
 
 
@@ -370,11 +431,13 @@ def seconds_per_pair(rows: list[dict[str, Any]]) -> float:
 __all__ = [
     "EpochSampler",
     "GuardedOptimizationStep",
+    "LauncherWatch",
     "NonFiniteLossError",
     "StepResult",
     "TrainingState",
     "any_process",
     "checkpoint_dirs",
+    "drop_samples_without_ground_truth",
     "evaluate_stereo",
     "find_latest_checkpoint",
     "pad_to_multiple",

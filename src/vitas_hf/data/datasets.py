@@ -419,6 +419,25 @@ def decode_record(record: dict[str, Any]) -> StereoSample:
     return StereoSample(left, right, disparity, valid, noc_valid, sparse=record["sparse"])
 
 
+def has_valid_ground_truth(record: dict[str, Any], max_disparity: float | None) -> bool:
+    """
+    Whether a record's ground truth has a valid pixel (finite, `0 < gt < max_disparity`; None: no upper bound),
+    reading its disparity file only. Rendered synthetic scenes have ground truth everywhere.
+
+    Raises:
+        StereoSampleError: the disparity file is missing or corrupt; names the frame and the file.
+    """
+    if record["disparity_format"] == "synthetic":
+        return True
+    try:
+        disparity, valid = _read_disparity(record["disparity_path"], record["disparity_format"])
+    except DisparityFileError as error:
+        raise StereoSampleError(f"{record['dataset']} {record['frame_id']}: {error}") from error
+    if max_disparity is not None:
+        valid &= disparity < max_disparity
+    return bool(valid.any())
+
+
 def _normalized_tensor(image: np.ndarray) -> torch.Tensor:
     """(H, W, 3) RGB in [0, 255] -> (3, H, W) float32, /255 then ImageNet mean / std, as the model expects."""
     mean = torch.tensor(IMAGENET_DEFAULT_MEAN, dtype=torch.float32)[:, None, None]
@@ -515,6 +534,7 @@ __all__ = [
     "StereoTransform",
     "collate_stereo_batch",
     "decode_record",
+    "has_valid_ground_truth",
     "load_stereo_records",
     "mix_datasets",
     "read_calibration",
