@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 from huggingface_hub.errors import StrictDataclassClassValidationError
 
@@ -48,9 +50,25 @@ def test_round_trip(tmp_path):
         ({"backend": "gmstereo"}, "backend must be one of"),
         ({"position_embedding_interpolation": "nearest"}, "position_embedding_interpolation must be one of"),
         ({"igev_correlation_groups": 5}, "igev_correlation_groups=5 must divide"),
+        ({"backbone": {"num_attention_heads": 3}}, "num_attention_heads=3 must divide backbone_config.hidden_size=32"),
     ],
 )
 def test_inconsistent_sizes_fail_at_construction(overrides, message):
-    """Each inconsistency is named in the error (the backbone's own checks reject out-of-range stages earlier)."""
+    """Each inconsistency is named in the error."""
     with pytest.raises(StrictDataclassClassValidationError, match=message):
         tiny_config(**overrides)
+
+
+def test_hooked_stages_beyond_the_depth_are_named_before_the_backbone_is_built(tmp_path):
+    message = (
+        r"backbone_config.out_indices must be 4 increasing stages in 1..4 \(backbone_config.num_hidden_layers\), "
+        r"got \[1, 2, 3, 9\]"
+    )
+    with pytest.raises(ValueError, match=message):
+        tiny_config(backbone={"out_indices": [1, 2, 3, 9]})
+    tiny_config().save_pretrained(tmp_path)  # the same in an edited config.json
+    saved = json.loads((tmp_path / "config.json").read_text())
+    saved["backbone_config"]["out_indices"] = [1, 2, 3, 9]
+    (tmp_path / "config.json").write_text(json.dumps(saved))
+    with pytest.raises(ValueError, match=message):
+        ViTAStereoConfig.from_pretrained(tmp_path)

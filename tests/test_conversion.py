@@ -6,6 +6,7 @@ import argparse
 import json
 import re
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import save_file
@@ -134,6 +135,23 @@ def test_corrupt_and_missing_files(tmp_path):
         load_source_state_dict(corrupt)
     with pytest.raises(FileNotFoundError, match="missing.ckpt"):
         load_source_state_dict(tmp_path / "missing.ckpt")
+
+
+@pytest.mark.parametrize("allow_pickle", [False, True], ids=["default", "allow_pickle"])
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (np.random.default_rng(1).bytes(3000), "is not a checkpoint: neither a torch.save file"),
+        (b"", r"is empty \(0 bytes\): not a checkpoint"),
+    ],
+    ids=["random_bytes", "empty"],
+)
+def test_cli_says_a_file_is_not_a_checkpoint(tmp_path, caplog, content, message, allow_pickle):
+    path = tmp_path / "weights.ckpt"
+    path.write_bytes(content)
+    args = ["convert", "--checkpoint", str(path), "--output", str(tmp_path / "out")]
+    assert cli_main(args + ["--allow-pickle"] * allow_pickle) == 1
+    assert re.search(message, caplog.text) and "--allow-pickle" not in caplog.text
 
 
 def test_cli_convert_writes_a_loadable_folder_and_never_overwrites(official, reference_state, tmp_path):

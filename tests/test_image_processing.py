@@ -65,8 +65,8 @@ def test_pad_and_crop_round_trip_exactly(size, multiple):
         ({"resize_scale": 0.5}, (32, 64), (16, 32)),
         ({"resize_scale": 2.0}, (10, 30), (20, 60)),
         ({"resize_scale": 0.75}, (30, 50), (22, 38)),
-        ({"max_size": 50}, (40, 100), (20, 50)),
-        ({"max_size": 50}, (30, 20), (30, 20)),
+        ({"max_size": 64}, (40, 128), (20, 64)),
+        ({"max_size": 64}, (30, 20), (30, 20)),
     ],
 )
 def test_resize_then_undo_scales_disparity_values(processor, options, size, resized):

@@ -143,3 +143,13 @@ def test_read_kitti_disparity_rejects_truncated_png(tmp_path):
 def test_write_kitti_disparity_rejects_other_extensions(tmp_path):
     with pytest.raises(ValueError, match=r"disp.jpg: .* \.png"):
         write_kitti_disparity(tmp_path / "disp.jpg", np.ones((2, 2)))
+
+
+def test_write_kitti_disparity_warns_how_many_pixels_it_clips(tmp_path, caplog):
+    with caplog.at_level("WARNING", logger="vitas_hf.data.io"):
+        write_kitti_disparity(tmp_path / "fits.png", np.array([[0.0, 255.99, 255.996]]))
+        assert not caplog.records
+        write_kitti_disparity(tmp_path / "clips.png", np.array([[256.0, 300.0, np.inf, 255.0, np.nan]]))
+    assert len(caplog.records) == 1
+    message = caplog.records[0].getMessage()
+    assert str(tmp_path / "clips.png") in message and "3 pixel(s) above 255.996 px clipped" in message

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 import torch
 from transformers import AutoConfig, AutoModel
 
 from tests.helpers import random_pair, tiny_model
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel
+from vitas_hf.losses import sequence_loss
 
 
 @pytest.fixture(scope="module")
@@ -168,6 +171,28 @@ def test_loss_ignores_unknown_pixels():
     with_unknown = model(left, right, labels=labels, num_iterations=2).loss
     labels[:, :, :64] = float("nan")
     assert torch.equal(with_unknown, model(left, right, labels=labels, num_iterations=2).loss)
+
+
+def test_labels_without_a_valid_pixel_give_a_nan_loss_not_0():
+    prediction = torch.rand(1, 8, 8, requires_grad=True)
+    for labels in (torch.zeros(1, 8, 8), torch.full((1, 8, 8), 300.0)):  # unknown, or all beyond max_disparity
+        assert torch.isnan(sequence_loss(prediction, [prediction, prediction], labels, max_disparity=192))
+
+
+def test_float32_inputs_run_on_bfloat16_weights():
+    left, right = random_pair()
+    with torch.no_grad():
+        output = tiny_model().to(torch.bfloat16)(left, right, num_iterations=1)
+    assert output.predicted_disparity.dtype == torch.float32 and torch.isfinite(output.predicted_disparity).all()
+
+
+def test_a_truncated_weights_file_is_named(model, tmp_path):
+    model.save_pretrained(tmp_path)
+    weights = tmp_path / "model.safetensors"
+    weights.write_bytes(weights.read_bytes()[: weights.stat().st_size // 2])
+    for model_class in (ViTAStereoModel, AutoModel):
+        with pytest.raises(OSError, match=f"{re.escape(str(weights))} cannot be read .*truncated or corrupt"):
+            model_class.from_pretrained(tmp_path)
 
 
 def test_bfloat16_weights_and_autocast_run_with_float32_disparities():

@@ -7,7 +7,7 @@ import numpy as np
 import PIL.Image
 import pytest
 import torch
-from transformers import pipeline
+from transformers import BertConfig, BertModel, pipeline
 
 from tests.helpers import tiny_model
 from vitas_hf import StereoMatchingPipeline, ViTAStereoImageProcessor, colorize_disparity, disparity_to_depth
@@ -98,8 +98,8 @@ def test_stacked_views_are_a_batch_of_pairs(stereo, model):
 
 def test_resize_returns_the_original_size(stereo, model, pair_files):
     _, _, left, right = pair_files
-    result = stereo((left, right), max_size=48)
-    (expected,) = expected_disparity(model, left, right, max_size=48)
+    result = stereo((left, right), max_size=64)
+    (expected,) = expected_disparity(model, left, right, max_size=64)
     assert result["predicted_disparity"].shape == SIZE
     assert torch.equal(result["predicted_disparity"], expected)
 
@@ -200,3 +200,20 @@ def test_colorize_disparity_errors():
         colorize_disparity(np.ones((1, 2, 2)))
     with pytest.raises(ValueError, match="max_disparity must be positive"):
         colorize_disparity(np.ones((2, 2)), max_disparity=0.0)
+
+
+def test_a_model_of_another_type_is_refused_by_name(tmp_path):
+    BertModel(BertConfig(vocab_size=8, hidden_size=8, num_hidden_layers=1, num_attention_heads=2)).save_pretrained(
+        tmp_path
+    )
+    with pytest.raises(ValueError, match="needs a ViTAStereo model .*got a BertModel \\(model_type 'bert'\\)"):
+        pipeline("stereo-matching", model=str(tmp_path), device="cpu")
+
+
+def test_max_size_below_the_padding_is_refused_and_a_small_one_warned(stereo, pair_files, caplog):
+    pair = pair_files[:2]
+    with pytest.raises(ValueError, match="max_size=10 is below pad_multiple=64"):
+        stereo(pair, max_size=10)
+    with caplog.at_level("WARNING"):
+        stereo(pair, max_size=80, num_iterations=1)
+    assert "max_size=80 leaves the backbone fewer than 16 patches along the longer side" in caplog.text

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import re
+import shutil
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 import torch
+from transformers import BertConfig, BertModel
 
 from tests.helpers import tiny_model
 from vitas_hf import StereoMatchingPipeline
@@ -131,7 +133,7 @@ def test_middlebury_scenes_are_named_by_folder(model_dir, tmp_path):
         write_view(tmp_path / "mb" / scene / "im0.png", index)
         write_view(tmp_path / "mb" / scene / "im1.png", 10 + index)
     output = tmp_path / "out"
-    assert predict(model_dir, "--input", tmp_path / "mb", "--output", output, "--max-size", 24) == 0
+    assert predict(model_dir, "--input", tmp_path / "mb", "--output", output, "--max-size", 64) == 0
     assert written(output) == sorted(
         scene + suffix for scene in ("Adirondack", "Motorcycle") for suffix in DISPARITY_SUFFIXES
     )
@@ -189,6 +191,9 @@ def test_globs_with_repeated_file_names_get_distinct_names(model_dir, tmp_path):
             "needs both --focal-length and --baseline",
         ),
         (("--left", "{left}", "--right", "{right}", "--batch-size", "0"), "--batch-size must be positive"),
+        (("--left", "{left}", "--right", "{right}", "--device", "foo"), "--device 'foo' is not a torch device"),
+        (("--left", "{left}", "--right", "{right}", "--device", "cuda:99"), "no cuda device|has \\d+ cuda device"),
+        (("--left", "{left}", "--right", "{right}", "--max-size", "10"), "max_size=10 is below pad_multiple=64"),
     ],
 )
 def test_bad_arguments_are_refused_before_running(model_dir, pair, tmp_path, capsys, flags, message):
@@ -213,7 +218,28 @@ def test_unmatched_folder_images_are_listed(model_dir, tmp_path, capsys):
 def test_missing_model_is_reported(pair, tmp_path, capsys):
     flags = ("--left", pair[0], "--right", pair[1], "--output", tmp_path / "out")
     assert predict(tmp_path / "no_model", *flags) == 2
-    assert "cannot load a model from" in capsys.readouterr().err
+    assert "no_model: no such local folder" in capsys.readouterr().err
+    assert predict("does/not/exist", *flags) == 2
+    assert "--model does/not/exist: no such local folder (and not a Hub id" in capsys.readouterr().err
+
+
+def test_a_model_of_another_type_or_a_truncated_one_is_named(model_dir, pair, tmp_path, capsys):
+    flags = ("--left", pair[0], "--right", pair[1], "--output", tmp_path / "out")
+    bert = tmp_path / "bert"
+    BertModel(BertConfig(vocab_size=8, hidden_size=8, num_hidden_layers=1, num_attention_heads=2)).save_pretrained(
+        bert
+    )
+    assert predict(bert, *flags) == 2
+    assert "needs a ViTAStereo model (model_type 'vitastereo'), got a BertModel (model_type 'bert')" in (
+        capsys.readouterr().err
+    )
+    truncated = tmp_path / "truncated"
+    shutil.copytree(model_dir, truncated)
+    weights = truncated / "model.safetensors"
+    weights.write_bytes(weights.read_bytes()[:1000])
+    assert predict(truncated, *flags) == 2
+    assert f"{weights} cannot be read" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
 
 
 def test_bfloat16_run_writes_float32_disparity(model_dir, pair, tmp_path):

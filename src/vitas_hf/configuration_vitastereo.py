@@ -10,6 +10,17 @@ POSITION_EMBEDDING_INTERPOLATIONS = ("original", "transformers")
 BACKENDS = ("igev",)
 
 
+def _hooked_stages_problem(out_indices: list[int] | None, depth: int) -> str | None:
+    """What is wrong with the backbone's hooked stages `out_indices` for a backbone of `depth` blocks, if anything."""
+    hooks = list(out_indices or [])
+    if len(hooks) != 4 or sorted(set(hooks)) != hooks or not all(1 <= hook <= depth for hook in hooks):
+        return (
+            f"backbone_config.out_indices must be 4 increasing stages in 1..{depth} "
+            f"(backbone_config.num_hidden_layers), got {hooks}"
+        )
+    return None
+
+
 @strict
 class ViTAStereoConfig(PreTrainedConfig):
     r"""
@@ -123,6 +134,13 @@ class ViTAStereoConfig(PreTrainedConfig):
     padding_multiple: int = 64
 
     def __post_init__(self, **kwargs):
+        backbone = self.backbone_config
+        if isinstance(backbone, dict) and backbone.get("model_type", "dinov2") == "dinov2":
+            # Stages beyond the depth fail in the DINOv2 config, whose error names neither field: checked first.
+            hooks = backbone.get("out_indices") or []
+            depth = backbone.get("num_hidden_layers") or AutoConfig.for_model("dinov2").num_hidden_layers
+            if any(not 0 <= hook <= depth for hook in hooks):
+                raise ValueError(f"Inconsistent ViTAStereoConfig: {_hooked_stages_problem(hooks, depth)}")
         super().__post_init__(**kwargs)
         self.sdm_channels = list(self.sdm_channels)
         self.cam_num_splits = list(self.cam_num_splits)
@@ -141,11 +159,13 @@ class ViTAStereoConfig(PreTrainedConfig):
         problems = []
         if self.backbone_config.model_type != "dinov2":
             problems.append(f"backbone_config.model_type must be 'dinov2', got {self.backbone_config.model_type!r}")
-        hooks = list(self.backbone_config.out_indices or [])
-        depth = self.backbone_config.num_hidden_layers
-        if len(hooks) != 4 or sorted(set(hooks)) != hooks or not all(1 <= h <= depth for h in hooks):
+        backbone = self.backbone_config
+        if problem := _hooked_stages_problem(backbone.out_indices, backbone.num_hidden_layers):
+            problems.append(problem)
+        if backbone.hidden_size % backbone.num_attention_heads:
             problems.append(
-                f"backbone_config.out_indices must be 4 increasing stages in 1..{depth} (num_hidden_layers), got {hooks}"
+                f"backbone_config.num_attention_heads={backbone.num_attention_heads} must divide "
+                f"backbone_config.hidden_size={backbone.hidden_size}"
             )
         if not (self.backbone_config.apply_layernorm and self.backbone_config.reshape_hidden_states):
             problems.append("backbone_config needs apply_layernorm=True and reshape_hidden_states=True")

@@ -17,6 +17,7 @@ import argparse
 import logging
 import pickle
 import re
+import zipfile
 from pathlib import Path
 
 import torch
@@ -86,6 +87,14 @@ class CheckpointConversionError(ValueError):
     """The checkpoint does not fit the ViTAStereo layout (the message lists what does not)."""
 
 
+def _is_torch_save_file(path: Path) -> bool:
+    """Whether a file can be a `torch.save` output: a zip archive, or (the legacy format) a pickle, opcode PROTO."""
+    if zipfile.is_zipfile(path):
+        return True
+    with open(path, "rb") as file:
+        return file.read(1) == pickle.PROTO
+
+
 def load_source_state_dict(path: str | Path, allow_pickle: bool = False) -> dict[str, torch.Tensor]:
     """
     Reads a checkpoint file and returns its tensors with the `model.` / `module.` prefixes removed.
@@ -98,6 +107,8 @@ def load_source_state_dict(path: str | Path, allow_pickle: bool = False) -> dict
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} does not exist")
+    if path.stat().st_size == 0:
+        raise CheckpointConversionError(f"{path} is empty (0 bytes): not a checkpoint")
     if path.suffix == ".safetensors":
         from safetensors.torch import load_file
 
@@ -105,17 +116,24 @@ def load_source_state_dict(path: str | Path, allow_pickle: bool = False) -> dict
             checkpoint = load_file(path)
         except Exception as error:  # safetensors raises its own error types for corrupt files
             raise CheckpointConversionError(f"{path} is not a readable safetensors file: {error}") from error
+    elif not _is_torch_save_file(path):
+        raise CheckpointConversionError(
+            f"{path} is not a checkpoint: neither a torch.save file (a zip archive or a pickle) nor .safetensors"
+        )
     else:
         try:
             checkpoint = torch.load(path, map_location="cpu", weights_only=not allow_pickle)
         except pickle.UnpicklingError as error:
+            if allow_pickle:  # not about Python objects: the pickle itself is broken
+                raise CheckpointConversionError(f"{path} is not a readable PyTorch checkpoint: {error}") from error
             raise CheckpointConversionError(
                 f"{path} holds Python objects besides tensors, which are not loaded by default because unpickling "
                 f"can execute code. If you trust the file, convert it with `--allow-pickle` "
                 f"(`allow_pickle=True`). Details: {str(error).splitlines()[0]}"
             ) from error
-        except (RuntimeError, EOFError, OSError) as error:
-            raise CheckpointConversionError(f"{path} is not a readable PyTorch checkpoint: {error}") from error
+        except (RuntimeError, EOFError, OSError, ValueError) as error:
+            reason = str(error) or type(error).__name__
+            raise CheckpointConversionError(f"{path} is not a readable PyTorch checkpoint: {reason}") from error
     if isinstance(checkpoint, dict) and isinstance(checkpoint.get("state_dict"), dict):
         checkpoint = checkpoint["state_dict"]
     if not isinstance(checkpoint, dict) or not all(isinstance(v, torch.Tensor) for v in checkpoint.values()):
@@ -348,7 +366,7 @@ def main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
         model = convert_checkpoint(args.checkpoint, args.output, args.config, args.allow_pickle, args.overwrite)
-    except (CheckpointConversionError, OSError, StrictDataclassClassValidationError) as error:
+    except (ValueError, OSError, StrictDataclassClassValidationError) as error:  # bad inputs, said in one line
         logger.error("vitas-hf convert: %s", error)
         return 1
     count = sum(p.numel() for p in model.parameters())

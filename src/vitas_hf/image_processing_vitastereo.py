@@ -14,12 +14,17 @@ from huggingface_hub.dataclasses import validate_typed_dict
 from transformers.image_processing_utils import BaseImageProcessor, BatchFeature
 from transformers.image_utils import IMAGENET_DEFAULT_MEAN, IMAGENET_DEFAULT_STD
 from transformers.processing_utils import Unpack
-from transformers.utils import ModelOutput
+from transformers.utils import ModelOutput, logging
+
+logger = logging.get_logger(__name__)
 
 StereoImage = PIL.Image.Image | np.ndarray | torch.Tensor
 """One view: a PIL image, a (H, W) or (H, W, C) array, or a (H, W) or (C, H, W) tensor; C is 1, 3 or 4."""
 
 DISPARITY_RESAMPLING_MODES = {"bilinear": "bilinear", "nearest": "nearest-exact"}
+MIN_SENSIBLE_SIZE = 256
+"""A `max_size` below this leaves the DINOv2 backbone fewer than 16 patches (one per 16 input pixels) along the
+longer side, too few tokens for a useful disparity: such a `max_size` is warned about."""
 
 
 class ViTAStereoImageProcessorKwargs(TypedDict, total=False):
@@ -125,7 +130,8 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
             Resize both views by this factor (`round(H * s)`, `round(W * s)`) before padding.
         max_size (`int`, *optional*):
             Shrink pairs whose longer side exceeds `max_size` so that it equals `max_size` (aspect ratio kept). Pairs
-            that already fit are left alone. Cannot be combined with `resize_scale`.
+            that already fit are left alone. Cannot be combined with `resize_scale`. It must be at least
+            `pad_multiple`; below 256 it warns (too few backbone patches for a useful disparity).
         pad_multiple (`int`, *optional*, defaults to 64):
             Padded height and width are multiples of this; it must be the model's `config.padding_multiple`.
     """
@@ -155,10 +161,25 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
             raise ValueError(f"Give resize_scale ({resize_scale}) or max_size ({max_size}), not both")
         if resize_scale is not None and not resize_scale > 0:
             raise ValueError(f"resize_scale must be positive, got {resize_scale}")
-        if max_size is not None and max_size < 1:
-            raise ValueError(f"max_size must be at least 1, got {max_size}")
         if pad_multiple is None or pad_multiple < 1:
             raise ValueError(f"pad_multiple must be a positive integer, got {pad_multiple}")
+        if max_size is not None and max_size < pad_multiple:
+            raise ValueError(
+                f"max_size={max_size} is below pad_multiple={pad_multiple}, the smallest input of the model: the pair "
+                "would be shrunk only to be padded back up"
+            )
+        if max_size is not None and max_size < MIN_SENSIBLE_SIZE:
+            logger.warning_once(
+                f"max_size={max_size} leaves the backbone fewer than {MIN_SENSIBLE_SIZE // 16} patches along the "
+                f"longer side; expect a coarse, unreliable disparity (at least {MIN_SENSIBLE_SIZE} is sensible)"
+            )
+
+    def check_resize_options(self, resize_scale: float | None = None, max_size: int | None = None) -> None:
+        """
+        Raises a `ValueError` for resize options this processor refuses (both at once, a non-positive scale, a
+        `max_size` below `pad_multiple`) and warns for a `max_size` below 256, before any image is processed.
+        """
+        self._validate_preprocess_kwargs(resize_scale=resize_scale, max_size=max_size, pad_multiple=self.pad_multiple)
 
     @staticmethod
     def _resized_size(height: int, width: int, resize_scale: float | None, max_size: int | None) -> tuple[int, int]:

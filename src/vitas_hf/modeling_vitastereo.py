@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 import torch.nn.functional as F
+from safetensors import SafetensorError, safe_open
 from torch import nn
 from transformers import PreTrainedModel
 from transformers import initialization as init
@@ -55,6 +58,17 @@ class ViTAStereoOutput(ModelOutput):
     feature_pyramid_right: tuple[torch.FloatTensor, ...] | None = None
 
 
+def _unreadable_safetensors(folder: str | os.PathLike) -> Path | None:
+    """The first `*.safetensors` file of a local folder that safetensors cannot open, if any."""
+    for path in sorted(Path(folder).glob("*.safetensors")):
+        try:
+            with safe_open(path, framework="pt"):
+                pass
+        except SafetensorError:
+            return path
+    return None
+
+
 class ViTAStereoPreTrainedModel(PreTrainedModel):
     """Weight initialisation and the transformers plumbing shared by ViTAStereo models."""
 
@@ -65,6 +79,20 @@ class ViTAStereoPreTrainedModel(PreTrainedModel):
     input_modalities = ("image",)
     supports_gradient_checkpointing = True  # the DINOv2 blocks
     _supports_sdpa = True
+
+    @classmethod
+    def from_pretrained(cls, pretrained_model_name_or_path: str | os.PathLike, *model_args, **kwargs):
+        """`PreTrainedModel.from_pretrained`, with an unreadable (e.g. truncated) safetensors file named in the error."""
+        try:
+            return super().from_pretrained(pretrained_model_name_or_path, *model_args, **kwargs)
+        except SafetensorError as error:
+            name = (
+                _unreadable_safetensors(pretrained_model_name_or_path)
+                or f"a weights file of {pretrained_model_name_or_path}"
+            )
+            raise OSError(
+                f"{name} cannot be read ({error}): it is truncated or corrupt (an interrupted copy or save?)"
+            ) from error
 
     @torch.no_grad()
     def _init_weights(self, module: nn.Module) -> None:
@@ -211,6 +239,8 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         """
         return_dict = return_dict if return_dict is not None else self.config.return_dict
         self._check_inputs(pixel_values_left, pixel_values_right, labels)
+        # Inputs follow the weights' dtype (float32 images into a bfloat16 model), as in transformers' vision models.
+        pixel_values_left, pixel_values_right = pixel_values_left.to(self.dtype), pixel_values_right.to(self.dtype)
         height, width = pixel_values_left.shape[-2:]
         if num_iterations is None:
             num_iterations = self.config.train_iterations if self.training else self.config.eval_iterations
@@ -220,11 +250,10 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
 
         patch_size = self.config.backbone_config.patch_size
         images = torch.cat((pixel_values_left, pixel_values_right), dim=0)
+        # whole tokens per 16 pixels (padded sizes are multiples of 32): a product keeps exported shapes simple
+        tokens = (height // BACKBONE_STRIDE, width // BACKBONE_STRIDE)
         images = F.interpolate(
-            images,
-            size=(height * patch_size // BACKBONE_STRIDE, width * patch_size // BACKBONE_STRIDE),
-            mode="bilinear",
-            align_corners=True,
+            images, size=(tokens[0] * patch_size, tokens[1] * patch_size), mode="bilinear", align_corners=True
         )
         backbone_maps = self.backbone(images).feature_maps
         pyramid = self.adapter(list(backbone_maps))

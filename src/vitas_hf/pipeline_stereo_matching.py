@@ -12,6 +12,7 @@ import PIL.Image
 import torch
 from transformers import Pipeline, PreTrainedModel
 
+from .configuration_vitastereo import ViTAStereoConfig
 from .data.io import read_image
 from .image_processing_vitastereo import ViTAStereoImageProcessor
 from .visualization import DEFAULT_COLORMAP, colorize_disparity
@@ -108,6 +109,12 @@ class StereoMatchingPipeline(Pipeline):
         dtype: str | torch.dtype | None = None,
         **kwargs,
     ):
+        model_type = getattr(model.config, "model_type", None)
+        if model_type != ViTAStereoConfig.model_type:
+            raise ValueError(
+                f"The stereo-matching pipeline needs a ViTAStereo model (model_type {ViTAStereoConfig.model_type!r}), "
+                f"got a {type(model).__name__} (model_type {model_type!r})"
+            )
         if image_processor is None:
             image_processor = ViTAStereoImageProcessor(pad_multiple=model.config.padding_multiple)
         super().__init__(model=model, image_processor=image_processor, **kwargs)

@@ -6,13 +6,18 @@ Every reader returns arrays with the top row first and raises an error that name
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 
 import cv2
 import numpy as np
 
+logger = logging.getLogger(__name__)
+
 KITTI_DISPARITY_SCALE = 256.0
+KITTI_MAX_DISPARITY = 65535 / KITTI_DISPARITY_SCALE
+"""The largest disparity a KITTI 16-bit PNG holds (255.996 px); larger values are clipped to it."""
 _PFM_DIMENSIONS = re.compile(rb"^\s*(\d+)\s+(\d+)\s*$")
 
 
@@ -155,14 +160,24 @@ def write_kitti_disparity(path: str | os.PathLike, disparity: np.ndarray) -> Non
     Writes a (H, W) disparity map as a KITTI 16-bit PNG: `round(disparity * 256)`, clipped to 65535.
 
     Unknown pixels (NaN, zero or negative) are written as 0. Values on the 1/256 grid up to 255.99 round-trip exactly
-    through [`read_kitti_disparity`].
+    through [`read_kitti_disparity`]; larger ones (and +inf) are clipped to [`KITTI_MAX_DISPARITY`], with a warning
+    that names the file and counts the pixels (PFM and `.npy` files keep every value).
     """
     disparity = np.asarray(disparity, dtype=np.float64)
     if disparity.ndim != 2:
         raise ValueError(f"write_kitti_disparity expects an array of shape (H, W), got {disparity.shape}")
     if os.path.splitext(os.fspath(path))[1].lower() != ".png":
         raise ValueError(f"{os.fspath(path)}: a KITTI disparity map must be written as .png")
-    scaled = np.nan_to_num(disparity * KITTI_DISPARITY_SCALE, nan=0.0, posinf=65535.0, neginf=0.0)
+    scaled = np.nan_to_num(disparity * KITTI_DISPARITY_SCALE, nan=0.0, posinf=np.inf, neginf=0.0)
+    clipped = int(np.count_nonzero(np.round(scaled) > 65535))
+    if clipped:
+        logger.warning(
+            "%s: %d pixel(s) above %.3f px clipped to it, the largest disparity of the KITTI 16-bit PNG format "
+            "(a PFM or .npy file keeps them)",
+            os.fspath(path),
+            clipped,
+            KITTI_MAX_DISPARITY,
+        )
     encoded = np.clip(np.round(scaled), 0, 65535).astype(np.uint16)
     ok, data = cv2.imencode(".png", encoded)
     if not ok:
@@ -172,6 +187,7 @@ def write_kitti_disparity(path: str | os.PathLike, disparity: np.ndarray) -> Non
 
 
 __all__ = [
+    "KITTI_MAX_DISPARITY",
     "DisparityFileError",
     "ImageFileError",
     "read_image",
