@@ -42,7 +42,10 @@ def main() -> int:
         print(f"error: --output {args.output} is one of the inputs", file=sys.stderr)
         return 2
     if not (left.shape[:2] == prediction.shape == truth.shape):
-        print(f"error: sizes differ: left {left.shape[:2]}, prediction {prediction.shape}, truth {truth.shape}")
+        print(
+            f"error: sizes differ: left {left.shape[:2]}, prediction {prediction.shape}, truth {truth.shape}",
+            file=sys.stderr,
+        )
         return 2
     valid = np.isfinite(truth) & (truth > 0)
     metrics = StereoMetrics(max_disparity=None, thresholds=(1.0, 2.0, 3.0))
