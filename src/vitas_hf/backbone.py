@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from transformers import Dinov2Backbone, Dinov2Config
 from transformers.models.dinov2.modeling_dinov2 import Dinov2Embeddings
+
+from .interpolation import bicubic_interpolation_matrix
 
 ORIGINAL_INTERPOLATION_OFFSET = 0.1
 
@@ -15,6 +16,7 @@ class ViTAStereoDinov2Embeddings(Dinov2Embeddings):
     Dinov2 embeddings whose position-embedding grid is resized as facebookresearch/dinov2 does, which the released
     ViTAStereo weights were trained with: bicubic with `scale_factor = ((h + 0.1) / s, (w + 0.1) / s)` for an
     `s x s` grid and an `h x w` token grid, no antialias. transformers' rule (`size=(h, w)`) samples other points.
+    The resize runs as two interpolation matrices, which stay exact for every size in an exported graph.
     """
 
     def interpolate_pos_encoding(self, embeddings: torch.Tensor, height: int, width: int) -> torch.Tensor:
@@ -24,14 +26,16 @@ class ViTAStereoDinov2Embeddings(Dinov2Embeddings):
             return self.position_embeddings
         patch_height, patch_width = self.patch_embeddings.patch_size
         grid = int(num_positions**0.5)
-        scale_h = (height // patch_height + ORIGINAL_INTERPOLATION_OFFSET) / grid
-        scale_w = (width // patch_width + ORIGINAL_INTERPOLATION_OFFSET) / grid
+        rows, columns = height // patch_height, width // patch_width
+        device = self.position_embeddings.device
+        row_weights = bicubic_interpolation_matrix(rows, grid, (rows + ORIGINAL_INTERPOLATION_OFFSET) / grid, device)
+        column_weights = bicubic_interpolation_matrix(
+            columns, grid, (columns + ORIGINAL_INTERPOLATION_OFFSET) / grid, device
+        )
         class_embedding = self.position_embeddings[:, :1]
-        patch_embedding = self.position_embeddings[:, 1:].reshape(1, grid, grid, -1).permute(0, 3, 1, 2)
-        patch_embedding = F.interpolate(
-            patch_embedding.float(), scale_factor=(scale_h, scale_w), mode="bicubic", antialias=False
-        ).to(self.position_embeddings.dtype)
-        patch_embedding = patch_embedding.permute(0, 2, 3, 1).reshape(1, -1, class_embedding.shape[-1])
+        patch_embedding = self.position_embeddings[0, 1:].reshape(grid, grid, -1).float()
+        patch_embedding = torch.einsum("yi,ijc,xj->yxc", row_weights, patch_embedding, column_weights)
+        patch_embedding = patch_embedding.reshape(1, rows * columns, -1).to(self.position_embeddings.dtype)
         return torch.cat((class_embedding, patch_embedding), dim=1)
 
 

@@ -7,7 +7,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-import torch.nn.functional as F
 from safetensors import SafetensorError, safe_open
 from torch import nn
 from transformers import PreTrainedModel
@@ -19,6 +18,7 @@ from .adapter import ViTASAdapter
 from .backbone import build_dinov2_backbone
 from .backends import build_backend
 from .configuration_vitastereo import ViTAStereoConfig
+from .interpolation import resize_bilinear
 from .losses import sequence_loss
 
 BACKBONE_STRIDE = 16  # the images are resized so that patch tokens land at 1/16 of the input
@@ -252,9 +252,7 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         images = torch.cat((pixel_values_left, pixel_values_right), dim=0)
         # whole tokens per 16 pixels (padded sizes are multiples of 32): a product keeps exported shapes simple
         tokens = (height // BACKBONE_STRIDE, width // BACKBONE_STRIDE)
-        images = F.interpolate(
-            images, size=(tokens[0] * patch_size, tokens[1] * patch_size), mode="bilinear", align_corners=True
-        )
+        images = resize_bilinear(images, (tokens[0] * patch_size, tokens[1] * patch_size))
         backbone_maps = self.backbone(images).feature_maps
         pyramid = self.adapter(list(backbone_maps))
         result = self.backend(pyramid, pixel_values_left, pixel_values_right, num_iterations, output_all)

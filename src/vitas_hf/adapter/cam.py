@@ -6,62 +6,80 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..backends.base import split_views
 from .position import sine_position_embedding
 
 SHIFTED_WINDOW_MASK_VALUE = -100.0
 
 
-def _window_regions(length: int, window: int) -> torch.Tensor:
+def _window_regions(length: int, window: int, device: torch.device) -> torch.Tensor:
     """Swin region id (0, 1, 2) of each position along one axis after a cyclic shift by half a window."""
     shift = window // 2
-    region = torch.zeros(length, dtype=torch.long)
-    if shift > 0:
-        region[length - window : length - shift] = 1
-        region[length - shift :] = 2
-    return region
+    positions = torch.arange(length, device=device)
+    if shift == 0:
+        return torch.zeros_like(positions)
+    return (positions >= length - window).long() + (positions >= length - shift).long()
 
 
-def shifted_window_mask(
-    height: int, width: int, window_height: int, window_width: int, device: torch.device
-) -> torch.Tensor:
+def shifted_window_mask(height: int, width: int, rows: int, cols: int, device: torch.device) -> torch.Tensor:
     """
-    Additive Swin mask for attention inside shifted windows: 0 within a region, -100 across regions.
+    Additive Swin mask for attention inside shifted windows, `rows` x `cols` windows over a `height` x `width` map:
+    0 within a region, -100 across regions. Built on `device` from the sizes alone, so an exported graph computes
+    it for whatever size it runs at.
 
     Returns:
-        (num_windows, window_height * window_width, window_height * window_width), windows in row-major order.
+        (rows * cols, window pixels, window pixels), windows in row-major order.
     """
-    region = _window_regions(height, window_height)[:, None] * 3 + _window_regions(width, window_width)[None, :]
-    region = region.view(height // window_height, window_height, width // window_width, window_width)
-    region = region.permute(0, 2, 1, 3).reshape(-1, window_height * window_width)
-    mask = (region[:, :, None] != region[:, None, :]).float() * SHIFTED_WINDOW_MASK_VALUE
-    return mask.to(device)
+    window_height, window_width = height // rows, width // cols
+    region = (
+        _window_regions(height, window_height, device)[:, None] * 3
+        + _window_regions(width, window_width, device)[None, :]
+    )
+    region = region.view(rows, window_height, cols, window_width)
+    region = region.permute(0, 2, 1, 3).reshape(rows * cols, window_height * window_width)
+    return (region[:, :, None] != region[:, None, :]).float() * SHIFTED_WINDOW_MASK_VALUE
+
+
+def cyclic_shift(x: torch.Tensor, shift_h: int, shift_w: int) -> torch.Tensor:
+    """
+    `torch.roll(x, shifts=(-shift_h, -shift_w), dims=(1, 2))` for shifts in `[0, size]`, as two gathers: ONNX has no
+    roll whose shifts are known only at run time, and slices `shift` rows long would make `torch.export` specialise
+    the graph to the traced shift wherever that is 1.
+    """
+
+    def shifted(size: int, shift: int) -> torch.Tensor:  # (i + shift) mod size, without a modulo by a symbolic size
+        index = torch.arange(size, device=x.device) + shift
+        return torch.where(index < size, index, index - size)
+
+    return x.index_select(1, shifted(x.shape[1], shift_h)).index_select(2, shifted(x.shape[2], shift_w))
 
 
 def window_attention(
     query: torch.Tensor,
     key: torch.Tensor,
     value: torch.Tensor,
-    window_height: int,
-    window_width: int,
+    rows: int,
+    cols: int,
     shift: bool,
 ) -> torch.Tensor:
     """
-    Single-head attention inside non-overlapping windows, optionally shifted by half a window (Swin).
+    Single-head attention inside `rows` x `cols` non-overlapping windows, optionally shifted by half a window (Swin).
 
-    A window of height 1 attends along image rows only (the CAM's 1D cross-attention).
+    As many rows of windows as image rows attend along image rows only (the CAM's 1D cross-attention). The windows
+    are given by their counts rather than their sizes so that, under `torch.export`, every reshape is `count *
+    (size // count)`, which the symbolic shapes prove from the divisibility the CAM checks.
 
     Args:
-        query, key, value: (N, H, W, C).
+        query, key, value: (N, H, W, C), H divisible by `rows` and W by `cols`.
 
     Returns:
         (N, H, W, C).
     """
     batch, height, width, channels = query.shape
+    window_height, window_width = height // rows, width // cols
     shift_h, shift_w = (window_height // 2, window_width // 2) if shift else (0, 0)
     if shift_h or shift_w:
-        query, key, value = (torch.roll(t, shifts=(-shift_h, -shift_w), dims=(1, 2)) for t in (query, key, value))
-
-    rows, cols = height // window_height, width // window_width
+        query, key, value = (cyclic_shift(t, shift_h, shift_w) for t in (query, key, value))
 
     def to_windows(t: torch.Tensor) -> torch.Tensor:  # (N, H, W, C) -> (N, rows * cols, window pixels, C)
         t = t.reshape(batch, rows, window_height, cols, window_width, channels).transpose(2, 3)
@@ -69,12 +87,12 @@ def window_attention(
 
     mask = None
     if shift_h or shift_w:
-        mask = shifted_window_mask(height, width, window_height, window_width, query.device).to(query.dtype)
+        mask = shifted_window_mask(height, width, rows, cols, query.device).to(query.dtype)
     out = F.scaled_dot_product_attention(to_windows(query), to_windows(key), to_windows(value), attn_mask=mask)
     out = out.reshape(batch, rows, cols, window_height, window_width, channels).transpose(2, 3)
     out = out.reshape(batch, height, width, channels)
     if shift_h or shift_w:
-        out = torch.roll(out, shifts=(shift_h, shift_w), dims=(1, 2))
+        out = cyclic_shift(out, height - shift_h, width - shift_w)
     return out
 
 
@@ -89,13 +107,9 @@ class CAMAttention(nn.Module):
         self.merge = nn.Linear(channels, channels, bias=False)
         self.norm = nn.LayerNorm(channels)
 
-    def forward(
-        self, source: torch.Tensor, target: torch.Tensor, window_height: int, window_width: int, shift: bool
-    ) -> torch.Tensor:
-        """(N, H, W, C) queries from `source`, keys and values from `target` -> (N, H, W, C) message."""
-        message = window_attention(
-            self.query(source), self.key(target), self.value(target), window_height, window_width, shift
-        )
+    def forward(self, source: torch.Tensor, target: torch.Tensor, rows: int, cols: int, shift: bool) -> torch.Tensor:
+        """(N, H, W, C) queries from `source`, keys and values from `target`, in `rows` x `cols` windows."""
+        message = window_attention(self.query(source), self.key(target), self.value(target), rows, cols, shift)
         return self.norm(self.merge(message))
 
 
@@ -117,16 +131,15 @@ class CAMBlock(nn.Module):
 
     def forward(self, features: torch.Tensor, other_view: torch.Tensor, num_splits: int, shift: bool) -> torch.Tensor:
         """(N, H, W, C) features of one view and the other view's features entering the block -> (N, H, W, C)."""
-        _, height, width, _ = features.shape
-        window_h, window_w = height // num_splits, width // num_splits
-        features = features + self.self_attention(features, features, window_h, window_w, shift)
-        message = self.cross_attention(features, other_view, 1, window_w, shift)
+        height = features.shape[1]
+        features = features + self.self_attention(features, features, num_splits, num_splits, shift)
+        message = self.cross_attention(features, other_view, height, num_splits, shift)
         return features + self.ffn_norm(self.ffn(torch.cat((features, message), dim=-1)))
 
 
 def swap_views(features: torch.Tensor) -> torch.Tensor:
     """(2B, ...) with the left views first -> the same with the right views first."""
-    left, right = features.chunk(2, dim=0)
+    left, right = split_views(features)
     return torch.cat((right, left), dim=0)
 
 

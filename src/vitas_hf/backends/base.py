@@ -7,6 +7,15 @@ from dataclasses import dataclass
 import torch
 
 
+def split_views(stacked: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """
+    (2B, ...) with the left views first -> the (B, ...) left and right halves. Slices rather than `chunk(2)`, whose
+    chunk count `torch.export` cannot prove to be 2 for a symbolic batch.
+    """
+    batch = stacked.shape[0] // 2
+    return stacked[:batch], stacked[batch:]
+
+
 @dataclass
 class FeaturePyramid:
     """
@@ -21,7 +30,7 @@ class FeaturePyramid:
     @classmethod
     def from_stacked_views(cls, levels: list[torch.Tensor]) -> FeaturePyramid:
         """Splits (2B, ...) maps, left views first, into the two views."""
-        left, right = zip(*(level.chunk(2, dim=0) for level in levels), strict=True)
+        left, right = zip(*(split_views(level) for level in levels), strict=True)
         return cls(left=list(left), right=list(right))
 
 

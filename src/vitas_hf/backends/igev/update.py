@@ -6,6 +6,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ...interpolation import resize_bilinear
+
 
 class ConvGRU(nn.Module):
     """A 3x3 convolutional GRU whose gates also receive precomputed context biases `(cz, cr, cq)`."""
@@ -62,7 +64,7 @@ def pool2x(x: torch.Tensor) -> torch.Tensor:
 
 
 def interp(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    return F.interpolate(x, like.shape[2:], mode="bilinear", align_corners=True)
+    return resize_bilinear(x, like.shape[2:])
 
 
 class BasicMultiUpdateBlock(nn.Module):
