@@ -71,8 +71,10 @@ def test_occluded_pixels_are_covered_by_a_nearer_layer_in_the_right_view(generat
     right_x = np.rint(np.arange(width)[None, :] - scene.disparity).astype(int)
     inside = right_x >= 0
     seen = scene.right_layers[np.arange(height)[:, None], np.clip(right_x, 0, width - 1)]
-    # Away from the right view's layer boundaries (where the nearest pixel may fall on either side of an edge).
+    # Away from layer boundaries in both views (where the nearest pixel may fall on either side of an edge, and a
+    # structure thinner than a pixel can reach coverage 0.5 in one view only).
     clear = interior(scene.right_layers)[np.arange(height)[:, None], np.clip(right_x, 0, width - 1)]
+    clear &= interior(scene.left_layers)
     occluded = inside & ~scene.noc_valid & clear
     assert occluded.any()
     # Layers are numbered in painting order, far to near: an occluder is always painted after (in front of) the

@@ -3,7 +3,9 @@ Synthetic stereo pairs with exact ground truth, rendered on the fly from a seed.
 
 A scene is a stack of layers in the left view's image plane, each with a planar disparity
 `d(x, y) = a * x + b * y + c` (fronto-parallel when `a = b = 0`, slanted otherwise): a background plane that covers
-the view and many foreground objects (polygons, ellipses, rings, blobs, thin bars and wires) at random depths.
+the view, in many scenes a ground plane below a horizon (a floor or a road: disparity growing towards the bottom of
+the view, its texture foreshortened as perspective does), and many foreground objects (polygons, ellipses, rings,
+blobs, thin bars and wires) at random depths.
 Layers are painted far to near (painter's order), so occlusions, disocclusions and half-occluded regions are real.
 
 Each layer's texture and mask live in left-view coordinates. The left view samples them at its pixel centres; the
@@ -79,6 +81,8 @@ class SyntheticSceneConfig:
         object_size: (min, max) object size as a fraction of the image's shorter side (drawn log-uniformly).
         max_slant: largest disparity gradient `|a|`, `|b|` (pixels of disparity per pixel) of a slanted layer.
         slanted_prob: probability that a layer is slanted rather than fronto-parallel.
+        ground_prob: probability that a scene has a ground plane below a horizon.
+        max_ground_slope: largest vertical disparity gradient of the ground plane (pixels per row).
         texture_probs: probabilities of the texture kinds `photo`, `noise`, `stripes`, `checkers`, `flat`
             (photo falls back to noise when no photograph is available).
         photometric: give each view its own gain, gamma, blur and noise.
@@ -92,6 +96,8 @@ class SyntheticSceneConfig:
     object_size: tuple[float, float] = (0.03, 0.6)
     max_slant: float = 0.15
     slanted_prob: float = 0.5
+    ground_prob: float = 0.5
+    max_ground_slope: float = 0.6
     texture_probs: tuple[float, ...] = (0.45, 0.25, 0.1, 0.08, 0.12)
     photometric: bool = True
 
@@ -110,6 +116,10 @@ class SyntheticSceneConfig:
             raise ValueError(f"texture_probs needs {len(TEXTURE_KINDS)} non-negative weights for {TEXTURE_KINDS}")
         if not 0 <= self.max_slant < 0.5:
             raise ValueError(f"max_slant must be in [0, 0.5), got {self.max_slant}")
+        if not 0 <= self.ground_prob <= 1 or self.max_ground_slope < 0:
+            raise ValueError(
+                f"need 0 <= ground_prob <= 1 and max_ground_slope >= 0, got {self.ground_prob}, {self.max_ground_slope}"
+            )
 
 
 @dataclass
@@ -238,6 +248,9 @@ class SyntheticStereoGenerator:
         background_plane = self._plane(rng, (height / 2, width / 2), background_disparity, (0, 0.5 * scene_max))
         layers = [_Layer(0, 0, np.ones((height, canvas_width), np.float32), None, background_plane)]
         layers[0].texture = self._texture(rng, (height, canvas_width))
+        if rng.random() < config.ground_prob:
+            layers.append(self._ground_layer(rng, background_plane, scene_max, canvas_width))
+        support = [layer.plane for layer in layers]
 
         objects = []
         short_side = min(height, width)
@@ -248,7 +261,7 @@ class SyntheticStereoGenerator:
             y0 = int(rng.integers(-box_h // 2, height - box_h // 2))
             x0 = int(rng.integers(-box_w // 2, canvas_width - box_w // 2))
             centre = (y0 + box_h / 2, x0 + box_w / 2)
-            floor = min(self._plane_value(background_plane, centre), scene_max)
+            floor = min(max(self._plane_value(plane, centre) for plane in support), scene_max)
             disparity = rng.uniform(floor, scene_max)
             objects.append((disparity, y0, x0, box_h, box_w, centre))
         for disparity, y0, x0, box_h, box_w, centre in sorted(objects):  # far to near: the painter's order
@@ -261,6 +274,35 @@ class SyntheticStereoGenerator:
             plane = self._plane(rng, centre, disparity, (0, scene_max))
             layers.append(_Layer(y0, x0, mask, self._texture(rng, mask.shape), plane))
         return layers
+
+    def _ground_layer(
+        self, rng: np.random.Generator, background: tuple[float, float, float], scene_max: float, canvas_width: int
+    ) -> _Layer:
+        """A floor or road: a plane from the background's disparity at a horizon row to up to `scene_max` at the
+        bottom, over the canvas' width, its texture compressed towards the horizon as `1 / disparity` (depth)."""
+        height, width = self.config.height, self.config.width
+        horizon = rng.uniform(0.15, 0.7) * height
+        horizon_disparity = max(0.0, self._plane_value(background, (horizon, width / 2)))
+        bottom_disparity = rng.uniform(max(horizon_disparity, 0.5 * scene_max), scene_max)
+        slope = min((bottom_disparity - horizon_disparity) / (height - horizon), self.config.max_ground_slope)
+        tilt_limit = min(horizon_disparity, scene_max - horizon_disparity - slope * (height - horizon))
+        tilt = rng.uniform(-1, 1) * min(0.03, max(0.0, tilt_limit) / canvas_width)
+        plane = (tilt, slope, horizon_disparity - tilt * width / 2 - slope * horizon)
+
+        y0 = int(horizon)
+        rows = np.arange(y0, height, dtype=np.float32)
+        mask = np.ones((height - y0, canvas_width), np.float32)
+        mask[0] = y0 + 1 - horizon  # the horizon row is partly covered
+        # Texture rows at equal steps of depth (1 / disparity): far rows are squeezed, near rows stretched.
+        texture_height = 2 * (height - y0)
+        inverse = 1.0 / np.maximum(horizon_disparity + slope * (rows + 0.5 - horizon), 1.0)
+        span = max(inverse.max() - inverse.min(), 1e-6)
+        map_y = ((inverse.max() - inverse) / span * (texture_height - 1)).astype(np.float32)
+        texture = self._texture(rng, (texture_height, canvas_width))
+        map_x = np.broadcast_to(np.arange(canvas_width, dtype=np.float32)[None, :], mask.shape)
+        map_y = np.ascontiguousarray(np.broadcast_to(map_y[:, None], mask.shape))
+        texture = cv2.remap(texture, np.ascontiguousarray(map_x), map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        return _Layer(y0, 0, mask, texture, plane)
 
     def _plane(
         self, rng: np.random.Generator, centre: tuple[float, float], disparity: float, limits: tuple[float, float]
@@ -315,6 +357,9 @@ class SyntheticStereoGenerator:
             gradient = rng.uniform(-0.1, 0.1) * xx + rng.uniform(-0.1, 0.1) * yy
             texture = rng.uniform(20, 235, size=3).astype(np.float32) + gradient[..., None]
             texture = texture + rng.normal(0, rng.uniform(0, 1.5), size=(height, width, 1)).astype(np.float32)
+        if rng.random() < 0.5:  # smooth shading across the surface, the same in both views
+            yy, xx = np.mgrid[-1 : 1 : height * 1j, -1 : 1 : width * 1j].astype(np.float32)
+            texture = texture * (1 + rng.uniform(-0.3, 0.3) * xx + rng.uniform(-0.3, 0.3) * yy)[..., None]
         texture = cv2.GaussianBlur(np.ascontiguousarray(texture, dtype=np.float32), (0, 0), 0.6)
         return np.clip(texture, 0, 255).reshape(height, width, 3)
 
