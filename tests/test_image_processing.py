@@ -81,7 +81,7 @@ def test_resize_then_undo_scales_disparity_values(processor, options, size, resi
     disparity = torch.full((1, *padded.shape[-2:]), 7.0)
     for resample in ("bilinear", "nearest"):
         (result,) = processor.post_process_disparity(
-            disparity, **{k: inputs[k] for k in ("original_sizes", "resized_sizes")}, resample=resample
+            disparity, target_sizes=inputs["original_sizes"], resized_sizes=inputs["resized_sizes"], resample=resample
         )
         assert result["predicted_disparity"].shape == size
         torch.testing.assert_close(result["predicted_disparity"], torch.full(size, 7.0 * size[1] / resized[1]))
@@ -232,7 +232,7 @@ def test_bad_options_raise(processor):
 
 
 def test_post_process_errors(processor):
-    with pytest.raises(ValueError, match="original_sizes has 2 sizes for a batch of 1"):
+    with pytest.raises(ValueError, match="target_sizes has 2 sizes for a batch of 1"):
         processor.post_process_disparity(torch.zeros(1, 64, 64), [(4, 4), (4, 4)])
     with pytest.raises(ValueError, match="does not fit a disparity map of 64x64"):
         processor.post_process_disparity(torch.zeros(1, 64, 64), [(65, 4)])
@@ -247,3 +247,71 @@ def test_save_and_load_through_auto_image_processor(tmp_path):
     assert type(loaded) is ViTAStereoImageProcessor
     assert (loaded.max_size, loaded.pad_multiple, loaded.resize_scale) == (640, 32, None)
     assert loaded.image_mean == (0.485, 0.456, 0.406)
+
+
+@pytest.mark.parametrize(
+    "return_tensors, array_type", [("pt", torch.Tensor), (None, torch.Tensor), ("np", np.ndarray)]
+)
+def test_return_tensors(processor, return_tensors, array_type):
+    image = random_image(10, 20)
+    inputs = processor(image, image, return_tensors=return_tensors)
+    assert all(isinstance(inputs[key], array_type) for key in inputs)
+    np.testing.assert_array_equal(
+        np.asarray(inputs["pixel_values_left"]), processor(image, image)["pixel_values_left"]
+    )
+
+
+def test_switches_turn_steps_off(processor):
+    image = random_image(40, 100)
+    scaled = torch.from_numpy(image).permute(2, 0, 1).double() / 255
+    unnormalised = processor(image, image, do_normalize=False)["pixel_values_left"]
+    torch.testing.assert_close(unnormalised[0, :, :40, :100].double(), scaled, atol=1e-7, rtol=0)
+    unpadded = processor(image, image, do_pad=False)
+    assert unpadded["pixel_values_left"].shape == (1, 3, 40, 100)
+    assert torch.equal(unpadded["pixel_values_left"], processor(image, image)["pixel_values_left"][..., :40, :100])
+    assert processor(image, image, max_size=64, do_resize=False)["resized_sizes"].tolist() == [[40, 100]]
+    with pytest.raises(ValueError, match="Pairs of different sizes .* need do_pad=True"):
+        processor([image, image[:20]], [image, image[:20]], do_pad=False)
+
+
+def test_rescale_factor_takes_floats_in_0_255_like_uint8(processor):
+    image = random_image(9, 13)
+    expected = processor(image, image)["pixel_values_left"]
+    as_float = image.astype(np.float32)
+    assert torch.equal(processor(as_float, as_float, rescale_factor=1 / 255)["pixel_values_left"], expected)
+    with pytest.raises(ValueError, match=r"rescale_factor=1 must have values in \[0, 1\], got \[0, 2"):
+        processor(as_float, as_float, rescale_factor=1.0)
+
+
+def test_pad_is_the_padding_of_preprocess(processor):
+    sizes = [(20, 70), (64, 30)]
+    lefts = [random_image(*size, seed=index) for index, size in enumerate(sizes)]
+    rights = [random_image(*size, seed=5 + index) for index, size in enumerate(sizes)]
+    expected = processor(lefts, rights)
+    unpadded = [processor(left, right, do_pad=False) for left, right in zip(lefts, rights, strict=True)]
+    labels = [torch.rand(size) for size in sizes]
+    padded = processor.pad(
+        [inputs["pixel_values_left"][0] for inputs in unpadded],
+        [inputs["pixel_values_right"][0] for inputs in unpadded],
+        labels=labels,
+    )
+    for key in ("pixel_values_left", "pixel_values_right", "resized_sizes"):
+        assert torch.equal(padded[key], expected[key])
+    assert padded["labels"].shape == (2, 64, 128)
+    for index, (height, width) in enumerate(sizes):
+        assert torch.equal(padded["labels"][index, :height, :width], labels[index])
+        assert not padded["labels"][index, height:].any() and not padded["labels"][index, :, width:].any()
+    cropped = processor.post_process_disparity(padded["labels"], resized_sizes=padded["resized_sizes"])
+    assert all(
+        torch.equal(result["predicted_disparity"], label) for result, label in zip(cropped, labels, strict=True)
+    )
+    with pytest.raises(ValueError, match="labels has sizes"):
+        processor.pad(padded["pixel_values_left"], padded["pixel_values_right"], labels=[labels[1], labels[0]])
+
+
+def test_post_process_without_sizes_returns_the_maps_whole(processor):
+    disparity = torch.rand(2, 64, 64)
+    results = processor.post_process_disparity(disparity)
+    assert all(
+        torch.equal(result["predicted_disparity"], full) for result, full in zip(results, disparity, strict=True)
+    )

@@ -150,6 +150,31 @@ def test_wrong_input_shape_raises(model, shape):
         model(images, images)
 
 
+def test_processor_sizes_are_accepted_and_checked(model):
+    left, right = random_pair()
+    with torch.no_grad():
+        expected = model(left, right, num_iterations=1).predicted_disparity
+        sized = model(
+            left,
+            right,
+            num_iterations=1,
+            original_sizes=torch.tensor([[60, 100]]),
+            resized_sizes=torch.tensor([[30, 50]]),
+        )
+    assert torch.equal(sized.predicted_disparity, expected)
+    with pytest.raises(ValueError, match=r"resized_sizes \[\[65, 128\]\] do not fit the 64x128 inputs"):
+        model(left, right, resized_sizes=torch.tensor([[65, 128]]))
+    with pytest.raises(ValueError, match=r"original_sizes must have shape \(batch_size, 2\)"):
+        model(left, right, original_sizes=torch.tensor([[1, 2], [3, 4]]))
+
+
+def test_return_dict_false_gives_a_tuple(model):
+    left, right = random_pair()
+    with torch.no_grad():
+        output = model(left, right, num_iterations=1, return_dict=False)
+    assert isinstance(output, tuple) and output[0].shape == (1, 64, 128)
+
+
 def test_wrong_label_shape_raises(model):
     left, right = random_pair()
     with pytest.raises(ValueError, match="labels must have shape"):

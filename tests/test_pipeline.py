@@ -7,10 +7,16 @@ import numpy as np
 import PIL.Image
 import pytest
 import torch
-from transformers import BertConfig, BertModel, pipeline
+from transformers import AutoConfig, AutoImageProcessor, AutoModel, BertConfig, BertModel, pipeline
 
 from tests.helpers import tiny_model
-from vitas_hf import StereoMatchingPipeline, ViTAStereoImageProcessor, colorize_disparity, disparity_to_depth
+from vitas_hf import (
+    StereoMatchingPipeline,
+    ViTAStereoConfig,
+    ViTAStereoImageProcessor,
+    colorize_disparity,
+    disparity_to_depth,
+)
 from vitas_hf.data import ImageFileError
 from vitas_hf.visualization import COLORMAPS
 
@@ -217,3 +223,23 @@ def test_max_size_below_the_padding_is_refused_and_a_small_one_warned(stereo, pa
     with caplog.at_level("WARNING"):
         stereo(pair, max_size=80, num_iterations=1)
     assert "max_size=80 leaves the backbone fewer than 16 patches along the longer side" in caplog.text
+
+
+def test_auto_classes_from_one_folder_in_the_transformers_idiom(model_dir, stereo, pair_files):
+    """`processor(l, r, return_tensors="pt")`, `model(**inputs)`, `post_process_disparity(outputs, target_sizes=...)`."""
+    _, _, left, right = pair_files
+    processor = AutoImageProcessor.from_pretrained(model_dir)
+    model = AutoModel.from_pretrained(model_dir).eval()
+    assert isinstance(processor, ViTAStereoImageProcessor) and isinstance(
+        AutoConfig.from_pretrained(model_dir), ViTAStereoConfig
+    )
+    inputs = processor(left, right, return_tensors="pt")
+    with torch.no_grad():
+        outputs = model(**inputs)
+    (result,) = processor.post_process_disparity(
+        outputs, target_sizes=inputs["original_sizes"], resized_sizes=inputs["resized_sizes"]
+    )
+    assert torch.equal(result["predicted_disparity"], stereo((left, right))["predicted_disparity"])
+    with torch.no_grad():
+        as_tuple = model(**inputs, return_dict=False)
+    assert isinstance(as_tuple, tuple) and torch.equal(as_tuple[0], outputs.predicted_disparity)

@@ -14,7 +14,7 @@ from huggingface_hub.dataclasses import validate_typed_dict
 from transformers.image_processing_utils import BaseImageProcessor, BatchFeature
 from transformers.image_utils import IMAGENET_DEFAULT_MEAN, IMAGENET_DEFAULT_STD
 from transformers.processing_utils import Unpack
-from transformers.utils import ModelOutput, logging
+from transformers.utils import ModelOutput, TensorType, logging
 
 logger = logging.get_logger(__name__)
 
@@ -30,19 +30,25 @@ longer side, too few tokens for a useful disparity: such a `max_size` is warned 
 class ViTAStereoImageProcessorKwargs(TypedDict, total=False):
     """The options of [`ViTAStereoImageProcessor`], settable at construction and per call."""
 
-    image_mean: float | list[float] | tuple[float, ...] | None
-    image_std: float | list[float] | tuple[float, ...] | None
+    rescale_factor: float | None
+    do_resize: bool | None
     resize_scale: float | int | None
     max_size: int | None
+    do_normalize: bool | None
+    image_mean: float | list[float] | tuple[float, ...] | None
+    image_std: float | list[float] | tuple[float, ...] | None
+    do_pad: bool | None
     pad_multiple: int | None
+    return_tensors: str | TensorType | None
 
 
-def _image_to_tensor(image: Any, name: str) -> torch.Tensor:
+def _image_to_tensor(image: Any, name: str, rescale_factor: float | None = None) -> torch.Tensor:
     """
     Converts one view to a float32 RGB tensor of shape (3, H, W) with values in [0, 1].
 
-    Integer images are divided by their type's maximum (uint8: 255, uint16: 65535); float images must already be in
-    [0, 1]. One channel is repeated to three and a fourth (alpha) channel is dropped.
+    Pixel values are multiplied by `rescale_factor` (e.g. `1 / 255` for float images in [0, 255]); without it,
+    integer images are divided by their type's maximum (uint8: 255, uint16: 65535) and float images must already be
+    in [0, 1]. One channel is repeated to three and a fourth (alpha) channel is dropped.
     """
     if isinstance(image, PIL.Image.Image):
         image = (
@@ -67,18 +73,19 @@ def _image_to_tensor(image: Any, name: str) -> torch.Tensor:
     if height == 0 or width == 0:
         raise ValueError(f"{name}: the image is empty ({height}x{width})")
 
-    if tensor.dtype in (torch.uint8, torch.uint16):
-        tensor = (tensor.to(torch.float64) / torch.iinfo(tensor.dtype).max).to(torch.float32)
-    elif tensor.is_floating_point():
-        tensor = tensor.to(torch.float32)
-        low, high = tensor.min().item(), tensor.max().item()
-        if not (low >= 0.0 and high <= 1.0):
-            raise ValueError(
-                f"{name}: float images must have values in [0, 1], got [{low:g}, {high:g}] "
-                "(pass uint8 images, or divide by 255)"
-            )
-    else:
+    if tensor.dtype not in (torch.uint8, torch.uint16) and not tensor.is_floating_point():
         raise ValueError(f"{name}: unsupported pixel type {tensor.dtype} (expected uint8, uint16 or float)")
+    if rescale_factor is None and not tensor.is_floating_point():
+        rescale_factor = 1.0 / torch.iinfo(tensor.dtype).max
+    # In float64, so that uint8 pixels and the same pixels as floats in [0, 255] give the same float32 values.
+    tensor = (tensor.to(torch.float64) * rescale_factor).to(torch.float32) if rescale_factor else tensor.float()
+    low, high = tensor.min().item(), tensor.max().item()
+    if not (low >= 0.0 and high <= 1.0):
+        kind = "float images" if rescale_factor is None else f"pixel values times rescale_factor={rescale_factor:g}"
+        raise ValueError(
+            f"{name}: {kind} must have values in [0, 1], got [{low:g}, {high:g}] "
+            "(pass uint8 images, or floats in [0, 255] with rescale_factor=1/255)"
+        )
 
     if channels == 1:
         return tensor.expand(3, height, width)
@@ -112,26 +119,73 @@ def _as_size_list(sizes: Any, name: str, batch_size: int) -> list[tuple[int, int
     return sizes
 
 
+def pad_to_size(tensor: torch.Tensor, size: tuple[int, int], value: float | bool = 0) -> torch.Tensor:
+    """
+    Pads the last two dims of `tensor` (..., h, w) at the bottom and on the right with `value` to `size` (H, W);
+    the tensor keeps its place at the top-left. Any dtype (images, disparity, bool masks).
+    """
+    height, width = tensor.shape[-2:]
+    if (height, width) == tuple(size):
+        return tensor
+    if height > size[0] or width > size[1]:
+        raise ValueError(f"cannot pad a {height}x{width} map to the smaller size {size[0]}x{size[1]}")
+    padded = tensor.new_full((*tensor.shape[:-2], *size), value)
+    padded[..., :height, :width] = tensor
+    return padded
+
+
+def padded_size(sizes: Sequence[tuple[int, int]], multiple: int) -> tuple[int, int]:
+    """The smallest (H, W), multiples of `multiple`, that holds every (h, w) of `sizes`."""
+    return (
+        math.ceil(max(height for height, _ in sizes) / multiple) * multiple,
+        math.ceil(max(width for _, width in sizes) / multiple) * multiple,
+    )
+
+
+def pad_to_multiple(tensor: torch.Tensor, multiple: int, value: float | bool = 0) -> torch.Tensor:
+    """Pads the last two dims (H, W) at the bottom and on the right with `value` to multiples of `multiple`."""
+    return pad_to_size(tensor, padded_size([tuple(tensor.shape[-2:])], multiple), value)
+
+
 class ViTAStereoImageProcessor(BaseImageProcessor):
     r"""
     Prepares stereo pairs for [`ViTAStereoModel`] and brings its disparity back to the input images.
 
-    Each view is converted to RGB in [0, 1], optionally resized (both views of a pair alike, bilinear), normalised with
-    `image_mean` and `image_std`, then padded at the bottom and on the right with zeros (in normalised space, as the
-    released code does) to a multiple of `pad_multiple`. Pairs of different sizes in one batch are padded to one
-    shared size, the largest in the batch rounded up to the multiple; each keeps its own valid region.
+    Each view is converted to RGB in [0, 1] (rescaled), optionally resized (both views of a pair alike, bilinear),
+    normalised with `image_mean` and `image_std`, then padded at the bottom and on the right with zeros (in
+    normalised space, as the released code does) to a multiple of `pad_multiple`. Pairs of different sizes in one
+    batch are padded to one shared size, the largest in the batch rounded up to the multiple; each keeps its own valid
+    region. This is the one implementation of these steps in the library: the pipeline, the dataset transform,
+    training and evaluation all go through it ([`~ViTAStereoImageProcessor.pad`] pads already normalised views).
+
+    ```python
+    >>> inputs = processor(left, right, return_tensors="pt")
+    >>> outputs = model(**inputs)
+    >>> disparity = processor.post_process_disparity(
+    ...     outputs, target_sizes=inputs["original_sizes"], resized_sizes=inputs["resized_sizes"]
+    ... )[0]["predicted_disparity"]  # (H, W) at the size of `left`
+    ```
 
     Args:
-        image_mean (`float` or `list[float]`, *optional*, defaults to the ImageNet mean `(0.485, 0.456, 0.406)`):
-            Per-channel mean subtracted after scaling to [0, 1].
-        image_std (`float` or `list[float]`, *optional*, defaults to the ImageNet std `(0.229, 0.224, 0.225)`):
-            Per-channel standard deviation divided by after subtracting the mean.
+        rescale_factor (`float`, *optional*):
+            Multiply pixel values by this (e.g. `1 / 255` for float images in [0, 255]). By default integer images
+            are divided by their type's maximum (uint8: 255, uint16: 65535) and float images are taken as in [0, 1].
+        do_resize (`bool`, *optional*, defaults to `True`):
+            Apply `resize_scale` or `max_size`; `False` ignores them.
         resize_scale (`float`, *optional*):
             Resize both views by this factor (`round(H * s)`, `round(W * s)`) before padding.
         max_size (`int`, *optional*):
             Shrink pairs whose longer side exceeds `max_size` so that it equals `max_size` (aspect ratio kept). Pairs
             that already fit are left alone. Cannot be combined with `resize_scale`. It must be at least
             `pad_multiple`; below 256 it warns (too few backbone patches for a useful disparity).
+        do_normalize (`bool`, *optional*, defaults to `True`):
+            Subtract `image_mean` and divide by `image_std`.
+        image_mean (`float` or `list[float]`, *optional*, defaults to the ImageNet mean `(0.485, 0.456, 0.406)`):
+            Per-channel mean subtracted after rescaling to [0, 1].
+        image_std (`float` or `list[float]`, *optional*, defaults to the ImageNet std `(0.229, 0.224, 0.225)`):
+            Per-channel standard deviation divided by after subtracting the mean.
+        do_pad (`bool`, *optional*, defaults to `True`):
+            Pad to multiples of `pad_multiple`; without it, the pairs of a batch must share one size.
         pad_multiple (`int`, *optional*, defaults to 64):
             Padded height and width are multiples of this; it must be the model's `config.padding_multiple`.
     """
@@ -139,10 +193,14 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
     model_input_names = ["pixel_values_left", "pixel_values_right"]
     valid_kwargs = ViTAStereoImageProcessorKwargs
 
-    image_mean = IMAGENET_DEFAULT_MEAN
-    image_std = IMAGENET_DEFAULT_STD
+    rescale_factor = None
+    do_resize = True
     resize_scale = None
     max_size = None
+    do_normalize = True
+    image_mean = IMAGENET_DEFAULT_MEAN
+    image_std = IMAGENET_DEFAULT_STD
+    do_pad = True
     pad_multiple = 64
 
     def __init__(self, **kwargs: Unpack[ViTAStereoImageProcessorKwargs]):
@@ -156,7 +214,11 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
         image_std = tuple(image_std) if isinstance(image_std, list) else image_std
         return {**kwargs, "image_mean": image_mean, "image_std": image_std}
 
-    def _validate_preprocess_kwargs(self, resize_scale=None, max_size=None, pad_multiple=None, **kwargs) -> None:
+    def _validate_preprocess_kwargs(
+        self, rescale_factor=None, resize_scale=None, max_size=None, pad_multiple=None, **kwargs
+    ) -> None:
+        if rescale_factor is not None and not rescale_factor > 0:
+            raise ValueError(f"rescale_factor must be positive, got {rescale_factor}")
         if resize_scale is not None and max_size is not None:
             raise ValueError(f"Give resize_scale ({resize_scale}) or max_size ({max_size}), not both")
         if resize_scale is not None and not resize_scale > 0:
@@ -192,14 +254,16 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
         self,
         left_images: StereoImage | Sequence[StereoImage],
         right_images: StereoImage | Sequence[StereoImage],
+        return_tensors: str | TensorType | None = None,
         **kwargs: Unpack[ViTAStereoImageProcessorKwargs],
     ) -> BatchFeature:
-        return self.preprocess(left_images, right_images, **kwargs)
+        return self.preprocess(left_images, right_images, return_tensors=return_tensors, **kwargs)
 
     def preprocess(
         self,
         left_images: StereoImage | Sequence[StereoImage],
         right_images: StereoImage | Sequence[StereoImage],
+        return_tensors: str | TensorType | None = None,
         **kwargs: Unpack[ViTAStereoImageProcessorKwargs],
     ) -> BatchFeature:
         """
@@ -208,15 +272,20 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
         Args:
             left_images, right_images: one view each, or equally long lists of views (or (B, ...) arrays/tensors).
                 A view is a PIL image, a (H, W) or (H, W, C) numpy array, or a (H, W) or (C, H, W) tensor, uint8,
-                uint16 or float in [0, 1]. Both views of a pair must have the same size.
+                uint16 or float in [0, 1] (or any range that `rescale_factor` maps to [0, 1]). Both views of a pair
+                must have the same size.
+            return_tensors (`str` or [`~utils.TensorType`], *optional*):
+                `"pt"` (or None) for torch tensors, `"np"` for numpy arrays.
 
         Returns:
             [`BatchFeature`] with
-            - `pixel_values_left`, `pixel_values_right`: float32 (B, 3, Hp, Wp), Hp and Wp multiples of `pad_multiple`;
+            - `pixel_values_left`, `pixel_values_right`: float32 (B, 3, Hp, Wp), Hp and Wp multiples of `pad_multiple`
+              (with `do_pad=False`: the pairs' own size);
             - `original_sizes`: int64 (B, 2), each pair's (height, width) as given;
             - `resized_sizes`: int64 (B, 2), each pair's (height, width) after resizing, its valid region in the
               padded tensors (top-left corner).
-            Pass `original_sizes` and `resized_sizes` to [`~ViTAStereoImageProcessor.post_process_disparity`].
+            `model(**inputs)` takes it as it is; pass `original_sizes` (as `target_sizes`) and `resized_sizes` to
+            [`~ViTAStereoImageProcessor.post_process_disparity`].
         """
         validate_typed_dict(self.valid_kwargs, kwargs)
         options = self._merge_and_standardize_kwargs(**kwargs)
@@ -230,48 +299,90 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
 
         mean = torch.tensor(options["image_mean"], dtype=torch.float32).reshape(-1, 1, 1)
         std = torch.tensor(options["image_std"], dtype=torch.float32).reshape(-1, 1, 1)
-        pairs, original_sizes, resized_sizes = [], [], []
+        resize_scale, max_size = (
+            (options["resize_scale"], options["max_size"]) if options["do_resize"] else (None,) * 2
+        )
+        pairs, original_sizes = [], []
         for index, (left, right) in enumerate(zip(lefts, rights, strict=True)):
             name = f"pair {index}" if len(lefts) > 1 else "pair"
             left, right = (
-                _image_to_tensor(left, f"{name}, left image"),
-                _image_to_tensor(right, f"{name}, right image"),
+                _image_to_tensor(left, f"{name}, left image", options["rescale_factor"]),
+                _image_to_tensor(right, f"{name}, right image", options["rescale_factor"]),
             )
             if left.shape != right.shape:
                 raise ValueError(
                     f"{name}: the left image is {left.shape[1]}x{left.shape[2]} (HxW) but the right image is "
                     f"{right.shape[1]}x{right.shape[2]}; both views must have the same size"
                 )
-            original_size = tuple(left.shape[1:])
-            resized_size = self._resized_size(*original_size, options["resize_scale"], options["max_size"])
-            pairs.append((_resize(torch.stack([left, right]), resized_size, "bilinear") - mean) / std)
-            original_sizes.append(original_size)
-            resized_sizes.append(resized_size)
+            original_sizes.append(tuple(left.shape[1:]))
+            pair = _resize(
+                torch.stack([left, right]), self._resized_size(*original_sizes[-1], resize_scale, max_size), "bilinear"
+            )
+            pairs.append((pair - mean) / std if options["do_normalize"] else pair)
 
-        multiple = options["pad_multiple"]
-        padded_height = math.ceil(max(height for height, _ in resized_sizes) / multiple) * multiple
-        padded_width = math.ceil(max(width for _, width in resized_sizes) / multiple) * multiple
-        pixel_values = torch.zeros(2, len(pairs), 3, padded_height, padded_width)
-        for index, ((height, width), pair) in enumerate(zip(resized_sizes, pairs, strict=True)):
-            pixel_values[:, index, :, :height, :width] = pair
-        return BatchFeature(
-            data={
-                "pixel_values_left": pixel_values[0],
-                "pixel_values_right": pixel_values[1],
-                "original_sizes": torch.tensor(original_sizes, dtype=torch.int64),
-                "resized_sizes": torch.tensor(resized_sizes, dtype=torch.int64),
-            }
+        inputs = self.pad(
+            [left for left, _ in pairs],
+            [right for _, right in pairs],
+            do_pad=options["do_pad"],
+            pad_multiple=options["pad_multiple"],
         )
+        inputs["original_sizes"] = torch.tensor(original_sizes, dtype=torch.int64)
+        return BatchFeature(data=dict(inputs), tensor_type=return_tensors)
+
+    def pad(
+        self,
+        pixel_values_left: torch.Tensor | Sequence[torch.Tensor],
+        pixel_values_right: torch.Tensor | Sequence[torch.Tensor],
+        labels: torch.Tensor | Sequence[torch.Tensor] | None = None,
+        do_pad: bool | None = None,
+        pad_multiple: int | None = None,
+        return_tensors: str | TensorType | None = None,
+    ) -> BatchFeature:
+        """
+        Pads normalised views (and their ground-truth disparity) at the bottom and on the right with zeros to one
+        shared size, a multiple of `pad_multiple`: the padding of [`~ViTAStereoImageProcessor.preprocess`], for
+        views that are normalised already (the dataset transform's).
+
+        Args:
+            pixel_values_left, pixel_values_right: (B, 3, H, W) tensors, or lists of (3, h_i, w_i) tensors.
+            labels: (B, H, W) or a list of (h_i, w_i) disparity maps, 0 where unknown; padded with 0 (unknown).
+            do_pad, pad_multiple: default to the processor's; with `do_pad=False` the views are only stacked (they
+                must share one size).
+            return_tensors: `"pt"` (or None) for torch tensors, `"np"` for numpy arrays.
+
+        Returns:
+            [`BatchFeature`] with `pixel_values_left`, `pixel_values_right` (B, 3, Hp, Wp), `labels` (B, Hp, Wp)
+            when given, and `resized_sizes` (B, 2): each pair's (h, w), its valid region, as
+            [`~ViTAStereoImageProcessor.post_process_disparity`] takes it to crop the padding off again.
+        """
+        do_pad = self.do_pad if do_pad is None else do_pad
+        pad_multiple = self.pad_multiple if pad_multiple is None else pad_multiple
+        maps = {"pixel_values_left": list(pixel_values_left), "pixel_values_right": list(pixel_values_right)}
+        if labels is not None:
+            maps["labels"] = list(labels)
+        sizes = [tuple(view.shape[-2:]) for view in maps["pixel_values_left"]]
+        for name, values in maps.items():
+            if [tuple(value.shape[-2:]) for value in values] != sizes:
+                raise ValueError(
+                    f"{name} has sizes {[tuple(value.shape[-2:]) for value in values]}, pixel_values_left {sizes}"
+                )
+        if not do_pad and len(set(sizes)) > 1:
+            raise ValueError(f"Pairs of different sizes {sorted(set(sizes))} in one batch need do_pad=True")
+        size = padded_size(sizes, pad_multiple if do_pad else 1)
+        data = {name: torch.stack([pad_to_size(value, size) for value in values]) for name, values in maps.items()}
+        data["resized_sizes"] = torch.tensor(sizes, dtype=torch.int64)
+        return BatchFeature(data=data, tensor_type=return_tensors)
 
     def post_process_disparity(
         self,
         outputs: ModelOutput | torch.Tensor,
-        original_sizes: torch.Tensor | Sequence[Sequence[int]],
+        target_sizes: torch.Tensor | Sequence[Sequence[int]] | None = None,
         resized_sizes: torch.Tensor | Sequence[Sequence[int]] | None = None,
         resample: str = "bilinear",
     ) -> list[dict[str, torch.Tensor]]:
         """
-        Crops the padding off the predicted disparity and undoes the resize of preprocessing.
+        Crops the padding off the predicted disparity and undoes the resize of preprocessing, in the manner of
+        `post_process_depth_estimation`.
 
         Disparity is a horizontal distance in pixels, so when a map is resized back from width `w` to width `W` its
         values are multiplied by `W / w` as well.
@@ -279,17 +390,18 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
         Args:
             outputs ([`ViTAStereoOutput`] or `torch.Tensor`):
                 The model output (its `predicted_disparity` is used) or a disparity tensor of shape (B, Hp, Wp).
-            original_sizes (`torch.Tensor` or list of `(height, width)`):
-                Per pair, the size to return, as in the `original_sizes` of [`~ViTAStereoImageProcessor.preprocess`].
+            target_sizes (`torch.Tensor` or list of `(height, width)`, *optional*):
+                Per pair, the size to return: the `original_sizes` of [`~ViTAStereoImageProcessor.preprocess`].
+                Without it, maps are only cropped (to `resized_sizes`), not resized.
             resized_sizes (`torch.Tensor` or list of `(height, width)`, *optional*):
-                Per pair, the valid region of the padded map, as in `resized_sizes`. Defaults to `original_sizes`
-                (no resize).
+                Per pair, the valid region of the padded map, as in `resized_sizes`. Defaults to `target_sizes`
+                (no resize); without either, maps are returned whole.
             resample (`str`, *optional*, defaults to `"bilinear"`):
                 How maps are resized back: `"bilinear"` (smooth; antialiased when it shrinks) or `"nearest"` (keeps
                 predicted values, no blending across depth edges).
 
         Returns:
-            `list[dict]`, one per pair: `{"predicted_disparity": float32 tensor (H, W)}` at its original size.
+            `list[dict]`, one per pair: `{"predicted_disparity": float32 tensor (H, W)}`.
         """
         if resample not in DISPARITY_RESAMPLING_MODES:
             raise ValueError(f"resample must be one of {sorted(DISPARITY_RESAMPLING_MODES)}, got {resample!r}")
@@ -298,22 +410,27 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
             disparity = disparity[:, 0]
         if disparity.ndim != 3:
             raise ValueError(f"Expected disparity of shape (B, H, W), got {tuple(disparity.shape)}")
-        original = _as_size_list(original_sizes, "original_sizes", len(disparity))
-        resized = original if resized_sizes is None else _as_size_list(resized_sizes, "resized_sizes", len(disparity))
+        whole = [tuple(disparity.shape[-2:])] * len(disparity)
+        targets = None if target_sizes is None else _as_size_list(target_sizes, "target_sizes", len(disparity))
+        resized = (
+            _as_size_list(resized_sizes, "resized_sizes", len(disparity)) if resized_sizes is not None else targets
+        ) or whole
 
         results = []
-        for disparity_map, (height, width), (valid_height, valid_width) in zip(
-            disparity, original, resized, strict=True
+        for disparity_map, (valid_height, valid_width), target in zip(
+            disparity, resized, targets or resized, strict=True
         ):
             if valid_height > disparity_map.shape[0] or valid_width > disparity_map.shape[1]:
                 raise ValueError(
                     f"A valid region of {valid_height}x{valid_width} does not fit a disparity map of "
                     f"{disparity_map.shape[0]}x{disparity_map.shape[1]}"
                 )
-            cropped = disparity_map[:valid_height, :valid_width].float()
-            restored = _resize(cropped[None, None], (height, width), DISPARITY_RESAMPLING_MODES[resample])[0, 0]
-            results.append({"predicted_disparity": restored * (width / valid_width)})
+            cropped = disparity_map[:valid_height, :valid_width].to(torch.float32, copy=True)
+            if target != (valid_height, valid_width):
+                resized_map = _resize(cropped[None, None], target, DISPARITY_RESAMPLING_MODES[resample])[0, 0]
+                cropped = resized_map * (target[1] / valid_width)
+            results.append({"predicted_disparity": cropped})
         return results
 
 
-__all__ = ["ViTAStereoImageProcessor"]
+__all__ = ["ViTAStereoImageProcessor", "pad_to_multiple", "pad_to_size", "padded_size"]

@@ -1,7 +1,5 @@
 """PyTorch ViTAStereo: DINOv2 backbone, ViTAS adapter and a cost-volume back end."""
 
-from __future__ import annotations
-
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,8 +9,7 @@ from safetensors import SafetensorError, safe_open
 from torch import nn
 from transformers import PreTrainedModel
 from transformers import initialization as init
-from transformers.models.dinov2.modeling_dinov2 import Dinov2Embeddings, Dinov2LayerScale
-from transformers.utils import ModelOutput
+from transformers.utils import ModelOutput, auto_docstring, can_return_tuple
 
 from .adapter import ViTASAdapter
 from .backbone import build_dinov2_backbone
@@ -73,7 +70,6 @@ class ViTAStereoPreTrainedModel(PreTrainedModel):
     """Weight initialisation and the transformers plumbing shared by ViTAStereo models."""
 
     config: ViTAStereoConfig
-    config_class = ViTAStereoConfig
     base_model_prefix = "vitastereo"
     main_input_name = "pixel_values_left"
     input_modalities = ("image",)
@@ -96,15 +92,9 @@ class ViTAStereoPreTrainedModel(PreTrainedModel):
 
     @torch.no_grad()
     def _init_weights(self, module: nn.Module) -> None:
-        backbone_config = self.config.backbone_config
-        if isinstance(module, Dinov2Embeddings):
-            init.trunc_normal_(module.position_embeddings, std=backbone_config.initializer_range)
-            init.trunc_normal_(module.cls_token, std=backbone_config.initializer_range)
-            init.zeros_(module.mask_token)
-        elif isinstance(module, Dinov2LayerScale):
-            init.constant_(module.lambda1, backbone_config.layerscale_value)
-        elif isinstance(module, nn.Linear):
-            init.trunc_normal_(module.weight, std=backbone_config.initializer_range)
+        """The adapter's and the back end's modules; the DINOv2 backbone is a `PreTrainedModel` that inits its own."""
+        if isinstance(module, nn.Linear):
+            init.trunc_normal_(module.weight, std=self.config.backbone_config.initializer_range)
             if module.bias is not None:
                 init.zeros_(module.bias)
         elif isinstance(module, (nn.Conv2d, nn.Conv3d, nn.ConvTranspose2d, nn.ConvTranspose3d)):
@@ -162,7 +152,7 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
             layer.requires_grad_(True)
         self.backbone.layernorm.requires_grad_(True)
 
-    def to_channels_last(self) -> ViTAStereoModel:
+    def to_channels_last(self) -> "ViTAStereoModel":
         """
         Stores every 2D convolution weight channels-last and every 3D one channels-last-3d (oneDNN's preferred
         layouts: faster convolutions on CPU, above all under bf16). Values are unchanged.
@@ -179,7 +169,7 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         self._batch_norm_frozen = True
         self.train(self.training)
 
-    def train(self, mode: bool = True) -> ViTAStereoModel:
+    def train(self, mode: bool = True) -> "ViTAStereoModel":
         super().train(mode)
         if self._batch_norm_frozen:
             for module in self.modules():
@@ -187,7 +177,9 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
                     module.eval()
         return self
 
-    def _check_inputs(self, left: torch.Tensor, right: torch.Tensor, labels: torch.Tensor | None) -> None:
+    def _check_inputs(
+        self, left: torch.Tensor, right: torch.Tensor, labels: torch.Tensor | None, sizes: dict[str, torch.Tensor]
+    ) -> None:
         for name, images in (("pixel_values_left", left), ("pixel_values_right", right)):
             if images.ndim != 4 or images.shape[1] != 3:
                 raise ValueError(f"{name} must have shape (batch_size, 3, height, width), got {tuple(images.shape)}")
@@ -207,7 +199,21 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
                 f"labels must have shape (batch_size, height, width) = {(left.shape[0], height, width)}, "
                 f"got {tuple(labels.shape)}"
             )
+        for name, value in sizes.items():
+            if value is None:
+                continue
+            if value.shape != (left.shape[0], 2):
+                raise ValueError(
+                    f"{name} must have shape (batch_size, 2) = {(left.shape[0], 2)}, got {tuple(value.shape)}"
+                )
+            if name == "resized_sizes" and (value[:, 0].max() > height or value[:, 1].max() > width):
+                raise ValueError(
+                    f"resized_sizes {value.tolist()} do not fit the {height}x{width} inputs: they belong to other "
+                    "pixel values"
+                )
 
+    @can_return_tuple
+    @auto_docstring
     def forward(
         self,
         pixel_values_left: torch.Tensor,
@@ -216,29 +222,50 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         labels: torch.Tensor | None = None,
         output_disparity_predictions: bool | None = None,
         output_hidden_states: bool | None = None,
-        return_dict: bool | None = None,
-    ) -> ViTAStereoOutput | tuple:
+        original_sizes: torch.Tensor | None = None,
+        resized_sizes: torch.Tensor | None = None,
+    ) -> ViTAStereoOutput:
         r"""
-        Args:
-            pixel_values_left (`torch.FloatTensor` of shape `(batch_size, 3, height, width)`):
-                Normalised left images; height and width multiples of `config.padding_multiple`.
-            pixel_values_right (`torch.FloatTensor` of shape `(batch_size, 3, height, width)`):
-                Normalised right images, same shape.
-            num_iterations (`int`, *optional*):
-                GRU iterations; defaults to `config.train_iterations` in training mode and `config.eval_iterations`
-                in eval mode.
-            labels (`torch.FloatTensor` of shape `(batch_size, height, width)`, *optional*):
-                Ground-truth disparity, 0 where unknown. Gives `loss`.
-            output_disparity_predictions (`bool`, *optional*):
-                Also return the initial disparity and every iteration, upsampled (always done in training and with
-                `labels`).
-            output_hidden_states (`bool`, *optional*):
-                Also return the backbone maps and the adapter's feature pyramids.
-            return_dict (`bool`, *optional*):
-                Return a [`ViTAStereoOutput`] rather than a tuple.
+        pixel_values_left (`torch.FloatTensor` of shape `(batch_size, 3, height, width)`):
+            Normalised left images; height and width multiples of `config.padding_multiple`.
+        pixel_values_right (`torch.FloatTensor` of shape `(batch_size, 3, height, width)`):
+            Normalised right images, same shape.
+        num_iterations (`int`, *optional*):
+            GRU iterations; defaults to `config.train_iterations` in training mode and `config.eval_iterations`
+            in eval mode.
+        labels (`torch.FloatTensor` of shape `(batch_size, height, width)`, *optional*):
+            Ground-truth disparity, 0 where unknown. Gives `loss`.
+        output_disparity_predictions (`bool`, *optional*):
+            Also return the initial disparity and every iteration, upsampled (always done in training and with
+            `labels`).
+        output_hidden_states (`bool`, *optional*):
+            Also return the backbone maps and the adapter's feature pyramids.
+        original_sizes (`torch.LongTensor` of shape `(batch_size, 2)`, *optional*):
+            The image processor's bookkeeping, accepted so that `model(**processor(left, right))` works (as SAM
+            takes its processor's sizes); only checked for shape. Pass it to `post_process_disparity`.
+        resized_sizes (`torch.LongTensor` of shape `(batch_size, 2)`, *optional*):
+            Each pair's valid region in the padded inputs, as the image processor returns it; checked to fit the
+            inputs, then left to `post_process_disparity`.
+
+        Example:
+
+        ```python
+        >>> import torch
+        >>> from transformers import AutoImageProcessor, AutoModel
+        >>> import vitas_hf  # registers ViTAStereo with the Auto classes
+
+        >>> processor = AutoImageProcessor.from_pretrained("path/to/vitastereo")
+        >>> model = AutoModel.from_pretrained("path/to/vitastereo").eval()
+        >>> inputs = processor(left_image, right_image, return_tensors="pt")
+        >>> with torch.no_grad():
+        ...     outputs = model(**inputs)
+        >>> disparity = processor.post_process_disparity(
+        ...     outputs, target_sizes=inputs["original_sizes"], resized_sizes=inputs["resized_sizes"]
+        ... )[0]["predicted_disparity"]  # (H, W) pixels, at the size of left_image
+        ```
         """
-        return_dict = return_dict if return_dict is not None else self.config.return_dict
-        self._check_inputs(pixel_values_left, pixel_values_right, labels)
+        sizes = {"original_sizes": original_sizes, "resized_sizes": resized_sizes}
+        self._check_inputs(pixel_values_left, pixel_values_right, labels, sizes)
         # Inputs follow the weights' dtype (float32 images into a bfloat16 model), as in transformers' vision models.
         pixel_values_left, pixel_values_right = pixel_values_left.to(self.dtype), pixel_values_right.to(self.dtype)
         height, width = pixel_values_left.shape[-2:]
@@ -275,7 +302,7 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
             feature_pyramid_left=tuple(pyramid.left) if output_hidden_states else None,
             feature_pyramid_right=tuple(pyramid.right) if output_hidden_states else None,
         )
-        return output if return_dict else output.to_tuple()
+        return output
 
 
 __all__ = ["ViTAStereoModel", "ViTAStereoOutput", "ViTAStereoPreTrainedModel"]

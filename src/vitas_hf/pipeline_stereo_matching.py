@@ -204,7 +204,7 @@ class StereoMatchingPipeline(Pipeline):
 
     def preprocess(self, pairs: list[tuple[ImageSource, ImageSource]], **processor_options) -> dict[str, Any]:
         lefts, rights = zip(*((_load_view(left), _load_view(right)) for left, right in pairs), strict=True)
-        return self.image_processor(list(lefts), list(rights), **processor_options)
+        return self.image_processor(list(lefts), list(rights), return_tensors="pt", **processor_options)
 
     def _forward(
         self,
@@ -219,9 +219,8 @@ class StereoMatchingPipeline(Pipeline):
             if autocast_dtype is not None
             else contextlib.nullcontext()
         )
-        pixel_values = [model_inputs[name].to(self.model.dtype) for name in self.image_processor.model_input_names]
         with autocast:
-            outputs = self.model(*pixel_values, num_iterations=num_iterations)
+            outputs = self.model(**model_inputs, num_iterations=num_iterations)
         return {
             "predicted_disparity": outputs.predicted_disparity.float(),
             "original_sizes": model_inputs["original_sizes"],
@@ -237,7 +236,9 @@ class StereoMatchingPipeline(Pipeline):
         max_disparity: float | None = None,
     ) -> list[dict[str, Any]]:
         results = self.image_processor.post_process_disparity(
-            model_outputs["predicted_disparity"], model_outputs["original_sizes"], model_outputs["resized_sizes"]
+            model_outputs["predicted_disparity"],
+            target_sizes=model_outputs["original_sizes"],
+            resized_sizes=model_outputs["resized_sizes"],
         )
         for result in results:
             disparity = result["predicted_disparity"]
