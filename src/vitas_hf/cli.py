@@ -1,4 +1,4 @@
-"""The `vitas-hf` command line: `vitas-hf convert ...` and `vitas-hf predict ...`."""
+"""The `vitas-hf` command line: `vitas-hf convert ...`, `vitas-hf predict ...` and `vitas-hf export ...`."""
 
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ from collections.abc import Sequence
 
 def build_parser() -> argparse.ArgumentParser:
     """The `vitas-hf` parser with one sub-command per task."""
-    from . import conversion, predict
+    from . import conversion, export, predict
 
     parser = argparse.ArgumentParser(prog="vitas-hf", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
-    for name, module in (("convert", conversion), ("predict", predict)):
+    for name, module in (("convert", conversion), ("predict", predict), ("export", export)):
         sub = commands.add_parser(name, help=module.__doc__.strip().splitlines()[0], description=module.__doc__)
         module.add_arguments(sub)
         sub.set_defaults(run=module.main)

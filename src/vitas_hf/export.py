@@ -1,0 +1,255 @@
+"""Export a ViTAStereo model for deployment: an ONNX graph or a `torch.export` program, checked against eager.
+
+Either holds the inference path with a fixed number of GRU iterations as one graph: the two padded, normalised views
+`pixel_values_left` and `pixel_values_right`, `(batch_size, 3, height, width)` in the model's dtype, in; the
+disparity `predicted_disparity`, `(batch_size, height, width)` float32 pixels, out. Batch, height and width are
+dynamic, height and width in multiples of `config.padding_multiple` (64); `--static-shapes` fixes them to
+`--batch-size` x `--height` x `--width` instead. `--height`/`--width` otherwise only set the example the graph is
+traced at and `--check` compares at.
+
+ONNX export needs `pip install vitas-hf[export]` (onnx, onnxscript; onnxruntime for `--check`). Existing files are
+never replaced without `--overwrite`. Exit code: 0 when written (and, with `--check`, within `--tolerance`), 1 when
+the check failed, 2 when nothing was written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import logging
+import sys
+from pathlib import Path
+
+import torch
+from torch import nn
+from torch.export import Dim, ExportedProgram
+
+from .modeling_vitastereo import ViTAStereoModel
+
+logger = logging.getLogger(__name__)
+
+FORMATS = ("onnx", "torch-export")
+DTYPES = {"fp32": torch.float32, "fp16": torch.float16, "bf16": torch.bfloat16}
+INPUT_NAMES = ("pixel_values_left", "pixel_values_right")
+OUTPUT_NAMES = ("predicted_disparity",)
+ONNX_PACKAGES = ("onnx", "onnxscript")
+CHECK_PACKAGES = ("onnxruntime",)
+DYNAMIC_EXAMPLE_BATCH_SIZE = 2  # a traced size of 1 would be specialised: the example batch of a dynamic graph
+
+
+class ViTAStereoForExport(nn.Module):
+    """
+    The inference path of a [`ViTAStereoModel`] with a fixed number of GRU iterations, as a module of tensors only:
+    `(left, right)`, each `(batch_size, 3, height, width)`, to the `(batch_size, height, width)` disparity.
+    """
+
+    def __init__(self, model: ViTAStereoModel, num_iterations: int | None = None):
+        super().__init__()
+        self.model = model
+        self.num_iterations = model.config.eval_iterations if num_iterations is None else num_iterations
+
+    def forward(self, pixel_values_left: torch.Tensor, pixel_values_right: torch.Tensor) -> torch.Tensor:
+        return self.model(
+            pixel_values_left, pixel_values_right, num_iterations=self.num_iterations, return_dict=True
+        ).predicted_disparity
+
+
+def missing_packages(names: tuple[str, ...]) -> list[str]:
+    """The packages of `names` that cannot be imported."""
+    return [name for name in names if importlib.util.find_spec(name) is None]
+
+
+def example_inputs(
+    model: ViTAStereoModel, batch_size: int, height: int, width: int, seed: int = 0
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """A random normalised pair `(batch_size, 3, height, width)` in the model's dtype and on its device; the right
+    view is the left one shifted by 8 pixels."""
+    generator = torch.Generator().manual_seed(seed)
+    left = torch.randn(batch_size, 3, height, width, generator=generator)
+    right = torch.roll(left, shifts=-8, dims=-1)
+    return left.to(model.device, model.dtype), right.to(model.device, model.dtype)
+
+
+def export_program(
+    model: ViTAStereoModel,
+    height: int = 256,
+    width: int = 512,
+    num_iterations: int | None = None,
+    static_shapes: bool = False,
+    batch_size: int = 1,
+) -> ExportedProgram:
+    """
+    `torch.export.export` of the model's inference path (see [`ViTAStereoForExport`]).
+
+    Args:
+        model: the model, in the dtype and on the device the graph is to compute in.
+        height, width: the traced size; multiples of `config.padding_multiple`.
+        num_iterations: GRU iterations (default `config.eval_iterations`).
+        static_shapes: fix the inputs to `(batch_size, 3, height, width)`; otherwise batch, height and width are
+            dynamic, height and width in multiples of `config.padding_multiple`.
+        batch_size: the batch of a static graph.
+
+    Returns:
+        The `ExportedProgram`; `program.module()(left, right)` runs it.
+    """
+    multiple = model.config.padding_multiple
+    if height <= 0 or width <= 0 or height % multiple or width % multiple:
+        raise ValueError(f"height and width must be positive multiples of {multiple}, got {height}x{width}")
+    if num_iterations is not None and num_iterations < 1:
+        raise ValueError(f"num_iterations must be at least 1, got {num_iterations}")
+    dynamic_shapes = None
+    if not static_shapes:
+        batch_size = DYNAMIC_EXAMPLE_BATCH_SIZE
+        batch = Dim("batch")
+        image = {0: batch, 2: multiple * Dim("height_blocks"), 3: multiple * Dim("width_blocks")}
+        dynamic_shapes = {name: image for name in INPUT_NAMES}
+    module = ViTAStereoForExport(model.eval(), num_iterations)
+    shapes = f"{batch_size}x3x{height}x{width}" + ("" if static_shapes else " (dynamic batch, height and width)")
+    logger.info("torch.export: tracing %s, %d GRU iterations, %s", shapes, module.num_iterations, model.dtype)
+    with torch.no_grad():
+        return torch.export.export(
+            module, example_inputs(model, batch_size, height, width), dynamic_shapes=dynamic_shapes, strict=False
+        )
+
+
+def export_torch_program(model: ViTAStereoModel, output: str | Path, **options) -> ExportedProgram:
+    """[`export_program`], saved with `torch.export.save` (`torch.export.load(output)` reads it back)."""
+    program = export_program(model, **options)
+    torch.export.save(program, output)
+    return program
+
+
+def program_to_onnx(program: ExportedProgram, output: str | Path, opset_version: int | None = None) -> Path:
+    """
+    Translates an [`export_program`] to ONNX with `torch.onnx.export(..., dynamo=True)` and saves it to `output`
+    (weights inside the file up to 2 GB, else in an external-data file beside it). The dynamic dimensions stay
+    dynamic; inputs are named `pixel_values_left` and `pixel_values_right`, the output `predicted_disparity`.
+
+    Args:
+        opset_version: the ONNX opset (default: torch's recommended one).
+    """
+    missing = missing_packages(ONNX_PACKAGES)
+    if missing:
+        raise ImportError(f"ONNX export needs {', '.join(missing)}: pip install 'vitas-hf[export]'")
+    logger.info("torch.onnx: translating the program to ONNX")
+    onnx_program = torch.onnx.export(
+        program,
+        input_names=list(INPUT_NAMES),
+        output_names=list(OUTPUT_NAMES),
+        opset_version=opset_version,
+        dynamo=True,
+    )
+    onnx_program.save(output)
+    return Path(output)
+
+
+def export_onnx(model: ViTAStereoModel, output: str | Path, opset_version: int | None = None, **options) -> Path:
+    """[`export_program`] with `**options`, then [`program_to_onnx`] to `output`."""
+    return program_to_onnx(export_program(model, **options), output, opset_version)
+
+
+def onnxruntime_session(path: str | Path, num_threads: int | None = None):
+    """An `onnxruntime.InferenceSession` of an exported file on the CPU provider; `num_threads` intra-op threads."""
+    try:
+        import onnxruntime
+    except ImportError as error:
+        raise ImportError("running ONNX graphs needs onnxruntime: pip install 'vitas-hf[export]'") from error
+    session_options = onnxruntime.SessionOptions()
+    if num_threads is not None:
+        session_options.intra_op_num_threads = num_threads
+    return onnxruntime.InferenceSession(str(path), session_options, providers=["CPUExecutionProvider"])
+
+
+def run_onnx(session, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """Runs an exported ONNX graph on a pair; returns the `(batch_size, height, width)` disparity."""
+    feeds = {name: view.detach().cpu().numpy() for name, view in zip(INPUT_NAMES, (left, right), strict=True)}
+    return torch.from_numpy(session.run(list(OUTPUT_NAMES), feeds)[0])
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The `vitas-hf export` flags."""
+    parser.add_argument("--model", required=True, help="folder of a saved ViTAStereoModel (config.json, weights)")
+    parser.add_argument("--format", required=True, choices=FORMATS, help="ONNX graph or torch.export program (.pt2)")
+    parser.add_argument("--output", type=Path, required=True, help="file to write")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    parser.add_argument("--height", type=int, default=256, help="traced (and checked) padded height")
+    parser.add_argument("--width", type=int, default=512, help="traced (and checked) padded width")
+    parser.add_argument("--num-iterations", type=int, help="GRU iterations (default: the model's eval_iterations)")
+    parser.add_argument("--dtype", choices=sorted(DTYPES), default="fp32", help="dtype of the weights and inputs")
+    parser.add_argument("--static-shapes", action="store_true", help="fix batch, height and width")
+    parser.add_argument("--batch-size", type=int, default=1, help="batch of a --static-shapes graph and of --check")
+    parser.add_argument("--opset", type=int, help="ONNX opset (default: torch's recommended one)")
+    parser.add_argument("--check", action="store_true", help="compare the export with eager PyTorch at H x W")
+    parser.add_argument("--tolerance", type=float, default=1e-3, help="largest --check difference, in pixels")
+
+
+def check_export(args: argparse.Namespace, model: ViTAStereoModel, program: ExportedProgram | None) -> float:
+    """The largest difference in pixels between the written export and eager PyTorch on a random pair."""
+    left, right = example_inputs(model, args.batch_size, args.height, args.width, seed=1)
+    with torch.no_grad():
+        eager = ViTAStereoForExport(model, args.num_iterations)(left, right)
+        if args.format == "onnx":
+            exported = run_onnx(onnxruntime_session(args.output), left, right)
+        else:
+            exported = program.module()(left, right)
+    return (exported.float() - eager.float()).abs().max().item()
+
+
+def main(args: argparse.Namespace) -> int:
+    """Runs `vitas-hf export`; returns the exit code (0: written and checked, 1: check failed, 2: nothing written)."""
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    if args.output.exists() and not args.overwrite:
+        print(f"vitas-hf export: refusing to overwrite {args.output} (pass --overwrite)", file=sys.stderr)
+        return 2
+    if args.output.exists() and not args.output.is_file():
+        print(f"vitas-hf export: --output {args.output} is not a file", file=sys.stderr)
+        return 2
+    if args.batch_size < 1:
+        print(f"vitas-hf export: --batch-size must be positive, got {args.batch_size}", file=sys.stderr)
+        return 2
+    needed = ONNX_PACKAGES + (CHECK_PACKAGES if args.check else ()) if args.format == "onnx" else ()
+    missing = missing_packages(needed)
+    if missing:
+        print(
+            f"vitas-hf export: --format onnx needs {', '.join(missing)}: pip install 'vitas-hf[export]'",
+            file=sys.stderr,
+        )
+        return 2
+    logger.info("loading %s (%s)", args.model, args.dtype)
+    try:
+        model = ViTAStereoModel.from_pretrained(args.model, dtype=DTYPES[args.dtype]).eval()
+    except (OSError, ValueError) as error:
+        print(f"vitas-hf export: cannot load a model from {args.model}: {error}", file=sys.stderr)
+        return 2
+    options = dict(
+        height=args.height,
+        width=args.width,
+        num_iterations=args.num_iterations,
+        static_shapes=args.static_shapes,
+        batch_size=args.batch_size,
+    )
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    program = None
+    try:
+        if args.format == "onnx":
+            export_onnx(model, args.output, opset_version=args.opset, **options)
+        else:
+            program = export_torch_program(model, args.output, **options)
+    except (ImportError, ValueError) as error:
+        print(f"vitas-hf export: {error}", file=sys.stderr)
+        return 2
+    shapes = (
+        f"{args.batch_size}x3x{args.height}x{args.width}" if args.static_shapes else "dynamic batch, height, width"
+    )
+    print(f"wrote {args.output}: {args.format}, {args.dtype}, {shapes}")
+    if not args.check:
+        return 0
+    logger.info("checking against eager PyTorch at %dx3x%dx%d", args.batch_size, args.height, args.width)
+    difference = check_export(args, model, program)
+    within = difference <= args.tolerance
+    verdict = "within" if within else "ABOVE"
+    print(
+        f"check at {args.batch_size}x3x{args.height}x{args.width}: max |export - eager| = {difference:.3g} px "
+        f"({verdict} the tolerance {args.tolerance:g} px)"
+    )
+    return 0 if within else 1
