@@ -58,10 +58,21 @@ def random_pair(batch_size: int = 1, height: int = 64, width: int = 128, seed: i
 def official_fixture() -> tuple[dict, dict[str, torch.Tensor]]:
     """The parity fixture's manifest and its official-layout state dict, rebuilt by `fixtures/weights.py`."""
     manifest = json.loads((FIXTURES / "vitas_igev_tiny" / "manifest.json").read_text())
+    return manifest, _fixture_weights().state_dict_from_manifest(manifest["state_dict"])
+
+
+def _fixture_weights():
+    """The fixtures' weight recipe, `fixtures/weights.py`, as a module."""
     spec = importlib.util.spec_from_file_location("parity_weights", FIXTURES / "weights.py")
     weights = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(weights)
-    return manifest, weights.state_dict_from_manifest(manifest["state_dict"])
+    return weights
+
+
+def recipe_weights(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """The fixtures' deterministic weights (`fixtures/weights.py`) for every entry of `module`'s state dict."""
+    tensor_for = _fixture_weights().tensor_for
+    return {key: tensor_for(key, list(value.shape), str(value.dtype)) for key, value in module.state_dict().items()}
 
 
 def write_lightning_checkpoint(state_dict: dict[str, torch.Tensor], path: Path) -> Path:

@@ -47,7 +47,7 @@ def test_round_trip(tmp_path):
         ({"max_disparity": 48}, "max_disparity=48 must be a multiple of 32"),
         ({"sdm_channels": [16, 16, 32]}, "sdm_channels must hold 4 positive numbers"),
         ({"sdm_channels": [18, 16, 32, 32], "pafm_num_heads": 2}, "multiples of 4"),
-        ({"backend": "gmstereo"}, "backend must be one of"),
+        ({"backend": "raftstereo"}, "backend must be one of"),
         ({"position_embedding_interpolation": "nearest"}, "position_embedding_interpolation must be one of"),
         ({"igev_correlation_groups": 5}, "igev_correlation_groups=5 must divide"),
         ({"backbone": {"num_attention_heads": 3}}, "num_attention_heads=3 must divide backbone_config.hidden_size=32"),

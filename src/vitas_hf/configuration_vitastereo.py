@@ -7,7 +7,12 @@ from transformers import AutoConfig, PreTrainedConfig
 from transformers.configuration_utils import SubConfigSpec
 
 POSITION_EMBEDDING_INTERPOLATIONS = ("original", "transformers")
-BACKENDS = ("igev",)
+BACKENDS = ("igev", "gmstereo")
+# each back end's iteration counts and loss decay, as its own paper trains and evaluates it
+BACKEND_DEFAULTS = {
+    "igev": {"train_iterations": 22, "eval_iterations": 32, "loss_gamma": 0.9},
+    "gmstereo": {"train_iterations": 3, "eval_iterations": 3, "loss_gamma": 0.9},
+}
 
 
 def _hooked_stages_problem(out_indices: list[int] | None, depth: int) -> str | None:
@@ -25,7 +30,7 @@ def _hooked_stages_problem(out_indices: list[int] | None, depth: int) -> str | N
 class ViTAStereoConfig(PreTrainedConfig):
     r"""
     Configuration of a [`ViTAStereoModel`]: a DINOv2 backbone, the ViTAS adapter (SDM, PAFM, CAM) and a cost-volume
-    back end (IGEV-Stereo). The defaults are the released ViTAStereo model (ViT-L/14, hooks 6/12/18/24).
+    back end (IGEV-Stereo, GMStereo). The defaults are the released ViTAStereo model (ViT-L/14, hooks 6/12/18/24).
 
     Args:
         backbone_config (`dict` or `Dinov2Config`, *optional*):
@@ -54,10 +59,11 @@ class ViTAStereoConfig(PreTrainedConfig):
         pafm_drop_path (`float`, *optional*, defaults to 0.1):
             Stochastic depth on the PAFM's residual branch (training only).
         backend (`str`, *optional*, defaults to `"igev"`):
-            The cost-volume back end that turns the feature pyramid into disparity.
+            The back end that turns the feature pyramid into disparity: `"igev"` (IGEV-Stereo, the released model)
+            or `"gmstereo"` (GMStereo's matching, propagation and refinement).
         max_disparity (`int`, *optional*, defaults to 192):
-            Largest disparity of the geometry volume, in full-resolution pixels; also the largest ground-truth value
-            that counts in the loss.
+            Largest disparity of IGEV's geometry volume, in full-resolution pixels; for every back end the largest
+            ground-truth value that counts in the loss.
         igev_hidden_dims (`list[int]`, *optional*, defaults to `[128, 128, 128]`):
             Widths of the ConvGRU hidden states (and context features) at 1/4, 1/8 and 1/16.
         igev_correlation_groups (`int`, *optional*, defaults to 8):
@@ -68,12 +74,28 @@ class ViTAStereoConfig(PreTrainedConfig):
             Lookup radius around the current disparity, per pyramid level.
         igev_num_gru_layers (`int`, *optional*, defaults to 3):
             ConvGRU levels (1/4 only, 1/4 + 1/8, or 1/4 + 1/8 + 1/16).
-        train_iterations (`int`, *optional*, defaults to 22):
-            GRU iterations in training mode when `num_iterations` is not given.
-        eval_iterations (`int`, *optional*, defaults to 32):
-            GRU iterations in eval mode when `num_iterations` is not given.
-        loss_gamma (`float`, *optional*, defaults to 0.9):
-            Decay of the sequence loss (`gamma ** (15 / (n - 1))` per iteration, as released).
+        gmstereo_feature_channels (`int`, *optional*, defaults to 128):
+            GMStereo: width the pyramid levels are projected to (1x1 convs) for matching and propagation.
+        gmstereo_num_scales (`int`, *optional*, defaults to 2):
+            GMStereo: matching scales, the finest pyramid levels (2: global matching at 1/8, local at 1/4, as
+            GMStereo's "scale2" models).
+        gmstereo_correlation_radius (`int`, *optional*, defaults to 4):
+            GMStereo: radius of the local 1D matching at the scales after the first.
+        gmstereo_propagation_radius (`int`, *optional*, defaults to 1):
+            GMStereo: window radius of the self-attention propagation at the scales after the first (global at the
+            first).
+        gmstereo_regression_refinement (`bool`, *optional*, defaults to `True`):
+            GMStereo: refine the 1/4 disparity with `num_iterations` steps of its local regression (GRU) refinement
+            ("regrefine" models); otherwise it is convex-upsampled once and `num_iterations` is not used.
+        train_iterations (`int`, *optional*):
+            Refinement iterations in training mode when `num_iterations` is not given (IGEV: GRU iterations).
+            Defaults to the back end's: 22 for IGEV, 3 for GMStereo.
+        eval_iterations (`int`, *optional*):
+            Refinement iterations in eval mode when `num_iterations` is not given. Defaults to 32 for IGEV, 3 for
+            GMStereo.
+        loss_gamma (`float`, *optional*):
+            Decay of the sequence loss: `gamma ** (15 / (n - 1))` per iteration for IGEV (as released), `gamma` per
+            prediction for GMStereo. Defaults to 0.9.
         num_trainable_backbone_layers (`int`, *optional*, defaults to 5):
             How many final backbone blocks (with the final norm) stay trainable under
             [`ViTAStereoModel.freeze_backbone`], the paper's training freeze (all of them if larger than the depth).
@@ -127,9 +149,14 @@ class ViTAStereoConfig(PreTrainedConfig):
     igev_correlation_levels: int = 2
     igev_correlation_radius: int = 4
     igev_num_gru_layers: int = 3
-    train_iterations: int = 22
-    eval_iterations: int = 32
-    loss_gamma: float = 0.9
+    gmstereo_feature_channels: int = 128
+    gmstereo_num_scales: int = 2
+    gmstereo_correlation_radius: int = 4
+    gmstereo_propagation_radius: int = 1
+    gmstereo_regression_refinement: bool = True
+    train_iterations: int | None = None
+    eval_iterations: int | None = None
+    loss_gamma: float | None = None
     num_trainable_backbone_layers: int = 5
     padding_multiple: int = 64
 
@@ -141,6 +168,9 @@ class ViTAStereoConfig(PreTrainedConfig):
             depth = backbone.get("num_hidden_layers") or AutoConfig.for_model("dinov2").num_hidden_layers
             if any(not 0 <= hook <= depth for hook in hooks):
                 raise ValueError(f"Inconsistent ViTAStereoConfig: {_hooked_stages_problem(hooks, depth)}")
+        for name, value in BACKEND_DEFAULTS.get(self.backend, BACKEND_DEFAULTS["igev"]).items():
+            if getattr(self, name) is None:
+                setattr(self, name, value)
         super().__post_init__(**kwargs)
         self.sdm_channels = list(self.sdm_channels)
         self.cam_num_splits = list(self.cam_num_splits)
@@ -202,6 +232,20 @@ class ViTAStereoConfig(PreTrainedConfig):
             )
         if self.backend not in BACKENDS:
             problems.append(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        elif self.backend == "igev":
+            problems.extend(self._igev_problems())
+        elif self.backend == "gmstereo":
+            problems.extend(self._gmstereo_problems())
+        if self.num_trainable_backbone_layers < 0:
+            problems.append(f"num_trainable_backbone_layers must be >= 0, got {self.num_trainable_backbone_layers}")
+        if self.train_iterations < 1 or self.eval_iterations < 1:
+            problems.append("train_iterations and eval_iterations must be at least 1")
+        if problems:
+            raise ValueError("Inconsistent ViTAStereoConfig: " + "; ".join(problems))
+
+    def _igev_problems(self) -> list[str]:
+        """What is wrong with the IGEV-Stereo sizes."""
+        problems = []
         if self.max_disparity % 32 or self.max_disparity // 4 < 2 ** (self.igev_correlation_levels - 1):
             problems.append(
                 f"max_disparity={self.max_disparity} must be a multiple of 32 (the 1/4-scale volume is halved three "
@@ -215,12 +259,19 @@ class ViTAStereoConfig(PreTrainedConfig):
                 f"igev_correlation_groups={self.igev_correlation_groups} must divide the 1/4 matching width "
                 f"{self.sdm_channels[0] + 48} (sdm_channels[0] + 48 stem channels)"
             )
-        if self.num_trainable_backbone_layers < 0:
-            problems.append(f"num_trainable_backbone_layers must be >= 0, got {self.num_trainable_backbone_layers}")
-        if self.train_iterations < 1 or self.eval_iterations < 1:
-            problems.append("train_iterations and eval_iterations must be at least 1")
-        if problems:
-            raise ValueError("Inconsistent ViTAStereoConfig: " + "; ".join(problems))
+        return problems
+
+    def _gmstereo_problems(self) -> list[str]:
+        """What is wrong with the GMStereo sizes."""
+        problems = []
+        if not 1 <= self.gmstereo_num_scales <= 4:
+            problems.append(f"gmstereo_num_scales must be 1 to 4 (pyramid levels), got {self.gmstereo_num_scales}")
+        if self.gmstereo_feature_channels <= 0:
+            problems.append(f"gmstereo_feature_channels must be positive, got {self.gmstereo_feature_channels}")
+        for name in ("gmstereo_correlation_radius", "gmstereo_propagation_radius"):
+            if getattr(self, name) < 1:
+                problems.append(f"{name} must be at least 1, got {getattr(self, name)}")
+        return problems
 
 
 __all__ = ["ViTAStereoConfig"]

@@ -1,8 +1,8 @@
-"""The released ViTAStereo (IGEV-Stereo) training loss."""
+"""The training losses of the back ends: the released ViTAStereo (IGEV-Stereo) one and GMStereo's."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -11,6 +11,24 @@ import torch.nn.functional as F
 def valid_disparity_mask(target: torch.Tensor, max_disparity: float) -> torch.Tensor:
     """Pixels whose ground truth counts: finite and `0 < target < max_disparity` (0 marks unknown)."""
     return torch.isfinite(target) & (target > 0) & (target < max_disparity)
+
+
+def _masked_target_and_mean(
+    target: torch.Tensor, max_disparity: float, valid_mask: torch.Tensor | None
+) -> tuple[torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]:
+    """
+    The target with 0 at the pixels that do not count (so that no NaN reaches a gradient), and the mean of an error
+    map over the pixels that do (NaN when there is none).
+    """
+    valid = valid_disparity_mask(target, max_disparity)
+    if valid_mask is not None:
+        valid = valid & valid_mask.bool()
+    num_valid = valid.sum()  # 0: every mean is 0 / 0 = NaN
+
+    def masked_mean(error: torch.Tensor) -> torch.Tensor:
+        return torch.where(valid, error, torch.zeros_like(error)).sum() / num_valid
+
+    return torch.where(valid, target, torch.zeros_like(target)), masked_mean
 
 
 def sequence_loss(
@@ -45,15 +63,7 @@ def sequence_loss(
         )
     if len(disparity_predictions) == 0:
         raise ValueError("sequence_loss needs at least one disparity prediction")
-    valid = valid_disparity_mask(target, max_disparity)
-    if valid_mask is not None:
-        valid = valid & valid_mask.bool()
-    target = torch.where(valid, target, torch.zeros_like(target))
-    num_valid = valid.sum()  # 0: every mean below is 0 / 0 = NaN
-
-    def masked_mean(error: torch.Tensor) -> torch.Tensor:
-        return torch.where(valid, error, torch.zeros_like(error)).sum() / num_valid
-
+    target, masked_mean = _masked_target_and_mean(target, max_disparity, valid_mask)
     loss = masked_mean(F.smooth_l1_loss(initial_disparity, target, reduction="none"))
     n = len(disparity_predictions)
     decay = gamma ** (15 / (n - 1)) if n > 1 else 1.0
@@ -62,4 +72,40 @@ def sequence_loss(
     return loss
 
 
-__all__ = ["sequence_loss", "valid_disparity_mask"]
+def smooth_l1_sequence_loss(
+    disparity_predictions: Sequence[torch.Tensor],
+    target: torch.Tensor,
+    max_disparity: float = 192,
+    gamma: float = 0.9,
+    valid_mask: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """
+    GMStereo's sequence loss: the smooth-L1 error of every prediction `i` of `n`, averaged over valid pixels,
+    weighted by `gamma ** (n - i - 1)`.
+
+    Args:
+        disparity_predictions: `n` tensors (B, H, W) at full resolution, first to last.
+        target: (B, H, W) ground-truth disparity; 0 (or NaN / inf) marks unknown pixels.
+        max_disparity: ground truth at or above this value is ignored.
+        gamma: decay of the weights.
+        valid_mask: optional (B, H, W) boolean mask, combined with the ground-truth validity.
+
+    Returns:
+        A scalar loss; NaN with no valid pixel, as [`sequence_loss`].
+    """
+    if len(disparity_predictions) == 0:
+        raise ValueError("smooth_l1_sequence_loss needs at least one disparity prediction")
+    if disparity_predictions[0].shape != target.shape:
+        raise ValueError(
+            f"labels must have the shape of the predicted disparity {tuple(disparity_predictions[0].shape)}, "
+            f"got {tuple(target.shape)}"
+        )
+    target, masked_mean = _masked_target_and_mean(target, max_disparity, valid_mask)
+    n = len(disparity_predictions)
+    return sum(
+        gamma ** (n - i - 1) * masked_mean(F.smooth_l1_loss(prediction, target, reduction="none"))
+        for i, prediction in enumerate(disparity_predictions)
+    )
+
+
+__all__ = ["sequence_loss", "smooth_l1_sequence_loss", "valid_disparity_mask"]

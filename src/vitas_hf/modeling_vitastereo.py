@@ -16,7 +16,6 @@ from .backbone import build_dinov2_backbone
 from .backends import build_backend
 from .configuration_vitastereo import ViTAStereoConfig
 from .interpolation import resize_bilinear
-from .losses import sequence_loss
 
 BACKBONE_STRIDE = 16  # the images are resized so that patch tokens land at 1/16 of the input
 
@@ -286,13 +285,7 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
 
         loss = None
         if labels is not None:
-            loss = sequence_loss(
-                result.initial_disparity,
-                result.disparity_predictions,
-                labels,
-                max_disparity=self.config.max_disparity,
-                gamma=self.config.loss_gamma,
-            )
+            loss = self.backend.loss(result, labels)
         output = ViTAStereoOutput(
             loss=loss,
             predicted_disparity=result.predicted_disparity,

@@ -1,4 +1,8 @@
-"""Cost-volume back ends: each takes the ViTAS [`FeaturePyramid`] and the images and returns disparities."""
+"""
+Back ends: each takes the ViTAS [`FeaturePyramid`] and the images and returns a [`StereoBackendOutput`] from
+`forward(pyramid, image_left, image_right, num_iterations, output_all)`, and its own training loss of that output
+from `loss(output, labels)`.
+"""
 
 from __future__ import annotations
 
@@ -6,9 +10,10 @@ from torch import nn
 
 from ..configuration_vitastereo import ViTAStereoConfig
 from .base import FeaturePyramid, StereoBackendOutput
+from .gmstereo import GMStereoBackend
 from .igev import IGEVBackend
 
-BACKEND_CLASSES: dict[str, type[nn.Module]] = {"igev": IGEVBackend}
+BACKEND_CLASSES: dict[str, type[nn.Module]] = {"igev": IGEVBackend, "gmstereo": GMStereoBackend}
 
 
 def build_backend(config: ViTAStereoConfig) -> nn.Module:
@@ -16,4 +21,11 @@ def build_backend(config: ViTAStereoConfig) -> nn.Module:
     return BACKEND_CLASSES[config.backend](config)
 
 
-__all__ = ["BACKEND_CLASSES", "FeaturePyramid", "IGEVBackend", "StereoBackendOutput", "build_backend"]
+__all__ = [
+    "BACKEND_CLASSES",
+    "FeaturePyramid",
+    "GMStereoBackend",
+    "IGEVBackend",
+    "StereoBackendOutput",
+    "build_backend",
+]

@@ -7,6 +7,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ...configuration_vitastereo import ViTAStereoConfig
+from ...losses import sequence_loss
 from ..base import FeaturePyramid, StereoBackendOutput, split_views
 from .blocks import BasicConv, Conv2x, FeatureAtt
 from .context import MultiBasicEncoder
@@ -47,6 +48,7 @@ class IGEVBackend(nn.Module):
     def __init__(self, config: ViTAStereoConfig):
         super().__init__()
         self.max_disparity = config.max_disparity
+        self.loss_gamma = config.loss_gamma
         self.num_groups = config.igev_correlation_groups
         self.num_levels = config.igev_correlation_levels
         self.radius = config.igev_correlation_radius
@@ -147,4 +149,14 @@ class IGEVBackend(nn.Module):
             predicted_disparity=predictions[-1],
             initial_disparity=initial_disparity,
             disparity_predictions=tuple(predictions) if output_all else None,
+        )
+
+    def loss(self, output: StereoBackendOutput, target: torch.Tensor) -> torch.Tensor:
+        """The released sequence loss of `forward(..., output_all=True)`'s output against (B, H, W) ground truth."""
+        return sequence_loss(
+            output.initial_disparity,
+            output.disparity_predictions,
+            target,
+            max_disparity=self.max_disparity,
+            gamma=self.loss_gamma,
         )

@@ -1,0 +1,144 @@
+"""The GMStereo back end of ViTAStereo: GMStereo's matching, propagation and refinement on the ViTAS pyramid, which
+replaces its CNN and its transformer."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from ...configuration_vitastereo import ViTAStereoConfig
+from ...interpolation import resize_bilinear
+from ...losses import smooth_l1_sequence_loss
+from ..base import FeaturePyramid, StereoBackendOutput
+from ..raft_update import HIDDEN_CHANNELS, BasicUpdateBlock
+from .matching import (
+    convex_upsample,
+    global_correlation_disparity,
+    local_correlation_around_disparity,
+    local_correlation_disparity,
+    warp_by_disparity,
+)
+from .propagation import SelfAttnPropagation
+
+UPSAMPLE_FACTOR = 4  # the finest scale is the pyramid's 1/4 level
+REFINEMENT_RADIUS = 4  # window radius of the regression refinement's correlation, as in GMStereo
+
+
+class GMStereoBackend(nn.Module):
+    """
+    GMStereo (Xu et al., "Unifying Flow, Stereo and Depth Estimation", TPAMI 2023) on the ViTAS feature pyramid.
+
+    The `gmstereo_num_scales` finest pyramid levels, each projected to `gmstereo_feature_channels` by a 1x1 conv, are
+    matched coarse to fine: global softmax correlation along rows at the coarsest, a local 1D softmax correlation of
+    the left features with the right ones warped by the upsampled disparity at each finer scale. After every
+    matching, self-attention over the left features propagates the disparity (globally at the coarsest scale, in
+    a local window at the finer ones). At the 1/4 scale the disparity is then either convex-upsampled (mask from
+    the features and the disparity) or refined by `num_iterations` steps of GMStereo's local regression (a
+    separable ConvGRU on a 2D local correlation), each convex-upsampled by its own mask.
+
+    Disparities are clamped at 0 after every matching and refinement, as in GMStereo.
+    """
+
+    def __init__(self, config: ViTAStereoConfig):
+        super().__init__()
+        channels = config.gmstereo_feature_channels
+        self.num_scales = config.gmstereo_num_scales
+        self.correlation_radius = config.gmstereo_correlation_radius
+        self.propagation_radius = config.gmstereo_propagation_radius
+        self.regression_refinement = config.gmstereo_regression_refinement
+        self.max_disparity = config.max_disparity
+        self.loss_gamma = config.loss_gamma
+        # fine to coarse, as the pyramid
+        self.feature_projections = nn.ModuleList(
+            [nn.Conv2d(width, channels, 1) for width in config.sdm_channels[: self.num_scales]]
+        )
+        self.feature_flow_attn = SelfAttnPropagation(channels)
+        if self.regression_refinement:
+            self.refine_proj = nn.Conv2d(channels, 2 * HIDDEN_CHANNELS, 1)
+            self.refine = BasicUpdateBlock((2 * REFINEMENT_RADIUS + 1) ** 2, UPSAMPLE_FACTOR)
+        else:
+            self.upsampler = nn.Sequential(
+                nn.Conv2d(2 + channels, 256, 3, padding=1), nn.ReLU(), nn.Conv2d(256, UPSAMPLE_FACTOR**2 * 9, 1)
+            )
+
+    def upsample_with_features(self, disparity: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        """Convex upsampling with the mask GMStereo computes from (-disparity, 0) and the left features."""
+        displacement = torch.cat((-disparity, torch.zeros_like(disparity)), dim=1).to(features.dtype)
+        return convex_upsample(disparity, self.upsampler(torch.cat((displacement, features), dim=1)), UPSAMPLE_FACTOR)
+
+    def forward(
+        self,
+        pyramid: FeaturePyramid,
+        image_left: torch.Tensor,
+        image_right: torch.Tensor,
+        num_iterations: int,
+        output_all: bool = False,
+    ) -> StereoBackendOutput:
+        """
+        Args:
+            pyramid: the adapter's features of both views.
+            image_left, image_right: (B, 3, H, W) normalised images (only their size is used).
+            num_iterations: regression refinement steps (unused without `gmstereo_regression_refinement`).
+            output_all: also return every intermediate disparity, bilinearly upsampled, in GMStereo's order (what
+                its loss supervises); otherwise only the final disparity is upsampled.
+
+        Returns:
+            `initial_disparity` is the global matching's, `disparity_predictions` the whole supervised sequence.
+        """
+        full_size = image_left.shape[-2:]
+        predictions = []
+
+        def record(disparity: torch.Tensor, factor: int) -> None:
+            if output_all:
+                predictions.append(resize_bilinear(disparity, full_size)[:, 0] * factor)
+
+        disparity = None
+        for level in reversed(range(self.num_scales)):  # coarse to fine
+            project = self.feature_projections[level]
+            left, right = project(pyramid.left[level]), project(pyramid.right[level])
+            factor = UPSAMPLE_FACTOR * 2**level
+            if disparity is None:
+                disparity = global_correlation_disparity(left, right)
+            else:
+                disparity = resize_bilinear(disparity, left.shape[-2:]) * 2
+                disparity = disparity.detach()
+                warped = warp_by_disparity(right, disparity)
+                disparity = disparity + local_correlation_disparity(left, warped, self.correlation_radius)
+            disparity = disparity.clamp(min=0)
+            record(disparity, factor)
+            coarsest = level == self.num_scales - 1
+            radius = -1 if coarsest else self.propagation_radius
+            disparity = self.feature_flow_attn(left, disparity.detach(), radius)
+            if level > 0 or self.regression_refinement:
+                record(disparity, factor)
+
+        if not self.regression_refinement:
+            predictions.append(self.upsample_with_features(disparity, left))
+            return self._output(predictions, output_all)
+        for iteration in range(num_iterations):
+            disparity = disparity.detach()
+            correlation = local_correlation_around_disparity(left, right, disparity, REFINEMENT_RADIUS)
+            # GMStereo starts every step from the projected features, not from the previous step's state
+            hidden, context = self.refine_proj(left).chunk(2, dim=1)
+            compute_dtype = hidden.dtype
+            _, mask, delta = self.refine(
+                torch.tanh(hidden), torch.relu(context), correlation.to(compute_dtype), disparity.to(compute_dtype)
+            )
+            disparity = (disparity + delta.float()).clamp(min=0)
+            if output_all or iteration == num_iterations - 1:
+                predictions.append(convex_upsample(disparity, mask, UPSAMPLE_FACTOR))
+        return self._output(predictions, output_all)
+
+    @staticmethod
+    def _output(predictions: list[torch.Tensor], output_all: bool) -> StereoBackendOutput:
+        return StereoBackendOutput(
+            predicted_disparity=predictions[-1],
+            initial_disparity=predictions[0] if output_all else None,
+            disparity_predictions=tuple(predictions) if output_all else None,
+        )
+
+    def loss(self, output: StereoBackendOutput, target: torch.Tensor) -> torch.Tensor:
+        """GMStereo's loss: smooth-L1 of every prediction `i` of `n`, weighted by `gamma ** (n - i - 1)`."""
+        return smooth_l1_sequence_loss(
+            output.disparity_predictions, target, max_disparity=self.max_disparity, gamma=self.loss_gamma
+        )

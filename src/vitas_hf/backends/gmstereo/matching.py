@@ -1,0 +1,133 @@
+"""GMStereo's matching: global and local softmax correlation along rows, warping, the 2D local correlation of the
+regression refinement, and convex upsampling."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from ..igev.cost_volume import linear_sample
+
+MASKED_SCORE = -1e9  # the score of a candidate that the softmax must ignore
+
+
+def global_correlation_disparity(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """
+    Global matching along rows: every left pixel's correlation with every right pixel of its row at or left of it
+    (disparities >= 0), divided by `sqrt(C)`, softmax-normalised; the disparity is the column minus the expected
+    matching column.
+
+    Args:
+        left, right: (B, C, H, W) features.
+
+    Returns:
+        (B, 1, H, W) disparity in pixels of this scale, float32.
+    """
+    channels, width = left.shape[1], left.shape[-1]
+    left, right = left.float(), right.float()
+    scores = torch.einsum("bchx,bchy->bhxy", left, right) / channels**0.5  # (B, H, W_left, W_right)
+    columns = torch.arange(width, dtype=torch.float32, device=left.device)
+    beyond = columns.view(1, -1) > columns.view(-1, 1)  # a right column beyond the left one: negative disparity
+    probabilities = F.softmax(scores.masked_fill(beyond, MASKED_SCORE), dim=-1)
+    matched_column = (probabilities * columns).sum(-1)  # (B, H, W)
+    return (columns - matched_column).unsqueeze(1)
+
+
+def local_correlation_disparity(left: torch.Tensor, right: torch.Tensor, radius: int) -> torch.Tensor:
+    """
+    Local matching along rows: correlation of each left pixel with the right pixels at horizontal offsets
+    `-radius..radius` (zero features, and candidates excluded from the softmax, outside the image), divided by
+    `sqrt(C)`, softmax-normalised; the disparity update is minus the expected offset.
+
+    Args:
+        left, right: (B, C, H, W) features, `right` already warped by the current disparity.
+        radius: search radius in pixels of this scale.
+
+    Returns:
+        (B, 1, H, W) disparity update, float32.
+    """
+    channels, width = left.shape[1], left.shape[-1]
+    left, right = left.float(), right.float()
+    size = 2 * radius + 1
+    windows = F.pad(right, (radius, radius)).unfold(-1, size, 1)  # (B, C, H, W, K): column x - r + k
+    scores = torch.einsum("bchx,bchxk->bhxk", left, windows) / channels**0.5
+    offsets = torch.arange(-radius, radius + 1, dtype=torch.float32, device=left.device)
+    target = torch.arange(width, dtype=torch.float32, device=left.device).view(-1, 1) + offsets  # (W, K)
+    outside = (target < 0) | (target >= width)
+    probabilities = F.softmax(scores.masked_fill(outside, MASKED_SCORE), dim=-1)
+    return -(probabilities * offsets).sum(-1).unsqueeze(1)
+
+
+def sample_rows(features: torch.Tensor, columns: torch.Tensor) -> torch.Tensor:
+    """
+    Linear interpolation of each row at fractional columns, zeros outside the image (`grid_sample` with
+    `align_corners=True` at unchanged rows).
+
+    Args:
+        features: (B, C, H, W).
+        columns: (B, H, W * K) columns to sample in each row.
+
+    Returns:
+        (B, C, H, W * K).
+    """
+    batch, channels, height, width = features.shape
+    rows = features.permute(0, 2, 1, 3).reshape(batch * height, channels, width)
+    sampled = linear_sample(rows, columns.reshape(batch * height, -1))
+    return sampled.reshape(batch, height, channels, -1).permute(0, 2, 1, 3)
+
+
+def warp_by_disparity(right: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
+    """(B, C, H, W) right features, (B, 1, H, W) disparity -> the right features at `x - disparity`, (B, C, H, W)."""
+    width = right.shape[-1]
+    columns = torch.arange(width, dtype=torch.float32, device=right.device) - disparity[:, 0].float()
+    return sample_rows(right.float(), columns).to(right.dtype)
+
+
+def local_correlation_around_disparity(
+    left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor, radius: int
+) -> torch.Tensor:
+    """
+    The regression refinement's correlation: each left pixel against the right view in a `(2r + 1)^2` window
+    centred on its current match `(x - disparity, y)`, bilinear, zeros outside, divided by `sqrt(C)`.
+
+    Args:
+        left, right: (B, C, H, W) features.
+        disparity: (B, 1, H, W) current disparity.
+        radius: window radius r.
+
+    Returns:
+        (B, (2r + 1)^2, H, W), channel `(dy + r) * (2r + 1) + (dx + r)` for the offset (dx, dy), float32.
+    """
+    batch, channels, height, width = left.shape
+    left, right = left.float(), right.float()
+    size = 2 * radius + 1
+    offsets = torch.arange(-radius, radius + 1, dtype=torch.float32, device=left.device)
+    # columns[b, y, x, k] = x - d + dx_k; the window is the same for every row offset
+    columns = torch.arange(width, dtype=torch.float32, device=left.device).view(-1, 1) + offsets
+    columns = (columns - disparity[:, 0].float().unsqueeze(-1)).reshape(batch, height, width * size)
+    padded = F.pad(right, (0, 0, radius, radius))  # zero rows above and below
+    correlations = []
+    for dy in range(size):  # row offset dy - r
+        windows = sample_rows(padded[:, :, dy : dy + height], columns).reshape(batch, channels, height, width, size)
+        correlations.append(torch.einsum("bchx,bchxk->bkhx", left, windows))
+    return torch.cat(correlations, dim=1) / channels**0.5
+
+
+def convex_upsample(disparity: torch.Tensor, mask: torch.Tensor, factor: int) -> torch.Tensor:
+    """
+    RAFT's convex upsampling: each of the `factor x factor` sub-pixels of a low-resolution pixel is a softmax-weighted
+    mean of its 3x3 neighbourhood (zeros beyond the border), values scaled by `factor`.
+
+    Args:
+        disparity: (B, 1, h, w) in pixels of this scale.
+        mask: (B, 9 * factor^2, h, w) logits, ordered (neighbour, sub-row, sub-column).
+        factor: upsampling factor.
+
+    Returns:
+        (B, factor * h, factor * w) in full-resolution pixels.
+    """
+    batch, _, height, width = disparity.shape
+    weights = F.softmax(mask.float().view(batch, 9, factor, factor, height, width), dim=1)
+    neighbours = F.unfold(factor * disparity.float(), 3, padding=1).view(batch, 9, 1, 1, height, width)
+    upsampled = (weights * neighbours).sum(1)  # (B, factor, factor, h, w)
+    return upsampled.permute(0, 3, 1, 4, 2).reshape(batch, factor * height, factor * width)
