@@ -1,4 +1,4 @@
-"""The GMStereo back end: tiny models build, train, save, load and predict; the head matches GMStereo's public code.
+"""The GMStereo back end: its sizes, the sequence it supervises, and the head against GMStereo's public code.
 
 The parity numbers in `fixtures/gmstereo_head/` were made by running autonomousvision/unimatch (GMStereo) outside
 this repository on a fixed 2-level feature pyramid, with its CNN and transformer bypassed, the 1x1 projections
@@ -15,21 +15,15 @@ from huggingface_hub.errors import StrictDataclassClassValidationError
 from safetensors.torch import load_file
 
 from tests.helpers import FIXTURES, random_pair, recipe_weights, tiny_config, tiny_model
-from vitas_hf import ViTAStereoConfig, ViTAStereoModel
-from vitas_hf.backends import BACKEND_CLASSES, FeaturePyramid, GMStereoBackend
+from vitas_hf import ViTAStereoConfig
+from vitas_hf.backends import FeaturePyramid, GMStereoBackend
 
 FIXTURE = FIXTURES / "gmstereo_head"
 TINY = dict(backend="gmstereo", gmstereo_feature_channels=32)
 
 
-@pytest.fixture(scope="module")
-def model() -> ViTAStereoModel:
-    return tiny_model(seed=0, **TINY)
-
-
-def test_config_selects_the_backend_and_its_defaults():
+def test_config_defaults():
     config = ViTAStereoConfig(backend="gmstereo")
-    assert BACKEND_CLASSES[config.backend] is GMStereoBackend
     assert (config.train_iterations, config.eval_iterations, config.loss_gamma) == (3, 3, 0.9)
     assert config.gmstereo_num_scales == 2 and config.gmstereo_regression_refinement
     assert ViTAStereoConfig().train_iterations == 22  # IGEV keeps its own
@@ -56,40 +50,10 @@ def test_training_mode_returns_the_supervised_sequence(num_scales, refine, num_p
     left, right = random_pair()
     output = model(left, right, num_iterations=3, labels=torch.rand(1, 64, 128) * 30)
     assert len(output.disparity_predictions) == num_predictions
-    assert all(p.shape == (1, 64, 128) for p in output.disparity_predictions)
+    assert all(p.shape == (1, 64, 128) and (p >= 0).all() for p in output.disparity_predictions)  # clamped at 0
     assert torch.equal(output.initial_disparity, output.disparity_predictions[0])
     assert torch.equal(output.predicted_disparity, output.disparity_predictions[-1])
     assert output.loss.ndim == 0 and torch.isfinite(output.loss)
-
-
-def test_inference_returns_only_the_final_disparity(model):
-    left, right = random_pair(batch_size=2)
-    with torch.no_grad():
-        output = model(left, right)
-    assert output.predicted_disparity.shape == (2, 64, 128)
-    assert output.initial_disparity is None and output.disparity_predictions is None
-    assert (output.predicted_disparity >= 0).all()  # disparities are clamped at 0
-
-
-def test_a_training_step_changes_every_backend_parameter():
-    model = tiny_model(**TINY).train()
-    before = {name: param.detach().clone() for name, param in model.backend.named_parameters()}
-    optimizer = torch.optim.SGD(model.parameters(), lr=1e-2)
-    left, right = random_pair()
-    model(left, right, labels=torch.rand(1, 64, 128) * 30).loss.backward()
-    optimizer.step()
-    for name, param in model.backend.named_parameters():
-        assert not torch.equal(param, before[name]), name
-
-
-def test_save_load_round_trip_is_exact(model, tmp_path):
-    model.save_pretrained(tmp_path)
-    assert json.loads((tmp_path / "config.json").read_text())["backend"] == "gmstereo"
-    reloaded = ViTAStereoModel.from_pretrained(tmp_path).eval()
-    assert isinstance(reloaded.backend, GMStereoBackend)
-    left, right = random_pair()
-    with torch.no_grad():
-        assert torch.equal(model(left, right).predicted_disparity, reloaded(left, right).predicted_disparity)
 
 
 @pytest.fixture(scope="module")

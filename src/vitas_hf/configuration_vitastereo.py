@@ -7,11 +7,12 @@ from transformers import AutoConfig, PreTrainedConfig
 from transformers.configuration_utils import SubConfigSpec
 
 POSITION_EMBEDDING_INTERPOLATIONS = ("original", "transformers")
-BACKENDS = ("igev", "gmstereo")
+BACKENDS = ("igev", "gmstereo", "crestereo")
 # each back end's iteration counts and loss decay, as its own paper trains and evaluates it
 BACKEND_DEFAULTS = {
     "igev": {"train_iterations": 22, "eval_iterations": 32, "loss_gamma": 0.9},
     "gmstereo": {"train_iterations": 3, "eval_iterations": 3, "loss_gamma": 0.9},
+    "crestereo": {"train_iterations": 10, "eval_iterations": 20, "loss_gamma": 0.8},
 }
 
 
@@ -30,7 +31,7 @@ def _hooked_stages_problem(out_indices: list[int] | None, depth: int) -> str | N
 class ViTAStereoConfig(PreTrainedConfig):
     r"""
     Configuration of a [`ViTAStereoModel`]: a DINOv2 backbone, the ViTAS adapter (SDM, PAFM, CAM) and a cost-volume
-    back end (IGEV-Stereo, GMStereo). The defaults are the released ViTAStereo model (ViT-L/14, hooks 6/12/18/24).
+    back end (IGEV-Stereo, GMStereo, CREStereo). The defaults are the released ViTAStereo model (ViT-L/14, hooks 6/12/18/24).
 
     Args:
         backbone_config (`dict` or `Dinov2Config`, *optional*):
@@ -59,8 +60,9 @@ class ViTAStereoConfig(PreTrainedConfig):
         pafm_drop_path (`float`, *optional*, defaults to 0.1):
             Stochastic depth on the PAFM's residual branch (training only).
         backend (`str`, *optional*, defaults to `"igev"`):
-            The back end that turns the feature pyramid into disparity: `"igev"` (IGEV-Stereo, the released model)
-            or `"gmstereo"` (GMStereo's matching, propagation and refinement).
+            The back end that turns the feature pyramid into disparity: `"igev"` (IGEV-Stereo, the released model),
+            `"gmstereo"` (GMStereo's matching, propagation and refinement) or `"crestereo"` (CREStereo's cascaded
+            recurrent refinement with adaptive group correlation).
         max_disparity (`int`, *optional*, defaults to 192):
             Largest disparity of IGEV's geometry volume, in full-resolution pixels; for every back end the largest
             ground-truth value that counts in the loss.
@@ -89,13 +91,14 @@ class ViTAStereoConfig(PreTrainedConfig):
             ("regrefine" models); otherwise it is convex-upsampled once and `num_iterations` is not used.
         train_iterations (`int`, *optional*):
             Refinement iterations in training mode when `num_iterations` is not given (IGEV: GRU iterations).
-            Defaults to the back end's: 22 for IGEV, 3 for GMStereo.
+            Defaults to the back end's: 22 for IGEV, 3 for GMStereo, 10 for CREStereo (its 1/4-scale steps; half as
+            many run at 1/16 and at 1/8).
         eval_iterations (`int`, *optional*):
             Refinement iterations in eval mode when `num_iterations` is not given. Defaults to 32 for IGEV, 3 for
-            GMStereo.
+            GMStereo, 20 for CREStereo.
         loss_gamma (`float`, *optional*):
             Decay of the sequence loss: `gamma ** (15 / (n - 1))` per iteration for IGEV (as released), `gamma` per
-            prediction for GMStereo. Defaults to 0.9.
+            prediction for GMStereo and CREStereo. Defaults to 0.9 (0.8 for CREStereo).
         num_trainable_backbone_layers (`int`, *optional*, defaults to 5):
             How many final backbone blocks (with the final norm) stay trainable under
             [`ViTAStereoModel.freeze_backbone`], the paper's training freeze (all of them if larger than the depth).
@@ -236,6 +239,10 @@ class ViTAStereoConfig(PreTrainedConfig):
             problems.extend(self._igev_problems())
         elif self.backend == "gmstereo":
             problems.extend(self._gmstereo_problems())
+        elif self.backend == "crestereo" and min(self.train_iterations, self.eval_iterations) < 2:
+            problems.append(
+                "CREStereo needs train_iterations and eval_iterations of at least 2 (half as many run at 1/16 and 1/8)"
+            )
         if self.num_trainable_backbone_layers < 0:
             problems.append(f"num_trainable_backbone_layers must be >= 0, got {self.num_trainable_backbone_layers}")
         if self.train_iterations < 1 or self.eval_iterations < 1:

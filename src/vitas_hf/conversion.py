@@ -134,8 +134,10 @@ def load_source_state_dict(path: str | Path, allow_pickle: bool = False) -> dict
         except (RuntimeError, EOFError, OSError, ValueError) as error:
             reason = str(error) or type(error).__name__
             raise CheckpointConversionError(f"{path} is not a readable PyTorch checkpoint: {reason}") from error
-    if isinstance(checkpoint, dict) and isinstance(checkpoint.get("state_dict"), dict):
-        checkpoint = checkpoint["state_dict"]
+    for wrapper in ("state_dict", "model"):  # Lightning's, and UniMatch's training checkpoints
+        if isinstance(checkpoint, dict) and isinstance(checkpoint.get(wrapper), dict):
+            checkpoint = checkpoint[wrapper]
+            break
     if not isinstance(checkpoint, dict) or not all(isinstance(v, torch.Tensor) for v in checkpoint.values()):
         raise CheckpointConversionError(f"{path} holds no state dict (a mapping of names to tensors)")
     state_dict = {}
@@ -337,6 +339,59 @@ def convert_checkpoint(
             raise RuntimeError(f"{key} changed in the save / load round trip of {output_dir}")
     logger.info("converted %s into %s", checkpoint_path, output_dir)
     return model
+
+
+# The back-end parts of public GMStereo (UniMatch) and CREStereo checkpoints that ViTAS keeps: same names and shapes
+# in the library. Their feature networks and attention (replaced by the ViTAS adapter) have no counterpart.
+BACKEND_HEAD_KEYS = {
+    "gmstereo": re.compile(r"^(feature_flow_attn|refine_proj|refine|upsampler)\."),
+    "crestereo": re.compile(r"^(update_block|conv_offset_16|conv_offset_8)\."),
+}
+
+
+def load_backend_checkpoint(
+    model: ViTAStereoModel, checkpoint_path: str | Path, allow_pickle: bool = False
+) -> tuple[list[str], list[str]]:
+    """
+    Loads the head of a public GMStereo (UniMatch) or CREStereo (PyTorch port) checkpoint into `model.backend`.
+
+    What maps: GMStereo's `feature_flow_attn.*`, and `refine_proj.*` + `refine.*` ("regrefine" models) or
+    `upsampler.*` (the others), into a model with `gmstereo_feature_channels=128` and the same refinement choice;
+    UniMatch's convex masks are for its upsampling factor, so only the 1/8 + 1/4 ("scale2", factor 4) models fit.
+    CREStereo's `update_block.*` and `conv_offset_{16,8}.*`. What cannot: their feature networks (`backbone.*`,
+    `fnet.*`), GMStereo's transformer and CREStereo's LoFTR attention (the ViTAS adapter replaces them), and the
+    library's `feature_projections.*`, which neither has (they keep their initialisation).
+
+    Args:
+        model: a model with `config.backend` "gmstereo" or "crestereo".
+        checkpoint_path: a `torch.save` or `.safetensors` file (UniMatch's `{"model": ...}` layout too).
+        allow_pickle: see [`load_source_state_dict`].
+
+    Returns:
+        The source keys left out (feature network, attention) and the back-end keys left at their values.
+    """
+    backend = model.config.backend
+    if backend not in BACKEND_HEAD_KEYS:
+        raise CheckpointConversionError(f"no public head checkpoint layout is known for the {backend!r} back end")
+    source = load_source_state_dict(checkpoint_path, allow_pickle)
+    head = {key: tensor for key, tensor in source.items() if BACKEND_HEAD_KEYS[backend].match(key)}
+    if not head:
+        raise CheckpointConversionError(f"{checkpoint_path} holds no {backend} head parameters")
+    target = model.backend.state_dict()
+    problems = [key for key in head if key not in target] + [
+        f"{key} {tuple(tensor.shape)} vs {tuple(target[key].shape)}"
+        for key, tensor in head.items()
+        if key in target and tensor.shape != target[key].shape
+    ]
+    if problems:
+        raise CheckpointConversionError(
+            f"{checkpoint_path} does not fit this {backend} back end (check its sizes): " + ", ".join(problems)
+        )
+    model.backend.load_state_dict(head, strict=False)
+    left_out = sorted(key for key in source if key not in head)
+    kept = sorted(key for key in target if key not in head)
+    logger.info("loaded %d %s head tensors from %s", len(head), backend, checkpoint_path)
+    return left_out, kept
 
 
 def _save_image_processor(config: ViTAStereoConfig, output_dir: Path) -> None:

@@ -1,4 +1,4 @@
-"""The training losses of the back ends: the released ViTAStereo (IGEV-Stereo) one and GMStereo's."""
+"""The training losses of the back ends: the released ViTAStereo (IGEV-Stereo) one, GMStereo's and CREStereo's."""
 
 from __future__ import annotations
 
@@ -13,22 +13,28 @@ def valid_disparity_mask(target: torch.Tensor, max_disparity: float) -> torch.Te
     return torch.isfinite(target) & (target > 0) & (target < max_disparity)
 
 
-def _masked_target_and_mean(
+def _valid_pixels(
     target: torch.Tensor, max_disparity: float, valid_mask: torch.Tensor | None
-) -> tuple[torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]:
-    """
-    The target with 0 at the pixels that do not count (so that no NaN reaches a gradient), and the mean of an error
-    map over the pixels that do (NaN when there is none).
-    """
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The pixels whose ground truth counts, and the target with 0 at the others (so that no NaN reaches a gradient)."""
     valid = valid_disparity_mask(target, max_disparity)
     if valid_mask is not None:
         valid = valid & valid_mask.bool()
+    return valid, torch.where(valid, target, torch.zeros_like(target))
+
+
+def _masked_target_and_mean(
+    target: torch.Tensor, max_disparity: float, valid_mask: torch.Tensor | None
+) -> tuple[torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]:
+    """The target with 0 at the pixels that do not count, and the mean of an error map over the pixels that do (NaN
+    when there is none)."""
+    valid, target = _valid_pixels(target, max_disparity, valid_mask)
     num_valid = valid.sum()  # 0: every mean is 0 / 0 = NaN
 
     def masked_mean(error: torch.Tensor) -> torch.Tensor:
         return torch.where(valid, error, torch.zeros_like(error)).sum() / num_valid
 
-    return torch.where(valid, target, torch.zeros_like(target)), masked_mean
+    return target, masked_mean
 
 
 def sequence_loss(
@@ -108,4 +114,50 @@ def smooth_l1_sequence_loss(
     )
 
 
-__all__ = ["sequence_loss", "smooth_l1_sequence_loss", "valid_disparity_mask"]
+def flow_sequence_loss(
+    disparity_predictions: Sequence[torch.Tensor],
+    vertical_flow_predictions: Sequence[torch.Tensor],
+    target: torch.Tensor,
+    max_disparity: float = 192,
+    gamma: float = 0.8,
+    valid_mask: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """
+    CREStereo's sequence loss on 2D flow predictions: for every step `i` of `n`, the L1 error of the flow against
+    (disparity, 0) at valid pixels, averaged over both components of all pixels as CREStereo does (invalid ones count
+    as 0 error), weighted by `gamma ** (n - i - 1)`.
+
+    Args:
+        disparity_predictions, vertical_flow_predictions: `n` tensors (B, H, W) each, the horizontal (disparity) and
+            vertical flow of every step at full resolution.
+        target: (B, H, W) ground-truth disparity; 0 (or NaN / inf) marks unknown pixels.
+        max_disparity: ground truth at or above this value is ignored.
+        gamma: decay of the weights.
+        valid_mask: optional (B, H, W) boolean mask, combined with the ground-truth validity.
+
+    Returns:
+        A scalar loss. NaN with no valid pixel, as [`sequence_loss`] (CREStereo's would be 0 there).
+    """
+    if len(disparity_predictions) == 0 or len(disparity_predictions) != len(vertical_flow_predictions):
+        raise ValueError("flow_sequence_loss needs as many (at least one) horizontal and vertical predictions")
+    if disparity_predictions[0].shape != target.shape:
+        raise ValueError(
+            f"labels must have the shape of the predicted disparity {tuple(disparity_predictions[0].shape)}, "
+            f"got {tuple(target.shape)}"
+        )
+    valid, target = _valid_pixels(target, max_disparity, valid_mask)
+
+    def mean_error(horizontal: torch.Tensor, vertical: torch.Tensor) -> torch.Tensor:
+        # CREStereo's mean runs over both flow components of every pixel, not over the valid ones
+        error = torch.where(valid, (horizontal - target).abs() + vertical.abs(), torch.zeros_like(target))
+        return error.sum() / (2 * target.numel())
+
+    n = len(disparity_predictions)
+    loss = sum(
+        gamma ** (n - i - 1) * mean_error(horizontal, vertical)
+        for i, (horizontal, vertical) in enumerate(zip(disparity_predictions, vertical_flow_predictions, strict=True))
+    )
+    return torch.where(valid.any(), loss, torch.full_like(loss, float("nan")))
+
+
+__all__ = ["flow_sequence_loss", "sequence_loss", "smooth_l1_sequence_loss", "valid_disparity_mask"]

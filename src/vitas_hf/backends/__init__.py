@@ -10,10 +10,15 @@ from torch import nn
 
 from ..configuration_vitastereo import ViTAStereoConfig
 from .base import FeaturePyramid, StereoBackendOutput
+from .crestereo import CREStereoBackend
 from .gmstereo import GMStereoBackend
 from .igev import IGEVBackend
 
-BACKEND_CLASSES: dict[str, type[nn.Module]] = {"igev": IGEVBackend, "gmstereo": GMStereoBackend}
+BACKEND_CLASSES: dict[str, type[nn.Module]] = {
+    "igev": IGEVBackend,
+    "gmstereo": GMStereoBackend,
+    "crestereo": CREStereoBackend,
+}
 
 
 def build_backend(config: ViTAStereoConfig) -> nn.Module:
@@ -23,6 +28,7 @@ def build_backend(config: ViTAStereoConfig) -> nn.Module:
 
 __all__ = [
     "BACKEND_CLASSES",
+    "CREStereoBackend",
     "FeaturePyramid",
     "GMStereoBackend",
     "IGEVBackend",

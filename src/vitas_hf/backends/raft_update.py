@@ -102,3 +102,23 @@ class BasicUpdateBlock(nn.Module):
         hidden = self.gru(hidden, torch.cat((context, motion), dim=1))
         mask = self.mask(hidden)
         return hidden, mask * self.mask_scale if self.mask_scale != 1 else mask, self.flow_head(hidden)
+
+
+def convex_upsample(flow: torch.Tensor, mask: torch.Tensor, factor: int) -> torch.Tensor:
+    """
+    RAFT's convex upsampling: each of the `factor x factor` sub-pixels of a low-resolution pixel is a softmax-weighted
+    mean of its 3x3 neighbourhood (zeros beyond the border), values scaled by `factor`.
+
+    Args:
+        flow: (B, F, h, w) disparity or flow in pixels of this scale.
+        mask: (B, 9 * factor^2, h, w) logits, ordered (neighbour, sub-row, sub-column).
+        factor: upsampling factor.
+
+    Returns:
+        (B, F, factor * h, factor * w) in pixels of the upsampled scale, float32.
+    """
+    batch, channels, height, width = flow.shape
+    weights = F.softmax(mask.float().view(batch, 1, 9, factor, factor, height, width), dim=2)
+    neighbours = F.unfold(factor * flow.float(), 3, padding=1).view(batch, channels, 9, 1, 1, height, width)
+    upsampled = (weights * neighbours).sum(2)  # (B, F, factor, factor, h, w)
+    return upsampled.permute(0, 1, 4, 2, 5, 3).reshape(batch, channels, factor * height, factor * width)

@@ -10,9 +10,8 @@ from ...configuration_vitastereo import ViTAStereoConfig
 from ...interpolation import resize_bilinear
 from ...losses import smooth_l1_sequence_loss
 from ..base import FeaturePyramid, StereoBackendOutput
-from ..raft_update import HIDDEN_CHANNELS, BasicUpdateBlock
+from ..raft_update import HIDDEN_CHANNELS, BasicUpdateBlock, convex_upsample
 from .matching import (
-    convex_upsample,
     global_correlation_disparity,
     local_correlation_around_disparity,
     local_correlation_disparity,
@@ -64,7 +63,8 @@ class GMStereoBackend(nn.Module):
     def upsample_with_features(self, disparity: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
         """Convex upsampling with the mask GMStereo computes from (-disparity, 0) and the left features."""
         displacement = torch.cat((-disparity, torch.zeros_like(disparity)), dim=1).to(features.dtype)
-        return convex_upsample(disparity, self.upsampler(torch.cat((displacement, features), dim=1)), UPSAMPLE_FACTOR)
+        mask = self.upsampler(torch.cat((displacement, features), dim=1))
+        return convex_upsample(disparity, mask, UPSAMPLE_FACTOR)[:, 0]
 
     def forward(
         self,
@@ -126,7 +126,7 @@ class GMStereoBackend(nn.Module):
             )
             disparity = (disparity + delta.float()).clamp(min=0)
             if output_all or iteration == num_iterations - 1:
-                predictions.append(convex_upsample(disparity, mask, UPSAMPLE_FACTOR))
+                predictions.append(convex_upsample(disparity, mask, UPSAMPLE_FACTOR)[:, 0])
         return self._output(predictions, output_all)
 
     @staticmethod

@@ -1,5 +1,5 @@
-"""GMStereo's matching: global and local softmax correlation along rows, warping, the 2D local correlation of the
-regression refinement, and convex upsampling."""
+"""GMStereo's matching: global and local softmax correlation along rows, warping, and the 2D local correlation of
+the regression refinement."""
 
 from __future__ import annotations
 
@@ -111,23 +111,3 @@ def local_correlation_around_disparity(
         windows = sample_rows(padded[:, :, dy : dy + height], columns).reshape(batch, channels, height, width, size)
         correlations.append(torch.einsum("bchx,bchxk->bkhx", left, windows))
     return torch.cat(correlations, dim=1) / channels**0.5
-
-
-def convex_upsample(disparity: torch.Tensor, mask: torch.Tensor, factor: int) -> torch.Tensor:
-    """
-    RAFT's convex upsampling: each of the `factor x factor` sub-pixels of a low-resolution pixel is a softmax-weighted
-    mean of its 3x3 neighbourhood (zeros beyond the border), values scaled by `factor`.
-
-    Args:
-        disparity: (B, 1, h, w) in pixels of this scale.
-        mask: (B, 9 * factor^2, h, w) logits, ordered (neighbour, sub-row, sub-column).
-        factor: upsampling factor.
-
-    Returns:
-        (B, factor * h, factor * w) in full-resolution pixels.
-    """
-    batch, _, height, width = disparity.shape
-    weights = F.softmax(mask.float().view(batch, 9, factor, factor, height, width), dim=1)
-    neighbours = F.unfold(factor * disparity.float(), 3, padding=1).view(batch, 9, 1, 1, height, width)
-    upsampled = (weights * neighbours).sum(1)  # (B, factor, factor, h, w)
-    return upsampled.permute(0, 3, 1, 4, 2).reshape(batch, factor * height, factor * width)

@@ -1,0 +1,5 @@
+"""The CREStereo back end."""
+
+from .crestereo import CREStereoBackend
+
+__all__ = ["CREStereoBackend"]

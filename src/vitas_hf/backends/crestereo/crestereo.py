@@ -1,0 +1,146 @@
+"""The CREStereo back end of ViTAStereo: CREStereo's cascaded recurrent refinement with adaptive group correlation
+on the ViTAS pyramid, which replaces its feature network and its LoFTR attention."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ...configuration_vitastereo import ViTAStereoConfig
+from ...interpolation import resize_bilinear
+from ...losses import flow_sequence_loss
+from ..base import FeaturePyramid, StereoBackendOutput
+from ..raft_update import HIDDEN_CHANNELS, BasicUpdateBlock, convex_upsample
+from .correlation import NUM_GROUPS, SEARCH_POINTS, deformable_group_correlation, warped_group_correlation
+
+FEATURE_CHANNELS = 2 * HIDDEN_CHANNELS  # the 1/4 features double as GRU state and context, as in CREStereo
+UPSAMPLE_FACTOR = 4  # every cascade's convex upsampling
+OFFSET_RANGE = 1.0  # largest deformable offset, in pixels of its scale
+MASK_SCALE = 0.25  # CREStereo scales the mask logits "to balance gradients"
+
+
+class CREStereoBackend(nn.Module):
+    """
+    CREStereo (Li et al., "Practical Stereo Matching via Cascaded Recurrent Network with Adaptive Correlation",
+    CVPR 2022) on the ViTAS feature pyramid.
+
+    The 1/4, 1/8 and 1/16 pyramid levels of both views are projected to 256 channels (1x1 convs); the projected 1/4
+    left map, split in two, gives the GRU state (tanh) and context (ReLU), average-pooled for the coarser cascades.
+    One recurrent update block, shared by the three cascades, refines a 2D flow starting from zero at 1/16 for
+    `num_iterations // 2` steps, then at 1/8 for `num_iterations // 2`, then at 1/4 for `num_iterations`; its
+    correlation is group-wise (4 groups) in a search window alternating between 1x9 and 3x3, around the match moved
+    by learned offsets (at 1/16 and 1/8) or on the right view warped by the flow (at 1/4). Every step is
+    convex-upsampled; the horizontal component is the disparity.
+
+    As in CREStereo's code, the flow carried from one cascade to the next changes sign (`-scale * upsampled`) while
+    each cascade's predictions are negated, so the network learns its own sign convention per cascade.
+    """
+
+    def __init__(self, config: ViTAStereoConfig):
+        super().__init__()
+        self.max_disparity = config.max_disparity
+        self.loss_gamma = config.loss_gamma
+        # 1/4, 1/8, 1/16
+        self.feature_projections = nn.ModuleList(
+            [nn.Conv2d(width, FEATURE_CHANNELS, 1) for width in config.sdm_channels[:3]]
+        )
+        self.update_block = BasicUpdateBlock(
+            NUM_GROUPS * SEARCH_POINTS, UPSAMPLE_FACTOR, flow_channels=2, mask_scale=MASK_SCALE
+        )
+        self.conv_offset_16 = nn.Conv2d(FEATURE_CHANNELS, SEARCH_POINTS * 2, 3, padding=1)
+        self.conv_offset_8 = nn.Conv2d(FEATURE_CHANNELS, SEARCH_POINTS * 2, 3, padding=1)
+
+    def forward(
+        self,
+        pyramid: FeaturePyramid,
+        image_left: torch.Tensor,
+        image_right: torch.Tensor,
+        num_iterations: int,
+        output_all: bool = False,
+    ) -> StereoBackendOutput:
+        """
+        Args:
+            pyramid: the adapter's features of both views.
+            image_left, image_right: (B, 3, H, W) normalised images (only their size is used).
+            num_iterations: update steps at 1/4 (half as many at 1/16 and at 1/8); at least 2.
+            output_all: also return every step's disparity and vertical flow; otherwise only the final disparity.
+
+        Returns:
+            `initial_disparity` is the first 1/16 step's, `disparity_predictions` every step of the three cascades,
+            `vertical_flow_predictions` their vertical components.
+        """
+        if num_iterations < 2:
+            raise ValueError(
+                f"CREStereo needs num_iterations >= 2 (half as many run at 1/16 and at 1/8), got {num_iterations}"
+            )
+        full_height, full_width = image_left.shape[-2:]
+        left, right = [], []  # 1/4, 1/8, 1/16
+        for level, project in enumerate(self.feature_projections):
+            left.append(project(pyramid.left[level]))
+            right.append(project(pyramid.right[level]))
+        hidden, context = left[0].split(HIDDEN_CHANNELS, dim=1)
+        hidden, context = torch.tanh(hidden), torch.relu(context)
+        states = {scale: F.avg_pool2d(hidden, scale) for scale in (2, 4)}
+        contexts = {scale: F.avg_pool2d(context, scale) for scale in (2, 4)}
+        offsets = {
+            4: OFFSET_RANGE * (torch.sigmoid(self.conv_offset_16(left[2])) - 0.5) * 2,
+            2: OFFSET_RANGE * (torch.sigmoid(self.conv_offset_8(left[1])) - 0.5) * 2,
+        }
+        compute_dtype = hidden.dtype
+        left, right = [level.float() for level in left], [level.float() for level in right]
+        predictions: list[torch.Tensor] = []  # (B, 2, H, W) flows at full resolution
+
+        def update(state, level_context, correlation, flow):
+            state, mask, delta = self.update_block(
+                state, level_context, correlation.to(compute_dtype), flow.to(compute_dtype)
+            )
+            return state, mask, flow + delta.float()
+
+        # the coarse cascades, 1/16 then 1/8 (pooled 4x and 2x from 1/4); `upsampled` is the latest flow
+        # convex-upsampled by 4, in pixels of that resolution
+        upsampled = None
+        for level, pooling in ((2, 4), (1, 2)):
+            batch, _, height, width = left[level].shape
+            if upsampled is None:
+                flow = torch.zeros(batch, 2, height, width, device=left[level].device)
+            else:  # the previous cascade's flow resized to this scale, its sign flipped as in CREStereo
+                flow = -(height / upsampled.shape[2]) * resize_bilinear(upsampled, (height, width))
+            state, level_context = states[pooling], contexts[pooling]
+            for iteration in range(num_iterations // 2):
+                flow = flow.detach()
+                correlation = deformable_group_correlation(
+                    left[level], right[level], flow, offsets[pooling], two_dimensional=iteration % 2 == 1
+                )
+                state, mask, flow = update(state, level_context, correlation, flow)
+                upsampled = convex_upsample(flow, mask, UPSAMPLE_FACTOR)
+                if output_all:
+                    factor = full_height / upsampled.shape[2]
+                    predictions.append(-factor * resize_bilinear(upsampled, (full_height, full_width)))
+
+        height, width = left[0].shape[-2:]
+        flow = -(height / upsampled.shape[2]) * resize_bilinear(upsampled, (height, width))
+        for iteration in range(num_iterations):
+            flow = flow.detach()
+            correlation = warped_group_correlation(left[0], right[0], flow, two_dimensional=iteration % 2 == 1)
+            hidden, mask, flow = update(hidden, context, correlation, flow)
+            if output_all or iteration == num_iterations - 1:
+                predictions.append(-convex_upsample(flow, mask, UPSAMPLE_FACTOR))
+
+        return StereoBackendOutput(
+            predicted_disparity=predictions[-1][:, 0],
+            initial_disparity=predictions[0][:, 0] if output_all else None,
+            disparity_predictions=tuple(p[:, 0] for p in predictions) if output_all else None,
+            vertical_flow_predictions=tuple(p[:, 1] for p in predictions) if output_all else None,
+        )
+
+    def loss(self, output: StereoBackendOutput, target: torch.Tensor) -> torch.Tensor:
+        """CREStereo's loss: the L1 error of every step's 2D flow against (disparity, 0), weighted by
+        `gamma ** (n - i - 1)`."""
+        return flow_sequence_loss(
+            output.disparity_predictions,
+            output.vertical_flow_predictions,
+            target,
+            max_disparity=self.max_disparity,
+            gamma=self.loss_gamma,
+        )

@@ -1,0 +1,109 @@
+"""Every back end on a tiny model: builds from its name, predicts, trains a step, saves and loads; public head
+checkpoints of GMStereo and CREStereo load into theirs."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from tests.helpers import random_pair, tiny_model
+from vitas_hf import ViTAStereoConfig, ViTAStereoModel
+from vitas_hf.backends import BACKEND_CLASSES
+from vitas_hf.configuration_vitastereo import BACKENDS
+from vitas_hf.conversion import CheckpointConversionError, load_backend_checkpoint
+
+TINY = {"igev": {}, "gmstereo": {"gmstereo_feature_channels": 32}, "crestereo": {}}
+
+
+def test_every_backend_is_registered():
+    assert set(BACKEND_CLASSES) == set(BACKENDS) == set(TINY)
+
+
+@pytest.mark.parametrize("backend", ["gmstereo", "crestereo"])
+def test_config_selects_the_backend(backend):
+    config = ViTAStereoConfig(backend=backend)
+    assert isinstance(tiny_model(backend=backend, **TINY[backend]).backend, BACKEND_CLASSES[backend])
+    assert config.train_iterations != ViTAStereoConfig().train_iterations  # each back end its own defaults
+
+
+@pytest.mark.parametrize("backend", ["gmstereo", "crestereo"])
+def test_inference_returns_only_the_final_disparity(backend):
+    model = tiny_model(backend=backend, **TINY[backend])
+    left, right = random_pair(batch_size=2)
+    with torch.no_grad():
+        output = model(left, right)
+        single = model(left[1:], right[1:]).predicted_disparity
+    assert output.predicted_disparity.shape == (2, 64, 128)
+    assert torch.isfinite(output.predicted_disparity).all()
+    assert output.initial_disparity is None and output.disparity_predictions is None
+    torch.testing.assert_close(output.predicted_disparity[1:], single, rtol=1e-3, atol=2e-3)
+
+
+@pytest.mark.parametrize("backend", ["gmstereo", "crestereo"])
+def test_a_training_step_changes_every_backend_parameter(backend):
+    model = tiny_model(backend=backend, **TINY[backend]).train()
+    before = {name: param.detach().clone() for name, param in model.backend.named_parameters()}
+    optimizer = torch.optim.SGD(model.parameters(), lr=1e-2)
+    left, right = random_pair()
+    output = model(left, right, labels=torch.rand(1, 64, 128) * 30)
+    assert output.loss.ndim == 0 and torch.isfinite(output.loss)
+    assert torch.equal(output.predicted_disparity, output.disparity_predictions[-1])
+    output.loss.backward()
+    optimizer.step()
+    for name, param in model.backend.named_parameters():
+        assert not torch.equal(param, before[name]), name
+
+
+@pytest.mark.parametrize("backend", ["gmstereo", "crestereo"])
+def test_save_load_round_trip_is_exact(backend, tmp_path):
+    model = tiny_model(backend=backend, **TINY[backend])
+    model.save_pretrained(tmp_path)
+    assert json.loads((tmp_path / "config.json").read_text())["backend"] == backend
+    reloaded = ViTAStereoModel.from_pretrained(tmp_path).eval()
+    assert isinstance(reloaded.backend, BACKEND_CLASSES[backend])
+    left, right = random_pair()
+    with torch.no_grad():
+        assert torch.equal(model(left, right).predicted_disparity, reloaded(left, right).predicted_disparity)
+
+
+@pytest.mark.parametrize("backend", ["gmstereo", "crestereo"])
+def test_labels_without_a_valid_pixel_give_a_nan_loss(backend):
+    model = tiny_model(backend=backend, **TINY[backend])
+    left, right = random_pair()
+    with torch.no_grad():
+        assert torch.isnan(model(left, right, labels=torch.zeros(1, 64, 128)).loss)
+
+
+@pytest.mark.parametrize(
+    ("backend", "sizes", "foreign_keys"),
+    [
+        ("gmstereo", {"gmstereo_feature_channels": 128}, ["backbone.conv1.weight", "transformer.layers.0.w"]),
+        ("crestereo", {}, ["fnet.conv1.weight", "self_att_fn.layers.0.q_proj.weight"]),
+    ],
+)
+def test_public_head_checkpoints_load_into_the_backend(backend, sizes, foreign_keys, tmp_path):
+    """A checkpoint in GMStereo's / CREStereo's layout: the head maps by name, the feature network is left out."""
+    donor = tiny_model(seed=1, backend=backend, **sizes)
+    head = {k: v for k, v in donor.backend.state_dict().items() if not k.startswith("feature_projections.")}
+    checkpoint = {**head, **{key: torch.ones(2) for key in foreign_keys}}
+    torch.save({"model": checkpoint, "step": 3}, tmp_path / "public.pth")
+
+    model = tiny_model(seed=2, backend=backend, **sizes)
+    projections = {k: v.clone() for k, v in model.backend.state_dict().items() if k.startswith("feature_projections.")}
+    left_out, kept = load_backend_checkpoint(model, tmp_path / "public.pth")
+    assert left_out == sorted(foreign_keys)
+    assert kept == sorted(projections)
+    state = model.backend.state_dict()
+    assert all(torch.equal(state[key], tensor) for key, tensor in head.items())
+    assert all(torch.equal(state[key], tensor) for key, tensor in projections.items())
+
+
+def test_a_head_checkpoint_of_other_sizes_is_refused(tmp_path):
+    donor = tiny_model(backend="gmstereo", gmstereo_feature_channels=128)
+    torch.save(donor.backend.state_dict(), tmp_path / "public.pth")
+    with pytest.raises(CheckpointConversionError, match=r"feature_flow_attn\.q_proj\.weight \(128, 128\) vs"):
+        load_backend_checkpoint(tiny_model(backend="gmstereo", gmstereo_feature_channels=32), tmp_path / "public.pth")
+    with pytest.raises(CheckpointConversionError, match="no public head checkpoint layout"):
+        load_backend_checkpoint(tiny_model(), tmp_path / "public.pth")
