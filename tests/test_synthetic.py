@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -96,6 +98,21 @@ def test_scenes_cover_the_disparity_range_and_are_all_valid(generator):
         assert not np.allclose(scene.disparity, np.round(scene.disparity))  # sub-pixel, not rounded
         maxima.append(scene.disparity.max())
     assert max(maxima) > 0.6 * CONFIG.max_disparity
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_a_ground_plane_rises_towards_the_bottom_and_meets_the_background_at_its_horizon(seed):
+    config = SyntheticSceneConfig(96, 192, max_disparity=48.0, min_disparity_range=16.0, num_objects=(0, 0))
+    ground = SyntheticStereoGenerator(dataclasses.replace(config, ground_prob=1.0)).render(seed)
+    assert set(np.unique(ground.left_layers)) == {0, 1}  # the background above a horizon, the ground below
+    rows = np.flatnonzero((ground.left_layers == 1).all(axis=1))
+    assert rows.size > 0 and rows[-1] == config.height - 1 and (np.diff(rows) == 1).all()
+    column = ground.disparity[:, config.width // 2]
+    assert (np.diff(column[rows]) > 0).all()  # nearer row by row
+    horizon = rows[0]
+    assert abs(column[horizon] - column[horizon - 1]) < 1.0  # a crease, not a jump
+    flat = SyntheticStereoGenerator(dataclasses.replace(config, ground_prob=0.0)).render(seed)
+    assert (flat.left_layers == 0).all()
 
 
 def test_seeds_reproduce_and_photometry_changes_only_the_images(generator):

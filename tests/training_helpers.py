@@ -81,6 +81,9 @@ def check_nan_guard_across_processes(output_dir: Path, nan_policy: str) -> None:
         seen["after_step"] = parameter_sum(model)
         seen["finite"] = all(bool(torch.isfinite(p).all()) for p in model.parameters())
     (output_dir / f"rank{accelerator.process_index}.json").write_text(json.dumps(seen))
+    # Without this, gloo's threads may still run when the interpreter exits: "terminate called without an active
+    # exception" and SIGABRT, now and then.
+    accelerator.end_training()
 
 
 if __name__ == "__main__":
