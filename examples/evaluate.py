@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> dict:
     metrics = StereoMetrics(
         max_disparity=args.max_disparity or config.max_disparity, inclusive_thresholds=args.inclusive_thresholds
     )
-    rows = evaluate_stereo(model, loader, accelerator, metrics, args.num_iterations, config.padding_multiple)
+    rows = evaluate_stereo(model, loader, accelerator, metrics, args.num_iterations)
     no_ground_truth = sum(row.get("no_ground_truth", False) for row in rows)
     if all(row["error"] is not None or row["no_ground_truth"] for row in rows):
         raise ValueError(

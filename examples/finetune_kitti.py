@@ -411,7 +411,7 @@ def build_model_and_optimizer(args: argparse.Namespace, max_steps: int):
 def evaluate(model, eval_loader, accelerator: Accelerator, args: argparse.Namespace) -> dict:
     config = accelerator.unwrap_model(model).config
     metrics = StereoMetrics(max_disparity=metrics_max_disparity(args, config))
-    rows = evaluate_stereo(model, eval_loader, accelerator, metrics, args.eval_iterations, config.padding_multiple)
+    rows = evaluate_stereo(model, eval_loader, accelerator, metrics, args.eval_iterations)
     results = metrics.compute()
     results["seconds_per_pair"] = seconds_per_pair(rows)
     results["bad_samples"] = sum(row["error"] is not None for row in rows)
@@ -484,7 +484,6 @@ def main(argv: list[str] | None = None) -> None:
         max_grad_norm=args.max_grad_norm,
         nan_policy=args.nan_policy,
         num_iterations=args.num_iterations,
-        padding_multiple=accelerator.unwrap_model(model).config.padding_multiple,
     )
     logger.info(
         f"{len(train_loader.dataset)} training pairs, {steps_per_epoch} steps per epoch, {max_steps} steps, global "

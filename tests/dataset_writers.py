@@ -10,18 +10,20 @@ import numpy as np
 from vitas_hf.data.io import write_kitti_disparity, write_pfm
 
 
-def _write_image(path: Path, image: np.ndarray) -> None:
+def write_image(path: Path, image: np.ndarray) -> Path:
+    """Writes an (H, W, 3) RGB or (H, W) image (uint8 or uint16) with OpenCV, creating its folder; returns the path."""
     path.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(path), image[..., ::-1] if image.ndim == 3 else image):
         raise OSError(f"could not write {path}")
+    return path
 
 
 def write_pair(left: Path, right: Path, height: int, width: int, rng: np.random.Generator, gray: bool = False):
     """A random textured pair; the right view is the left one shifted by 4 px."""
     shape = (height, width) if gray else (height, width, 3)
     image = rng.integers(0, 256, size=shape, dtype=np.uint8)
-    _write_image(left, image)
-    _write_image(right, np.roll(image, -4, axis=1))
+    write_image(left, image)
+    write_image(right, np.roll(image, -4, axis=1))
 
 
 def random_disparity(height: int, width: int, rng: np.random.Generator, density: float, max_value: float = 40.0):
@@ -83,7 +85,7 @@ def write_vkitti2(root: Path, height: int = 32, width: int = 48, seed: int = 0) 
     write_pair(frames / "rgb/Camera_0/rgb_00007.jpg", frames / "rgb/Camera_1/rgb_00007.jpg", height, width, rng)
     depth = rng.integers(100, 65535, size=(height, width), dtype=np.uint16)
     depth[0, 0] = 0
-    _write_image(frames / "depth/Camera_0/depth_00007.png", depth)
+    write_image(frames / "depth/Camera_0/depth_00007.png", depth)
     return Path(root), depth
 
 
@@ -95,6 +97,6 @@ def write_middlebury_scene(scene: Path, disparity_name: str, height: int = 32, w
     disparity[:4] = np.inf
     write_pfm(scene / disparity_name, disparity)
     mask = np.where(rng.random((height, width)) < 0.5, 255, 128).astype(np.uint8)
-    _write_image(scene / "mask0nocc.png", mask)
+    write_image(scene / "mask0nocc.png", mask)
     (scene / "calib.txt").write_text(f"cam0=[1 0 0; 0 1 0; 0 0 1]\ndoffs=0\nbaseline=100\nwidth={width}\nndisp=64\n")
     return disparity, mask

@@ -34,6 +34,8 @@ from tests.dataset_writers import write_kitti
 from tests.helpers import tiny_model
 from vitas_hf import ViTAStereoModel
 
+pytestmark = pytest.mark.slow  # every test here starts Accelerate / torchrun subprocesses
+
 REPO = Path(__file__).resolve().parents[1]
 FINETUNE = REPO / "examples/finetune_kitti.py"
 EVALUATE = REPO / "examples/evaluate.py"

@@ -13,11 +13,6 @@ from vitas_hf import ViTAStereoConfig, ViTAStereoModel
 from vitas_hf.losses import sequence_loss
 
 
-@pytest.fixture(scope="module")
-def model() -> ViTAStereoModel:
-    return tiny_model(seed=0)
-
-
 @pytest.mark.parametrize(("height", "width", "batch_size"), [(64, 128, 1), (128, 64, 2), (128, 192, 1)])
 def test_output_shapes_at_several_sizes(model, height, width, batch_size):
     left, right = random_pair(batch_size, height, width)

@@ -9,7 +9,7 @@ import pytest
 import torch
 from transformers import AutoConfig, AutoImageProcessor, AutoModel, BertConfig, BertModel, pipeline
 
-from tests.helpers import tiny_model
+from tests.dataset_writers import write_image
 from vitas_hf import (
     StereoMatchingPipeline,
     ViTAStereoConfig,
@@ -25,11 +25,6 @@ SIZE = (40, 90)  # not a multiple of 64: exercises padding and cropping
 
 def random_view(height: int, width: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).integers(0, 256, (height, width, 3), dtype=np.uint8)
-
-
-@pytest.fixture(scope="module")
-def model():
-    return tiny_model(seed=0)
 
 
 @pytest.fixture(scope="module")
@@ -49,9 +44,7 @@ def stereo(model):
 def pair_files(tmp_path_factory):
     folder = tmp_path_factory.mktemp("pair")
     left, right = random_view(*SIZE, seed=1), random_view(*SIZE, seed=2)
-    cv2.imwrite(str(folder / "left.png"), cv2.cvtColor(left, cv2.COLOR_RGB2BGR))
-    cv2.imwrite(str(folder / "right.png"), cv2.cvtColor(right, cv2.COLOR_RGB2BGR))
-    return folder / "left.png", folder / "right.png", left, right
+    return write_image(folder / "left.png", left), write_image(folder / "right.png", right), left, right
 
 
 def expected_disparity(model, lefts, rights, **options) -> list[torch.Tensor]:

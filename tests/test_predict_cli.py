@@ -6,13 +6,12 @@ import re
 import shutil
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 import torch
 from transformers import BertConfig, BertModel
 
-from tests.helpers import tiny_model
+from tests.dataset_writers import write_image
 from vitas_hf import StereoMatchingPipeline
 from vitas_hf.cli import main
 from vitas_hf.data import read_image, read_kitti_disparity, read_pfm
@@ -22,18 +21,11 @@ DISPARITY_SUFFIXES = ("_color.png", "_disp.png", "_disp.pfm")
 
 
 def write_view(path: Path, seed: int, size: tuple[int, int] = (HEIGHT, WIDTH)) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), np.random.default_rng(seed).integers(0, 256, (*size, 3), dtype=np.uint8))
-    return path
+    return write_image(path, np.random.default_rng(seed).integers(0, 256, (*size, 3), dtype=np.uint8))
 
 
 def written(folder: Path) -> list[str]:
     return sorted(path.name for path in folder.iterdir())
-
-
-@pytest.fixture(scope="module")
-def model():
-    return tiny_model(seed=0)
 
 
 @pytest.fixture(scope="module")

@@ -13,13 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from accelerate import Accelerator
-from accelerate.state import AcceleratorState, GradientState
 
 from tests.dataset_writers import write_kitti
 from tests.helpers import tiny_model
 from tests.training_helpers import guarded_step, make_batch, stack_batches
 from vitas_hf.data.io import write_kitti_disparity
+from vitas_hf.image_processing_vitastereo import pad_to_multiple
 from vitas_hf.metrics import StereoMetrics
 from vitas_hf.training import (
     EpochSampler,
@@ -27,7 +26,6 @@ from vitas_hf.training import (
     TrainingState,
     evaluate_stereo,
     find_latest_checkpoint,
-    pad_to_multiple,
     resolve_checkpoint,
     save_checkpoint,
 )
@@ -35,28 +33,7 @@ from vitas_hf.training import (
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread, as the multi-process tests run: on a busy machine more threads are many times slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-@pytest.fixture
-def fresh_accelerate_state():
-    """Accelerate's process-wide state, reset around a test that builds its own Accelerator."""
-    AcceleratorState._reset_state(True)
-    GradientState._reset_state()
-    yield
-    AcceleratorState._reset_state(True)
-    GradientState._reset_state()
-
-
-@pytest.fixture
-def accelerator(fresh_accelerate_state):
-    return Accelerator(cpu=True)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def load_finetune_script():

@@ -9,6 +9,8 @@ Pieces of the ViTAStereo training loop on Accelerate, shared by `examples/finetu
 - [`save_checkpoint`] (atomic: written to a hidden folder, then renamed), [`find_latest_checkpoint`] (only complete
   checkpoints), [`TrainingState`] (step counters saved in each checkpoint).
 - [`evaluate_stereo`]: the metrics of [`~vitas_hf.metrics.StereoMetrics`] over a split, sharded across processes.
+- [`padded_model_inputs`]: a collated batch padded for the model by the image processor, which also crops the
+  predictions back: training, evaluation and the pipeline share that one implementation.
 - [`LauncherWatch`]: notices that the launcher (`accelerate launch`, `torchrun`) of a worker process has died.
 """
 
@@ -29,12 +31,12 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from accelerate import Accelerator
 from accelerate.logging import get_logger
 from accelerate.utils import gather_object
 
 from .data.datasets import TENSOR_KEYS
+from .image_processing_vitastereo import ViTAStereoImageProcessor
 from .losses import valid_disparity_mask
 from .metrics import StereoMetrics
 
@@ -202,26 +204,16 @@ class LauncherWatch:
         return self.launcher_pid is not None and os.getppid() != self.launcher_pid
 
 
-def pad_to_multiple(tensor: torch.Tensor, multiple: int, value: float = 0.0) -> torch.Tensor:
-    """Pads the last two dims (H, W) at the bottom and right to multiples of `multiple` with `value`."""
-    height, width = tensor.shape[-2:]
-    pad_height, pad_width = -height % multiple, -width % multiple
-    if not (pad_height or pad_width):
-        return tensor
-    return F.pad(tensor, (0, pad_width, 0, pad_height), value=value)
-
-
-def padded_model_inputs(batch: dict[str, Any], multiple: int) -> dict[str, torch.Tensor]:
+def padded_model_inputs(
+    batch: dict[str, Any], image_processor: ViTAStereoImageProcessor, labels: bool = True
+) -> dict[str, torch.Tensor]:
     """
-    The model's keyword arguments for a collated batch: both views padded bottom/right with 0 (in normalised space,
-    as the released code) to multiples of `multiple`, and the labels padded with 0 (unknown). Unknown pixels of
-    the batch are 0 in `disparity` already.
+    The model's keyword arguments for a collated batch, by [`~vitas_hf.ViTAStereoImageProcessor.pad`]: both views
+    padded bottom/right with 0 (in normalised space, as the released code) to the processor's `pad_multiple`, the
+    labels (with `labels=True`; unknown pixels are 0 in `disparity` already) padded with 0, and `resized_sizes`, the
+    valid region that `post_process_disparity` crops back to.
     """
-    return {
-        "pixel_values_left": pad_to_multiple(batch["left"], multiple),
-        "pixel_values_right": pad_to_multiple(batch["right"], multiple),
-        "labels": pad_to_multiple(batch["disparity"], multiple),
-    }
+    return dict(image_processor.pad(batch["left"], batch["right"], labels=batch["disparity"] if labels else None))
 
 
 def drop_samples_without_ground_truth(
@@ -281,7 +273,7 @@ class GuardedOptimizationStep:
         max_grad_norm: clip the gradient norm to this (None or <= 0: no clipping).
         nan_policy: `"skip"` or `"stop"`.
         num_iterations: GRU iterations (None: `config.train_iterations`).
-        padding_multiple: inputs are padded to it (the model's `config.padding_multiple`).
+        image_processor: pads the inputs (by default to the model's `config.padding_multiple`).
     """
 
     def __init__(
@@ -293,7 +285,7 @@ class GuardedOptimizationStep:
         max_grad_norm: float | None = 1.0,
         nan_policy: str = "skip",
         num_iterations: int | None = None,
-        padding_multiple: int = 64,
+        image_processor: ViTAStereoImageProcessor | None = None,
     ):
         if nan_policy not in NAN_POLICIES:
             raise ValueError(f"nan_policy must be one of {NAN_POLICIES}, got {nan_policy!r}")
@@ -304,8 +296,9 @@ class GuardedOptimizationStep:
         self.max_grad_norm = max_grad_norm
         self.nan_policy = nan_policy
         self.num_iterations = num_iterations
-        self.padding_multiple = padding_multiple
-        self.max_disparity = accelerator.unwrap_model(model).config.max_disparity
+        config = accelerator.unwrap_model(model).config
+        self.image_processor = image_processor or ViTAStereoImageProcessor(pad_multiple=config.padding_multiple)
+        self.max_disparity = config.max_disparity
         self._losses: list[torch.Tensor] = []
         self._frame_ids: list[str] = []
         self._no_ground_truth: list[tuple[str, str]] = []
@@ -328,7 +321,9 @@ class GuardedOptimizationStep:
             return self._finish_window()
 
     def _forward_backward(self, batch: dict[str, Any], step: int) -> None:
-        loss = self.model(**padded_model_inputs(batch, self.padding_multiple), num_iterations=self.num_iterations).loss
+        inputs = padded_model_inputs(batch, self.image_processor)
+        del inputs["resized_sizes"]  # the loss needs no crop; under DDP on GPUs a check of the sizes would sync
+        loss = self.model(**inputs, num_iterations=self.num_iterations).loss
         if any_process(self.accelerator, not torch.isfinite(loss.detach()).item()):
             message = f"step {step}: non-finite training loss (local value {loss.item()}, frames {batch['frame_id']})"
             if self.nan_policy == "stop":
@@ -365,12 +360,13 @@ def evaluate_stereo(
     accelerator: Accelerator,
     metrics: StereoMetrics,
     num_iterations: int | None = None,
-    padding_multiple: int = 64,
+    image_processor: ViTAStereoImageProcessor | None = None,
 ) -> list[dict[str, Any]]:
     """
     Runs `model` (in eval mode) over a prepared dataloader of collated batches and adds every image to `metrics`.
 
-    Inputs are padded bottom/right to `padding_multiple` and predictions cropped back. The statistics are gathered
+    Inputs are padded by `image_processor` (by default the one the pipeline builds for the model) and predictions
+    cropped back by its `post_process_disparity`, as the pipeline does. The statistics are gathered
     from all processes (duplicates of Accelerate's even batches dropped), so `metrics.compute()` gives the same
     result on every process.
 
@@ -381,19 +377,20 @@ def evaluate_stereo(
         appears with its `error` instead.
     """
     model = accelerator.unwrap_model(model)  # no DDP collectives: a process may have fewer usable images
+    image_processor = image_processor or ViTAStereoImageProcessor(pad_multiple=model.config.padding_multiple)
     was_training = model.training
     model.eval()
     rows = []
     for batch in dataloader:
         local = [{"dataset": None, "frame_id": None, "error": error} for error in batch["bad_samples"]]
         if batch["left"] is not None:
-            height, width = batch["left"].shape[-2:]
             if accelerator.device.type == "cuda":
                 torch.cuda.synchronize(accelerator.device)
             start = time.perf_counter()
-            inputs = padded_model_inputs(batch, padding_multiple)
-            output = model(inputs["pixel_values_left"], inputs["pixel_values_right"], num_iterations=num_iterations)
-            prediction = output.predicted_disparity[..., :height, :width].float()
+            inputs = padded_model_inputs(batch, image_processor, labels=False)
+            output = model(**inputs, num_iterations=num_iterations)
+            crops = image_processor.post_process_disparity(output, resized_sizes=inputs["resized_sizes"])
+            prediction = torch.stack([crop["predicted_disparity"] for crop in crops])
             if accelerator.device.type == "cuda":
                 torch.cuda.synchronize(accelerator.device)
             seconds = (time.perf_counter() - start) / len(prediction)
@@ -440,7 +437,6 @@ __all__ = [
     "drop_samples_without_ground_truth",
     "evaluate_stereo",
     "find_latest_checkpoint",
-    "pad_to_multiple",
     "padded_model_inputs",
     "prune_checkpoints",
     "resolve_checkpoint",

@@ -4,26 +4,9 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from transformers.models.dinov2.modeling_dinov2 import Dinov2DropPath
 
 from .position import sine_position_embedding
-
-
-class DropPath(nn.Module):
-    """Stochastic depth: drops the whole residual branch of a sample with probability `drop_prob` in training."""
-
-    def __init__(self, drop_prob: float):
-        super().__init__()
-        self.drop_prob = drop_prob
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.drop_prob == 0.0 or not self.training:
-            return x
-        keep = 1.0 - self.drop_prob
-        mask = x.new_empty((x.shape[0],) + (1,) * (x.ndim - 1)).bernoulli_(keep)
-        return x * mask / keep
-
-    def extra_repr(self) -> str:
-        return f"drop_prob={self.drop_prob}"
 
 
 class DANE(nn.Module):
@@ -82,7 +65,7 @@ class PreservingAttentionFusionModule(nn.Module):
         self.proj = nn.Linear(fine_channels, fine_channels)
         self.norm = nn.LayerNorm(fine_channels)
         self.dane = DANE(self.head_channels, reduction)
-        self.drop_path = DropPath(drop_path)
+        self.drop_path = Dinov2DropPath(drop_path)  # stochastic depth, as the backbone's
 
     def forward(self, fine: torch.Tensor, coarse: torch.Tensor) -> torch.Tensor:
         """fine (N, C_f, H, W), coarse (N, C_c, H/2, W/2) -> fused fine map (N, C_f, H, W)."""

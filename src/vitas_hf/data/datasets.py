@@ -35,8 +35,8 @@ from typing import Any
 import datasets
 import numpy as np
 import torch
-from transformers.image_utils import IMAGENET_DEFAULT_MEAN, IMAGENET_DEFAULT_STD
 
+from ..image_processing_vitastereo import ViTAStereoImageProcessor
 from .augmentation import StereoAugmentation, StereoSample
 from .io import KITTI_DISPARITY_SCALE, DisparityFileError, ImageFileError, read_image, read_kitti_disparity, read_pfm
 from .synthetic import render_synthetic_record, synthetic_records
@@ -438,18 +438,12 @@ def has_valid_ground_truth(record: dict[str, Any], max_disparity: float | None) 
     return bool(valid.any())
 
 
-def _normalized_tensor(image: np.ndarray) -> torch.Tensor:
-    """(H, W, 3) RGB in [0, 255] -> (3, H, W) float32, /255 then ImageNet mean / std, as the model expects."""
-    mean = torch.tensor(IMAGENET_DEFAULT_MEAN, dtype=torch.float32)[:, None, None]
-    std = torch.tensor(IMAGENET_DEFAULT_STD, dtype=torch.float32)[:, None, None]
-    return (torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32)).permute(2, 0, 1) / 255.0 - mean) / std
-
-
 class StereoTransform:
     """
     Decodes a batch of records into model tensors, for `Dataset.set_transform` / `with_transform`.
 
-    Each example becomes `left`, `right` ((3, H, W) float32, ImageNet-normalised), `disparity` ((H, W) float32,
+    Each example becomes `left`, `right` ((3, H, W) float32, normalised by the image processor exactly as the
+    pipeline's inputs are, unpadded: [`~vitas_hf.ViTAStereoImageProcessor.pad`] pads batches), `disparity` ((H, W) float32,
     0 = unknown), `valid` ((H, W) bool), `noc_valid` ((H, W) bool, or None where the dataset has no mask), with
     `dataset`, `frame_id` and `error` (None, or what was wrong with a bad sample when `skip_bad_samples`).
 
@@ -461,12 +455,21 @@ class StereoTransform:
         augmentation: the training augmentation, or None (evaluation) to keep samples as they are.
         seed: the augmentation seed.
         skip_bad_samples: turn a bad sample into an `error` message instead of raising [`StereoSampleError`].
+        image_processor: rescales and normalises the views (its resize and padding are not applied); by default a
+            [`~vitas_hf.ViTAStereoImageProcessor`] with the ImageNet mean and std, as the model expects.
     """
 
-    def __init__(self, augmentation: StereoAugmentation | None = None, seed: int = 0, skip_bad_samples: bool = False):
+    def __init__(
+        self,
+        augmentation: StereoAugmentation | None = None,
+        seed: int = 0,
+        skip_bad_samples: bool = False,
+        image_processor: ViTAStereoImageProcessor | None = None,
+    ):
         self.augmentation = augmentation
         self.seed = seed
         self.skip_bad_samples = skip_bad_samples
+        self.image_processor = image_processor or ViTAStereoImageProcessor()
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -490,10 +493,14 @@ class StereoTransform:
             if not self.skip_bad_samples:
                 raise
             return {**example, **dict.fromkeys(TENSOR_KEYS), "error": str(error)}
+        # Samples are uint8 or (augmented) float32 in [0, 255]; 1/255 maps both to the values uint8 gives.
+        views = self.image_processor(
+            sample.left, sample.right, rescale_factor=1 / 255, do_resize=False, do_pad=False, return_tensors="pt"
+        )
         return {
             **example,
-            "left": _normalized_tensor(sample.left),
-            "right": _normalized_tensor(sample.right),
+            "left": views["pixel_values_left"][0],
+            "right": views["pixel_values_right"][0],
             "disparity": torch.from_numpy(np.where(sample.valid, sample.disparity, 0).astype(np.float32)),
             "valid": torch.from_numpy(sample.valid.copy()),
             "noc_valid": None if sample.noc_valid is None else torch.from_numpy(sample.noc_valid.copy()),

@@ -1,0 +1,41 @@
+"""Fixtures shared by the test files: the tiny model, Accelerate's process-wide state, one torch thread."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from accelerate import Accelerator
+from accelerate.state import AcceleratorState, GradientState
+
+from tests.helpers import tiny_model
+from vitas_hf import ViTAStereoModel
+
+
+@pytest.fixture(scope="module")
+def model() -> ViTAStereoModel:
+    """The tiny random-init model of seed 0, in eval mode, shared by a test file (tests must not change it)."""
+    return tiny_model(seed=0)
+
+
+@pytest.fixture
+def one_thread():
+    """One torch thread, as the multi-process tests run: on a busy machine more threads are many times slower."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture
+def fresh_accelerate_state():
+    """Accelerate's process-wide state, reset around a test that builds its own Accelerator."""
+    AcceleratorState._reset_state(True)
+    GradientState._reset_state()
+    yield
+    AcceleratorState._reset_state(True)
+    GradientState._reset_state()
+
+
+@pytest.fixture
+def accelerator(fresh_accelerate_state) -> Accelerator:
+    return Accelerator(cpu=True)
