@@ -1,14 +1,17 @@
 """Every back end on a tiny model: builds from its name, predicts, trains a step, saves and loads; public head
-checkpoints of GMStereo and CREStereo load into theirs."""
+checkpoints of GMStereo and CREStereo load into theirs; 2-process fine-tuning runs train them."""
 
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 import torch
 
-from tests.helpers import random_pair, tiny_model
+from tests.dataset_writers import write_kitti
+from tests.helpers import random_pair, tiny_config, tiny_model
+from tests.test_finetune_script import FINETUNE, run
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel
 from vitas_hf.backends import BACKEND_CLASSES
 from vitas_hf.configuration_vitastereo import BACKENDS
@@ -69,6 +72,15 @@ def test_save_load_round_trip_is_exact(backend, tmp_path):
 
 
 @pytest.mark.parametrize("backend", ["gmstereo", "crestereo"])
+def test_bfloat16_weights_give_float32_disparities(backend):
+    model = tiny_model(backend=backend, **TINY[backend]).to(torch.bfloat16)
+    left, right = random_pair()
+    with torch.no_grad():
+        disparity = model(left, right).predicted_disparity
+    assert disparity.dtype == torch.float32 and torch.isfinite(disparity).all()
+
+
+@pytest.mark.parametrize("backend", ["gmstereo", "crestereo"])
 def test_labels_without_a_valid_pixel_give_a_nan_loss(backend):
     model = tiny_model(backend=backend, **TINY[backend])
     left, right = random_pair()
@@ -107,3 +119,24 @@ def test_a_head_checkpoint_of_other_sizes_is_refused(tmp_path):
         load_backend_checkpoint(tiny_model(backend="gmstereo", gmstereo_feature_channels=32), tmp_path / "public.pth")
     with pytest.raises(CheckpointConversionError, match="no public head checkpoint layout"):
         load_backend_checkpoint(tiny_model(), tmp_path / "public.pth")
+
+
+@pytest.mark.slow  # starts Accelerate subprocesses
+@pytest.mark.parametrize("backend", ["gmstereo", "crestereo"])
+def test_two_processes_fine_tune_the_backend(backend, tmp_path):
+    """`examples/finetune_kitti.py` with a config naming the back end, on 2 CPU processes, 2 steps and an evaluation."""
+    write_kitti(tmp_path / "kitti", num_frames=6, density=1.0)
+    tiny_config(backend=backend, pafm_drop_path=0.0, **TINY[backend]).save_pretrained(tmp_path / "config")
+    output_dir = tmp_path / "run"
+    run(
+        FINETUNE,
+        *("--config_name", str(tmp_path / "config"), "--dataset", "kitti2015", "--data_root", str(tmp_path / "kitti")),
+        *("--output_dir", str(output_dir), "--max_steps", "2", "--per_device_train_batch_size", "1"),
+        *("--crop_size", "64", "128", "--checkpointing_steps", "2", "--eval_steps", "2", "--report_to", "none"),
+        num_processes=2,
+    )
+    log = [json.loads(line) for line in (output_dir / "train_log.jsonl").read_text().splitlines()]
+    losses = [entry["loss"] for entry in log if "loss" in entry]
+    assert len(losses) == 2 and all(math.isfinite(loss) for loss in losses)
+    assert math.isfinite(next(entry for entry in log if "eval" in entry)["eval"]["epe_all"])
+    assert json.loads((output_dir / "final" / "config.json").read_text())["backend"] == backend

@@ -76,15 +76,14 @@ def warped_group_correlation(
     warped = sample_bilinear(right, coordinates.permute(0, 2, 3, 1))
     half_height, half_width = (1, 1) if two_dimensional else (0, 4)
     padded = F.pad(warped, (half_width, half_width, half_height, half_height), mode="replicate")
-    windows = torch.stack(
-        [
-            padded[:, :, dy : dy + height, dx : dx + width]
-            for dy in range(2 * half_height + 1)
-            for dx in range(2 * half_width + 1)
-        ],
-        dim=2,
-    )
-    return _group_means(left, windows)
+    groups = (batch, NUM_GROUPS, left.shape[1] // NUM_GROUPS, height, width)
+    left = left.view(groups)
+    correlations = [  # one window point at a time: no (B, C, 9, H, W) tensor at 1/4
+        (left * padded[:, :, dy : dy + height, dx : dx + width].reshape(groups)).mean(2)
+        for dy in range(2 * half_height + 1)
+        for dx in range(2 * half_width + 1)
+    ]
+    return torch.stack(correlations, dim=2).view(batch, NUM_GROUPS * SEARCH_POINTS, height, width)
 
 
 def deformable_group_correlation(
