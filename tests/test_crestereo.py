@@ -16,6 +16,7 @@ from huggingface_hub.errors import StrictDataclassClassValidationError
 from safetensors.torch import load_file
 
 from tests.helpers import FIXTURES, random_pair, recipe_weights, tiny_config, tiny_model
+from tests.test_parity import relative_error
 from vitas_hf import ViTAStereoConfig
 from vitas_hf.backends import CREStereoBackend, FeaturePyramid
 
@@ -72,6 +73,12 @@ def test_head_matches_the_reference(reference):
     assert index == iterations // 2 * 2 + iterations - 1
     loss = head.loss(output, expected["disparity_gt"])
     torch.testing.assert_close(loss.detach().reshape(1), expected["loss"], rtol=1e-5, atol=0)
+    loss.backward()
+    parameters = dict(head.named_parameters())
+    gradients = {key.removeprefix("grad."): value for key, value in expected.items() if key.startswith("grad.")}
+    assert gradients
+    for key, gradient in gradients.items():
+        assert relative_error(parameters[key].grad, gradient) <= 1e-3, key  # float32 rounding: up to 1.2e-4 here
     with torch.no_grad():
         final = head.eval()(pyramid, images, images, iterations).predicted_disparity
     assert (final - expected[f"flow_{index}"][:, 0]).abs().max() <= 1e-3

@@ -15,6 +15,7 @@ from huggingface_hub.errors import StrictDataclassClassValidationError
 from safetensors.torch import load_file
 
 from tests.helpers import FIXTURES, random_pair, recipe_weights, tiny_config, tiny_model
+from tests.test_parity import relative_error
 from vitas_hf import ViTAStereoConfig
 from vitas_hf.backends import FeaturePyramid, GMStereoBackend
 
@@ -92,6 +93,17 @@ def test_head_matches_the_reference(reference, refine, prefix, num_predictions):
         torch.testing.assert_close(disparity, expected[f"{prefix}disparity_{index}"], rtol=0, atol=1e-3)
     loss = head.loss(output, expected["disparity_gt"])
     torch.testing.assert_close(loss.detach().reshape(1), expected[f"{prefix}loss"], rtol=1e-5, atol=0)
+    loss.backward()
+    parameters = dict(head.named_parameters())
+    gradients = {
+        key.removeprefix(f"{prefix}grad."): value
+        for key, value in expected.items()
+        if key.startswith(f"{prefix}grad.")
+    }
+    assert gradients
+    for key, gradient in gradients.items():
+        # float32 rounding moves ReLU / softmax boundaries: up to 1.7e-3 here, 3e-7 with both sides in float64
+        assert relative_error(parameters[key].grad, gradient) <= 5e-3, key
     with torch.no_grad():
         final = head.eval()(pyramid, images, images, iterations).predicted_disparity
     assert (final - expected[f"{prefix}disparity_final"]).abs().max() <= 1e-3
