@@ -115,15 +115,14 @@ class GMStereoBackend(nn.Module):
         if not self.regression_refinement:
             predictions.append(self.upsample_with_features(disparity, left))
             return self._output(predictions, output_all)
+        # GMStereo starts every step from this state, not from the previous step's
+        hidden, context = self.refine_proj(left).chunk(2, dim=1)
+        hidden, context = torch.tanh(hidden), torch.relu(context)
+        compute_dtype = hidden.dtype
         for iteration in range(num_iterations):
             disparity = disparity.detach()
             correlation = local_correlation_around_disparity(left, right, disparity, REFINEMENT_RADIUS)
-            # GMStereo starts every step from the projected features, not from the previous step's state
-            hidden, context = self.refine_proj(left).chunk(2, dim=1)
-            compute_dtype = hidden.dtype
-            _, mask, delta = self.refine(
-                torch.tanh(hidden), torch.relu(context), correlation.to(compute_dtype), disparity.to(compute_dtype)
-            )
+            _, mask, delta = self.refine(hidden, context, correlation.to(compute_dtype), disparity.to(compute_dtype))
             disparity = (disparity + delta.float()).clamp(min=0)
             if output_all or iteration == num_iterations - 1:
                 predictions.append(convex_upsample(disparity, mask, UPSAMPLE_FACTOR)[:, 0])
