@@ -54,6 +54,54 @@ def cyclic_shift(x: torch.Tensor, shift_h: int, shift_w: int) -> torch.Tensor:
     return x.index_select(1, shifted(x.shape[1], shift_h)).index_select(2, shifted(x.shape[2], shift_w))
 
 
+def _last_window_mask(
+    window_height: int, window_width: int, shift_h: int, shift_w: int, last_row: bool, last_col: bool, device
+) -> torch.Tensor:
+    """
+    The additive Swin mask of a window in the last row and/or the last column of the cyclically shifted map (the
+    others hold one region and need none): 0 within a region, -100 across regions, the last `shift` rows (columns) of
+    the window being those that came round from the other border. The windows of `shifted_window_mask` in that
+    position, built alone.
+
+    Returns:
+        (window pixels, window pixels).
+    """
+    rows = (torch.arange(window_height, device=device) >= window_height - shift_h).long() * last_row
+    cols = (torch.arange(window_width, device=device) >= window_width - shift_w).long() * last_col
+    region = (rows[:, None] * 2 + cols[None, :]).reshape(window_height * window_width)
+    return (region[:, None] != region[None, :]).float() * SHIFTED_WINDOW_MASK_VALUE
+
+
+def _shifted_window_attention(
+    windows: tuple[torch.Tensor, torch.Tensor, torch.Tensor], window_size: tuple[int, int], shift: tuple[int, int]
+) -> torch.Tensor:
+    """
+    Attention inside the windows of a cyclically shifted map with the Swin mask, windows given as (N, rows, cols,
+    window pixels, C) query, key and value.
+
+    The windows of one position class (inside, last column, last row, corner) share one mask, so each class is one
+    `scaled_dot_product_attention` call with one broadcast (1, 1, P, P) mask, or none inside: the fused kernels run,
+    and memory grows with the window rather than with a P x P mask and P x P scores for every window.
+    """
+    query = windows[0]
+    rows, cols = query.shape[1:3]
+    row_classes = [(slice(0, rows - 1), False), (slice(rows - 1, rows), True)] if shift[0] else [(slice(None), False)]
+    col_classes = [(slice(0, cols - 1), False), (slice(cols - 1, cols), True)] if shift[1] else [(slice(None), False)]
+    out_rows = []
+    for row_slice, last_row in row_classes:
+        out_cols = []
+        for col_slice, last_col in col_classes:
+            part = [t[:, row_slice, col_slice] for t in windows]
+            mask = None
+            if last_row or last_col:
+                mask = _last_window_mask(*window_size, *shift, last_row, last_col, query.device)
+                mask = mask.to(query.dtype)[None, None]
+            out = F.scaled_dot_product_attention(*(t.flatten(1, 2) for t in part), attn_mask=mask)
+            out_cols.append(out.view(part[0].shape))
+        out_rows.append(torch.cat(out_cols, dim=2) if len(out_cols) > 1 else out_cols[0])
+    return torch.cat(out_rows, dim=1) if len(out_rows) > 1 else out_rows[0]
+
+
 def window_attention(
     query: torch.Tensor,
     key: torch.Tensor,
@@ -81,14 +129,15 @@ def window_attention(
     if shift_h or shift_w:
         query, key, value = (cyclic_shift(t, shift_h, shift_w) for t in (query, key, value))
 
-    def to_windows(t: torch.Tensor) -> torch.Tensor:  # (N, H, W, C) -> (N, rows * cols, window pixels, C)
+    def to_windows(t: torch.Tensor) -> torch.Tensor:  # (N, H, W, C) -> (N, rows, cols, window pixels, C)
         t = t.reshape(batch, rows, window_height, cols, window_width, channels).transpose(2, 3)
-        return t.reshape(batch, rows * cols, window_height * window_width, channels)
+        return t.reshape(batch, rows, cols, window_height * window_width, channels)
 
-    mask = None
+    windows = (to_windows(query), to_windows(key), to_windows(value))
     if shift_h or shift_w:
-        mask = shifted_window_mask(height, width, rows, cols, query.device).to(query.dtype)
-    out = F.scaled_dot_product_attention(to_windows(query), to_windows(key), to_windows(value), attn_mask=mask)
+        out = _shifted_window_attention(windows, (window_height, window_width), (shift_h, shift_w))
+    else:
+        out = F.scaled_dot_product_attention(*(t.flatten(1, 2) for t in windows))
     out = out.reshape(batch, rows, cols, window_height, window_width, channels).transpose(2, 3)
     out = out.reshape(batch, height, width, channels)
     if shift_h or shift_w:

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
+
+CACHED_SIZES = 32
 
 
 def sine_position_embedding(
@@ -17,8 +20,27 @@ def sine_position_embedding(
     of the position scaled to (0, 2 pi] (DETR's `PositionEmbeddingSine(normalize=True)`).
 
     Returns:
-        (channels, height, width) float32 tensor.
+        (channels, height, width) float32 tensor. For concrete sizes outside tracing it is built once per size and
+        device and shared (never write to it); under `torch.compile` / `torch.export` it is computed in the graph.
     """
+    concrete = all(type(size) is int for size in (height, width, channels))
+    if concrete and not torch.compiler.is_compiling():
+        return _cached_embedding(height, width, channels, torch.device(device or "cpu"), temperature)
+    return _embedding(height, width, channels, device, temperature)
+
+
+@functools.lru_cache(maxsize=CACHED_SIZES)
+def _cached_embedding(
+    height: int, width: int, channels: int, device: torch.device, temperature: float
+) -> torch.Tensor:
+    # a normal tensor even when first asked for under inference_mode, so that autograd may use it later
+    with torch.inference_mode(False), torch.no_grad():
+        return _embedding(height, width, channels, device, temperature)
+
+
+def _embedding(
+    height: int, width: int, channels: int, device: torch.device | None, temperature: float
+) -> torch.Tensor:
     if channels % 4:
         raise ValueError(f"the sine position embedding needs a channel count divisible by 4, got {channels}")
     num_features = channels // 2

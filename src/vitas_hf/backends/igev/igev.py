@@ -124,10 +124,11 @@ class IGEVBackend(nn.Module):
 
         context = self.cnet(image_left, num_levels=self.num_gru_layers)
         hidden = [torch.tanh(level_hidden) for level_hidden, _ in context]
-        context = [
-            list(conv(torch.relu(level_context)).chunk(3, dim=1))
+        context = [  # per level the z and r biases stacked, as the fused z/r gate convolution adds them, and q's
+            conv(torch.relu(level_context)).split([2 * conv.out_channels // 3, conv.out_channels // 3], dim=1)
             for (_, level_context), conv in zip(context, self.context_zqr_convs, strict=True)
         ]
+        gates = self.update_block.gate_parameters()
 
         lookup = CombinedGeoEncodingVolume(
             match_left.float(), match_right.float(), geometry_volume.float(), self.num_levels, self.radius
@@ -140,9 +141,10 @@ class IGEVBackend(nn.Module):
         for iteration in range(num_iterations):
             disparity = disparity.detach()
             geometry = lookup(disparity, columns).to(compute_dtype)
-            hidden, mask_features, delta = self.update_block(hidden, context, geometry, disparity.to(compute_dtype))
+            hidden, delta = self.update_block(hidden, context, gates, geometry, disparity.to(compute_dtype))
             disparity = disparity + delta.float()
             if output_all or iteration == num_iterations - 1:
+                mask_features = self.update_block.mask_feat_4(hidden[0])
                 predictions.append(self.upsample_disparity(disparity, mask_features, stem_2x))
 
         return StereoBackendOutput(

@@ -10,7 +10,13 @@ from ...interpolation import resize_bilinear
 
 
 class ConvGRU(nn.Module):
-    """A 3x3 convolutional GRU whose gates also receive precomputed context biases `(cz, cr, cq)`."""
+    """
+    A 3x3 convolutional GRU whose gates also receive precomputed context biases.
+
+    The update (z) and reset (r) gates read the same input, so they run as one convolution whose weights are `convz`
+    and `convr` stacked (`gate_parameters`, taken once per forward pass by the caller); the parameters stay separate,
+    in IGEV-Stereo's layout.
+    """
 
     def __init__(self, hidden_dim: int, input_dim: int):
         super().__init__()
@@ -18,14 +24,33 @@ class ConvGRU(nn.Module):
         self.convr = nn.Conv2d(hidden_dim + input_dim, hidden_dim, 3, padding=1)
         self.convq = nn.Conv2d(hidden_dim + input_dim, hidden_dim, 3, padding=1)
 
-    def forward(self, hidden: torch.Tensor, context: list[torch.Tensor], *inputs: torch.Tensor) -> torch.Tensor:
-        """hidden (B, C_h, H, W), context = (cz, cr, cq) each (B, C_h, H, W), inputs (B, *, H, W) -> new hidden."""
-        cz, cr, cq = context
+    def gate_parameters(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The z and r convolutions as one: weight (2 C_h, C_h + C_in, 3, 3) and bias (2 C_h,), differentiable."""
+        return torch.cat((self.convz.weight, self.convr.weight)), torch.cat((self.convz.bias, self.convr.bias))
+
+    def forward(
+        self,
+        hidden: torch.Tensor,
+        context: tuple[torch.Tensor, torch.Tensor],
+        gates: tuple[torch.Tensor, torch.Tensor],
+        *inputs: torch.Tensor,
+    ) -> torch.Tensor:
+        """
+        Args:
+            hidden: (B, C_h, H, W) state.
+            context: the z and r biases stacked (B, 2 C_h, H, W), and the q bias (B, C_h, H, W).
+            gates: `gate_parameters()`.
+            inputs: (B, *, H, W) maps, concatenated to C_in channels.
+
+        Returns:
+            The new (B, C_h, H, W) state.
+        """
+        context_zr, context_q = context
         x = torch.cat(inputs, dim=1)
         hx = torch.cat((hidden, x), dim=1)
-        z = torch.sigmoid(self.convz(hx) + cz)
-        r = torch.sigmoid(self.convr(hx) + cr)
-        q = torch.tanh(self.convq(torch.cat((r * hidden, x), dim=1)) + cq)
+        weight, bias = gates
+        z, r = torch.sigmoid(F.conv2d(hx, weight, bias, padding=1) + context_zr).chunk(2, dim=1)
+        q = torch.tanh(self.convq(torch.cat((r * hidden, x), dim=1)) + context_q)
         return (1 - z) * hidden + z * q
 
 
@@ -89,30 +114,37 @@ class BasicMultiUpdateBlock(nn.Module):
         self.disp_head = DispHead(dim_4, hidden_dim=256)
         self.mask_feat_4 = nn.Sequential(nn.Conv2d(dim_4, 32, 3, padding=1), nn.ReLU())
 
+    def gate_parameters(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """The stacked z/r gate parameters of the GRUs in use, 1/4 first (see [`ConvGRU.gate_parameters`])."""
+        return [gru.gate_parameters() for gru in (self.gru04, self.gru08, self.gru16)[: self.num_levels]]
+
     def forward(
         self,
         hidden: list[torch.Tensor],
-        context: list[list[torch.Tensor]],
+        context: list[tuple[torch.Tensor, torch.Tensor]],
+        gates: list[tuple[torch.Tensor, torch.Tensor]],
         geometry: torch.Tensor,
         disparity: torch.Tensor,
-    ) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor]:
+    ) -> tuple[list[torch.Tensor], torch.Tensor]:
         """
         Args:
             hidden: GRU states, fine to coarse.
-            context: per level the (cz, cr, cq) biases.
+            context: per level the stacked (z, r) and the q biases.
+            gates: `gate_parameters()`, taken once per forward pass.
             geometry: (B, C_geo, H/4, W/4) looked-up geometry features.
             disparity: (B, 1, H/4, W/4) current disparity.
 
         Returns:
-            The new states, the (B, 32, H/4, W/4) mask features and the (B, 1, H/4, W/4) disparity update.
+            The new states and the (B, 1, H/4, W/4) disparity update. The mask features of the upsampling are
+            `mask_feat_4(states[0])`, computed only for the iterations that are upsampled.
         """
         hidden = list(hidden)
         if self.num_levels == 3:
-            hidden[2] = self.gru16(hidden[2], context[2], pool2x(hidden[1]))
+            hidden[2] = self.gru16(hidden[2], context[2], gates[2], pool2x(hidden[1]))
         if self.num_levels >= 2:
             coarser = (interp(hidden[2], hidden[1]),) if self.num_levels == 3 else ()
-            hidden[1] = self.gru08(hidden[1], context[1], pool2x(hidden[0]), *coarser)
+            hidden[1] = self.gru08(hidden[1], context[1], gates[1], pool2x(hidden[0]), *coarser)
         motion = self.encoder(disparity, geometry)
         coarser = (interp(hidden[1], hidden[0]),) if self.num_levels > 1 else ()
-        hidden[0] = self.gru04(hidden[0], context[0], motion, *coarser)
-        return hidden, self.mask_feat_4(hidden[0]), self.disp_head(hidden[0])
+        hidden[0] = self.gru04(hidden[0], context[0], gates[0], motion, *coarser)
+        return hidden, self.disp_head(hidden[0])
