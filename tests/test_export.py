@@ -3,6 +3,8 @@ model-code pieces that make it exportable compute what they replaced; `vitas-hf 
 
 from __future__ import annotations
 
+import importlib.util
+
 import onnx
 import pytest
 import torch
@@ -157,3 +159,20 @@ def test_cli_reports_an_unloadable_model(tmp_path, capsys):
     argv = ["export", "--model", str(tmp_path / "missing"), "--format", "onnx", "--output", str(tmp_path / "x.onnx")]
     assert main(argv) == 2
     assert "cannot load a model" in capsys.readouterr().err
+
+
+def test_cli_names_the_export_extra_when_onnxscript_is_missing(saved_model, tmp_path, capsys, monkeypatch):
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name: None if name == "onnxscript" else find_spec(name))
+    output = tmp_path / "tiny.onnx"
+    assert main(["export", "--model", str(saved_model), "--format", "onnx", "--output", str(output)]) == 2
+    assert "onnxscript: pip install 'vitas-hf[export]'" in capsys.readouterr().err
+    assert not output.exists()
+
+
+def test_cli_refuses_to_check_bfloat16_onnx_on_the_cpu_provider(saved_model, tmp_path, capsys):
+    output = tmp_path / "tiny.onnx"
+    argv = ["export", "--model", str(saved_model), "--format", "onnx", "--output", str(output), "--dtype", "bf16"]
+    assert main([*argv, "--check"]) == 2
+    assert "no bfloat16 Conv" in capsys.readouterr().err
+    assert not output.exists()

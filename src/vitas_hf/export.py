@@ -207,6 +207,13 @@ def main(args: argparse.Namespace) -> int:
     if args.batch_size < 1:
         print(f"vitas-hf export: --batch-size must be positive, got {args.batch_size}", file=sys.stderr)
         return 2
+    if args.check and args.format == "onnx" and args.dtype == "bf16":
+        print(
+            "vitas-hf export: --check runs ONNX Runtime's CPU provider, which has no bfloat16 Conv and refuses the "
+            "graph; check an fp32 or fp16 export, or run the bf16 file where bfloat16 kernels exist (TensorRT)",
+            file=sys.stderr,
+        )
+        return 2
     needed = ONNX_PACKAGES + (CHECK_PACKAGES if args.check else ()) if args.format == "onnx" else ()
     missing = missing_packages(needed)
     if missing:
