@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from collections.abc import Callable
@@ -92,6 +93,7 @@ def main() -> None:
     args = parser.parse_args()
 
     torch.set_num_threads(args.threads)
+    load_before = os.getloadavg()[0]
     model = build_model(args)
     module = ViTAStereoForExport(model, args.iterations)
     with tempfile.TemporaryDirectory() as folder:
@@ -131,7 +133,8 @@ def main() -> None:
                 f"(eager noise floor {result['eager_noise_floor_px']:.2e} px)"
             )
     report = {
-        "device": f"cpu ({args.threads} threads)",
+        "device": f"cpu ({args.threads} threads of {os.cpu_count()})",
+        "load_average_1min": [load_before, os.getloadavg()[0]],  # before and after: other work on the machine
         "iterations": args.iterations,
         "parameters": sum(p.numel() for p in model.parameters()),
         "export_seconds": export_seconds,
@@ -141,7 +144,7 @@ def main() -> None:
     }
     if args.output:
         Path(args.output).write_text(json.dumps(report, indent=2))
-    print(json.dumps({k: v for k, v in report.items() if k != "results"}))
+    print(json.dumps(report, indent=2))
 
 
 if __name__ == "__main__":
