@@ -165,6 +165,7 @@ def measure(
     repeats: int,
     warmup: int,
     split_stages: bool,
+    upsample_all: bool = False,
 ) -> dict:
     """Times `forward` (the model or its compiled form) on one pair; returns the numbers and the disparity."""
     device = left.device
@@ -174,7 +175,8 @@ def measure(
         for step in range(warmup + repeats):
             synchronize(device)
             start = time.perf_counter()
-            disparity = forward(left, right, num_iterations=iterations).predicted_disparity
+            output = forward(left, right, num_iterations=iterations, output_disparity_predictions=upsample_all)
+            disparity = output.predicted_disparity
             synchronize(device)
             if step >= warmup:
                 times.append(time.perf_counter() - start)
@@ -183,7 +185,7 @@ def measure(
         if split_stages:
             timer = StageTimer(model, device)
             with timer.attached():
-                model(left, right, num_iterations=iterations)
+                model(left, right, num_iterations=iterations, output_disparity_predictions=upsample_all)
             stages = timer.split()
     return {
         "seconds_min": round(min(times), 4),
@@ -244,6 +246,11 @@ def main() -> None:
     parser.add_argument("--channels-last", action="store_true", help="convolution weights channels-last")
     parser.add_argument("--compile", action="store_true", help="time torch.compile(model) (no stage split then)")
     parser.add_argument("--no-stages", action="store_true", help="skip the instrumented per-stage run")
+    parser.add_argument(
+        "--upsample-all",
+        action="store_true",
+        help="upsample every iteration, as the released code does at test time (default: the last only)",
+    )
     parser.add_argument("--output", type=Path, help="write the results as JSON here")
     parser.add_argument("--plot", type=Path, help="plot time and memory against pixels here (needs matplotlib)")
     args = parser.parse_args()
@@ -273,6 +280,7 @@ def main() -> None:
                 args.repeats,
                 args.warmup,
                 split_stages=not (args.compile or args.no_stages),
+                upsample_all=args.upsample_all,
             )
             disparity = result.pop("disparity")
             if dtype == torch.float32:
@@ -313,6 +321,7 @@ def main() -> None:
         "iterations": args.iterations,
         "channels_last": args.channels_last,
         "compile": args.compile,
+        "upsample_every_iteration": args.upsample_all,
         "time_exponent_in_pixels": exponents,
         "results": results,
     }

@@ -15,6 +15,7 @@ from transformers import Pipeline, PreTrainedModel
 from .configuration_vitastereo import ViTAStereoConfig
 from .data.io import read_image
 from .image_processing_vitastereo import ViTAStereoImageProcessor
+from .memory import available_memory, check_inference_memory
 from .visualization import DEFAULT_COLORMAP, colorize_disparity
 
 ImageSource = str | os.PathLike | PIL.Image.Image | np.ndarray | torch.Tensor
@@ -93,6 +94,9 @@ class StereoMatchingPipeline(Pipeline):
         resize_scale (`float`) or max_size (`int`): resize pairs before the model; disparity is brought back to the
             original size and scale.
         dtype (`"bfloat16"`, `"float16"` or `torch.dtype`): autocast the forward pass to this dtype.
+        memory_limit (`int`): bytes a forward pass may need, by `vitas_hf.memory.estimate_inference_memory`; a pass
+            estimated above it is refused with an `InsufficientMemoryError` that gives the estimate and a `max_size`
+            that fits. Default: the memory available when the pass starts; `float("inf")` turns the check off.
         focal_length (`float`, pixels) and baseline (`float`, metres): also return depth.
         colormap (`str`) and max_disparity (`float`): the colour scale of `"disparity"`.
     """
@@ -131,6 +135,7 @@ class StereoMatchingPipeline(Pipeline):
         baseline: float | None = None,
         colormap: str | None = None,
         max_disparity: float | None = None,
+        memory_limit: float | None = None,
     ) -> tuple[dict, dict, dict]:
         preprocess_params = {
             name: value
@@ -140,6 +145,10 @@ class StereoMatchingPipeline(Pipeline):
         forward_params = {} if num_iterations is None else {"num_iterations": num_iterations}
         if dtype is not None:
             forward_params["autocast_dtype"] = _autocast_dtype(dtype)
+        if memory_limit is not None:
+            if not memory_limit > 0:
+                raise ValueError(f"memory_limit must be a positive number of bytes, got {memory_limit}")
+            forward_params["memory_limit"] = memory_limit
         if (focal_length is None) != (baseline is None):
             raise ValueError("Depth needs both focal_length (pixels) and baseline (metres); got only one of them")
         if focal_length is not None and not (focal_length > 0 and baseline > 0):
@@ -211,9 +220,18 @@ class StereoMatchingPipeline(Pipeline):
         model_inputs: dict[str, Any],
         num_iterations: int | None = None,
         autocast_dtype: torch.dtype | None = None,
+        memory_limit: float | None = None,
     ) -> dict[str, torch.Tensor]:
         if autocast_dtype is not None and not torch.amp.is_autocast_available(self.device.type):
             raise ValueError(f"Autocast to {autocast_dtype} is not available on {self.device.type}")
+        batch_size, _, height, width = model_inputs["pixel_values_left"].shape
+        check_inference_memory(
+            self.model.config,
+            (height, width),
+            autocast_dtype or self.model.dtype,
+            available_memory(self.device) if memory_limit is None else memory_limit,
+            batch_size,
+        )
         autocast = (
             torch.autocast(self.device.type, dtype=autocast_dtype)
             if autocast_dtype is not None

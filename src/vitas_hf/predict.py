@@ -25,6 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .data.io import ImageFileError, read_image, write_kitti_disparity, write_pfm
+from .memory import InsufficientMemoryError
 from .visualization import COLORMAPS, DEFAULT_COLORMAP
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp")
@@ -191,6 +192,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", help="torch device, e.g. cpu or cuda:0 (default: the first GPU, else CPU)")
     parser.add_argument("--dtype", choices=("float32", "bfloat16", "float16"), default="float32", help="compute dtype")
     parser.add_argument("--batch-size", type=int, default=1, help="pairs per forward pass")
+    parser.add_argument(
+        "--memory-limit",
+        type=float,
+        help="GiB a forward pass may need (estimated before it runs; larger pairs are refused with the estimate and "
+        "a --max-size that fits); default: the memory available at that time",
+    )
+    parser.add_argument(
+        "--compile", action="store_true", help="run the model through torch.compile (slow first pass per size)"
+    )
     parser.add_argument("--focal-length", type=float, help="focal length in pixels; with --baseline writes depth")
     parser.add_argument("--baseline", type=float, help="camera baseline in metres; with --focal-length writes depth")
     parser.add_argument("--colormap", choices=sorted(COLORMAPS), default=DEFAULT_COLORMAP, help="colour scale")
@@ -248,7 +258,15 @@ def _check_model(model: str) -> None:
 def _check_options(args: argparse.Namespace) -> None:
     if (args.focal_length is None) != (args.baseline is None):
         raise ValueError("Depth needs both --focal-length and --baseline")
-    for flag in ("batch_size", "num_iterations", "max_size", "resize_scale", "focal_length", "baseline"):
+    for flag in (
+        "batch_size",
+        "num_iterations",
+        "max_size",
+        "resize_scale",
+        "focal_length",
+        "baseline",
+        "memory_limit",
+    ):
         value = getattr(args, flag)
         if value is not None and not value > 0:
             raise ValueError(f"--{flag.replace('_', '-')} must be positive, got {value}")
@@ -297,6 +315,12 @@ def main(args: argparse.Namespace) -> int:
         for name in ("num_iterations", "max_size", "resize_scale", "focal_length", "baseline", "max_disparity")
         if getattr(args, name) is not None
     }
+    if args.memory_limit is not None:
+        options["memory_limit"] = args.memory_limit * 2**30
+    if args.compile:
+        import torch
+
+        stereo.model = torch.compile(stereo.model)
     args.output.mkdir(parents=True, exist_ok=True)
 
     failed = []
@@ -312,7 +336,13 @@ def main(args: argparse.Namespace) -> int:
                     tqdm.write(f"failed {pair.name}: {error}", file=sys.stderr)
                     progress.update()
             if batch:
-                results = stereo(views, batch_size=len(batch), dtype=args.dtype, colormap=args.colormap, **options)
+                try:
+                    results = stereo(views, batch_size=len(batch), dtype=args.dtype, colormap=args.colormap, **options)
+                except InsufficientMemoryError as error:
+                    failed.extend(batch)
+                    tqdm.write(f"failed {_listing([pair.name for pair in batch])}: {error}", file=sys.stderr)
+                    progress.update(len(batch))
+                    continue
                 for pair, result in zip(batch, results, strict=True):
                     write_prediction(result, outputs[pair.name])
                 progress.update(len(batch))

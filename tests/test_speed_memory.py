@@ -1,0 +1,183 @@
+"""The faster and leaner computations compute what they replaced (windows with the Swin mask, the correlation
+volume, the fused GRU gates), and the memory estimate grows with the size, matches a measured peak and refuses
+passes that would not fit, in the pipeline and in `vitas-hf predict`."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import PIL.Image
+import pytest
+import torch
+import torch.nn.functional as F
+from transformers import pipeline
+
+from tests.helpers import random_pair, tiny_config, tiny_model
+from vitas_hf import ViTAStereoModel
+from vitas_hf.adapter.cam import shifted_window_mask, window_attention
+from vitas_hf.backends.igev.cost_volume import groupwise_correlation_volume
+from vitas_hf.backends.igev.update import ConvGRU
+from vitas_hf.cli import main
+from vitas_hf.memory import InsufficientMemoryError, check_inference_memory, estimate_inference_memory
+
+
+def dense_window_attention(query, key, value, rows, cols, shift):
+    """The reference: roll, one (windows, P, P) Swin mask for every window, attention, roll back."""
+    batch, height, width, channels = query.shape
+    window_height, window_width = height // rows, width // cols
+    shift_h, shift_w = (window_height // 2, window_width // 2) if shift else (0, 0)
+    query, key, value = (torch.roll(t, (-shift_h, -shift_w), (1, 2)) for t in (query, key, value))
+
+    def to_windows(t):
+        t = t.reshape(batch, rows, window_height, cols, window_width, channels).transpose(2, 3)
+        return t.reshape(batch, rows * cols, window_height * window_width, channels)
+
+    mask = shifted_window_mask(height, width, rows, cols, query.device) if shift_h or shift_w else None
+    out = F.scaled_dot_product_attention(to_windows(query), to_windows(key), to_windows(value), attn_mask=mask)
+    out = out.reshape(batch, rows, cols, window_height, window_width, channels).transpose(2, 3)
+    return torch.roll(out.reshape(batch, height, width, channels), (shift_h, shift_w), (1, 2))
+
+
+@pytest.mark.parametrize(
+    ("height", "width", "rows", "cols"),
+    [(8, 12, 2, 2), (6, 10, 2, 2), (16, 24, 4, 4), (12, 20, 12, 2), (4, 6, 2, 2)],  # odd windows, 1D rows
+)
+@pytest.mark.parametrize("shift", [False, True])
+def test_window_attention_by_position_class_is_the_masked_attention(height, width, rows, cols, shift):
+    generator = torch.Generator().manual_seed(height * width)
+    query, key, value = (torch.randn(2, height, width, 8, generator=generator) for _ in range(3))
+    expected = dense_window_attention(query, key, value, rows, cols, shift)
+    torch.testing.assert_close(window_attention(query, key, value, rows, cols, shift), expected, rtol=0, atol=1e-5)
+
+
+def test_correlation_volume_is_the_groupwise_definition():
+    generator = torch.Generator().manual_seed(0)
+    left, right = torch.randn(2, 12, 5, 20, generator=generator), torch.randn(2, 12, 5, 20, generator=generator)
+    volume = groupwise_correlation_volume(left, right, max_disparity=7, groups=3)
+    expected = torch.zeros(2, 3, 7, 5, 20)
+    for d in range(7):
+        product = left[..., d:] * right[..., : 20 - d]
+        expected[:, :, d, :, d:] = product.view(2, 3, 4, 5, 20 - d).mean(2)
+    assert volume.shape == (2, 3, 7, 5, 20)
+    torch.testing.assert_close(volume, expected, rtol=0, atol=1e-6)
+
+
+def test_fused_gru_gates_are_the_separate_convolutions_and_train_both():
+    torch.manual_seed(0)
+    gru = ConvGRU(8, 6)
+    hidden, inputs = torch.randn(1, 8, 5, 7), torch.randn(1, 6, 5, 7)
+    cz, cr, cq = torch.randn(3, 1, 8, 5, 7)
+    hx = torch.cat((hidden, inputs), dim=1)
+    z, r = torch.sigmoid(gru.convz(hx) + cz), torch.sigmoid(gru.convr(hx) + cr)
+    q = torch.tanh(gru.convq(torch.cat((r * hidden, inputs), dim=1)) + cq)
+    expected = (1 - z) * hidden + z * q
+    expected.sum().backward()
+    expected_grads = [gru.convz.weight.grad.clone(), gru.convr.weight.grad.clone()]
+    gru.zero_grad()
+
+    out = gru(hidden, (torch.cat((cz, cr), dim=1), cq), gru.gate_parameters(), inputs)
+    torch.testing.assert_close(out, expected)
+    out.sum().backward()
+    torch.testing.assert_close(gru.convz.weight.grad, expected_grads[0])
+    torch.testing.assert_close(gru.convr.weight.grad, expected_grads[1])
+
+
+def test_state_dict_keeps_the_separate_gate_weights():
+    keys = tiny_model().state_dict()
+    assert "backend.update_block.gru04.convz.weight" in keys and "backend.update_block.gru04.convr.weight" in keys
+
+
+def test_memory_estimate_grows_with_size_batch_and_precision():
+    config = tiny_config()
+    sizes = [(128, 256), (256, 256), (256, 512), (512, 1024), (1024, 1536), (2048, 3008)]
+    estimates = [estimate_inference_memory(config, size) for size in sizes]
+    assert estimates == sorted(estimates) and len(set(estimates)) == len(estimates)
+    assert estimate_inference_memory(config, (256, 512), batch_size=2) > estimates[2]
+    assert estimate_inference_memory(config, (256, 512), torch.bfloat16) < estimates[2]
+
+
+MEASURE_PEAK = """
+import sys, torch
+from pathlib import Path
+from tests.helpers import tiny_model, random_pair
+model = tiny_model()
+left, right = random_pair(1, 256, 512)
+status = lambda field: next(int(l.split()[1]) * 1024 for l in Path("/proc/self/status").read_text().splitlines()
+                            if l.startswith(field + ":"))
+Path("/proc/self/clear_refs").write_text("5")
+before = status("VmRSS")
+with torch.inference_mode():
+    model(left, right, num_iterations=2)
+print(status("VmHWM") - before)
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(), reason="needs Linux's resettable VmHWM")
+def test_memory_estimate_matches_a_measured_peak():
+    """The peak resident-set rise of one pass in a fresh process (as the check runs before a first pass)."""
+    root = Path(__file__).resolve().parents[1]
+    run = subprocess.run([sys.executable, "-c", MEASURE_PEAK], cwd=root, capture_output=True, text=True, check=True)
+    measured = int(run.stdout.split()[-1])
+    estimate = estimate_inference_memory(tiny_config(), (256, 512))
+    assert 0.5 * measured <= estimate <= 2 * measured, (estimate, measured)
+
+
+def test_memory_check_refuses_with_the_estimate_and_a_max_size_that_fits():
+    config = tiny_config()
+    limit = estimate_inference_memory(config, (512, 768))
+    assert check_inference_memory(config, (512, 768), torch.float32, limit) == limit
+    with pytest.raises(InsufficientMemoryError, match=r"needs about .* GiB.*--max-size (\d+)") as error:
+        check_inference_memory(config, (1024, 1536), torch.float32, limit)
+    side = int(error.value.args[0].split("--max-size ")[1].split(")")[0])
+    assert side % config.padding_multiple == 0 and side <= 768
+    scaled = (math.ceil(1024 * side / 1536 / 64) * 64, side)
+    assert estimate_inference_memory(config, scaled) <= limit
+
+
+def test_pipeline_refuses_a_pair_over_the_memory_limit():
+    stereo = pipeline("stereo-matching", model=tiny_model())
+    rng = np.random.default_rng(0)
+    left, right = (rng.integers(0, 255, (64, 128, 3), dtype=np.uint8) for _ in range(2))
+    with pytest.raises(InsufficientMemoryError, match="max_size="):
+        stereo((left, right), memory_limit=1024, num_iterations=1)
+    result = stereo((left, right), memory_limit=float("inf"), num_iterations=1)
+    assert result["predicted_disparity"].shape == (64, 128)
+
+
+def test_predict_cli_reports_a_pair_over_the_memory_limit(tmp_path, capsys):
+    model_dir = tmp_path / "model"
+    tiny_model().save_pretrained(model_dir)
+    rng = np.random.default_rng(0)
+    for name in ("left.png", "right.png"):
+        PIL.Image.fromarray(rng.integers(0, 255, (64, 128, 3), dtype=np.uint8)).save(tmp_path / name)
+    argv = ["predict", "--model", str(model_dir), "--left", str(tmp_path / "left.png")]
+    argv += ["--right", str(tmp_path / "right.png"), "--output", str(tmp_path / "out"), "--memory-limit", "1e-6"]
+    assert main(argv) == 1
+    error = capsys.readouterr().err
+    assert "needs about" in error and "--max-size" in error
+    assert not (tmp_path / "out" / "left_disp.pfm").exists()
+
+
+def test_bfloat16_weights_give_float32_disparity(tmp_path):
+    tiny_model().save_pretrained(tmp_path)
+    model = ViTAStereoModel.from_pretrained(tmp_path, dtype=torch.bfloat16).eval()
+    assert model.dtype == torch.bfloat16
+    with torch.inference_mode():
+        output = model(*random_pair(1, 64, 128), num_iterations=2)
+    assert output.predicted_disparity.dtype == torch.float32
+    assert torch.isfinite(output.predicted_disparity).all()
+
+
+def test_position_embeddings_cached_under_inference_mode_serve_training():
+    model = tiny_model()
+    left, right = random_pair(1, 64, 128, seed=3)
+    with torch.inference_mode():
+        model(left, right, num_iterations=1)
+    model.train()
+    loss = model(left, right, labels=torch.full((1, 64, 128), 3.0), num_iterations=1).loss
+    loss.backward()
+    assert model.adapter.cam[0].layers[0].self_attention.query.weight.grad is not None
