@@ -16,8 +16,11 @@ import torch
 
 from .configuration_vitastereo import ViTAStereoConfig
 
-OVERHEAD = 1.25
-"""Factor on the largest phase: allocator caching and fragmentation, small temporaries."""
+OVERHEAD = 2.2
+"""Factor on the largest phase: allocator caching and fragmentation, temporaries not counted one by one. Set so that
+the estimate covers the measured first-pass peak of the released sizes at 384x1280 (1410 MiB, float32; estimate
+1449 MiB) and lies within 1.5x of that of the
+tiny test model (272 MiB at 256x512, 904 MiB at 512x1024)."""
 WORKSPACE = 64 * 2**20
 """Bytes allocated on a first pass whatever the size: convolution workspaces, thread-local buffers."""
 GEOMETRY_CHANNELS = 8  # the IGEV geometry volume's width
