@@ -39,6 +39,10 @@ def estimate_inference_memory(
     """
     Bytes of activation memory one inference forward pass needs (no weights, no gradients).
 
+    The back-end terms are IGEV-Stereo's (its 1/4 all-pairs row correlation and geometry volume are the largest of
+    the three back ends); for `backend="gmstereo"` (global correlation at 1/8, local ones after) and
+    `backend="crestereo"` (local correlation only) the estimate is an upper bound.
+
     Args:
         config: the model's configuration.
         size: padded input (height, width), multiples of `config.padding_multiple`.
