@@ -39,9 +39,9 @@ def estimate_inference_memory(
     """
     Bytes of activation memory one inference forward pass needs (no weights, no gradients).
 
-    The back-end terms are IGEV-Stereo's (its 1/4 all-pairs row correlation and geometry volume are the largest of
-    the three back ends); for `backend="gmstereo"` (global correlation at 1/8, local ones after) and
-    `backend="crestereo"` (local correlation only) the estimate is an upper bound.
+    The back-end terms model IGEV-Stereo's back end only. For `backend="crestereo"` (local correlations) they
+    over-estimate; for `backend="gmstereo"` they are not a bound: its global propagation at 1/8 attends over every
+    pair of 1/8 pixels, which grows with the square of the pixel count and is not modelled here.
 
     Args:
         config: the model's configuration.
