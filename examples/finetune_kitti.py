@@ -576,8 +576,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    finally:  # also when training stops with an error: a live gloo process group aborts the interpreter's exit
-        if torch.distributed.is_initialized():
-            torch.distributed.destroy_process_group()
+    main()

@@ -9,6 +9,7 @@ alike, then take the next step alike. Each process writes what it saw to `OUTPUT
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -81,9 +82,10 @@ def check_nan_guard_across_processes(output_dir: Path, nan_policy: str) -> None:
         seen["after_step"] = parameter_sum(model)
         seen["finite"] = all(bool(torch.isfinite(p).all()) for p in model.parameters())
     (output_dir / f"rank{accelerator.process_index}.json").write_text(json.dumps(seen))
-    # Without this, gloo's threads may still run when the interpreter exits: "terminate called without an active
-    # exception" and SIGABRT, now and then.
-    accelerator.end_training()
+    # Every collective has completed on both processes by now. Leave without tearing gloo down: at interpreter exit
+    # its threads abort now and then ("terminate called without an active exception", SIGABRT), and
+    # destroy_process_group was seen to hang under load.
+    os._exit(0)
 
 
 if __name__ == "__main__":
