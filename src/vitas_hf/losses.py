@@ -13,6 +13,13 @@ def valid_disparity_mask(target: torch.Tensor, max_disparity: float) -> torch.Te
     return torch.isfinite(target) & (target > 0) & (target < max_disparity)
 
 
+def _check_label_shape(prediction: torch.Tensor, target: torch.Tensor) -> None:
+    if prediction.shape != target.shape:
+        raise ValueError(
+            f"labels must have the shape of the predicted disparity {tuple(prediction.shape)}, got {tuple(target.shape)}"
+        )
+
+
 def _valid_pixels(
     target: torch.Tensor, max_disparity: float, valid_mask: torch.Tensor | None
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -62,11 +69,7 @@ def sequence_loss(
         from, and a loss of 0 would pass for a perfect prediction. Leave those samples out (as
         `vitas_hf.training.GuardedOptimizationStep` does) or skip non-finite losses.
     """
-    if initial_disparity.shape != target.shape:
-        raise ValueError(
-            f"labels must have the shape of the predicted disparity {tuple(initial_disparity.shape)}, "
-            f"got {tuple(target.shape)}"
-        )
+    _check_label_shape(initial_disparity, target)
     if len(disparity_predictions) == 0:
         raise ValueError("sequence_loss needs at least one disparity prediction")
     target, masked_mean = _masked_target_and_mean(target, max_disparity, valid_mask)
@@ -101,11 +104,7 @@ def smooth_l1_sequence_loss(
     """
     if len(disparity_predictions) == 0:
         raise ValueError("smooth_l1_sequence_loss needs at least one disparity prediction")
-    if disparity_predictions[0].shape != target.shape:
-        raise ValueError(
-            f"labels must have the shape of the predicted disparity {tuple(disparity_predictions[0].shape)}, "
-            f"got {tuple(target.shape)}"
-        )
+    _check_label_shape(disparity_predictions[0], target)
     target, masked_mean = _masked_target_and_mean(target, max_disparity, valid_mask)
     n = len(disparity_predictions)
     return sum(
@@ -140,11 +139,7 @@ def flow_sequence_loss(
     """
     if len(disparity_predictions) == 0 or len(disparity_predictions) != len(vertical_flow_predictions):
         raise ValueError("flow_sequence_loss needs as many (at least one) horizontal and vertical predictions")
-    if disparity_predictions[0].shape != target.shape:
-        raise ValueError(
-            f"labels must have the shape of the predicted disparity {tuple(disparity_predictions[0].shape)}, "
-            f"got {tuple(target.shape)}"
-        )
+    _check_label_shape(disparity_predictions[0], target)
     valid, target = _valid_pixels(target, max_disparity, valid_mask)
 
     def mean_error(horizontal: torch.Tensor, vertical: torch.Tensor) -> torch.Tensor:
