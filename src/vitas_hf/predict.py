@@ -29,10 +29,6 @@ from .memory import InsufficientMemoryError
 from .visualization import COLORMAPS, DEFAULT_COLORMAP
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp")
-FOLDER_LAYOUTS = (("image_2", "image_3"), ("colored_0", "colored_1"))
-"""Dataset layouts with one folder per view, paired by file name: KITTI 2015, then KITTI 2012."""
-SCENE_VIEWS = ("im0.png", "im1.png")
-"""Middlebury and ETH3D: one folder per scene holding both views."""
 GLOB_CHARACTERS = frozenset("*?[")
 MAX_LISTED = 10
 HUB_ID = re.compile(r"[\w.-]+(/[\w.-]+)?")
@@ -107,10 +103,13 @@ def pair_arguments(left: str, right: str) -> list[StereoPairFiles]:
 
 
 def pair_dataset(folder: Path) -> list[StereoPairFiles]:
-    """Pairs of a dataset folder in a known layout (see the module docstring)."""
+    """Pairs of a dataset folder in a known layout (see the module docstring), as the dataset layouts name them."""
+    from .data.layouts import KITTI_FOLDERS, SCENE_VIEWS  # only here: importing `datasets` delays every command
+
     if not folder.is_dir():
         raise ValueError(f"{folder} is not a folder")
-    for left_name, right_name in FOLDER_LAYOUTS:
+    folder_layouts = [KITTI_FOLDERS[year][:2] for year in (2015, 2012)]  # one folder per view, paired by file name
+    for left_name, right_name in folder_layouts:
         if (folder / left_name).is_dir() and (folder / right_name).is_dir():
             return pair_folders(folder / left_name, folder / right_name)
     scenes = (
@@ -119,7 +118,7 @@ def pair_dataset(folder: Path) -> list[StereoPairFiles]:
         else sorted(p.parent for p in folder.glob(f"*/{SCENE_VIEWS[0]}"))
     )
     if not scenes:
-        layouts = ", ".join(f"{left}/ + {right}/" for left, right in FOLDER_LAYOUTS)
+        layouts = ", ".join(f"{left}/ + {right}/" for left, right in folder_layouts)
         raise ValueError(f"No known stereo layout in {folder} (looked for {layouts}, */{' + */'.join(SCENE_VIEWS)})")
     unmatched = [scene / SCENE_VIEWS[1] for scene in scenes if not (scene / SCENE_VIEWS[1]).is_file()]
     if unmatched:
