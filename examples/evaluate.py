@@ -29,8 +29,8 @@ from vitas_hf.data.datasets import (
     reader_options,
     split_missing_files,
 )
+from vitas_hf.evaluation import evaluate_stereo, seconds_per_pair
 from vitas_hf.metrics import StereoMetrics
-from vitas_hf.training import evaluate_stereo, seconds_per_pair
 
 TABLE_COLUMNS = [
     ("EPE (px)", "epe_all"),

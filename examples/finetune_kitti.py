@@ -41,6 +41,7 @@ from vitas_hf.data.datasets import (
     split_missing_files,
     with_stereo_transform,
 )
+from vitas_hf.evaluation import evaluate_stereo, seconds_per_pair
 from vitas_hf.metrics import StereoMetrics
 from vitas_hf.training import (
     CHECKPOINT_PATTERN,
@@ -52,12 +53,10 @@ from vitas_hf.training import (
     TrainingState,
     any_process,
     checkpoint_dirs,
-    evaluate_stereo,
     prune_checkpoints,
     resolve_checkpoint,
     save_checkpoint,
     save_pretrained_atomically,
-    seconds_per_pair,
 )
 
 logger = get_logger(__name__)

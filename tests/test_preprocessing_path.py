@@ -9,9 +9,10 @@ import torch
 
 from tests.dataset_writers import write_kitti
 from vitas_hf import StereoMatchingPipeline
-from vitas_hf.data.datasets import StereoTransform, collate_stereo_batch, load_stereo_records
+from vitas_hf.data.layouts import load_stereo_records
+from vitas_hf.data.transforms import StereoTransform, collate_stereo_batch
+from vitas_hf.evaluation import evaluate_stereo
 from vitas_hf.metrics import StereoMetrics
-from vitas_hf.training import evaluate_stereo
 
 SIZE = (40, 90)  # padded to 64 x 128 by the processor
 

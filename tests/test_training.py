@@ -18,13 +18,13 @@ from tests.dataset_writers import write_kitti
 from tests.helpers import tiny_model
 from tests.training_helpers import guarded_step, make_batch, stack_batches
 from vitas_hf.data.io import write_kitti_disparity
+from vitas_hf.evaluation import evaluate_stereo
 from vitas_hf.image_processing_vitastereo import pad_to_multiple
 from vitas_hf.metrics import StereoMetrics
 from vitas_hf.training import (
     EpochSampler,
     NonFiniteLossError,
     TrainingState,
-    evaluate_stereo,
     find_latest_checkpoint,
     resolve_checkpoint,
     save_checkpoint,

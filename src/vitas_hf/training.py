@@ -1,6 +1,5 @@
 """
-Pieces of the ViTAStereo training loop on Accelerate, shared by `examples/finetune_kitti.py`,
-`examples/evaluate.py` and the tests.
+Pieces of the ViTAStereo training loop on Accelerate, shared by `examples/finetune_kitti.py` and the tests.
 
 - [`EpochSampler`]: a shuffle per epoch from `(seed, epoch)`, the same on every process and after a resume.
 - [`GuardedOptimizationStep`]: forward and backward of each micro-batch under `accelerator.accumulate`, a NaN / inf
@@ -8,21 +7,17 @@ Pieces of the ViTAStereo training loop on Accelerate, shared by `examples/finetu
   scheduler steps.
 - [`save_checkpoint`] (atomic: written to a hidden folder, then renamed), [`find_latest_checkpoint`] (only complete
   checkpoints), [`TrainingState`] (step counters saved in each checkpoint).
-- [`evaluate_stereo`]: the metrics of [`~vitas_hf.metrics.StereoMetrics`] over a split, sharded across processes.
-- [`padded_model_inputs`]: a collated batch padded for the model by the image processor, which also crops the
-  predictions back: training, evaluation and the pipeline share that one implementation.
+- Batches are padded for the model by [`~vitas_hf.ViTAStereoImageProcessor.pad`], as in evaluation
+  ([`~vitas_hf.evaluation.evaluate_stereo`]) and the pipeline: one implementation.
 - [`LauncherWatch`]: notices that the launcher (`accelerate launch`, `torchrun`) of a worker process has died.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import shutil
-import statistics
-import time
 import warnings
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
@@ -35,10 +30,9 @@ from accelerate import Accelerator
 from accelerate.logging import get_logger
 from accelerate.utils import gather_object
 
-from .data.datasets import TENSOR_KEYS
+from .data.transforms import TENSOR_KEYS
 from .image_processing_vitastereo import ViTAStereoImageProcessor
 from .losses import valid_disparity_mask
-from .metrics import StereoMetrics
 
 logger = get_logger(__name__)
 
@@ -204,18 +198,6 @@ class LauncherWatch:
         return self.launcher_pid is not None and os.getppid() != self.launcher_pid
 
 
-def padded_model_inputs(
-    batch: dict[str, Any], image_processor: ViTAStereoImageProcessor, labels: bool = True
-) -> dict[str, torch.Tensor]:
-    """
-    The model's keyword arguments for a collated batch, by [`~vitas_hf.ViTAStereoImageProcessor.pad`]: both views
-    padded bottom/right with 0 (in normalised space, as the released code) to the processor's `pad_multiple`, the
-    labels (with `labels=True`; unknown pixels are 0 in `disparity` already) padded with 0, and `resized_sizes`, the
-    valid region that `post_process_disparity` crops back to.
-    """
-    return dict(image_processor.pad(batch["left"], batch["right"], labels=batch["disparity"] if labels else None))
-
-
 def drop_samples_without_ground_truth(
     batch: dict[str, Any], max_disparity: float
 ) -> tuple[dict[str, Any], list[tuple[str, str]]]:
@@ -321,7 +303,7 @@ class GuardedOptimizationStep:
             return self._finish_window()
 
     def _forward_backward(self, batch: dict[str, Any], step: int) -> None:
-        inputs = padded_model_inputs(batch, self.image_processor)
+        inputs = dict(self.image_processor.pad(batch["left"], batch["right"], labels=batch["disparity"]))
         del inputs["resized_sizes"]  # the loss needs no crop; under DDP on GPUs a check of the sizes would sync
         loss = self.model(**inputs, num_iterations=self.num_iterations).loss
         if any_process(self.accelerator, not torch.isfinite(loss.detach()).item()):
@@ -353,78 +335,6 @@ class GuardedOptimizationStep:
         return result
 
 
-@torch.inference_mode()
-def evaluate_stereo(
-    model: torch.nn.Module,
-    dataloader: torch.utils.data.DataLoader,
-    accelerator: Accelerator,
-    metrics: StereoMetrics,
-    num_iterations: int | None = None,
-    image_processor: ViTAStereoImageProcessor | None = None,
-) -> list[dict[str, Any]]:
-    """
-    Runs `model` (in eval mode) over a prepared dataloader of collated batches and adds every image to `metrics`.
-
-    Inputs are padded by `image_processor` (by default the one the pipeline builds for the model) and predictions
-    cropped back by its `post_process_disparity`, as the pipeline does. The statistics are gathered
-    from all processes (duplicates of Accelerate's even batches dropped), so `metrics.compute()` gives the same
-    result on every process.
-
-    Returns:
-        One dict per image, on every process: `dataset`, `frame_id`, `seconds` (model time for the pair),
-        `no_ground_truth` and its metrics; an image without a valid ground-truth pixel (below `metrics.max_disparity`)
-        has `no_ground_truth=True`, no metrics, and is left out of `metrics`; a bad sample (skipped by the transform)
-        appears with its `error` instead.
-    """
-    model = accelerator.unwrap_model(model)  # no DDP collectives: a process may have fewer usable images
-    image_processor = image_processor or ViTAStereoImageProcessor(pad_multiple=model.config.padding_multiple)
-    was_training = model.training
-    model.eval()
-    rows = []
-    for batch in dataloader:
-        local = [{"dataset": None, "frame_id": None, "error": error} for error in batch["bad_samples"]]
-        if batch["left"] is not None:
-            if accelerator.device.type == "cuda":
-                torch.cuda.synchronize(accelerator.device)
-            start = time.perf_counter()
-            inputs = padded_model_inputs(batch, image_processor, labels=False)
-            output = model(**inputs, num_iterations=num_iterations)
-            crops = image_processor.post_process_disparity(output, resized_sizes=inputs["resized_sizes"])
-            prediction = torch.stack([crop["predicted_disparity"] for crop in crops])
-            if accelerator.device.type == "cuda":
-                torch.cuda.synchronize(accelerator.device)
-            seconds = (time.perf_counter() - start) / len(prediction)
-            image_statistics = metrics.image_statistics(
-                prediction, batch["disparity"], batch["valid"], batch["noc_valid"]
-            ).cpu()
-            for index, frame_id in enumerate(batch["frame_id"]):
-                local.append(
-                    {
-                        "dataset": batch["dataset"][index],
-                        "frame_id": frame_id,
-                        "seconds": seconds,
-                        "statistics": image_statistics[index].tolist(),
-                        "error": None,
-                    }
-                )
-        rows += accelerator.gather_for_metrics(local, use_gather_object=True)
-    model.train(was_training)
-    for row in rows:
-        if row["error"] is None:
-            statistics_tensor = torch.tensor(row.pop("statistics"), dtype=torch.float64)
-            row["no_ground_truth"] = bool(statistics_tensor[0, 0] == 0)  # no valid pixel: nothing to measure
-            if not row["no_ground_truth"]:
-                metrics.add_statistics(statistics_tensor[None])
-                row.update(metrics.metrics_from_statistics(statistics_tensor))
-    return rows
-
-
-def seconds_per_pair(rows: list[dict[str, Any]]) -> float:
-    """The median model time per pair of [`evaluate_stereo`]'s rows (the median leaves out the warm-up of the first)."""
-    times = [row["seconds"] for row in rows if row.get("error") is None]
-    return statistics.median(times) if times else math.nan
-
-
 __all__ = [
     "EpochSampler",
     "GuardedOptimizationStep",
@@ -435,12 +345,9 @@ __all__ = [
     "any_process",
     "checkpoint_dirs",
     "drop_samples_without_ground_truth",
-    "evaluate_stereo",
     "find_latest_checkpoint",
-    "padded_model_inputs",
     "prune_checkpoints",
     "resolve_checkpoint",
     "save_checkpoint",
     "save_pretrained_atomically",
-    "seconds_per_pair",
 ]
