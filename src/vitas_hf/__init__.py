@@ -4,10 +4,10 @@ from transformers import AutoConfig, AutoImageProcessor, AutoModel
 from transformers.pipelines import PIPELINE_REGISTRY
 
 from .configuration_vitastereo import ViTAStereoConfig
-from .image_processing_vitastereo import ViTAStereoImageProcessor
+from .image_processing_vitastereo import ViTAStereoImageProcessor, disparity_to_depth
 from .metrics import StereoMetrics
 from .modeling_vitastereo import ViTAStereoModel, ViTAStereoOutput, ViTAStereoPreTrainedModel
-from .pipeline_stereo_matching import StereoMatchingPipeline, disparity_to_depth
+from .pipeline_stereo_matching import StereoMatchingPipeline
 from .visualization import colorize_disparity
 
 AutoConfig.register(ViTAStereoConfig.model_type, ViTAStereoConfig, exist_ok=True)

@@ -14,7 +14,7 @@ from transformers import Pipeline, PreTrainedModel
 
 from .configuration_vitastereo import ViTAStereoConfig
 from .data.io import read_image
-from .image_processing_vitastereo import ViTAStereoImageProcessor
+from .image_processing_vitastereo import ViTAStereoImageProcessor, check_depth_camera, disparity_to_depth
 from .memory import available_memory, check_inference_memory
 from .visualization import DEFAULT_COLORMAP, colorize_disparity
 
@@ -22,22 +22,6 @@ ImageSource = str | os.PathLike | PIL.Image.Image | np.ndarray | torch.Tensor
 """One view for the pipeline: an image file path, or anything [`ViTAStereoImageProcessor`] takes."""
 
 AUTOCAST_DTYPES = {"bfloat16": torch.bfloat16, "float16": torch.float16}
-
-
-def disparity_to_depth(disparity: torch.Tensor, focal_length: float, baseline: float) -> torch.Tensor:
-    """
-    Depth in metres from disparity in pixels: `focal_length * baseline / disparity`.
-
-    Args:
-        disparity: disparity map in pixels, any shape.
-        focal_length: focal length of the rectified cameras in pixels (at the resolution of `disparity`).
-        baseline: distance between the two camera centres in metres.
-
-    Returns:
-        A tensor like `disparity`; 0 where the disparity is not positive (no finite depth), never inf or NaN.
-    """
-    valid = torch.isfinite(disparity) & (disparity > 0)
-    return torch.where(valid, focal_length * baseline / torch.where(valid, disparity, 1.0), 0.0)
 
 
 def _autocast_dtype(dtype: str | torch.dtype | None) -> torch.dtype | None:
@@ -149,10 +133,7 @@ class StereoMatchingPipeline(Pipeline):
             if not memory_limit > 0:
                 raise ValueError(f"memory_limit must be a positive number of bytes, got {memory_limit}")
             forward_params["memory_limit"] = memory_limit
-        if (focal_length is None) != (baseline is None):
-            raise ValueError("Depth needs both focal_length (pixels) and baseline (metres); got only one of them")
-        if focal_length is not None and not (focal_length > 0 and baseline > 0):
-            raise ValueError(f"focal_length and baseline must be positive, got {focal_length} and {baseline}")
+        check_depth_camera(focal_length, baseline)
         postprocess_params = {
             name: value
             for name, value in (
@@ -266,4 +247,4 @@ class StereoMatchingPipeline(Pipeline):
         return results
 
 
-__all__ = ["StereoMatchingPipeline", "disparity_to_depth"]
+__all__ = ["StereoMatchingPipeline"]

@@ -25,6 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .data.io import ImageFileError, read_image, write_kitti_disparity, write_pfm
+from .image_processing_vitastereo import check_depth_camera
 from .memory import InsufficientMemoryError
 from .visualization import COLORMAPS, DEFAULT_COLORMAP
 
@@ -255,17 +256,8 @@ def _check_model(model: str) -> None:
 
 
 def _check_options(args: argparse.Namespace) -> None:
-    if (args.focal_length is None) != (args.baseline is None):
-        raise ValueError("Depth needs both --focal-length and --baseline")
-    for flag in (
-        "batch_size",
-        "num_iterations",
-        "max_size",
-        "resize_scale",
-        "focal_length",
-        "baseline",
-        "memory_limit",
-    ):
+    check_depth_camera(args.focal_length, args.baseline, names=("--focal-length", "--baseline"))
+    for flag in ("batch_size", "num_iterations", "max_size", "resize_scale", "memory_limit"):
         value = getattr(args, flag)
         if value is not None and not value > 0:
             raise ValueError(f"--{flag.replace('_', '-')} must be positive, got {value}")

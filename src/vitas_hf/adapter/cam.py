@@ -6,8 +6,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..backends.base import split_views
 from .position import sine_position_embedding
+from .pyramid import split_views
 
 SHIFTED_WINDOW_MASK_VALUE = -100.0
 
@@ -210,11 +210,12 @@ class CrossAttentionModule(nn.Module):
         self.layers = nn.ModuleList([CAMBlock(channels, ffn_expansion) for _ in range(num_layers)])
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
-        """(2B, C, H, W), left views first -> (2B, C, H, W)."""
+        """
+        (2B, C, H, W), left views first -> (2B, C, H, W). H and W split into `num_splits` whole windows: the model
+        checks its inputs against `config.padding_multiple`, which the config checks against the window counts.
+        """
         _, channels, height, width = features.shape
         k = self.num_splits
-        if height % k or width % k:
-            raise ValueError(f"a {height}x{width} CAM level does not split into {k}x{k} windows")
         position = sine_position_embedding(height // k, width // k, channels, features.device)
         features = features + position.to(features.dtype).repeat(1, k, k)
         features = features.permute(0, 2, 3, 1)  # (2B, H, W, C)

@@ -5,10 +5,10 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..backends.base import FeaturePyramid
 from ..configuration_vitastereo import ViTAStereoConfig
 from .cam import CrossAttentionModule
 from .pafm import PreservingAttentionFusionModule
+from .pyramid import FeaturePyramid
 from .sdm import ScaleDiversityModule
 
 

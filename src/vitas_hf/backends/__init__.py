@@ -8,8 +8,9 @@ from __future__ import annotations
 
 from torch import nn
 
+from ..adapter.pyramid import FeaturePyramid
 from ..configuration_vitastereo import ViTAStereoConfig
-from .base import FeaturePyramid, StereoBackendOutput
+from .base import StereoBackendOutput
 from .crestereo import CREStereoBackend
 from .gmstereo import GMStereoBackend
 from .igev import IGEVBackend

@@ -1,37 +1,11 @@
-"""The interface between the ViTAS adapter and a cost-volume back end."""
+"""What a cost-volume back end returns. Its input, the adapter's [`~vitas_hf.adapter.pyramid.FeaturePyramid`], is
+defined beside the adapter, so that the adapter needs nothing from the back ends."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import torch
-
-
-def split_views(stacked: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """
-    (2B, ...) with the left views first -> the (B, ...) left and right halves. Slices rather than `chunk(2)`, whose
-    chunk count `torch.export` cannot prove to be 2 for a symbolic batch.
-    """
-    batch = stacked.shape[0] // 2
-    return stacked[:batch], stacked[batch:]
-
-
-@dataclass
-class FeaturePyramid:
-    """
-    The adapter's output: for each view, feature maps at 1/4, 1/8, 1/16 and 1/32 of the input, fine to coarse.
-
-    `left[i]` and `right[i]` are (B, C_i, H / 2^(i+2), W / 2^(i+2)).
-    """
-
-    left: list[torch.Tensor]
-    right: list[torch.Tensor]
-
-    @classmethod
-    def from_stacked_views(cls, levels: list[torch.Tensor]) -> FeaturePyramid:
-        """Splits (2B, ...) maps, left views first, into the two views."""
-        left, right = zip(*(split_views(level) for level in levels), strict=True)
-        return cls(left=list(left), right=list(right))
 
 
 @dataclass

@@ -7,10 +7,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ...adapter.pyramid import FeaturePyramid
 from ...configuration_vitastereo import ViTAStereoConfig
 from ...interpolation import resize_bilinear
 from ...losses import flow_sequence_loss
-from ..base import FeaturePyramid, StereoBackendOutput
+from ..base import StereoBackendOutput
 from ..raft_update import HIDDEN_CHANNELS, BasicUpdateBlock, convex_upsample
 from .correlation import NUM_GROUPS, SEARCH_POINTS, deformable_group_correlation, warped_group_correlation
 

@@ -6,10 +6,11 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from ...adapter.pyramid import FeaturePyramid
 from ...configuration_vitastereo import ViTAStereoConfig
 from ...interpolation import resize_bilinear
 from ...losses import smooth_l1_sequence_loss
-from ..base import FeaturePyramid, StereoBackendOutput
+from ..base import StereoBackendOutput
 from ..raft_update import HIDDEN_CHANNELS, BasicUpdateBlock, convex_upsample
 from .matching import (
     global_correlation_disparity,

@@ -25,9 +25,7 @@ def groupwise_correlation_volume(
     Returns:
         (B, G, D, H, W).
     """
-    batch, channels, height, width = left.shape
-    if channels % groups:
-        raise ValueError(f"{channels} matching channels do not split into {groups} groups")
+    batch, channels, height, width = left.shape  # groups divide channels: checked by ViTAStereoConfig
     per_group = channels // groups
     left = left.reshape(batch, groups, per_group, height, width)
     # one product per disparity against the right map shifted by d, zeros shifted in from the left border: a few

@@ -6,9 +6,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ...adapter.pyramid import FeaturePyramid, split_views
 from ...configuration_vitastereo import ViTAStereoConfig
 from ...losses import sequence_loss
-from ..base import FeaturePyramid, StereoBackendOutput, split_views
+from ..base import StereoBackendOutput
 from .blocks import BasicConv, Conv2x, FeatureAtt
 from .context import MultiBasicEncoder
 from .cost_volume import (
@@ -106,7 +107,7 @@ class IGEVBackend(nn.Module):
         stems_2 = self.stem_2(torch.cat((image_left, image_right), dim=0))
         stems_4 = self.stem_4(stems_2)
         stem_2x = split_views(stems_2)[0]
-        features_4 = torch.cat((torch.cat((pyramid.left[0], pyramid.right[0]), dim=0), stems_4), dim=1)
+        features_4 = torch.cat((pyramid.stacked_level(0), stems_4), dim=1)
         match_left, match_right = split_views(self.desc(self.conv(features_4)))
         features_left_4 = split_views(features_4)[0]
         left_pyramid = [features_left_4, *pyramid.left[1:]]
