@@ -25,6 +25,9 @@ def shipped() -> ViTAStereoModel:
 
 def test_shipped_model_loads_in_float32_through_the_auto_classes(shipped):
     assert next(shipped.parameters()).dtype == torch.float32
+    # every stored tensor lands in a parameter, by name: a renamed module would silently keep random weights
+    _, loading_info = ViTAStereoModel.from_pretrained(SHIPPED_MODEL, output_loading_info=True)
+    assert loading_info["missing_keys"] == loading_info["unexpected_keys"] == loading_info["mismatched_keys"] == set()
     assert isinstance(AutoModel.from_pretrained(SHIPPED_MODEL), ViTAStereoModel)
     assert isinstance(AutoImageProcessor.from_pretrained(SHIPPED_MODEL), ViTAStereoImageProcessor)
     assert (SHIPPED_MODEL / "README.md").is_file()  # the model card
