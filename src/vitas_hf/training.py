@@ -10,6 +10,15 @@ Pieces of the ViTAStereo training loop on Accelerate, shared by `examples/finetu
 - Batches are padded for the model by [`~vitas_hf.ViTAStereoImageProcessor.pad`], as in evaluation
   ([`~vitas_hf.evaluation.evaluate_stereo`]) and the pipeline: one implementation.
 - [`LauncherWatch`]: notices that the launcher (`accelerate launch`, `torchrun`) of a worker process has died.
+
+Why not Accelerate's own pieces:
+- `ProjectConfiguration(automatic_checkpoint_naming=True, total_limit=...)`: its `save_state` writes straight into
+  `checkpoints/checkpoint_<save count>` (no hidden folder to rename) after deleting the oldest checkpoint, and its
+  `load_state` resumes from the highest-numbered folder, complete or not: neither atomicity nor "resume only from a
+  complete checkpoint" would hold.
+- `DataLoaderConfiguration(use_seedable_sampler=True)`: it pickles the sampler, with its data source, into every
+  checkpoint (`sampler.bin`) and `load_state` then requires that file, so no checkpoint written before (the run in
+  progress's included) could be resumed; its order is the same kind of seeded shuffle per epoch as [`EpochSampler`].
 """
 
 from __future__ import annotations
