@@ -230,7 +230,10 @@ def test_a_model_of_another_type_or_a_truncated_one_is_named(model_dir, pair, tm
     weights = truncated / "model.safetensors"
     weights.write_bytes(weights.read_bytes()[:1000])
     assert predict(truncated, *flags) == 2
-    assert f"{weights} cannot be read" in capsys.readouterr().err
+    error = capsys.readouterr().err
+    assert f"{weights} cannot be read" in error
+    # One message, not transformers' pipeline loader listing each class it tried with its traceback.
+    assert "Traceback" not in error and "Could not load model" not in error, error
     assert not (tmp_path / "out").exists()
 
 

@@ -288,10 +288,13 @@ def main(args: argparse.Namespace) -> int:
         print(f"vitas-hf predict: refusing to overwrite {_listing(existing)} (pass --overwrite)", file=sys.stderr)
         return 2
 
-    from transformers import pipeline
+    from transformers import AutoModel, pipeline
 
     try:
-        stereo = pipeline("stereo-matching", model=args.model, device=args.device)
+        # Loaded here, not by the pipeline: its loader would wrap the error (e.g. a truncated weights file, named by
+        # from_pretrained) in a listing of each class it tried, with their tracebacks.
+        model = AutoModel.from_pretrained(args.model)
+        stereo = pipeline("stereo-matching", model=model, image_processor=args.model, device=args.device)
     except (OSError, ValueError) as error:
         where = "" if Path(args.model).exists() else " (no such local folder; Hub ids need a network connection)"
         print(f"vitas-hf predict: cannot load a model from {args.model}{where}: {error}", file=sys.stderr)
