@@ -60,6 +60,11 @@ def reference_window_attention(query, key, value, rows: int, cols: int, shift: b
         (6, 8, 2, 4, True),  # odd window height (3): shift 1
         (8, 12, 8, 2, True),  # the CAM's 1D cross-attention: one image row per window row, shifted along rows only
         (4, 8, 1, 1, True),  # a single window: a shift by half of it still masks the wrapped part
+        (6, 10, 2, 2, True),  # odd window height and width (3 x 5)
+        (16, 24, 4, 4, False),
+        (16, 24, 4, 4, True),  # 4 x 4 windows
+        (12, 20, 12, 2, True),  # one row per window, two windows along each row
+        (4, 6, 2, 2, True),  # the smallest 2 x 3 windows
     ],
 )
 def test_window_attention_matches_a_loop_over_windows(height, width, rows, cols, shift):

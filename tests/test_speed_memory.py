@@ -1,6 +1,6 @@
-"""The faster and leaner computations compute what they replaced (windows with the Swin mask, the correlation
-volume, the fused GRU gates), and the memory estimate grows with the size, matches a measured peak and refuses
-passes that would not fit, in the pipeline and in `vitas-hf predict`."""
+"""The faster and leaner computations compute what they replaced (the fused GRU gates; the window attention and the
+correlation volume are checked against loops in `test_numerics.py`), and the memory estimate grows with the size,
+matches a measured peak and refuses passes that would not fit, in the pipeline and in `vitas-hf predict`."""
 
 from __future__ import annotations
 
@@ -13,57 +13,13 @@ import numpy as np
 import PIL.Image
 import pytest
 import torch
-import torch.nn.functional as F
 from transformers import pipeline
 
 from tests.helpers import random_pair, tiny_config, tiny_model
 from vitas_hf import ViTAStereoModel
-from vitas_hf.adapter.cam import shifted_window_mask, window_attention
-from vitas_hf.backends.igev.cost_volume import groupwise_correlation_volume
 from vitas_hf.backends.igev.update import ConvGRU
 from vitas_hf.cli import main
 from vitas_hf.memory import InsufficientMemoryError, check_inference_memory, estimate_inference_memory
-
-
-def dense_window_attention(query, key, value, rows, cols, shift):
-    """The reference: roll, one (windows, P, P) Swin mask for every window, attention, roll back."""
-    batch, height, width, channels = query.shape
-    window_height, window_width = height // rows, width // cols
-    shift_h, shift_w = (window_height // 2, window_width // 2) if shift else (0, 0)
-    query, key, value = (torch.roll(t, (-shift_h, -shift_w), (1, 2)) for t in (query, key, value))
-
-    def to_windows(t):
-        t = t.reshape(batch, rows, window_height, cols, window_width, channels).transpose(2, 3)
-        return t.reshape(batch, rows * cols, window_height * window_width, channels)
-
-    mask = shifted_window_mask(height, width, rows, cols, query.device) if shift_h or shift_w else None
-    out = F.scaled_dot_product_attention(to_windows(query), to_windows(key), to_windows(value), attn_mask=mask)
-    out = out.reshape(batch, rows, cols, window_height, window_width, channels).transpose(2, 3)
-    return torch.roll(out.reshape(batch, height, width, channels), (shift_h, shift_w), (1, 2))
-
-
-@pytest.mark.parametrize(
-    ("height", "width", "rows", "cols"),
-    [(8, 12, 2, 2), (6, 10, 2, 2), (16, 24, 4, 4), (12, 20, 12, 2), (4, 6, 2, 2)],  # odd windows, 1D rows
-)
-@pytest.mark.parametrize("shift", [False, True])
-def test_window_attention_by_position_class_is_the_masked_attention(height, width, rows, cols, shift):
-    generator = torch.Generator().manual_seed(height * width)
-    query, key, value = (torch.randn(2, height, width, 8, generator=generator) for _ in range(3))
-    expected = dense_window_attention(query, key, value, rows, cols, shift)
-    torch.testing.assert_close(window_attention(query, key, value, rows, cols, shift), expected, rtol=0, atol=1e-5)
-
-
-def test_correlation_volume_is_the_groupwise_definition():
-    generator = torch.Generator().manual_seed(0)
-    left, right = torch.randn(2, 12, 5, 20, generator=generator), torch.randn(2, 12, 5, 20, generator=generator)
-    volume = groupwise_correlation_volume(left, right, max_disparity=7, groups=3)
-    expected = torch.zeros(2, 3, 7, 5, 20)
-    for d in range(7):
-        product = left[..., d:] * right[..., : 20 - d]
-        expected[:, :, d, :, d:] = product.view(2, 3, 4, 5, 20 - d).mean(2)
-    assert volume.shape == (2, 3, 7, 5, 20)
-    torch.testing.assert_close(volume, expected, rtol=0, atol=1e-6)
 
 
 def test_fused_gru_gates_are_the_separate_convolutions_and_train_both():
