@@ -142,9 +142,11 @@ def test_corrupt_and_missing_files(tmp_path):
     ("content", "message"),
     [
         (np.random.default_rng(1).bytes(3000), "is not a checkpoint: neither a torch.save file"),
+        (b"\x80\x02" + np.random.default_rng(1).bytes(3000), "is not a readable PyTorch checkpoint"),
+        (b"PK\x03\x04" + np.random.default_rng(1).bytes(3000), "is a truncated or damaged zip archive"),
         (b"", r"is empty \(0 bytes\): not a checkpoint"),
     ],
-    ids=["random_bytes", "empty"],
+    ids=["random_bytes", "random_bytes_after_a_pickle_opcode", "a_zip_archive_cut_short", "empty"],
 )
 def test_cli_says_a_file_is_not_a_checkpoint(tmp_path, caplog, content, message, allow_pickle):
     path = tmp_path / "weights.ckpt"

@@ -87,6 +87,10 @@ class CheckpointConversionError(ValueError):
     """The checkpoint does not fit the ViTAStereo layout (the message lists what does not)."""
 
 
+ZIP_MAGIC = b"PK\x03\x04"
+"""The first bytes of a zip archive (a local file header), `torch.save`'s default format."""
+
+
 def _is_torch_save_file(path: Path) -> bool:
     """Whether a file can be a `torch.save` output: a zip archive, or (the legacy format) a pickle, opcode PROTO."""
     if zipfile.is_zipfile(path):
@@ -117,6 +121,12 @@ def load_source_state_dict(path: str | Path, allow_pickle: bool = False) -> dict
         except Exception as error:  # safetensors raises its own error types for corrupt files
             raise CheckpointConversionError(f"{path} is not a readable safetensors file: {error}") from error
     elif not _is_torch_save_file(path):
+        with open(path, "rb") as file:
+            if file.read(len(ZIP_MAGIC)) == ZIP_MAGIC:  # a zip archive's start without its end (directory)
+                raise CheckpointConversionError(
+                    f"{path} is a truncated or damaged zip archive (torch.save's format): not a readable checkpoint "
+                    "(an interrupted download or copy?)"
+                )
         raise CheckpointConversionError(
             f"{path} is not a checkpoint: neither a torch.save file (a zip archive or a pickle) nor .safetensors"
         )
@@ -124,8 +134,12 @@ def load_source_state_dict(path: str | Path, allow_pickle: bool = False) -> dict
         try:
             checkpoint = torch.load(path, map_location="cpu", weights_only=not allow_pickle)
         except pickle.UnpicklingError as error:
-            if allow_pickle:  # not about Python objects: the pickle itself is broken
-                raise CheckpointConversionError(f"{path} is not a readable PyTorch checkpoint: {error}") from error
+            # torch's weights-only unpickler names what it refused: a Python object ("Unsupported global: ..."), or
+            # an opcode that no pickle holds (random bytes after the pickle's first one, a damaged file)
+            opcodes = [line.strip() for line in str(error).splitlines() if line.startswith("Unsupported operand")]
+            if allow_pickle or opcodes:  # not about Python objects: the pickle itself is broken
+                reason = f"not a pickle that torch.save wrote ({opcodes[0]})" if opcodes else error
+                raise CheckpointConversionError(f"{path} is not a readable PyTorch checkpoint: {reason}") from error
             raise CheckpointConversionError(
                 f"{path} holds Python objects besides tensors, which are not loaded by default because unpickling "
                 f"can execute code. If you trust the file, convert it with `--allow-pickle` "
