@@ -59,6 +59,11 @@ def test_inconsistent_sizes_fail_at_construction(overrides, message):
         tiny_config(**overrides)
 
 
+def test_a_backbone_config_without_its_model_type_is_named():
+    with pytest.raises(ValueError, match=r"backbone_config needs its model_type \('dinov2'\)"):
+        ViTAStereoConfig(backbone_config={"num_hidden_layers": 12})
+
+
 def test_hooked_stages_beyond_the_depth_are_named_before_the_backbone_is_built(tmp_path):
     message = (
         r"backbone_config.out_indices must be 4 increasing stages in 1..4 \(backbone_config.num_hidden_layers\), "

@@ -165,7 +165,11 @@ class ViTAStereoConfig(PreTrainedConfig):
 
     def __post_init__(self, **kwargs):
         backbone = self.backbone_config
-        if isinstance(backbone, dict) and backbone.get("model_type", "dinov2") == "dinov2":
+        if isinstance(backbone, dict) and "model_type" not in backbone:  # transformers' error: KeyError: None
+            raise ValueError(
+                "Inconsistent ViTAStereoConfig: backbone_config needs its model_type ('dinov2'), as config.json has it"
+            )
+        if isinstance(backbone, dict) and backbone["model_type"] == "dinov2":
             # Stages beyond the depth fail in the DINOv2 config, whose error names neither field: checked first.
             hooks = backbone.get("out_indices") or []
             depth = backbone.get("num_hidden_layers") or AutoConfig.for_model("dinov2").num_hidden_layers
