@@ -224,7 +224,7 @@ def without_empty_ground_truth(
             f"(0 < disparity < {max_disparity}); left out of {use}, e.g. {', '.join(left_out[:3])}",
             main_process_only=True,
         )
-    return records.select([index for index in range(len(records)) if index not in empty]), len(empty)
+    return records.filter(lambda _, index: index not in empty, with_indices=True), len(empty)
 
 
 def load_records(
