@@ -59,12 +59,12 @@ def estimate_inference_memory(
     views = 2 * batch_size
     backbone = config.backbone_config
 
-    # backbone: every hidden state is kept (the backbone picks its hooks from them), plus one block's working set
+    # backbone: the hooked hidden states (the only ones it keeps), plus one block's working set
     tokens = (height // 16) * (width // 16) + 1
     hidden = views * tokens * backbone.hidden_size * act
     mlp_ratio = getattr(backbone, "mlp_ratio", 4)
-    backbone_phase = (backbone.num_hidden_layers + 1) * hidden + (4 + 2 * mlp_ratio) * hidden
     backbone_maps = len(config.backbone_config.out_indices) * hidden
+    backbone_phase = backbone_maps + (4 + 2 * mlp_ratio) * hidden
 
     # adapter: per level the SDM map, the CAM's working set (q, k, v, messages, FFN of width 4 C on 2 C inputs),
     # and the additive masks of the shifted windows (three window-sized masks, float32 then the compute dtype)
@@ -93,12 +93,13 @@ def estimate_inference_memory(
     cost_phase = pyramid + stems + matching + volume * max(config.igev_correlation_groups, GEOMETRY_CHANNELS) * act / 2
     cost_phase += 3 * volume * act + volume * f32 + lookup
 
-    # context network on the left image: its full-resolution residual stage, while the volumes are kept
-    context_phase = pyramid + stems + volume * (act + f32) + 4 * CONTEXT_CHANNELS * batch_size * height * width * act
+    # context network on the left image, run before the cost volume: three maps of its full-resolution stage
+    context_phase = pyramid + 3 * CONTEXT_CHANNELS * batch_size * height * width * act
 
     # iterations: context biases and states at three scales, the looked-up features and one GRU step's temporaries
     hidden_dims = config.igev_hidden_dims
     context = sum(4 * dim * quarter / 4**level * act for level, dim in enumerate(hidden_dims))
+    cost_phase += context
     geometry_channels = config.igev_correlation_levels * (2 * config.igev_correlation_radius + 1) * (1 + 8)
     step = quarter * (2 * geometry_channels * f32 + 8 * max(hidden_dims) * act + 256 * act)
     iteration_phase = pyramid + stems + lookup + context + step

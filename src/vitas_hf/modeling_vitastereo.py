@@ -281,6 +281,8 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         images = resize_bilinear(images, (tokens[0] * patch_size, tokens[1] * patch_size))
         backbone_maps = self.backbone(images).feature_maps
         pyramid = self.adapter(list(backbone_maps))
+        if not output_hidden_states:
+            backbone_maps = None  # four (2B, C_vit, H/16, W/16) maps, not needed by the back end
         result = self.backend(pyramid, pixel_values_left, pixel_values_right, num_iterations, output_all)
 
         loss = None

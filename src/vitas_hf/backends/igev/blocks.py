@@ -100,8 +100,12 @@ class ResidualBlock(nn.Module):
             )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = F.relu(self.norm1(self.conv1(x)))
-        y = F.relu(self.norm2(self.conv2(y)))
+        # ReLUs in place and each name rebound as soon as its map is consumed: at full resolution (the context
+        # network's first stage) every map held at once is 64 x H x W floats
+        y = self.conv1(x)
+        y = F.relu(self.norm1(y), inplace=True)
+        y = self.conv2(y)
+        y = F.relu(self.norm2(y), inplace=True)
         if self.downsample is not None:
             x = self.downsample(x)
-        return F.relu(x + y)
+        return F.relu(x + y, inplace=True)

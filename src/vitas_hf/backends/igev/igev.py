@@ -104,6 +104,16 @@ class IGEVBackend(nn.Module):
             output_all: also return the upsampled initial disparity and every iteration (training, or when asked);
                 otherwise only the last iteration is upsampled.
         """
+        # the context network first: its full-resolution stage is the largest working set of the back end, and
+        # run here it does not overlap the cost volumes
+        context = self.cnet(image_left, num_levels=self.num_gru_layers)
+        hidden = [torch.tanh(level_hidden) for level_hidden, _ in context]
+        context = [  # per level the z and r biases stacked, as the fused z/r gate convolution adds them, and q's
+            conv(torch.relu(level_context)).split([2 * conv.out_channels // 3, conv.out_channels // 3], dim=1)
+            for (_, level_context), conv in zip(context, self.context_zqr_convs, strict=True)
+        ]
+        gates = self.update_block.gate_parameters()
+
         stems_2 = self.stem_2(torch.cat((image_left, image_right), dim=0))
         stems_4 = self.stem_4(stems_2)
         stem_2x = split_views(stems_2)[0]
@@ -118,22 +128,17 @@ class IGEVBackend(nn.Module):
         probabilities = F.softmax(self.classifier(geometry_volume).squeeze(1), dim=1)
         # disparities stay in float32 whatever the compute dtype: bfloat16 would round 192 px to steps of 1 px
         disparity = disparity_regression(probabilities.float())  # (B, 1, H/4, W/4), in 1/4-scale pixels
+        del volume, probabilities
         initial_disparity = None
         if output_all:
             weights = F.softmax(self.spx(self.spx_2(self.spx_4(features_left_4), stem_2x)).float(), dim=1)
             initial_disparity = context_upsample(disparity * 4.0, weights)
-
-        context = self.cnet(image_left, num_levels=self.num_gru_layers)
-        hidden = [torch.tanh(level_hidden) for level_hidden, _ in context]
-        context = [  # per level the z and r biases stacked, as the fused z/r gate convolution adds them, and q's
-            conv(torch.relu(level_context)).split([2 * conv.out_channels // 3, conv.out_channels // 3], dim=1)
-            for (_, level_context), conv in zip(context, self.context_zqr_convs, strict=True)
-        ]
-        gates = self.update_block.gate_parameters()
+        del features_4, features_left_4, left_pyramid, stems_4
 
         lookup = CombinedGeoEncodingVolume(
             match_left.float(), match_right.float(), geometry_volume.float(), self.num_levels, self.radius
         )
+        del geometry_volume  # the lookup holds its own (pixels, C, D) copy for the iterations
         batch, _, height, width = match_left.shape
         columns = torch.arange(width, device=match_left.device, dtype=torch.float32)
         columns = columns.view(1, 1, width).expand(batch, height, width).reshape(-1, 1)
