@@ -315,3 +315,12 @@ def test_post_process_without_sizes_returns_the_maps_whole(processor):
     assert all(
         torch.equal(result["predicted_disparity"], full) for result, full in zip(results, disparity, strict=True)
     )
+
+
+def test_a_resize_scale_that_leaves_too_few_patches_is_warned(processor, caplog):
+    image = np.zeros((300, 400, 3), dtype=np.uint8)
+    with caplog.at_level("WARNING"):
+        processor(image, image, resize_scale=0.9)
+        assert "resize_scale" not in caplog.text
+        processor(image, image, resize_scale=0.25)
+    assert "resize_scale=0.25 shrinks a 300x400 pair to 75x100, fewer than 16 backbone patches" in caplog.text

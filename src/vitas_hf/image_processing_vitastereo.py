@@ -24,7 +24,8 @@ StereoImage = PIL.Image.Image | np.ndarray | torch.Tensor
 DISPARITY_RESAMPLING_MODES = {"bilinear": "bilinear", "nearest": "nearest-exact"}
 MIN_SENSIBLE_SIZE = 256
 """A `max_size` below this leaves the DINOv2 backbone fewer than 16 patches (one per 16 input pixels) along the
-longer side, too few tokens for a useful disparity: such a `max_size` is warned about."""
+longer side, too few tokens for a useful disparity: such a `max_size`, or a `resize_scale` that shrinks a pair below
+it, is warned about."""
 
 
 class ViTAStereoImageProcessorKwargs(TypedDict, total=False):
@@ -315,9 +316,14 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
                     f"{right.shape[1]}x{right.shape[2]}; both views must have the same size"
                 )
             original_sizes.append(tuple(left.shape[1:]))
-            pair = _resize(
-                torch.stack([left, right]), self._resized_size(*original_sizes[-1], resize_scale, max_size), "bilinear"
-            )
+            size = self._resized_size(*original_sizes[-1], resize_scale, max_size)
+            if resize_scale is not None and max(size) < MIN_SENSIBLE_SIZE <= max(original_sizes[-1]):
+                logger.warning_once(
+                    f"resize_scale={resize_scale} shrinks a {left.shape[1]}x{left.shape[2]} pair to {size[0]}x{size[1]}, "
+                    f"fewer than {MIN_SENSIBLE_SIZE // 16} backbone patches along the longer side; expect a coarse, "
+                    "unreliable disparity"
+                )
+            pair = _resize(torch.stack([left, right]), size, "bilinear")
             pairs.append((pair - mean) / std if options["do_normalize"] else pair)
 
         inputs = self.pad(
