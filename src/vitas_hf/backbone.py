@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import torch
 from transformers import Dinov2Backbone, Dinov2Config
-from transformers.modeling_outputs import BackboneOutput
 from transformers.models.dinov2.modeling_dinov2 import Dinov2Embeddings
 
 from .interpolation import bicubic_interpolation_matrix
@@ -40,49 +39,45 @@ class ViTAStereoDinov2Embeddings(Dinov2Embeddings):
         return torch.cat((class_embedding, patch_embedding), dim=1)
 
 
-class ViTAStereoDinov2Backbone(Dinov2Backbone):
+def hooked_feature_maps(backbone: Dinov2Backbone, pixel_values: torch.Tensor) -> tuple[torch.Tensor, ...]:
     """
-    `Dinov2Backbone` that keeps only the hidden states it returns. transformers' backbone collects every block's
-    output (25 maps for ViT-L) and then picks the `out_features`; the adapter reads four, so that held 21 maps of
-    (2 B, tokens, width) that nobody reads (400 MB at 384 x 1280 in float32). The blocks after the last hook are not
-    run. Parameter names and results are those of `Dinov2Backbone`.
+    The feature maps of `backbone`'s hooked blocks (`out_indices`), as `Dinov2Backbone.forward` gives them, keeping
+    only those: transformers' forward collects every block's output (25 maps for ViT-L) before picking four, 21 maps
+    of (B, tokens, width) that nobody reads (400 MB at 384 x 1280 in float32), and runs the blocks after the last
+    hook. A function rather than a subclass, so that the module stays transformers' `Dinov2Backbone`, whose class
+    name selects transformers' key renaming of saved DINOv2 weights.
+
+    Args:
+        backbone: the DINOv2 backbone.
+        pixel_values: (B, 3, H, W) images, H and W multiples of the patch size.
+
+    Returns:
+        One (B, width, H / patch, W / patch) map per hook, after the final norm.
     """
-
-    def forward(self, pixel_values: torch.Tensor) -> BackboneOutput:
-        """
-        Args:
-            pixel_values: (B, 3, H, W) images, H and W multiples of the patch size.
-
-        Returns:
-            `BackboneOutput` whose `feature_maps` are the hooked stages, each (B, width, H / patch, W / patch) after
-            the final norm; `hidden_states` and `attentions` are not collected.
-        """
-        batch_size, _, height, width = pixel_values.shape
-        patch_height, patch_width = self.embeddings.patch_embeddings.patch_size
-        hooks = sorted(self.out_indices)
-        hidden_state = self.embeddings(pixel_values)
-        kept = [hidden_state] if hooks[0] == 0 else []
-        for index, layer in enumerate(self.encoder.layer[: hooks[-1]], start=1):
-            hidden_state = layer(hidden_state)
-            if index in hooks:
-                kept.append(hidden_state)
-        feature_maps = []
-        for hidden_state in kept:
-            if self.config.apply_layernorm:
-                hidden_state = self.layernorm(hidden_state)
-            if self.config.reshape_hidden_states:
-                # (B, 1 + h w, C) -> (B, C, h, w), the class token dropped
-                hidden_state = hidden_state[:, 1:].reshape(
-                    batch_size, height // patch_height, width // patch_width, -1
-                )
-                hidden_state = hidden_state.permute(0, 3, 1, 2).contiguous()
-            feature_maps.append(hidden_state)
-        return BackboneOutput(feature_maps=tuple(feature_maps))
+    batch_size, _, height, width = pixel_values.shape
+    patch_height, patch_width = backbone.embeddings.patch_embeddings.patch_size
+    hooks = sorted(backbone.out_indices)
+    hidden_state = backbone.embeddings(pixel_values)
+    kept = [hidden_state] if hooks[0] == 0 else []
+    for index, layer in enumerate(backbone.encoder.layer[: hooks[-1]], start=1):
+        hidden_state = layer(hidden_state)
+        if index in hooks:
+            kept.append(hidden_state)
+    feature_maps = []
+    for hidden_state in kept:
+        if backbone.config.apply_layernorm:
+            hidden_state = backbone.layernorm(hidden_state)
+        if backbone.config.reshape_hidden_states:
+            # (B, 1 + h w, C) -> (B, C, h, w), the class token dropped
+            hidden_state = hidden_state[:, 1:].reshape(batch_size, height // patch_height, width // patch_width, -1)
+            hidden_state = hidden_state.permute(0, 3, 1, 2).contiguous()
+        feature_maps.append(hidden_state)
+    return tuple(feature_maps)
 
 
-def build_dinov2_backbone(config: Dinov2Config, position_embedding_interpolation: str) -> ViTAStereoDinov2Backbone:
-    """A DINOv2 backbone whose embeddings interpolate positions by the named rule ("original" or "transformers")."""
-    backbone = ViTAStereoDinov2Backbone(config)
+def build_dinov2_backbone(config: Dinov2Config, position_embedding_interpolation: str) -> Dinov2Backbone:
+    """A `Dinov2Backbone` whose embeddings interpolate positions by the named rule ("original" or "transformers")."""
+    backbone = Dinov2Backbone(config)
     if position_embedding_interpolation == "original":
         backbone.embeddings = ViTAStereoDinov2Embeddings(config)
     return backbone

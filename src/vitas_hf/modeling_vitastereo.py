@@ -12,7 +12,7 @@ from transformers import initialization as init
 from transformers.utils import ModelOutput, auto_docstring, can_return_tuple
 
 from .adapter import ViTASAdapter
-from .backbone import build_dinov2_backbone
+from .backbone import build_dinov2_backbone, hooked_feature_maps
 from .backends import build_backend
 from .configuration_vitastereo import ViTAStereoConfig
 from .interpolation import resize_bilinear
@@ -279,7 +279,7 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         # whole tokens per 16 pixels (padded sizes are multiples of 32): a product keeps exported shapes simple
         tokens = (height // BACKBONE_STRIDE, width // BACKBONE_STRIDE)
         images = resize_bilinear(images, (tokens[0] * patch_size, tokens[1] * patch_size))
-        backbone_maps = self.backbone(images).feature_maps
+        backbone_maps = hooked_feature_maps(self.backbone, images)
         pyramid = self.adapter(list(backbone_maps))
         if not output_hidden_states:
             backbone_maps = None  # four (2B, C_vit, H/16, W/16) maps, not needed by the back end
