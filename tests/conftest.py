@@ -1,4 +1,5 @@
-"""Fixtures shared by the test files: the tiny model, Accelerate's process-wide state, one torch thread."""
+"""Fixtures shared by the test files (the tiny model, Accelerate's process-wide state, one torch thread), and the
+`slow` marker on the export tests."""
 
 from __future__ import annotations
 
@@ -9,6 +10,17 @@ from accelerate.state import AcceleratorState, GradientState
 
 from tests.helpers import tiny_model
 from vitas_hf import ViTAStereoModel
+
+EXPORT_TESTS = "test_export.py"
+"""Its module fixtures export the tiny model (torch.export, the ONNX conversion, an ONNX Runtime session): its first
+test's setup took over 90 s of CPU time (one thread, measured under load), what the whole fast loop may take."""
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Marks the export tests `slow`, as the Accelerate-subprocess tests are, so that `pytest -m "not slow"` is fast."""
+    for item in items:
+        if item.path.name == EXPORT_TESTS:
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(scope="module")
