@@ -16,11 +16,10 @@ import torch
 
 from .configuration_vitastereo import ViTAStereoConfig
 
-OVERHEAD = 2.2
+OVERHEAD = 1.3
 """Factor on the largest phase: allocator caching and fragmentation, temporaries not counted one by one. Set so that
-the estimate covers the measured first-pass peak of the released sizes at 384x1280 (1410 MiB, float32; estimate
-1449 MiB) and lies within 1.5x of that of the
-tiny test model (272 MiB at 256x512, 904 MiB at 512x1024)."""
+the estimate covers the measured first-pass peaks (float32, resident-set rise): released sizes at 384x1280 748 MiB
+(estimate 961 MiB), tiny test model 213 MiB at 256x512 and 811 MiB at 512x1024 (estimates 274 and 903 MiB)."""
 WORKSPACE = 64 * 2**20
 """Bytes allocated on a first pass whatever the size: convolution workspaces, thread-local buffers."""
 GEOMETRY_CHANNELS = 8  # the IGEV geometry volume's width
@@ -93,8 +92,10 @@ def estimate_inference_memory(
     cost_phase = pyramid + stems + matching + volume * max(config.igev_correlation_groups, GEOMETRY_CHANNELS) * act / 2
     cost_phase += 3 * volume * act + volume * f32 + lookup
 
-    # context network on the left image, run before the cost volume: three maps of its full-resolution stage
-    context_phase = pyramid + 3 * CONTEXT_CHANNELS * batch_size * height * width * act
+    # context network on the left image, run before the cost volume: its full-resolution stage holds three maps at
+    # once; counted as five for the convolutions' scratch and the allocator, as the measured peaks of the tiny model
+    # (whose largest phase this is) show
+    context_phase = pyramid + 5 * CONTEXT_CHANNELS * batch_size * height * width * act
 
     # iterations: context biases and states at three scales, the looked-up features and one GRU step's temporaries
     hidden_dims = config.igev_hidden_dims
