@@ -40,7 +40,7 @@ def test_shipped_model_is_accurate_on_held_out_synthetic_scenes(shipped):
     with torch.inference_mode():
         prediction = shipped(torch.stack(batch["left"]), torch.stack(batch["right"])).predicted_disparity
     error = (prediction - torch.stack(batch["disparity"])).abs()
-    assert error.mean() < 4.0  # 2.50 px over the 24 validation scenes (224 x 512) when it was chosen
+    assert error.mean() < 4.0  # 2.15 px over the 24 validation scenes (224 x 512) when it was chosen
     assert (error > 3).float().mean() < 0.3
 
 
