@@ -1,8 +1,8 @@
 """ONNX Runtime against eager PyTorch: time per pair and the largest disparity difference.
 
 Exports the model once to ONNX (dynamic batch, height and width), then for each size times eager PyTorch
-(`torch.inference_mode`, float32) and ONNX Runtime's CPU provider on the same random pair, alternating the two in one
-process, and reports the mean seconds per pair, the ratio ONNX Runtime / eager and max |ONNX - eager| in pixels,
+(`torch.inference_mode`, float32) and ONNX Runtime's CPU provider on the same pair (a synthetic scene, as
+`vitas-hf export --check` uses), alternating the two in one process, and reports the mean seconds per pair, the ratio ONNX Runtime / eager and max |ONNX - eager| in pixels,
 next to the noise floor: how far eager PyTorch itself moves when the left view is scaled by 1 + 1e-6 (random weights
 make the GRU iterations amplify float32 rounding; a trained model far less).
 
@@ -29,9 +29,14 @@ from pathlib import Path
 import torch
 
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel
-from vitas_hf.export import ViTAStereoForExport, example_inputs, export_onnx, onnxruntime_session, run_onnx
-
-NOISE_FLOOR_SCALE = 1e-6
+from vitas_hf.export import (
+    NOISE_FLOOR_SCALE,
+    ViTAStereoForExport,
+    export_onnx,
+    onnxruntime_session,
+    run_onnx,
+    scene_inputs,
+)
 
 
 def build_model(args: argparse.Namespace) -> ViTAStereoModel:
@@ -102,14 +107,18 @@ def main() -> None:
         if not onnx_path.exists():
             start = time.perf_counter()
             export_onnx(
-                model, onnx_path, height=args.sizes[0][0], width=args.sizes[0][1], num_iterations=args.iterations
+                model,
+                onnx_path,
+                height=args.sizes[0][0],
+                width=args.sizes[0][1],
+                num_iterations=args.iterations,
             )
             export_seconds = time.perf_counter() - start
             print(f"exported {onnx_path} in {export_seconds:.1f} s")
         session = onnxruntime_session(onnx_path, num_threads=args.threads)
         results = []
         for height, width in args.sizes:
-            left, right = example_inputs(model, 1, height, width)
+            left, right = scene_inputs(model, 1, height, width)
             runs = {
                 "eager": partial(run_eager, module, left, right),
                 "onnxruntime": partial(run_onnx, session, left, right),

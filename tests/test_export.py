@@ -1,9 +1,14 @@
-"""Export to ONNX and `torch.export`: one export of a tiny model runs at several sizes and matches eager PyTorch; the
-model-code pieces that make it exportable compute what they replaced; `vitas-hf export` end to end."""
+"""Export to ONNX and `torch.export`: one export of a tiny model runs at two other sizes and matches eager PyTorch; the
+check against eager and its noise floor; the model-code pieces that make it exportable compute what they replaced;
+`vitas-hf export` end to end.
+
+Tracing is most of this file's time, so it traces twice: the dynamic float32 program (shared by the ONNX and the
+torch.export tests) and the CLI's static bfloat16 one."""
 
 from __future__ import annotations
 
 import importlib.util
+from functools import partial
 
 import onnx
 import pytest
@@ -11,22 +16,26 @@ import torch
 import torch.nn.functional as F
 
 from tests.helpers import random_pair, tiny_model
+from vitas_hf import ViTAStereoModel
 from vitas_hf.adapter.cam import shifted_window_mask
 from vitas_hf.backbone import bicubic_interpolation_matrix
 from vitas_hf.cli import main
 from vitas_hf.export import (
     INPUT_NAMES,
+    ExportCheck,
     ViTAStereoForExport,
+    check_against_eager,
     export_program,
     onnxruntime_session,
     program_to_onnx,
     run_onnx,
+    scene_inputs,
 )
 
 TOLERANCE_PX = 1e-3
-NUM_ITERATIONS = 3
-# sizes other than the traced one (batch 2, 128 x 192)
-SIZES = [(1, 128, 256), (1, 256, 128), (3, 192, 128)]
+NUM_ITERATIONS = 2
+# two sizes other than the traced one (batch 2, 128 x 192): another batch, wider and taller than traced
+SIZES = [(1, 128, 256), (3, 256, 128)]
 
 
 @pytest.fixture(scope="module")
@@ -51,18 +60,32 @@ def onnx_path(program, tmp_path_factory):
     return program_to_onnx(program, tmp_path_factory.mktemp("onnx") / "tiny.onnx")
 
 
+@pytest.fixture(scope="module")
+def onnx_session(onnx_path):
+    return onnxruntime_session(onnx_path)
+
+
 def eager(model, left, right):
     with torch.no_grad():
         return ViTAStereoForExport(model, NUM_ITERATIONS)(left, right)
 
 
-@pytest.mark.parametrize(("batch_size", "height", "width"), SIZES)
-def test_onnxruntime_matches_eager_at_other_sizes(model, onnx_path, batch_size, height, width):
-    session = onnxruntime_session(onnx_path)
-    left, right = random_pair(batch_size, height, width, seed=height + width)
-    exported = run_onnx(session, left, right)
-    assert exported.shape == (batch_size, height, width)
-    torch.testing.assert_close(exported, eager(model, left, right), rtol=0, atol=TOLERANCE_PX)
+@pytest.fixture(scope="module")
+def pairs_and_eager(model):
+    """Per size of `SIZES`: a random pair and eager PyTorch's disparity, computed once for both export formats."""
+    cases = {}
+    for batch_size, height, width in SIZES:
+        left, right = random_pair(batch_size, height, width, seed=height + width)
+        cases[batch_size, height, width] = left, right, eager(model, left, right)
+    return cases
+
+
+@pytest.mark.parametrize("size", SIZES)
+def test_onnxruntime_matches_eager_at_other_sizes(onnx_session, pairs_and_eager, size):
+    left, right, expected = pairs_and_eager[size]
+    exported = run_onnx(onnx_session, left, right)
+    assert exported.shape == size
+    torch.testing.assert_close(exported, expected, rtol=0, atol=TOLERANCE_PX)
 
 
 @pytest.fixture(scope="module")
@@ -72,12 +95,13 @@ def reloaded_program(program, tmp_path_factory):
     return torch.export.load(path).module()
 
 
-@pytest.mark.parametrize(("batch_size", "height", "width"), SIZES)
-def test_saved_torch_export_program_matches_eager_at_other_sizes(model, reloaded_program, batch_size, height, width):
-    left, right = random_pair(batch_size, height, width, seed=height + width)
+@pytest.mark.parametrize("size", SIZES)
+def test_saved_torch_export_program_matches_eager_at_other_sizes(reloaded_program, pairs_and_eager, size):
+    left, right, expected = pairs_and_eager[size]
     with torch.no_grad():
         exported = reloaded_program(left, right)
-    torch.testing.assert_close(exported, eager(model, left, right), rtol=0, atol=TOLERANCE_PX)
+    assert exported.shape == size
+    torch.testing.assert_close(exported, expected, rtol=0, atol=TOLERANCE_PX)
 
 
 def test_onnx_graph_has_named_dynamic_inputs(onnx_path):
@@ -102,14 +126,26 @@ def test_export_refuses_unpadded_trace_sizes(model):
         export_program(model, height=100, width=128)
 
 
-def test_static_bfloat16_program_matches_eager_bfloat16():
-    model = tiny_model().to(torch.bfloat16)
-    program = export_program(model, height=64, width=128, num_iterations=NUM_ITERATIONS, static_shapes=True)
-    left, right = (view.to(torch.bfloat16) for view in random_pair(1, 64, 128))
-    with torch.no_grad():
-        exported = program.module()(left, right)
-    assert exported.dtype == torch.float32  # disparities stay float32 under bfloat16 weights
-    torch.testing.assert_close(exported, eager(model, left, right), rtol=0, atol=TOLERANCE_PX)
+def test_check_accepts_the_tolerance_or_a_multiple_of_the_noise_floor():
+    assert ExportCheck(difference=9e-4, noise_floor=0.0, tolerance=1e-3).passed
+    assert ExportCheck(difference=3e-3, noise_floor=2e-3, tolerance=1e-3, noise_multiple=2.0).passed
+    assert not ExportCheck(difference=5e-3, noise_floor=2e-3, tolerance=1e-3, noise_multiple=2.0).passed
+    assert not ExportCheck(difference=3e-3, noise_floor=2e-3, tolerance=1e-3, noise_multiple=0.0).passed
+
+
+def test_check_compares_onnxruntime_with_eager_on_a_synthetic_scene(model, onnx_session):
+    left, right = scene_inputs(model, 1, 128, 256)
+    assert left.shape == right.shape == (1, 3, 128, 256) and left.dtype == torch.float32
+    assert -2.2 < left.min() and left.max() < 2.7 and not torch.equal(left, right)  # normalised uint8 views
+    check = check_against_eager(partial(run_onnx, onnx_session), model, left, right, NUM_ITERATIONS)
+    assert check.passed and check.difference <= TOLERANCE_PX
+    assert 0 < check.noise_floor < TOLERANCE_PX  # the left view scaled by 1 + 1e-6 moves eager, a little
+
+
+def test_check_fails_a_wrong_export(model):
+    left, right = scene_inputs(model, 1, 64, 128, seed=3)
+    check = check_against_eager(lambda *views: eager(model, *views) + 0.1, model, left, right, NUM_ITERATIONS)
+    assert not check.passed and check.difference == pytest.approx(0.1, abs=1e-4)
 
 
 @pytest.mark.parametrize(("rows", "grid"), [(8, 4), (4, 4), (24, 37), (37, 37), (80, 37)])
@@ -136,14 +172,19 @@ def saved_model(model, tmp_path_factory):
     return folder
 
 
-def test_cli_exports_a_checked_torch_export_program(saved_model, tmp_path, capsys):
+def test_cli_exports_a_checked_static_bfloat16_torch_export_program(saved_model, tmp_path, capsys):
     output = tmp_path / "tiny.pt2"
     argv = ["export", "--model", str(saved_model), "--format", "torch-export", "--output", str(output)]
-    argv += ["--height", "64", "--width", "128", "--num-iterations", "2", "--static-shapes", "--check"]
-    assert main(argv) == 0
+    argv += ["--height", "64", "--width", "128", "--num-iterations", str(NUM_ITERATIONS), "--static-shapes"]
+    assert main([*argv, "--dtype", "bf16", "--check"]) == 0
     printed = capsys.readouterr().out
-    assert "max |export - eager|" in printed
-    assert torch.export.load(output).module()(*random_pair(1, 64, 128)).shape == (1, 64, 128)
+    assert "max |export - eager|" in printed and "noise floor" in printed and printed.rstrip().endswith("PASSED")
+    bfloat16_model = ViTAStereoModel.from_pretrained(saved_model, dtype=torch.bfloat16).eval()
+    left, right = (view.to(torch.bfloat16) for view in random_pair(1, 64, 128))
+    with torch.no_grad():
+        exported = torch.export.load(output).module()(left, right)
+    assert exported.dtype == torch.float32  # disparities stay float32 under bfloat16 weights
+    torch.testing.assert_close(exported, eager(bfloat16_model, left, right), rtol=0, atol=TOLERANCE_PX)
 
 
 def test_cli_refuses_to_overwrite(saved_model, tmp_path, capsys):

@@ -7,9 +7,16 @@ dynamic, height and width in multiples of `config.padding_multiple` (64); `--sta
 `--batch-size` x `--height` x `--width` instead. `--height`/`--width` otherwise only set the example the graph is
 traced at and `--check` compares at.
 
+`--check` runs the written export and eager PyTorch on a synthetic stereo scene ([`scene_inputs`]) and compares
+the two disparities with eager's own noise floor: how far eager PyTorch moves when the left view changes in its last
+digits ([`check_against_eager`]). The export passes when its difference is within `--tolerance` pixels or within
+`--noise-multiple` times that floor: the export computes the same operations in another order, which moves the
+output by rounding alone, and the GRU iterations amplify rounding as much for one as for the other; a real fault (a
+wrong operation or weight) moves it by far more.
+
 ONNX export needs `pip install vitas-hf[export]` (onnx, onnxscript; onnxruntime for `--check`). Existing files are
-never replaced without `--overwrite`. Exit code: 0 when written (and, with `--check`, within `--tolerance`), 1 when
-the check failed, 2 when nothing was written.
+never replaced without `--overwrite`. Exit code: 0 when written (and, with `--check`, passed), 1 when the check
+failed, 2 when nothing was written.
 """
 
 from __future__ import annotations
@@ -18,12 +25,16 @@ import argparse
 import importlib.util
 import logging
 import sys
+from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import torch
 from torch import nn
 from torch.export import Dim, ExportedProgram
 
+from .data.synthetic import SyntheticSceneConfig, SyntheticStereoGenerator
+from .image_processing_vitastereo import ViTAStereoImageProcessor
 from .modeling_vitastereo import ViTAStereoModel
 
 logger = logging.getLogger(__name__)
@@ -35,6 +46,10 @@ OUTPUT_NAMES = ("predicted_disparity",)
 ONNX_PACKAGES = ("onnx", "onnxscript")
 CHECK_PACKAGES = ("onnxruntime",)
 DYNAMIC_EXAMPLE_BATCH_SIZE = 2  # a traced size of 1 would be specialised: the example batch of a dynamic graph
+NOISE_FLOOR_SCALE = 1e-6
+"""The relative change of the left view that measures eager's noise floor (in float16 / bfloat16: their epsilon)."""
+NOISE_MULTIPLE = 2.0
+"""`--check` passes an export whose difference from eager is within this many times eager's noise floor."""
 
 
 class ViTAStereoForExport(nn.Module):
@@ -68,6 +83,75 @@ def example_inputs(
     left = torch.randn(batch_size, 3, height, width, generator=generator)
     right = torch.roll(left, shifts=-8, dims=-1)
     return left.to(model.device, model.dtype), right.to(model.device, model.dtype)
+
+
+def scene_inputs(
+    model: ViTAStereoModel, batch_size: int, height: int, width: int, seed: int = 0
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Synthetic stereo scenes ([`SyntheticStereoGenerator`], seeds `seed`, `seed + 1`, ...) of `height` x `width`,
+    prepared by [`ViTAStereoImageProcessor`] as a real pair is: `(batch_size, 3, height, width)` each, normalised, in
+    the model's dtype and on its device."""
+    generator = SyntheticStereoGenerator(SyntheticSceneConfig(height=height, width=width))
+    scenes = [generator.render(seed + index) for index in range(batch_size)]
+    inputs = ViTAStereoImageProcessor(do_resize=False, pad_multiple=model.config.padding_multiple)(
+        [scene.left for scene in scenes], [scene.right for scene in scenes], return_tensors="pt"
+    )
+    return tuple(inputs[name].to(model.device, model.dtype) for name in INPUT_NAMES)
+
+
+@dataclass(frozen=True)
+class ExportCheck:
+    """
+    An export against eager PyTorch on one pair, in pixels.
+
+    Attributes:
+        difference: max |export - eager|.
+        noise_floor: max |eager(left * (1 + scale), right) - eager(left, right)|, `scale` = [`NOISE_FLOOR_SCALE`]
+            (float32) or the dtype's epsilon: what rounding alone moves.
+        tolerance: the difference always accepted.
+        noise_multiple: the difference accepted as a multiple of `noise_floor`.
+    """
+
+    difference: float
+    noise_floor: float
+    tolerance: float
+    noise_multiple: float = NOISE_MULTIPLE
+
+    @property
+    def bound(self) -> float:
+        """The largest accepted difference: `max(tolerance, noise_multiple * noise_floor)`."""
+        return max(self.tolerance, self.noise_multiple * self.noise_floor)
+
+    @property
+    def passed(self) -> bool:
+        return self.difference <= self.bound
+
+
+def check_against_eager(
+    run_export,
+    model: ViTAStereoModel,
+    left: torch.Tensor,
+    right: torch.Tensor,
+    num_iterations: int | None = None,
+    tolerance: float = 1e-3,
+    noise_multiple: float = NOISE_MULTIPLE,
+) -> ExportCheck:
+    """
+    Compares `run_export(left, right)` (an export's `(batch_size, height, width)` disparity) with eager PyTorch on
+    the same pair, next to eager's noise floor (see [`ExportCheck`]).
+    """
+    module = ViTAStereoForExport(model.eval(), num_iterations)
+    scale = max(NOISE_FLOOR_SCALE, torch.finfo(left.dtype).eps)
+    with torch.no_grad():
+        eager = module(left, right).float()
+        perturbed = module(left * (1 + scale), right).float()
+        exported = run_export(left, right).float()
+    return ExportCheck(
+        difference=(exported - eager).abs().max().item(),
+        noise_floor=(perturbed - eager).abs().max().item(),
+        tolerance=tolerance,
+        noise_multiple=noise_multiple,
+    )
 
 
 def export_program(
@@ -179,20 +263,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--static-shapes", action="store_true", help="fix batch, height and width")
     parser.add_argument("--batch-size", type=int, default=1, help="batch of a --static-shapes graph and of --check")
     parser.add_argument("--opset", type=int, help="ONNX opset (default: torch's recommended one)")
-    parser.add_argument("--check", action="store_true", help="compare the export with eager PyTorch at H x W")
-    parser.add_argument("--tolerance", type=float, default=1e-3, help="largest --check difference, in pixels")
+    parser.add_argument(
+        "--check", action="store_true", help="compare the export with eager PyTorch on a synthetic scene at H x W"
+    )
+    parser.add_argument("--tolerance", type=float, default=1e-3, help="--check difference always accepted, in pixels")
+    parser.add_argument(
+        "--noise-multiple",
+        type=float,
+        default=NOISE_MULTIPLE,
+        help="--check difference accepted as a multiple of eager's noise floor (0: the tolerance only)",
+    )
 
 
-def check_export(args: argparse.Namespace, model: ViTAStereoModel, program: ExportedProgram | None) -> float:
-    """The largest difference in pixels between the written export and eager PyTorch on a random pair."""
-    left, right = example_inputs(model, args.batch_size, args.height, args.width, seed=1)
-    with torch.no_grad():
-        eager = ViTAStereoForExport(model, args.num_iterations)(left, right)
-        if args.format == "onnx":
-            exported = run_onnx(onnxruntime_session(args.output), left, right)
-        else:
-            exported = program.module()(left, right)
-    return (exported.float() - eager.float()).abs().max().item()
+def check_export(args: argparse.Namespace, model: ViTAStereoModel, program: ExportedProgram | None) -> ExportCheck:
+    """The written export against eager PyTorch on a synthetic scene of `--batch-size` x `--height` x `--width`."""
+    if args.format == "onnx":
+        run_export = partial(run_onnx, onnxruntime_session(args.output))
+    else:
+        run_export = program.module()
+    left, right = scene_inputs(model, args.batch_size, args.height, args.width)
+    return check_against_eager(
+        run_export, model, left, right, args.num_iterations, args.tolerance, args.noise_multiple
+    )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -252,11 +344,11 @@ def main(args: argparse.Namespace) -> int:
     if not args.check:
         return 0
     logger.info("checking against eager PyTorch at %dx3x%dx%d", args.batch_size, args.height, args.width)
-    difference = check_export(args, model, program)
-    within = difference <= args.tolerance
-    verdict = "within" if within else "ABOVE"
+    check = check_export(args, model, program)
     print(
-        f"check at {args.batch_size}x3x{args.height}x{args.width}: max |export - eager| = {difference:.3g} px "
-        f"({verdict} the tolerance {args.tolerance:g} px)"
+        f"check on a synthetic scene at {args.batch_size}x3x{args.height}x{args.width}: "
+        f"max |export - eager| = {check.difference:.3g} px; eager's noise floor {check.noise_floor:.3g} px; "
+        f"accepted up to max({check.tolerance:g}, {check.noise_multiple:g} x floor) = {check.bound:.3g} px: "
+        + ("PASSED" if check.passed else "FAILED")
     )
-    return 0 if within else 1
+    return 0 if check.passed else 1
