@@ -35,7 +35,7 @@ from unittest import mock
 import torch
 import torch.nn.functional as F
 
-from vitas_hf import ViTAStereoConfig, ViTAStereoModel
+from vitas_hf import ViTAStereoConfig, ViTAStereoModel, modeling_vitastereo
 from vitas_hf.backends.igev import cost_volume
 from vitas_hf.memory import estimate_inference_memory
 
@@ -123,7 +123,6 @@ class StageTimer:
     def attached(self):
         backend = self.model.backend
         modules = {
-            "backbone": [self.model.backbone],
             "adapter": [self.model.adapter],
             "backend": [backend],
             "stems and context": [backend.stem_2, backend.stem_4, backend.cnet, backend.context_zqr_convs],
@@ -137,6 +136,11 @@ class StageTimer:
             lookup = cost_volume.CombinedGeoEncodingVolume.__call__
             stack.enter_context(
                 mock.patch.object(cost_volume.CombinedGeoEncodingVolume, "__call__", self._timed("iterations", lookup))
+            )
+            # the backbone runs through a function over transformers' module, not the module's forward
+            backbone = modeling_vitastereo.hooked_feature_maps
+            stack.enter_context(
+                mock.patch.object(modeling_vitastereo, "hooked_feature_maps", self._timed("backbone", backbone))
             )
             upsample = backend.upsample_disparity
             stack.enter_context(mock.patch.object(backend, "upsample_disparity", self._timed("upsampling", upsample)))

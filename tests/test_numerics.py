@@ -2,7 +2,8 @@
 The numerical pieces against plain reference implementations written here loop by loop: shifted window attention,
 `linear_sample` against `grid_sample`, the group-wise correlation volume against a loop over disparities, context
 upsampling against a loop over neighbours, and the weights of the sequence loss. In float64, so that only a wrong
-formula (not rounding) can fail them.
+formula (not rounding) can fail them; the oneDNN route of the 3D convolution, which has no float64, against float64
+`F.conv3d` at float32 and bfloat16 tolerances.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import torch
 import torch.nn.functional as F
 
 from vitas_hf.adapter.cam import window_attention
+from vitas_hf.backends.igev.blocks import Conv3d
 from vitas_hf.backends.igev.cost_volume import context_upsample, groupwise_correlation_volume, linear_sample
 from vitas_hf.losses import sequence_loss
 
@@ -136,3 +138,19 @@ def test_sequence_loss_weights(num_predictions):
     expected = 0.125 + sum(weight * error for weight, error in zip(weights, errors, strict=True))
     loss = sequence_loss(initial, predictions, target, max_disparity=192, gamma=gamma)
     assert loss.item() == pytest.approx(expected, rel=1e-12)
+
+
+@pytest.mark.parametrize("stride", [1, 2])
+def test_conv3d_runs_small_cpu_volumes_on_onednn_with_the_same_sums(stride):
+    torch.manual_seed(0)
+    conv = Conv3d(16, 8, 3, stride=stride, padding=1, bias=False)
+    volume = torch.randn(1, 16, 6, 8, 16)  # B * C * D * H = 768: PyTorch's own rule picks its slow native kernel
+    expected = F.conv3d(volume.double(), conv.weight.double(), stride=stride, padding=1)
+    with torch.profiler.profile() as profile, torch.no_grad():
+        output = conv(volume)
+    assert "aten::mkldnn_convolution" in {event.key for event in profile.key_averages()}
+    torch.testing.assert_close(output.double(), expected, rtol=1e-5, atol=1e-5)
+    with torch.autocast("cpu", dtype=torch.bfloat16), torch.no_grad():
+        output = conv(volume)
+    assert output.dtype == torch.bfloat16
+    torch.testing.assert_close(output.double(), expected, rtol=0.05, atol=0.1)

@@ -10,7 +10,7 @@ from ...adapter.pyramid import FeaturePyramid, split_views
 from ...configuration_vitastereo import ViTAStereoConfig
 from ...losses import sequence_loss
 from ..base import StereoBackendOutput
-from .blocks import BasicConv, Conv2x, FeatureAtt
+from .blocks import BasicConv, Conv2x, Conv3d, FeatureAtt
 from .context import MultiBasicEncoder
 from .cost_volume import (
     CombinedGeoEncodingVolume,
@@ -81,7 +81,7 @@ class IGEVBackend(nn.Module):
         self.corr_stem = BasicConv(self.num_groups, VOLUME_CHANNELS, is_3d=True, kernel_size=3, stride=1, padding=1)
         self.corr_feature_att = FeatureAtt(VOLUME_CHANNELS, channels_4)
         self.cost_agg = Hourglass(VOLUME_CHANNELS, config.sdm_channels[1:])
-        self.classifier = nn.Conv3d(VOLUME_CHANNELS, 1, 3, 1, 1, bias=False)
+        self.classifier = Conv3d(VOLUME_CHANNELS, 1, 3, 1, 1, bias=False)
 
     def upsample_disparity(self, disparity: torch.Tensor, mask_features: torch.Tensor, stem_2x: torch.Tensor):
         """(B, 1, H/4, W/4) disparity at 1/4 scale -> (B, H, W) in full-resolution pixels, guided by the GRU state."""
