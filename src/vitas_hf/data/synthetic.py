@@ -301,7 +301,9 @@ class SyntheticStereoGenerator:
         texture = self._texture(rng, (texture_height, canvas_width))
         map_x = np.broadcast_to(np.arange(canvas_width, dtype=np.float32)[None, :], mask.shape)
         map_y = np.ascontiguousarray(np.broadcast_to(map_y[:, None], mask.shape))
-        texture = cv2.remap(texture, np.ascontiguousarray(map_x), map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        texture = cv2.remap(
+            texture, np.ascontiguousarray(map_x), map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT
+        )
         return _Layer(y0, 0, mask, texture, plane)
 
     def _plane(
