@@ -7,7 +7,8 @@ the library's memory estimate for the same pass (`vitas_hf.memory`), and one mor
 backbone (DINOv2), adapter (SDM, PAFM, CAM), stems and context (IGEV CNN stems and context encoder), cost volume
 (correlation volume, hourglass, initial disparity, lookup pyramids), iterations (lookups and GRU updates) and
 upsampling. bfloat16 / float16 run under autocast with the disparities kept in float32; their max |difference| to the
-float32 output of the same size is reported. Sizes that are not multiples of 64 are padded bottom and right with 0,
+float32 output of the same size is reported. Convolution weights are laid out per dtype as the pipeline lays them
+out (`ViTAStereoModel.to_fastest_layout`: channels-last for bfloat16 on CPU) unless `--layout` says otherwise. Sizes that are not multiples of 64 are padded bottom and right with 0,
 as the image processor pads. Cost per pixel across sizes is summarised by the exponent of time ~ pixels^e.
 
     python benchmarks/benchmark_speed.py                                   # released sizes, 4 sizes, fp32 + bf16
@@ -34,6 +35,7 @@ from unittest import mock
 
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel, modeling_vitastereo
 from vitas_hf.backends.igev import cost_volume
@@ -155,6 +157,12 @@ class StageTimer:
         return {stage: round(seconds.get(stage, 0.0), 4) for stage in STAGES}
 
 
+def convolutions_channels_last(model: ViTAStereoModel) -> bool:
+    """Whether the 3x3 convolution weights are laid out channels-last (1x1 kernels and 1-channel inputs are both)."""
+    weight = next(m.weight for m in model.modules() if isinstance(m, nn.Conv2d) and m.kernel_size == (3, 3))
+    return weight.is_contiguous(memory_format=torch.channels_last) and not weight.is_contiguous()
+
+
 def autocast_for(device: torch.device, dtype: torch.dtype):
     return torch.autocast(device.type, dtype=dtype) if dtype != torch.float32 else nullcontext()
 
@@ -247,7 +255,12 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=1)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's)")
-    parser.add_argument("--channels-last", action="store_true", help="convolution weights channels-last")
+    parser.add_argument(
+        "--layout",
+        choices=["fastest", "channels-last", "contiguous"],
+        default="fastest",
+        help="convolution weight layout (default: the pipeline's, `to_fastest_layout` per dtype)",
+    )
     parser.add_argument("--compile", action="store_true", help="time torch.compile(model) (no stage split then)")
     parser.add_argument("--no-stages", action="store_true", help="skip the instrumented per-stage run")
     parser.add_argument(
@@ -263,8 +276,6 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     model = build_model(args).to(device)
-    if args.channels_last:
-        model.to_channels_last()
     forward = torch.compile(model) if args.compile else model
     multiple = model.config.padding_multiple
 
@@ -274,6 +285,10 @@ def main() -> None:
         reference = None
         for dtype_name in args.dtypes:
             dtype = getattr(torch, dtype_name)
+            if args.layout == "fastest":
+                model.to_fastest_layout(dtype)
+            else:
+                model.to_channels_last(args.layout == "channels-last")
             result = measure(
                 model,
                 forward,
@@ -295,6 +310,7 @@ def main() -> None:
                 "padded_size": list(padded),
                 "pixels": padded[0] * padded[1],
                 "dtype": dtype_name,
+                "channels_last": convolutions_channels_last(model),
                 **result,
                 "estimate_mib": round(estimate_inference_memory(model.config, padded, dtype) / 2**20, 1),
                 "max_abs_diff_to_float32_px": (
@@ -323,7 +339,7 @@ def main() -> None:
         "torch": torch.__version__,
         "parameters": sum(p.numel() for p in model.parameters()),
         "iterations": args.iterations,
-        "channels_last": args.channels_last,
+        "layout": args.layout,
         "compile": args.compile,
         "upsample_every_iteration": args.upsample_all,
         "time_exponent_in_pixels": exponents,

@@ -112,8 +112,9 @@ def test_depth_from_focal_length_and_baseline(stereo, pair_files):
     assert (depth[~positive] == 0).all()
 
 
-def test_num_iterations_and_dtype_reach_the_model(stereo):
+def test_num_iterations_dtype_and_layout_reach_the_model(stereo):
     seen = {}
+    convolution = next(m for m in stereo.model.modules() if isinstance(m, torch.nn.Conv2d) and m.kernel_size == (3, 3))
 
     def record_call(module, args, kwargs):
         seen["num_iterations"] = kwargs.get("num_iterations")
@@ -131,8 +132,12 @@ def test_num_iterations_and_dtype_reach_the_model(stereo):
         result = stereo((view, view), num_iterations=1, dtype="bfloat16")
         assert seen == {"num_iterations": 1, "dtype": torch.bfloat16}
         assert result["predicted_disparity"].dtype == torch.float32
+        # oneDNN's fast bfloat16 layout on CPU, and back for float32
+        assert not convolution.weight.is_contiguous() and not convolution.weight.is_inference()
+        assert convolution.weight.is_contiguous(memory_format=torch.channels_last)
         stereo((view, view))
         assert seen == {"num_iterations": None, "dtype": torch.float32}
+        assert convolution.weight.is_contiguous()
     finally:
         for hook in hooks:
             hook.remove()

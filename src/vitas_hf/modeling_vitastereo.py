@@ -151,17 +151,28 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
             layer.requires_grad_(True)
         self.backbone.layernorm.requires_grad_(True)
 
-    def to_channels_last(self) -> "ViTAStereoModel":
+    def to_channels_last(self, channels_last: bool = True) -> "ViTAStereoModel":
         """
         Stores every 2D convolution weight channels-last and every 3D one channels-last-3d (oneDNN's preferred
-        layouts: faster convolutions on CPU, above all under bf16). Values are unchanged.
+        layouts: faster convolutions on CPU under bfloat16, and in training), or back in the default contiguous
+        layout with `channels_last=False`. Values are unchanged.
         """
         for module in self.modules():
             if isinstance(module, (nn.Conv2d, nn.ConvTranspose2d)):
-                module.to(memory_format=torch.channels_last)
+                module.to(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
             elif isinstance(module, (nn.Conv3d, nn.ConvTranspose3d)):
-                module.to(memory_format=torch.channels_last_3d)
+                module.to(memory_format=torch.channels_last_3d if channels_last else torch.contiguous_format)
         return self
+
+    def to_fastest_layout(self, dtype: torch.dtype) -> "ViTAStereoModel":
+        """
+        Stores the convolution weights in the layout that runs inference fastest in `dtype` on the model's device:
+        channels-last for bfloat16 on CPU (oneDNN's bfloat16 convolutions; a whole 256 x 512 pass about 1.2x
+        faster), contiguous otherwise (float32 on CPU is about 4% slower channels-last). Values are unchanged; the
+        stereo-matching pipeline calls it before each pass.
+        """
+        with torch.inference_mode(False), torch.no_grad():  # new weights stay normal tensors under inference_mode
+            return self.to_channels_last(self.device.type == "cpu" and dtype == torch.bfloat16)
 
     def freeze_batch_norm(self) -> None:
         """Keeps every BatchNorm in eval mode (running statistics fixed) also under `model.train()`."""

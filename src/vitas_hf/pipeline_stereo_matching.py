@@ -77,7 +77,9 @@ class StereoMatchingPipeline(Pipeline):
         num_iterations (`int`): GRU refinement iterations (the model's `eval_iterations` by default).
         resize_scale (`float`) or max_size (`int`): resize pairs before the model; disparity is brought back to the
             original size and scale.
-        dtype (`"bfloat16"`, `"float16"` or `torch.dtype`): autocast the forward pass to this dtype.
+        dtype (`"bfloat16"`, `"float16"` or `torch.dtype`): autocast the forward pass to this dtype. The model's
+            convolution weights are kept in the fastest layout for the compute dtype ([`~ViTAStereoModel.to_fastest_layout`]:
+            channels-last for bfloat16 on CPU).
         memory_limit (`int`): bytes a forward pass may need, by `vitas_hf.memory.estimate_inference_memory`; a pass
             estimated above it is refused with an `InsufficientMemoryError` that gives the estimate and a `max_size`
             that fits. Default: the memory available when the pass starts; `float("inf")` turns the check off.
@@ -206,10 +208,11 @@ class StereoMatchingPipeline(Pipeline):
         if autocast_dtype is not None and not torch.amp.is_autocast_available(self.device.type):
             raise ValueError(f"Autocast to {autocast_dtype} is not available on {self.device.type}")
         batch_size, _, height, width = model_inputs["pixel_values_left"].shape
+        compute_dtype = autocast_dtype or self.model.dtype
         check_inference_memory(
             self.model.config,
             (height, width),
-            autocast_dtype or self.model.dtype,
+            compute_dtype,
             available_memory(self.device) if memory_limit is None else memory_limit,
             batch_size,
         )
@@ -218,6 +221,7 @@ class StereoMatchingPipeline(Pipeline):
             if autocast_dtype is not None
             else contextlib.nullcontext()
         )
+        self.model.to_fastest_layout(compute_dtype)
         with autocast:
             outputs = self.model(**model_inputs, num_iterations=num_iterations)
         return {
