@@ -30,8 +30,8 @@ import torch
 
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel
 from vitas_hf.export import (
-    NOISE_FLOOR_SCALE,
     ViTAStereoForExport,
+    eager_noise_floor,
     export_onnx,
     onnxruntime_session,
     run_onnx,
@@ -125,15 +125,13 @@ def main() -> None:
             }
             times, outputs = time_alternately(runs, args.repeats, args.warmup)
             eager_s, onnx_s = times["eager"], times["onnxruntime"]
-            # what float32 rounding alone moves: eager PyTorch on the left view scaled by 1 + 1e-6
-            perturbed = run_eager(module, left * (1 + NOISE_FLOOR_SCALE), right)
             result = {
                 "input": [height, width],
                 "eager_seconds": eager_s,
                 "onnxruntime_seconds": onnx_s,
                 "onnxruntime_over_eager": onnx_s / eager_s,
                 "max_abs_difference_px": (outputs["onnxruntime"] - outputs["eager"]).abs().max().item(),
-                "eager_noise_floor_px": (perturbed - outputs["eager"]).abs().max().item(),
+                "eager_noise_floor_px": eager_noise_floor(module, left, right, outputs["eager"]),
             }
             results.append(result)
             print(

@@ -25,6 +25,7 @@ import argparse
 import importlib.util
 import logging
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -127,8 +128,19 @@ class ExportCheck:
         return self.difference <= self.bound
 
 
+def eager_noise_floor(module: nn.Module, left: torch.Tensor, right: torch.Tensor, eager: torch.Tensor) -> float:
+    """
+    What rounding alone moves eager PyTorch's disparity on this pair: max |module(left * (1 + scale), right) -
+    eager|, `eager` = `module(left, right)` (B, H, W), `scale` = [`NOISE_FLOOR_SCALE`] or the dtype's epsilon.
+    """
+    scale = max(NOISE_FLOOR_SCALE, torch.finfo(left.dtype).eps)
+    with torch.no_grad():
+        perturbed = module(left * (1 + scale), right).float()
+    return (perturbed - eager.float()).abs().max().item()
+
+
 def check_against_eager(
-    run_export,
+    run_export: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
     model: ViTAStereoModel,
     left: torch.Tensor,
     right: torch.Tensor,
@@ -141,14 +153,12 @@ def check_against_eager(
     the same pair, next to eager's noise floor (see [`ExportCheck`]).
     """
     module = ViTAStereoForExport(model.eval(), num_iterations)
-    scale = max(NOISE_FLOOR_SCALE, torch.finfo(left.dtype).eps)
     with torch.no_grad():
         eager = module(left, right).float()
-        perturbed = module(left * (1 + scale), right).float()
         exported = run_export(left, right).float()
     return ExportCheck(
         difference=(exported - eager).abs().max().item(),
-        noise_floor=(perturbed - eager).abs().max().item(),
+        noise_floor=eager_noise_floor(module, left, right, eager),
         tolerance=tolerance,
         noise_multiple=noise_multiple,
     )
