@@ -14,7 +14,7 @@ as the image processor pads. Cost per pixel across sizes is summarised by the ex
     python benchmarks/benchmark_speed.py                                   # released sizes, 4 sizes, fp32 + bf16
     python benchmarks/benchmark_speed.py --sizes 256x512 384x1280 --dtypes float32 --output speed.json --plot speed.png
     python benchmarks/benchmark_speed.py --config examples/configs/vitastereo_small.json --sizes 256x512 --repeats 3
-    python benchmarks/benchmark_speed.py --device cuda --dtypes float32 bfloat16 float16 --compile
+    python benchmarks/benchmark_speed.py --device cuda --dtypes float32 bfloat16 float16 --compile reduce-overhead
 
 Random-init weights time like trained ones; `--model` times a saved model. `--plot` needs matplotlib (not a
 dependency of the library).
@@ -169,7 +169,6 @@ def autocast_for(device: torch.device, dtype: torch.dtype):
 
 def measure(
     model: ViTAStereoModel,
-    forward,
     left: torch.Tensor,
     right: torch.Tensor,
     dtype: torch.dtype,
@@ -179,7 +178,7 @@ def measure(
     split_stages: bool,
     upsample_all: bool = False,
 ) -> dict:
-    """Times `forward` (the model or its compiled form) on one pair; returns the numbers and the disparity."""
+    """Times `model` on one pair; returns the numbers and the disparity."""
     device = left.device
     memory_before = reset_peak_memory(device)
     times = []
@@ -187,7 +186,7 @@ def measure(
         for step in range(warmup + repeats):
             synchronize(device)
             start = time.perf_counter()
-            output = forward(left, right, num_iterations=iterations, output_disparity_predictions=upsample_all)
+            output = model(left, right, num_iterations=iterations, output_disparity_predictions=upsample_all)
             disparity = output.predicted_disparity
             synchronize(device)
             if step >= warmup:
@@ -261,7 +260,14 @@ def main() -> None:
         default="fastest",
         help="convolution weight layout (default: the pipeline's, `to_fastest_layout` per dtype)",
     )
-    parser.add_argument("--compile", action="store_true", help="time torch.compile(model) (no stage split then)")
+    parser.add_argument(
+        "--compile",
+        nargs="?",
+        const="default",
+        choices=["default", "reduce-overhead", "max-autotune"],
+        help="time the model with its repeated blocks compiled in this torch.compile mode (reduce-overhead: CUDA "
+        "graphs); no stage split then",
+    )
     parser.add_argument("--no-stages", action="store_true", help="skip the instrumented per-stage run")
     parser.add_argument(
         "--upsample-all",
@@ -276,7 +282,8 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     model = build_model(args).to(device)
-    forward = torch.compile(model) if args.compile else model
+    if args.compile:
+        model.compile_repeated_blocks(mode=args.compile)
     multiple = model.config.padding_multiple
 
     results = []
@@ -291,7 +298,6 @@ def main() -> None:
                 model.to_channels_last(args.layout == "channels-last")
             result = measure(
                 model,
-                forward,
                 left,
                 right,
                 dtype,

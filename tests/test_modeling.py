@@ -239,3 +239,23 @@ def test_gradient_checkpointing_of_the_backbone_gives_the_same_gradients():
     assert all(layer.gradient_checkpointing for layer in model.backbone.encoder.layer)
     model(left, right, labels=labels, num_iterations=2).loss.backward()
     torch.testing.assert_close(model.backbone.encoder.layer[0].mlp.fc1.weight.grad, expected)
+
+
+def test_compiled_repeated_blocks_give_the_same_disparity_and_keep_the_weight_names(tmp_path):
+    model = tiny_model().eval()
+    left, right = random_pair()
+    with torch.no_grad():
+        expected = model(left, right, num_iterations=2).predicted_disparity
+    names = list(model.state_dict())
+    model.compile_repeated_blocks(backend="eager")  # dynamo's capture without inductor's code generation (minutes)
+    try:
+        compiled = [name for name, module in model.named_modules() if module._compiled_call_impl is not None]
+        layers = [f"backbone.encoder.layer.{index}" for index in range(model.config.backbone_config.num_hidden_layers)]
+        assert compiled == [*layers, "backend.update_block"]
+        with torch.no_grad():
+            torch.testing.assert_close(model(left, right, num_iterations=2).predicted_disparity, expected)
+        assert list(model.state_dict()) == names
+        model.save_pretrained(tmp_path)
+        assert list(ViTAStereoModel.from_pretrained(tmp_path).state_dict()) == names
+    finally:
+        torch._dynamo.reset()

@@ -244,3 +244,14 @@ def test_bfloat16_run_writes_float32_disparity(model_dir, pair, tmp_path):
     disparity = read_pfm(output / "scene_L_disp.pfm")
     assert disparity.dtype == np.float32 and np.isfinite(disparity).all()
     assert torch.from_numpy(disparity).shape == (HEIGHT, WIDTH)
+
+
+def test_compile_compiles_the_repeated_blocks(model_dir, pair, tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr(
+        "vitas_hf.ViTAStereoModel.compile_repeated_blocks", lambda model, **options: calls.append(options) or model
+    )
+    flags = ("--left", pair[0], "--right", pair[1], "--output", tmp_path / "out", "--num-iterations", "1", "--compile")
+    assert predict(model_dir, *flags) == 0
+    assert calls == [{}]
+    assert (tmp_path / "out" / "scene_L_disp.pfm").is_file()

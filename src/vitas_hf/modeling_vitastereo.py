@@ -18,6 +18,8 @@ from .configuration_vitastereo import ViTAStereoConfig
 from .interpolation import resize_bilinear
 
 BACKBONE_STRIDE = 16  # the images are resized so that patch tokens land at 1/16 of the input
+REPEATED_BLOCKS = ("Dinov2Layer", "BasicMultiUpdateBlock", "BasicUpdateBlock")
+"""Classes of the blocks `compile_repeated_blocks` compiles: DINOv2's layers and the back ends' update steps."""
 
 
 @dataclass
@@ -173,6 +175,19 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         """
         with torch.inference_mode(False), torch.no_grad():  # new weights stay normal tensors under inference_mode
             return self.to_channels_last(self.device.type == "cpu" and dtype == torch.bfloat16)
+
+    def compile_repeated_blocks(self, **compile_options) -> "ViTAStereoModel":
+        """
+        Compiles in place, with `torch.compile(**compile_options)`, the blocks a pass runs many times with the same
+        shapes: the DINOv2 layers (one graph for all 24 of ViT-L) and the back end's update step (one call per
+        iteration). Regional compilation, as diffusers' `compile_repeated_blocks`: the whole model, its iteration
+        loop unrolled, takes minutes to compile; these take seconds. Weight names are unchanged, so the model still
+        saves and loads as before. On CUDA, `mode="reduce-overhead"` replays each block as a CUDA graph.
+        """
+        blocks = [module for module in self.modules() if type(module).__name__ in REPEATED_BLOCKS]
+        for block in blocks:
+            block.compile(**compile_options)
+        return self
 
     def freeze_batch_norm(self) -> None:
         """Keeps every BatchNorm in eval mode (running statistics fixed) also under `model.train()`."""

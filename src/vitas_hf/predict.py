@@ -199,7 +199,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "a --max-size that fits); default: the memory available at that time",
     )
     parser.add_argument(
-        "--compile", action="store_true", help="run the model through torch.compile (slow first pass per size)"
+        "--compile",
+        action="store_true",
+        help="compile the model's repeated blocks (DINOv2 layers, the update step) with torch.compile: a slow first "
+        "pass per size, faster ones after",
     )
     parser.add_argument("--focal-length", type=float, help="focal length in pixels; with --baseline writes depth")
     parser.add_argument("--baseline", type=float, help="camera baseline in metres; with --focal-length writes depth")
@@ -312,9 +315,7 @@ def main(args: argparse.Namespace) -> int:
     if args.memory_limit is not None:
         options["memory_limit"] = args.memory_limit * 2**30
     if args.compile:
-        import torch
-
-        stereo.model = torch.compile(stereo.model)
+        stereo.model.compile_repeated_blocks()
     args.output.mkdir(parents=True, exist_ok=True)
 
     failed = []
