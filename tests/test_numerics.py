@@ -154,3 +154,6 @@ def test_conv3d_runs_small_cpu_volumes_on_onednn_with_the_same_sums(stride):
         output = conv(volume)
     assert output.dtype == torch.bfloat16
     torch.testing.assert_close(output.double(), expected, rtol=0.05, atol=0.1)
+    with torch.profiler.profile() as profile:  # training keeps PyTorch's own choice of kernel and its gradients
+        conv(volume).sum().backward()
+    assert "aten::mkldnn_convolution" not in {event.key for event in profile.key_averages()}

@@ -78,8 +78,8 @@ class StereoMatchingPipeline(Pipeline):
         resize_scale (`float`) or max_size (`int`): resize pairs before the model; disparity is brought back to the
             original size and scale.
         dtype (`"bfloat16"`, `"float16"` or `torch.dtype`): autocast the forward pass to this dtype. The model's
-            convolution weights are kept in the fastest layout for the compute dtype ([`~ViTAStereoModel.to_fastest_layout`]:
-            channels-last for bfloat16 on CPU).
+            convolution weights are laid out as is fastest for the compute dtype
+            ([`~ViTAStereoModel.to_fastest_layout`]: channels-last for bfloat16 on CPU).
         memory_limit (`int`): bytes a forward pass may need, by `vitas_hf.memory.estimate_inference_memory`; a pass
             estimated above it is refused with an `InsufficientMemoryError` that gives the estimate and a `max_size`
             that fits. Default: the memory available when the pass starts; `float("inf")` turns the check off.

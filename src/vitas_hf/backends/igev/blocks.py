@@ -11,15 +11,18 @@ ONEDNN_DTYPES = (torch.float32, torch.bfloat16)
 
 class Conv3d(nn.Conv3d):
     """
-    `nn.Conv3d` that runs on oneDNN for every CPU volume. PyTorch sends a batch-1 volume with B * C * D * H <= 20480
-    (the hourglass's inner levels at inference) to its native `slow_conv3d` kernel, about 15x slower than oneDNN
-    (1 x 16 x 24 x 32 x 64, 16 -> 16 channels, 2 threads: 37 ms against 2.4 ms), for the same sums. Compiled, exported
-    and traced graphs keep `F.conv3d`, as do other devices and dtypes.
+    `nn.Conv3d` that runs inference on oneDNN for every CPU volume. PyTorch sends a batch-1 volume with
+    B * C * D * H <= 20480 (the hourglass's inner levels at inference) to its native `slow_conv3d` kernel, about 15x
+    slower than oneDNN (1 x 16 x 24 x 32 x 64, 16 -> 16 channels, 2 threads: 37 ms against 2.4 ms), for the same
+    sums. Training (gradients on), compiled, exported and traced graphs keep `F.conv3d`, as do other devices and
+    dtypes.
     """
 
     def _conv_forward(self, input: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
         tracing = torch.compiler.is_compiling() or torch.jit.is_tracing() or torch.jit.is_scripting()
-        if tracing or input.device.type != "cpu" or self.padding_mode != "zeros" or isinstance(self.padding, str):
+        training = torch.is_grad_enabled() and (input.requires_grad or weight.requires_grad)
+        plain = input.device.type == "cpu" and self.padding_mode == "zeros" and not isinstance(self.padding, str)
+        if tracing or training or not plain:
             return super()._conv_forward(input, weight, bias)
         dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else input.dtype
         if dtype not in ONEDNN_DTYPES or not (torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled):
