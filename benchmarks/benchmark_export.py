@@ -2,9 +2,10 @@
 
 Exports the model once to ONNX (dynamic batch, height and width), then for each size times eager PyTorch
 (`torch.inference_mode`, float32) and ONNX Runtime's CPU provider on the same pair (a synthetic scene, as
-`vitas-hf export --check` uses), alternating the two in one process, and reports the mean seconds per pair, the ratio ONNX Runtime / eager and max |ONNX - eager| in pixels,
-next to the noise floor: how far eager PyTorch itself moves when the left view is scaled by 1 + 1e-6 (random weights
-make the GRU iterations amplify float32 rounding; a trained model far less).
+`vitas-hf export --check` uses), alternating the two in one process, and reports the mean seconds per pair, the
+ratio ONNX Runtime / eager and max |ONNX - eager| in pixels, next to the noise floor: how far eager PyTorch itself
+moves when the left view is scaled by 1 + 1e-6 (random weights make the GRU iterations amplify float32 rounding; a
+trained model far less).
 
     python benchmarks/benchmark_export.py                                    # released sizes, 256x512 and 384x1280
     python benchmarks/benchmark_export.py --model path/to/converted --repeats 5

@@ -8,8 +8,9 @@ backbone (DINOv2), adapter (SDM, PAFM, CAM), stems and context (IGEV CNN stems a
 (correlation volume, hourglass, initial disparity, lookup pyramids), iterations (lookups and GRU updates) and
 upsampling. bfloat16 / float16 run under autocast with the disparities kept in float32; their max |difference| to the
 float32 output of the same size is reported. Convolution weights are laid out per dtype as the pipeline lays them
-out (`ViTAStereoModel.to_fastest_layout`: channels-last for bfloat16 on CPU) unless `--layout` says otherwise. Sizes that are not multiples of 64 are padded bottom and right with 0,
-as the image processor pads. Cost per pixel across sizes is summarised by the exponent of time ~ pixels^e.
+out (`ViTAStereoModel.to_fastest_layout`: channels-last for bfloat16 on CPU) unless `--layout` says otherwise.
+Sizes that are not multiples of 64 are padded bottom and right with 0, as the image processor pads. Cost per pixel
+across sizes is summarised by the exponent of time ~ pixels^e.
 
     python benchmarks/benchmark_speed.py                                   # released sizes, 4 sizes, fp32 + bf16
     python benchmarks/benchmark_speed.py --sizes 256x512 384x1280 --dtypes float32 --output speed.json --plot speed.png

@@ -184,9 +184,9 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         loop unrolled, takes minutes to compile; these take seconds. Weight names are unchanged, so the model still
         saves and loads as before. On CUDA, `mode="reduce-overhead"` replays each block as a CUDA graph.
         """
-        blocks = [module for module in self.modules() if type(module).__name__ in REPEATED_BLOCKS]
-        for block in blocks:
-            block.compile(**compile_options)
+        for module in self.modules():
+            if type(module).__name__ in REPEATED_BLOCKS:
+                module.compile(**compile_options)
         return self
 
     def freeze_batch_norm(self) -> None:

@@ -22,10 +22,9 @@ class Conv3d(nn.Conv3d):
         tracing = torch.compiler.is_compiling() or torch.jit.is_tracing() or torch.jit.is_scripting()
         training = torch.is_grad_enabled() and (input.requires_grad or weight.requires_grad)
         plain = input.device.type == "cpu" and self.padding_mode == "zeros" and not isinstance(self.padding, str)
-        if tracing or training or not plain:
-            return super()._conv_forward(input, weight, bias)
         dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else input.dtype
-        if dtype not in ONEDNN_DTYPES or not (torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled):
+        onednn = dtype in ONEDNN_DTYPES and torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled
+        if tracing or training or not (plain and onednn):
             return super()._conv_forward(input, weight, bias)
         input, weight = input.to(dtype), weight.to(dtype)
         bias = bias.to(dtype) if bias is not None else None
