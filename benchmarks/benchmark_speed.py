@@ -7,12 +7,14 @@ the library's memory estimate for the same pass (`vitas_hf.memory`), and one mor
 backbone (DINOv2), adapter (SDM, PAFM, CAM), stems and context (IGEV CNN stems and context encoder), cost volume
 (correlation volume, hourglass, initial disparity, lookup pyramids), iterations (lookups and GRU updates) and
 upsampling. bfloat16 / float16 run under autocast with the disparities kept in float32; their max |difference| to the
-float32 output of the same size is reported. Convolution weights are laid out per dtype as the pipeline lays them
-out (`ViTAStereoModel.to_fastest_layout`: channels-last for bfloat16 on CPU) unless `--layout` says otherwise.
+float32 output of the same size is reported. `--dtypes auto` (the default) is the pipeline's choice for the device
+(`vitas_hf.hardware.auto_dtype`: bfloat16 where it is native, float32 elsewhere), printed first. Convolution weights
+are laid out per dtype as the pipeline lays them out (`ViTAStereoModel.to_fastest_layout`) unless `--layout` says
+otherwise.
 Sizes that are not multiples of 64 are padded bottom and right with 0, as the image processor pads. Cost per pixel
 across sizes is summarised by the exponent of time ~ pixels^e.
 
-    python benchmarks/benchmark_speed.py                                   # released sizes, 4 sizes, fp32 + bf16
+    python benchmarks/benchmark_speed.py                                   # released sizes, 4 sizes, dtype auto
     python benchmarks/benchmark_speed.py --sizes 256x512 384x1280 --dtypes float32 --output speed.json --plot speed.png
     python benchmarks/benchmark_speed.py --config examples/configs/vitastereo_small.json --sizes 256x512 --repeats 3
     python benchmarks/benchmark_speed.py --device cuda --dtypes float32 bfloat16 float16 --compile reduce-overhead
@@ -38,7 +40,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from vitas_hf import ViTAStereoConfig, ViTAStereoModel, modeling_vitastereo
+from vitas_hf import ViTAStereoConfig, ViTAStereoModel, hardware, modeling_vitastereo
 from vitas_hf.backends.igev import cost_volume
 from vitas_hf.memory import estimate_inference_memory
 
@@ -248,7 +250,11 @@ def main() -> None:
     parser.add_argument("--config", help="a config.json for a random-init model of other sizes")
     parser.add_argument("--sizes", nargs="+", type=parse_size, default=list(RELEASED_SIZES), metavar="HxW")
     parser.add_argument(
-        "--dtypes", nargs="+", default=["float32", "bfloat16"], choices=["float32", "bfloat16", "float16"]
+        "--dtypes",
+        nargs="+",
+        default=["auto"],
+        choices=["auto", "float32", "bfloat16", "float16"],
+        help="compute dtypes (auto: bfloat16 where the device computes it natively, else float32)",
     )
     parser.add_argument("--iterations", type=int, default=32)
     parser.add_argument("--repeats", type=int, default=5)
@@ -282,6 +288,10 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
+    if "auto" in args.dtypes:
+        print(hardware.describe_auto_dtype(device), flush=True)
+    dtype_names = [str(hardware.resolve_dtype(name, device)).removeprefix("torch.") for name in args.dtypes]
+    args.dtypes = list(dict.fromkeys(dtype_names))
     model = build_model(args).to(device)
     if args.compile:
         model.compile_repeated_blocks(mode=args.compile)
@@ -293,6 +303,7 @@ def main() -> None:
         reference = None
         for dtype_name in args.dtypes:
             dtype = getattr(torch, dtype_name)
+            hardware.warn_if_emulated(dtype, device)
             if args.layout == "fastest":
                 model.to_fastest_layout(dtype)
             else:
@@ -342,7 +353,7 @@ def main() -> None:
     report = {
         "device": torch.cuda.get_device_name(device)
         if device.type == "cuda"
-        else f"cpu, {torch.get_num_threads()} threads",
+        else f"cpu ({torch.backends.cpu.get_cpu_capability()}), {torch.get_num_threads()} threads",
         "torch": torch.__version__,
         "parameters": sum(p.numel() for p in model.parameters()),
         "iterations": args.iterations,

@@ -9,7 +9,7 @@ from accelerate import Accelerator
 from accelerate.state import AcceleratorState, GradientState
 
 from tests.helpers import tiny_model
-from vitas_hf import ViTAStereoModel
+from vitas_hf import ViTAStereoModel, hardware
 
 EXPORT_TESTS = "test_export.py"
 """Its module fixtures export the tiny model (torch.export, the ONNX conversion, an ONNX Runtime session): its first
@@ -27,6 +27,18 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
 def model() -> ViTAStereoModel:
     """The tiny random-init model of seed 0, in eval mode, shared by a test file (tests must not change it)."""
     return tiny_model(seed=0)
+
+
+@pytest.fixture(params=[False, True], ids=["emulated-bf16", "onednn-bf16"])
+def onednn_bfloat16(request, monkeypatch) -> bool:
+    """
+    Runs a test with oneDNN's bfloat16 kernels taken as absent (the fallback routes, on any CPU) and as present (the
+    fast routes, skipped where this CPU's oneDNN has no bfloat16).
+    """
+    if request.param and not hardware.onednn_bfloat16():
+        pytest.skip(f"this CPU ({torch.backends.cpu.get_cpu_capability()}) has no oneDNN bfloat16 kernels")
+    monkeypatch.setattr(hardware, "onednn_bfloat16", lambda: request.param)
+    return request.param
 
 
 @pytest.fixture

@@ -72,7 +72,7 @@ def test_save_load_round_trip_is_exact(backend, tmp_path):
 
 
 @pytest.mark.parametrize("backend", ["gmstereo", "crestereo"])
-def test_bfloat16_weights_give_float32_disparities(backend):
+def test_bfloat16_weights_give_float32_disparities(backend, onednn_bfloat16):
     model = tiny_model(backend=backend, **TINY[backend]).to(torch.bfloat16)
     left, right = random_pair()
     with torch.no_grad():

@@ -141,7 +141,7 @@ def test_sequence_loss_weights(num_predictions):
 
 
 @pytest.mark.parametrize("stride", [1, 2])
-def test_conv3d_runs_small_cpu_volumes_on_onednn_with_the_same_sums(stride):
+def test_conv3d_runs_small_cpu_volumes_on_onednn_with_the_same_sums(stride, onednn_bfloat16):
     torch.manual_seed(0)
     conv = Conv3d(16, 8, 3, stride=stride, padding=1, bias=False)
     volume = torch.randn(1, 16, 6, 8, 16)  # B * C * D * H = 768: PyTorch's own rule picks its slow native kernel
@@ -150,10 +150,29 @@ def test_conv3d_runs_small_cpu_volumes_on_onednn_with_the_same_sums(stride):
         output = conv(volume)
     assert "aten::mkldnn_convolution" in {event.key for event in profile.key_averages()}
     torch.testing.assert_close(output.double(), expected, rtol=1e-5, atol=1e-5)
-    with torch.autocast("cpu", dtype=torch.bfloat16), torch.no_grad():
+    # bfloat16: oneDNN's bfloat16 kernel where it exists, else float32 oneDNN rounded to bfloat16 (never the
+    # emulated bfloat16 kernel, which raises on oneDNN and is 90x slower in PyTorch's own)
+    with torch.profiler.profile() as profile, torch.autocast("cpu", dtype=torch.bfloat16), torch.no_grad():
         output = conv(volume)
+    kernels = [event for event in profile.events() if event.name == "aten::mkldnn_convolution"]
+    assert len(kernels) == 1 and "slow_conv3d" not in {event.key for event in profile.key_averages()}
     assert output.dtype == torch.bfloat16
     torch.testing.assert_close(output.double(), expected, rtol=0.05, atol=0.1)
     with torch.profiler.profile() as profile:  # training keeps PyTorch's own choice of kernel and its gradients
         conv(volume).sum().backward()
     assert "aten::mkldnn_convolution" not in {event.key for event in profile.key_averages()}
+
+
+def test_conv3d_trains_in_bfloat16_where_onednn_has_no_bfloat16(monkeypatch):
+    """The fallback computes in float32 with PyTorch's kernel and gradients, rounded to bfloat16."""
+    monkeypatch.setattr("vitas_hf.hardware.onednn_bfloat16", lambda: False)
+    torch.manual_seed(0)
+    conv = Conv3d(4, 4, 3, padding=1)
+    volume = torch.randn(2, 4, 4, 6, 8, requires_grad=True)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        output = conv(volume)
+    assert output.dtype == torch.bfloat16
+    output.float().square().sum().backward()
+    expected = F.conv3d(volume.double(), conv.weight.double(), conv.bias.double(), padding=1)
+    torch.testing.assert_close(output.double(), expected, rtol=0.02, atol=0.05)
+    assert conv.weight.grad is not None and torch.isfinite(conv.weight.grad).all()

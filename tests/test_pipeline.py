@@ -16,6 +16,7 @@ from vitas_hf import (
     ViTAStereoImageProcessor,
     colorize_disparity,
     disparity_to_depth,
+    hardware,
 )
 from vitas_hf.data import ImageFileError
 from vitas_hf.visualization import COLORMAPS
@@ -112,7 +113,7 @@ def test_depth_from_focal_length_and_baseline(stereo, pair_files):
     assert (depth[~positive] == 0).all()
 
 
-def test_num_iterations_dtype_and_layout_reach_the_model(stereo):
+def test_num_iterations_dtype_and_layout_reach_the_model(stereo, onednn_bfloat16):
     seen = {}
     convolution = next(m for m in stereo.model.modules() if isinstance(m, torch.nn.Conv2d) and m.kernel_size == (3, 3))
 
@@ -132,12 +133,14 @@ def test_num_iterations_dtype_and_layout_reach_the_model(stereo):
         result = stereo((view, view), num_iterations=1, dtype="bfloat16")
         assert seen == {"num_iterations": 1, "dtype": torch.bfloat16}
         assert result["predicted_disparity"].dtype == torch.float32
-        # oneDNN's fast bfloat16 layout on CPU, and back for float32
-        assert not convolution.weight.is_contiguous() and not convolution.weight.is_inference()
-        assert convolution.weight.is_contiguous(memory_format=torch.channels_last)
-        stereo((view, view))
-        assert seen == {"num_iterations": None, "dtype": torch.float32}
-        assert convolution.weight.is_contiguous()
+        # oneDNN's fast bfloat16 layout on a CPU with oneDNN bfloat16, contiguous where it is emulated
+        assert not convolution.weight.is_inference()
+        assert convolution.weight.is_contiguous() != onednn_bfloat16
+        assert convolution.weight.is_contiguous(memory_format=torch.channels_last) == onednn_bfloat16
+        stereo((view, view))  # dtype "auto": bfloat16 where the CPU computes it natively, else float32
+        auto = torch.bfloat16 if hardware.native_bfloat16("cpu") else torch.float32
+        assert seen == {"num_iterations": None, "dtype": auto}
+        assert convolution.weight.is_contiguous() != (auto == torch.bfloat16)
     finally:
         for hook in hooks:
             hook.remove()

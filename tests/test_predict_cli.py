@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import shutil
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ import torch
 from transformers import BertConfig, BertModel
 
 from tests.dataset_writers import write_image
-from vitas_hf import StereoMatchingPipeline
+from vitas_hf import StereoMatchingPipeline, hardware
 from vitas_hf.cli import main
 from vitas_hf.data import read_image, read_kitti_disparity, read_pfm
 
@@ -237,13 +238,29 @@ def test_a_model_of_another_type_or_a_truncated_one_is_named(model_dir, pair, tm
     assert not (tmp_path / "out").exists()
 
 
-def test_bfloat16_run_writes_float32_disparity(model_dir, pair, tmp_path):
+def test_bfloat16_run_writes_float32_disparity(model_dir, pair, tmp_path, onednn_bfloat16, monkeypatch):
+    monkeypatch.setattr("vitas_hf.hardware._warn_emulated_bfloat16", hardware._warn_emulated_bfloat16.__wrapped__)
+    monkeypatch.setattr("vitas_hf.hardware.cpu_native_bfloat16", lambda: onednn_bfloat16)
     output = tmp_path / "out"
     flags = ("--left", pair[0], "--right", pair[1], "--output", output, "--dtype", "bfloat16", "--num-iterations", "1")
-    assert predict(model_dir, *flags) == 0
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert predict(model_dir, *flags) == 0
+    slower = [str(warning.message) for warning in caught if "slower than float32" in str(warning.message)]
+    assert len(slower) == (0 if onednn_bfloat16 else 1)  # once, and only where bfloat16 is emulated
     disparity = read_pfm(output / "scene_L_disp.pfm")
     assert disparity.dtype == np.float32 and np.isfinite(disparity).all()
     assert torch.from_numpy(disparity).shape == (HEIGHT, WIDTH)
+
+
+@pytest.mark.parametrize("native", [False, True])
+def test_auto_dtype_is_printed_once(model_dir, pair, tmp_path, capsys, monkeypatch, native):
+    monkeypatch.setattr("vitas_hf.hardware.native_bfloat16", lambda device: native)
+    flags = ("--left", pair[0], "--right", pair[1], "--output", tmp_path / "out", "--num-iterations", "1")
+    assert predict(model_dir, *flags) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("dtype:")]
+    reason = "this CPU computes bfloat16 natively" if native else "this CPU has no native bfloat16"
+    assert lines == [f"dtype: {'bfloat16' if native else 'float32'} ({reason})"]
 
 
 def test_compile_compiles_the_repeated_blocks(model_dir, pair, tmp_path, monkeypatch):

@@ -11,6 +11,7 @@ from transformers import PreTrainedModel
 from transformers import initialization as init
 from transformers.utils import ModelOutput, auto_docstring, can_return_tuple
 
+from . import hardware
 from .adapter import ViTASAdapter
 from .backbone import build_dinov2_backbone, hooked_feature_maps
 from .backends import build_backend
@@ -168,13 +169,12 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
 
     def to_fastest_layout(self, dtype: torch.dtype) -> "ViTAStereoModel":
         """
-        Stores the convolution weights in the layout that runs inference fastest in `dtype` on the model's device:
-        channels-last for bfloat16 on CPU (oneDNN's bfloat16 convolutions; a whole 256 x 512 pass about 1.2x
-        faster), contiguous otherwise (float32 on CPU is about 4% slower channels-last). Values are unchanged; the
-        stereo-matching pipeline calls it before each pass.
+        Stores the convolution weights in the layout that runs inference fastest in `dtype` on the model's device, as
+        [`vitas_hf.hardware.prefers_channels_last`] decides: channels-last for bfloat16 on a CPU whose oneDNN computes
+        bfloat16, contiguous otherwise. Values are unchanged; the stereo-matching pipeline calls it before each pass.
         """
         with torch.inference_mode(False), torch.no_grad():  # new weights stay normal tensors under inference_mode
-            return self.to_channels_last(self.device.type == "cpu" and dtype == torch.bfloat16)
+            return self.to_channels_last(hardware.prefers_channels_last(self.device, dtype))
 
     def compile_repeated_blocks(self, **compile_options) -> "ViTAStereoModel":
         """
@@ -305,15 +305,13 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         # whole tokens per 16 pixels (padded sizes are multiples of 32): a product keeps exported shapes simple
         tokens = (height // BACKBONE_STRIDE, width // BACKBONE_STRIDE)
         images = resize_bilinear(images, (tokens[0] * patch_size, tokens[1] * patch_size))
-        backbone_maps = hooked_feature_maps(self.backbone, images)
-        pyramid = self.adapter(list(backbone_maps))
-        if not output_hidden_states:
-            backbone_maps = None  # four (2B, C_vit, H/16, W/16) maps, not needed by the back end
-        result = self.backend(pyramid, pixel_values_left, pixel_values_right, num_iterations, output_all)
-
-        loss = None
-        if labels is not None:
-            loss = self.backend.loss(result, labels)
+        with hardware.bfloat16_fallbacks(images.device, self.dtype):  # CPUs whose oneDNN has no bfloat16
+            backbone_maps = hooked_feature_maps(self.backbone, images)
+            pyramid = self.adapter(list(backbone_maps))
+            if not output_hidden_states:
+                backbone_maps = None  # four (2B, C_vit, H/16, W/16) maps, not needed by the back end
+            result = self.backend(pyramid, pixel_values_left, pixel_values_right, num_iterations, output_all)
+            loss = None if labels is None else self.backend.loss(result, labels)
         output = ViTAStereoOutput(
             loss=loss,
             predicted_disparity=result.predicted_disparity,

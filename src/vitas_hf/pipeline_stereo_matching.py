@@ -11,30 +11,19 @@ import numpy as np
 import PIL.Image
 import torch
 from transformers import Pipeline, PreTrainedModel
+from transformers.utils import logging
 
+from . import hardware
 from .configuration_vitastereo import ViTAStereoConfig
 from .data.io import read_image
 from .image_processing_vitastereo import ViTAStereoImageProcessor, check_depth_camera, disparity_to_depth
 from .memory import available_memory, check_inference_memory
 from .visualization import DEFAULT_COLORMAP, colorize_disparity
 
+logger = logging.get_logger(__name__)
+
 ImageSource = str | os.PathLike | PIL.Image.Image | np.ndarray | torch.Tensor
 """One view for the pipeline: an image file path, or anything [`ViTAStereoImageProcessor`] takes."""
-
-AUTOCAST_DTYPES = {"bfloat16": torch.bfloat16, "float16": torch.float16}
-
-
-def _autocast_dtype(dtype: str | torch.dtype | None) -> torch.dtype | None:
-    """The autocast dtype for a `dtype` option: bfloat16 or float16, None for full precision."""
-    if dtype is None or dtype in ("auto", "float32", torch.float32):
-        return None
-    if isinstance(dtype, str):
-        if dtype not in AUTOCAST_DTYPES:
-            raise ValueError(f"dtype must be one of float32, {', '.join(AUTOCAST_DTYPES)}; got {dtype!r}")
-        return AUTOCAST_DTYPES[dtype]
-    if dtype not in AUTOCAST_DTYPES.values():
-        raise ValueError(f"dtype must be torch.float32, torch.bfloat16 or torch.float16, got {dtype}")
-    return dtype
 
 
 def _is_batch(value: Any) -> bool:
@@ -77,9 +66,11 @@ class StereoMatchingPipeline(Pipeline):
         num_iterations (`int`): GRU refinement iterations (the model's `eval_iterations` by default).
         resize_scale (`float`) or max_size (`int`): resize pairs before the model; disparity is brought back to the
             original size and scale.
-        dtype (`"bfloat16"`, `"float16"` or `torch.dtype`): autocast the forward pass to this dtype. The model's
-            convolution weights are laid out as is fastest for the compute dtype
-            ([`~ViTAStereoModel.to_fastest_layout`]: channels-last for bfloat16 on CPU).
+        dtype (`"auto"`, `"float32"`, `"bfloat16"`, `"float16"` or `torch.dtype`): autocast the forward pass to this
+            dtype. `"auto"` (the default) is bfloat16 where the device computes it natively (CUDA with bfloat16, CPUs
+            with AMX or AVX-512 BF16) and float32 elsewhere ([`vitas_hf.hardware.auto_dtype`]); bfloat16 asked for
+            on a CPU that emulates it runs, about 3x slower, with a warning. The model's convolution weights are laid
+            out as is fastest for the compute dtype ([`~ViTAStereoModel.to_fastest_layout`]).
         memory_limit (`int`): bytes a forward pass may need, by `vitas_hf.memory.estimate_inference_memory`; a pass
             estimated above it is refused with an `InsufficientMemoryError` that gives the estimate and a `max_size`
             that fits. Default: the memory available when the pass starts; `float("inf")` turns the check off.
@@ -109,7 +100,9 @@ class StereoMatchingPipeline(Pipeline):
             image_processor = ViTAStereoImageProcessor(pad_multiple=model.config.padding_multiple)
         super().__init__(model=model, image_processor=image_processor, **kwargs)
         # The base class takes `dtype` as the dtype the model was loaded in; here it also sets the autocast dtype.
-        self._forward_params.update(self._sanitize_parameters(dtype=dtype)[1])
+        if dtype is None or dtype == "auto":
+            logger.info(hardware.describe_auto_dtype(self.device))
+        self._forward_params.update(self._sanitize_parameters(dtype="auto" if dtype is None else dtype)[1])
 
     def _sanitize_parameters(
         self,
@@ -130,7 +123,8 @@ class StereoMatchingPipeline(Pipeline):
         }
         forward_params = {} if num_iterations is None else {"num_iterations": num_iterations}
         if dtype is not None:
-            forward_params["autocast_dtype"] = _autocast_dtype(dtype)
+            hardware.resolve_dtype(dtype, self.device)  # refuses an unknown dtype when it is given
+            forward_params["dtype"] = dtype
         if memory_limit is not None:
             if not memory_limit > 0:
                 raise ValueError(f"memory_limit must be a positive number of bytes, got {memory_limit}")
@@ -202,13 +196,16 @@ class StereoMatchingPipeline(Pipeline):
         self,
         model_inputs: dict[str, Any],
         num_iterations: int | None = None,
-        autocast_dtype: torch.dtype | None = None,
+        dtype: str | torch.dtype = "auto",
         memory_limit: float | None = None,
     ) -> dict[str, torch.Tensor]:
+        autocast_dtype = hardware.resolve_dtype(dtype, self.device)
+        autocast_dtype = None if autocast_dtype == torch.float32 else autocast_dtype
         if autocast_dtype is not None and not torch.amp.is_autocast_available(self.device.type):
             raise ValueError(f"Autocast to {autocast_dtype} is not available on {self.device.type}")
         batch_size, _, height, width = model_inputs["pixel_values_left"].shape
         compute_dtype = autocast_dtype or self.model.dtype
+        hardware.warn_if_emulated(compute_dtype, self.device)
         check_inference_memory(
             self.model.config,
             (height, width),

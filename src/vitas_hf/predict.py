@@ -190,7 +190,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     resize.add_argument("--max-size", type=int, help="shrink pairs whose longer side is larger than this")
     resize.add_argument("--resize-scale", type=float, help="resize pairs by this factor before the model")
     parser.add_argument("--device", help="torch device, e.g. cpu or cuda:0 (default: the first GPU, else CPU)")
-    parser.add_argument("--dtype", choices=("float32", "bfloat16", "float16"), default="float32", help="compute dtype")
+    parser.add_argument(
+        "--dtype",
+        choices=("auto", "float32", "bfloat16", "float16"),
+        default="auto",
+        help="compute dtype; auto: bfloat16 where the device computes it natively (CUDA, CPUs with AMX or AVX-512 "
+        "BF16), float32 elsewhere",
+    )
     parser.add_argument("--batch-size", type=int, default=1, help="pairs per forward pass")
     parser.add_argument(
         "--memory-limit",
@@ -293,6 +299,8 @@ def main(args: argparse.Namespace) -> int:
 
     from transformers import AutoModel, pipeline
 
+    from . import hardware
+
     try:
         # Loaded here, not by the pipeline: its loader would wrap the error (e.g. a truncated weights file, named by
         # from_pretrained) in a listing of each class it tried, with their tracebacks.
@@ -314,6 +322,8 @@ def main(args: argparse.Namespace) -> int:
     }
     if args.memory_limit is not None:
         options["memory_limit"] = args.memory_limit * 2**30
+    if args.dtype == "auto":
+        print(hardware.describe_auto_dtype(stereo.device))
     if args.compile:
         stereo.model.compile_repeated_blocks()
     args.output.mkdir(parents=True, exist_ok=True)

@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-ONEDNN_DTYPES = (torch.float32, torch.bfloat16)
+from ... import hardware
 
 
 class Conv3d(nn.Conv3d):
@@ -14,20 +14,30 @@ class Conv3d(nn.Conv3d):
     `nn.Conv3d` that runs inference on oneDNN for every CPU volume. PyTorch sends a batch-1 volume with
     B * C * D * H <= 20480 (the hourglass's inner levels at inference) to its native `slow_conv3d` kernel, about 15x
     slower than oneDNN (1 x 16 x 24 x 32 x 64, 16 -> 16 channels, 2 threads: 37 ms against 2.4 ms), for the same
-    sums. Training (gradients on), compiled, exported and traced graphs keep `F.conv3d`, as do other devices and
+    sums.
+
+    bfloat16 runs on oneDNN where this CPU's oneDNN computes it ([`vitas_hf.hardware.onednn_bfloat16`]); elsewhere
+    it is computed in float32 and rounded to bfloat16, the sums oneDNN's bfloat16 kernel accumulates in float32
+    (PyTorch's emulated bfloat16 kernel takes 12.4 s for that volume on an AVX2 CPU, float32 oneDNN 22 ms), in
+    training too. Training in float32, compiled, exported and traced graphs keep `F.conv3d`, as do other devices and
     dtypes.
     """
 
     def _conv_forward(self, input: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
-        tracing = torch.compiler.is_compiling() or torch.jit.is_tracing() or torch.jit.is_scripting()
-        training = torch.is_grad_enabled() and (input.requires_grad or weight.requires_grad)
-        plain = input.device.type == "cpu" and self.padding_mode == "zeros" and not isinstance(self.padding, str)
-        dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else input.dtype
-        onednn = dtype in ONEDNN_DTYPES and torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled
-        if tracing or training or not (plain and onednn):
+        if input.device.type != "cpu" or hardware.is_tracing():
             return super()._conv_forward(input, weight, bias)
-        input, weight = input.to(dtype), weight.to(dtype)
-        bias = bias.to(dtype) if bias is not None else None
+        dtype = hardware.compute_dtype(input)
+        if dtype == torch.bfloat16 and not hardware.onednn_bfloat16():
+            return hardware.run_in_float32(self._cpu_forward, input, weight, bias)
+        return self._cpu_forward(input.to(dtype), weight.to(dtype), None if bias is None else bias.to(dtype))
+
+    def _cpu_forward(self, input: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+        """oneDNN at inference where it takes the dtype and the padding; PyTorch's choice otherwise."""
+        training = torch.is_grad_enabled() and (input.requires_grad or weight.requires_grad)
+        plain = self.padding_mode == "zeros" and not isinstance(self.padding, str)
+        onednn = input.dtype in (torch.float32, torch.bfloat16) and hardware.onednn_enabled()
+        if training or not (plain and onednn):
+            return super()._conv_forward(input, weight, bias)
         return torch.mkldnn_convolution(input, weight, bias, self.padding, self.stride, self.dilation, self.groups)
 
 

@@ -1,0 +1,201 @@
+"""
+What this process's devices compute natively, asked once per process: every kernel route that depends on the
+hardware, and `dtype="auto"`, decide here.
+
+Three questions, each with PyTorch's own kernels as the answer where the hardware says no:
+
+- [`onednn_bfloat16`]: does oneDNN run bfloat16 convolutions on this CPU (AVX-512 BW/VL/DQ, AVX-NE-CONVERT or
+  AMX)? Where it does not, `torch.mkldnn_convolution` raises for bfloat16, and PyTorch emulates bfloat16 in its own
+  kernels (on an AVX2 EPYC: a 3x3 2D convolution 7.5x slower than in float32, a small 3D one 90x).
+- [`native_bfloat16`]: does the device compute bfloat16 natively, so that it is faster than float32 (CUDA with
+  bfloat16, CPUs with AMX or AVX-512 BF16)? `dtype="auto"` picks bfloat16 only there.
+- [`prefers_channels_last`]: which weight layout runs a dtype's convolutions fastest.
+
+Where oneDNN has no bfloat16, [`bfloat16_fallbacks`] runs every bfloat16 convolution of a forward pass in float32
+and rounds its output to bfloat16 ([`Float32Convolutions`]): the sums oneDNN's bfloat16 kernels accumulate in float32,
+without the emulation (a tiny model's bfloat16 pass on an AVX2 EPYC: 77 s emulated, 1.1 s so).
+
+Tests patch these functions (module attributes, looked up at each call) to run both sides of every choice on any
+machine.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch.overrides import TorchFunctionMode
+
+EMULATED_BFLOAT16_SLOWDOWN = 3.0
+"""Whole-pass time in bfloat16 over float32 on a CPU without native bfloat16 (docs/performance.md: the shipped model
+at 256 x 512 on an AMD EPYC with AVX2 only)."""
+
+DTYPE_NAMES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
+
+
+@functools.cache
+def onednn_bfloat16() -> bool:
+    """oneDNN runs bfloat16 convolutions on this CPU (else `torch.mkldnn_convolution` raises for bfloat16)."""
+    return torch.backends.mkldnn.is_available() and bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
+@functools.cache
+def cpu_native_bfloat16() -> bool:
+    """The CPU has bfloat16 arithmetic: AMX tiles or AVX-512 BF16 (x86; other CPUs are not measured, so no)."""
+    return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+
+
+@functools.cache
+def cuda_native_bfloat16() -> bool:
+    """The current CUDA device computes bfloat16 natively (Ampere and newer), not by emulation."""
+    return torch.cuda.is_available() and torch.cuda.is_bf16_supported(including_emulation=False)
+
+
+def native_bfloat16(device: torch.device | str) -> bool:
+    """The device computes bfloat16 natively, where it is measured faster than float32."""
+    device_type = torch.device(device).type
+    if device_type == "cpu":
+        return cpu_native_bfloat16() and onednn_bfloat16()
+    return device_type == "cuda" and cuda_native_bfloat16()
+
+
+def onednn_enabled() -> bool:
+    """oneDNN is built in and not switched off (`torch.backends.mkldnn.flags(enabled=False)`)."""
+    return torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled
+
+
+def prefers_channels_last(device: torch.device | str, dtype: torch.dtype) -> bool:
+    """
+    Channels-last convolution weights run faster: bfloat16 on a CPU whose oneDNN computes it (a whole 256 x 512 pass
+    about 1.2x on AMX). float32 on CPU is about 4% slower channels-last, and an emulating CPU gains nothing.
+    """
+    return torch.device(device).type == "cpu" and dtype == torch.bfloat16 and onednn_bfloat16()
+
+
+def is_tracing() -> bool:
+    """Inside torch.compile, torch.export or TorchScript: graphs keep the plain operators."""
+    return (
+        torch.compiler.is_compiling()
+        or torch.compiler.is_exporting()
+        or torch.jit.is_tracing()
+        or torch.jit.is_scripting()
+    )
+
+
+def compute_dtype(tensor: torch.Tensor) -> torch.dtype:
+    """The dtype an autocast-eligible operator on `tensor` computes in: autocast's where it is on, else the tensor's."""
+    device_type = tensor.device.type
+    if torch.amp.is_autocast_available(device_type) and torch.is_autocast_enabled(device_type):
+        return torch.get_autocast_dtype(device_type)
+    return tensor.dtype
+
+
+def run_in_float32(function: Callable[..., torch.Tensor], *args: Any, **kwargs: Any) -> torch.Tensor:
+    """`function` on float32 copies of the floating-point tensors among its arguments, autocast off, its output
+    rounded to bfloat16 (differentiable)."""
+
+    def widen(value: Any) -> Any:
+        return value.float() if isinstance(value, torch.Tensor) and value.is_floating_point() else value
+
+    with torch.autocast("cpu", enabled=False):
+        output = function(*map(widen, args), **{name: widen(value) for name, value in kwargs.items()})
+    return output.to(torch.bfloat16)
+
+
+class Float32Convolutions(TorchFunctionMode):
+    """While active, a bfloat16 convolution on the CPU (bfloat16 inputs, or autocast to bfloat16) runs as
+    [`run_in_float32`]; every other operator runs as it is."""
+
+    CONVOLUTIONS = frozenset(
+        {F.conv1d, F.conv2d, F.conv3d, F.conv_transpose1d, F.conv_transpose2d, F.conv_transpose3d}
+    )
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        if func in self.CONVOLUTIONS and args[0].device.type == "cpu" and compute_dtype(args[0]) == torch.bfloat16:
+            return run_in_float32(func, *args, **kwargs)
+        return func(*args, **kwargs)
+
+
+def bfloat16_fallbacks(device: torch.device | str, weight_dtype: torch.dtype) -> contextlib.AbstractContextManager:
+    """
+    [`Float32Convolutions`] for a forward pass that would run bfloat16 convolutions on a CPU without oneDNN
+    bfloat16 (bfloat16 weights, or autocast to bfloat16); a no-op elsewhere and while tracing.
+    """
+    device = torch.device(device)
+    if device.type != "cpu" or onednn_bfloat16() or is_tracing():
+        return contextlib.nullcontext()
+    autocast = torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
+    return Float32Convolutions() if autocast or weight_dtype == torch.bfloat16 else contextlib.nullcontext()
+
+
+def auto_dtype(device: torch.device | str) -> tuple[torch.dtype, str]:
+    """The compute dtype `"auto"` means on `device`, and why, e.g. `(torch.float32, "this CPU has no native
+    bfloat16")`."""
+    device = torch.device(device)
+    if native_bfloat16(device):
+        return torch.bfloat16, f"this {_device_name(device)} computes bfloat16 natively"
+    return torch.float32, f"this {_device_name(device)} has no native bfloat16"
+
+
+def resolve_dtype(dtype: str | torch.dtype | None, device: torch.device | str) -> torch.dtype:
+    """
+    The compute dtype for a `dtype` option: `"auto"` (or None) by [`auto_dtype`], else the named dtype.
+    """
+    if dtype is None or dtype == "auto":
+        return auto_dtype(device)[0]
+    if isinstance(dtype, str):
+        if dtype not in DTYPE_NAMES:
+            raise ValueError(f"dtype must be one of auto, {', '.join(DTYPE_NAMES)}; got {dtype!r}")
+        dtype = DTYPE_NAMES[dtype]
+    if dtype not in DTYPE_NAMES.values():
+        raise ValueError(f"dtype must be torch.float32, torch.bfloat16 or torch.float16, got {dtype}")
+    return dtype
+
+
+def warn_if_emulated(dtype: torch.dtype, device: torch.device | str) -> None:
+    """Warns once per process when bfloat16 is to run on a CPU that emulates it (slower than float32)."""
+    if dtype == torch.bfloat16 and torch.device(device).type == "cpu" and not native_bfloat16(device):
+        _warn_emulated_bfloat16()
+
+
+def describe_auto_dtype(device: torch.device | str) -> str:
+    """One line for a command to print: `dtype: float32 (this CPU has no native bfloat16)`."""
+    dtype, reason = auto_dtype(device)
+    return f"dtype: {str(dtype).removeprefix('torch.')} ({reason})"
+
+
+@functools.cache
+def _warn_emulated_bfloat16() -> None:
+    warnings.warn(
+        "bfloat16 on this CPU runs emulated (no AMX or AVX-512 BF16): expect a pass about "
+        f"{EMULATED_BFLOAT16_SLOWDOWN:.0f}x slower than float32 (docs/performance.md); dtype='auto' picks float32 here",
+        UserWarning,
+        stacklevel=4,
+    )
+
+
+def _device_name(device: torch.device) -> str:
+    return "CPU" if device.type == "cpu" else f"{device.type.upper()} device"
+
+
+__all__ = [
+    "Float32Convolutions",
+    "auto_dtype",
+    "bfloat16_fallbacks",
+    "compute_dtype",
+    "describe_auto_dtype",
+    "is_tracing",
+    "native_bfloat16",
+    "onednn_bfloat16",
+    "onednn_enabled",
+    "prefers_channels_last",
+    "resolve_dtype",
+    "run_in_float32",
+    "warn_if_emulated",
+]

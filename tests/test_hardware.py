@@ -1,0 +1,123 @@
+"""The hardware-dependent choices (`vitas_hf.hardware`) on both sides, whatever this machine has: each capability
+patched to absent and to present, and the choices that follow it (dtype "auto", the weight layout, the warning)."""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+import torch
+
+from tests.helpers import tiny_model
+from vitas_hf import hardware
+
+
+@pytest.fixture
+def cpu_bfloat16(monkeypatch):
+    """Sets whether the CPU computes bfloat16 natively (AMX or AVX-512 BF16, with oneDNN's kernels)."""
+
+    def set_native(native: bool) -> None:
+        monkeypatch.setattr(hardware, "cpu_native_bfloat16", lambda: native)
+        monkeypatch.setattr(hardware, "onednn_bfloat16", lambda: native)
+
+    return set_native
+
+
+@pytest.mark.parametrize("native", [False, True])
+def test_auto_dtype_is_bfloat16_only_where_the_cpu_computes_it_natively(cpu_bfloat16, native):
+    cpu_bfloat16(native)
+    expected = torch.bfloat16 if native else torch.float32
+    assert hardware.auto_dtype("cpu")[0] == expected
+    assert hardware.resolve_dtype("auto", "cpu") == hardware.resolve_dtype(None, "cpu") == expected
+    line = hardware.describe_auto_dtype("cpu")
+    assert line == (
+        "dtype: bfloat16 (this CPU computes bfloat16 natively)"
+        if native
+        else "dtype: float32 (this CPU has no native bfloat16)"
+    )
+    assert hardware.resolve_dtype("float32", "cpu") == torch.float32  # a named dtype is taken as it is
+    assert hardware.resolve_dtype(torch.bfloat16, "cpu") == torch.bfloat16
+
+
+def test_avx512_without_bf16_instructions_stays_float32(monkeypatch):
+    """oneDNN computes bfloat16 on AVX-512 BW/VL/DQ by conversion: not measured faster, so auto keeps float32."""
+    monkeypatch.setattr(hardware, "onednn_bfloat16", lambda: True)
+    monkeypatch.setattr(hardware, "cpu_native_bfloat16", lambda: False)
+    assert hardware.auto_dtype("cpu")[0] == torch.float32
+    assert hardware.prefers_channels_last("cpu", torch.bfloat16)  # but oneDNN's bfloat16 layout is used if asked
+
+
+@pytest.mark.parametrize("native", [False, True])
+def test_auto_dtype_on_cuda_follows_the_device(monkeypatch, native):
+    monkeypatch.setattr(hardware, "cuda_native_bfloat16", lambda: native)
+    assert hardware.auto_dtype("cuda")[0] == (torch.bfloat16 if native else torch.float32)
+    assert hardware.auto_dtype("cuda:1")[1].startswith("this CUDA device")
+    assert not hardware.prefers_channels_last("cuda", torch.bfloat16)
+
+
+@pytest.mark.parametrize("onednn", [False, True])
+def test_channels_last_only_for_bfloat16_on_a_cpu_with_onednn_bfloat16(monkeypatch, onednn):
+    monkeypatch.setattr(hardware, "onednn_bfloat16", lambda: onednn)
+    assert hardware.prefers_channels_last("cpu", torch.bfloat16) == onednn
+    assert not hardware.prefers_channels_last("cpu", torch.float32)
+    model = tiny_model().to_fastest_layout(torch.bfloat16)
+    weight = next(m.weight for m in model.modules() if isinstance(m, torch.nn.Conv2d) and m.kernel_size == (3, 3))
+    assert weight.is_contiguous(memory_format=torch.channels_last) == onednn
+    assert model.to_fastest_layout(torch.float32) and weight.is_contiguous()
+
+
+def test_unknown_dtypes_are_refused():
+    with pytest.raises(ValueError, match="dtype must be one of auto, float32, bfloat16, float16; got 'int8'"):
+        hardware.resolve_dtype("int8", "cpu")
+    with pytest.raises(ValueError, match="torch.float32, torch.bfloat16 or torch.float16"):
+        hardware.resolve_dtype(torch.int8, "cpu")
+
+
+def test_emulated_bfloat16_warns_once_with_the_measured_factor(cpu_bfloat16, monkeypatch):
+    monkeypatch.setattr(hardware, "_warn_emulated_bfloat16", hardware._warn_emulated_bfloat16.__wrapped__)
+    cpu_bfloat16(True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        hardware.warn_if_emulated(torch.bfloat16, "cpu")  # native: silent
+        hardware.warn_if_emulated(torch.float32, "cpu")
+    cpu_bfloat16(False)
+    with pytest.warns(UserWarning, match=rf"about {hardware.EMULATED_BFLOAT16_SLOWDOWN:.0f}x slower than float32"):
+        hardware.warn_if_emulated(torch.bfloat16, "cpu")
+
+
+def test_the_capability_checks_agree_with_this_machine():
+    """What PyTorch reports, read once per process; the fast routes are tested where they exist."""
+    assert hardware.onednn_bfloat16() == (
+        torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    )
+    assert hardware.onednn_bfloat16.cache_info().currsize == 1
+    if hardware.native_bfloat16("cpu"):
+        assert hardware.onednn_bfloat16()
+
+
+@pytest.mark.parametrize("autocast", [False, True])
+def test_float32_convolutions_round_float32_sums_to_bfloat16(autocast):
+    torch.manual_seed(0)
+    conv = torch.nn.Conv2d(8, 4, 3, padding=1)
+    image = torch.randn(1, 8, 12, 16)
+    expected = torch.nn.functional.conv2d(image.double(), conv.weight.double(), conv.bias.double(), padding=1)
+    if not autocast:
+        conv, image = conv.to(torch.bfloat16), image.to(torch.bfloat16)
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast), hardware.Float32Convolutions():
+        output = conv(image)
+    in_float32 = torch.nn.functional.conv2d(image.float(), conv.weight.float(), conv.bias.float(), padding=1)
+    assert output.dtype == torch.bfloat16 and torch.equal(output, in_float32.bfloat16())
+    torch.testing.assert_close(output.double(), expected, rtol=0.02, atol=0.05)
+
+
+@pytest.mark.parametrize("onednn", [False, True])
+def test_bfloat16_fallbacks_only_where_onednn_has_no_bfloat16(monkeypatch, onednn):
+    monkeypatch.setattr(hardware, "onednn_bfloat16", lambda: onednn)
+    with hardware.bfloat16_fallbacks("cpu", torch.bfloat16) as mode:
+        assert isinstance(mode, hardware.Float32Convolutions) != onednn
+    with torch.autocast("cpu", dtype=torch.bfloat16), hardware.bfloat16_fallbacks("cpu", torch.float32) as mode:
+        assert isinstance(mode, hardware.Float32Convolutions) != onednn
+    with hardware.bfloat16_fallbacks("cpu", torch.float32) as mode:  # float32 passes run untouched
+        assert mode is None
+    with hardware.bfloat16_fallbacks("cuda", torch.bfloat16) as mode:
+        assert mode is None
