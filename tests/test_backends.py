@@ -140,3 +140,13 @@ def test_two_processes_fine_tune_the_backend(backend, tmp_path):
     assert len(losses) == 2 and all(math.isfinite(loss) for loss in losses)
     assert math.isfinite(next(entry for entry in log if "eval" in entry)["eval"]["epe_all"])
     assert json.loads((output_dir / "final" / "config.json").read_text())["backend"] == backend
+
+
+@pytest.mark.parametrize("backend", ["igev", "gmstereo", "crestereo"])
+def test_float16_autocast_gives_finite_float32_disparities(backend):
+    """float16's range: GMStereo's masked scores and IGEV's unscaled row correlation are computed in float32."""
+    model = tiny_model(backend=backend, **TINY[backend])
+    left, right = random_pair()
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.float16):
+        disparity = model(left * 100, right * 100, num_iterations=2).predicted_disparity
+    assert disparity.dtype == torch.float32 and torch.isfinite(disparity).all()

@@ -24,8 +24,8 @@ def global_correlation_disparity(left: torch.Tensor, right: torch.Tensor) -> tor
         (B, 1, H, W) disparity in pixels of this scale, float32.
     """
     channels, width = left.shape[1], left.shape[-1]
-    left, right = left.float(), right.float()
-    scores = torch.einsum("bchx,bchy->bhxy", left, right) / channels**0.5  # (B, H, W_left, W_right)
+    with torch.autocast(left.device.type, enabled=False):  # float32 scores: float16 cannot hold the mask's score
+        scores = torch.einsum("bchx,bchy->bhxy", left.float(), right.float()) / channels**0.5  # (B, H, W_l, W_r)
     columns = torch.arange(width, dtype=torch.float32, device=left.device)
     beyond = columns.view(1, -1) > columns.view(-1, 1)  # a right column beyond the left one: negative disparity
     probabilities = F.softmax(scores.masked_fill(beyond, MASKED_SCORE), dim=-1)
@@ -47,10 +47,10 @@ def local_correlation_disparity(left: torch.Tensor, right: torch.Tensor, radius:
         (B, 1, H, W) disparity update, float32.
     """
     channels, width = left.shape[1], left.shape[-1]
-    left, right = left.float(), right.float()
     size = 2 * radius + 1
-    windows = F.pad(right, (radius, radius)).unfold(-1, size, 1)  # (B, C, H, W, K): column x - r + k
-    scores = torch.einsum("bchx,bchxk->bhxk", left, windows) / channels**0.5
+    windows = F.pad(right.float(), (radius, radius)).unfold(-1, size, 1)  # (B, C, H, W, K): column x - r + k
+    with torch.autocast(left.device.type, enabled=False):  # float32 scores, as in the global matching
+        scores = torch.einsum("bchx,bchxk->bhxk", left.float(), windows) / channels**0.5
     offsets = torch.arange(-radius, radius + 1, dtype=torch.float32, device=left.device)
     target = torch.arange(width, dtype=torch.float32, device=left.device).view(-1, 1) + offsets  # (W, K)
     outside = (target < 0) | (target >= width)

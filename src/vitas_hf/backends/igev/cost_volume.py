@@ -7,6 +7,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ... import hardware
 from .blocks import BasicConv, FeatureAtt
 
 
@@ -39,6 +40,18 @@ def groupwise_correlation_volume(
         ],
         dim=2,
     )
+
+
+def all_pairs_row_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """
+    (B, C, H, W1) x (B, C, H, W2) -> (B, H, W1, W2): the unscaled dot product of every left pixel with every right
+    pixel of its row. Computed in float32 where the compute dtype is float16, whose range the sum over channels can
+    exceed (bfloat16 has float32's range, and float32's speed would be lost).
+    """
+    if hardware.compute_dtype(left) != torch.float16:
+        return torch.einsum("bchx,bchy->bhxy", left, right)
+    with torch.autocast(left.device.type, enabled=False):
+        return torch.einsum("bchx,bchy->bhxy", left.float(), right.float())
 
 
 def disparity_regression(probabilities: torch.Tensor) -> torch.Tensor:
@@ -159,8 +172,7 @@ class CombinedGeoEncodingVolume:
         batch, volume_channels, disparities, height, width = geometry_volume.shape
         self.radius = radius
         self.shape = (batch, height, width)
-        # all-pairs correlation along rows: (B, C, H, W1) x (B, C, H, W2) -> (B*H*W1, 1, W2)
-        correlation = torch.einsum("bchx,bchy->bhxy", left, right).reshape(batch * height * width, 1, width)
+        correlation = all_pairs_row_correlation(left, right).reshape(batch * height * width, 1, width)
         volume = geometry_volume.permute(0, 3, 4, 1, 2).reshape(batch * height * width, volume_channels, disparities)
         self.volume_pyramid = [volume]
         self.correlation_pyramid = [correlation]
