@@ -241,6 +241,29 @@ def test_gradient_checkpointing_of_the_backbone_gives_the_same_gradients():
     torch.testing.assert_close(model.backbone.encoder.layer[0].mlp.fc1.weight.grad, expected)
 
 
+def test_cuda_graph_replays_start_a_step_and_clone_their_outputs(monkeypatch):
+    """mode="reduce-overhead": a block's outputs must outlive the next replay of its graph (the hooked DINOv2 maps,
+    the GRU state), so each call marks a new CUDA-graph step and clones what it returns."""
+    monkeypatch.setattr(
+        torch.nn.Module, "compile", lambda module, **options: setattr(module, "_compiled_call_impl", module._call_impl)
+    )
+    steps = []
+    monkeypatch.setattr(torch.compiler, "cudagraph_mark_step_begin", lambda: steps.append(1))
+    model = tiny_model().compile_repeated_blocks(mode="reduce-overhead")
+    layer = model.backbone.encoder.layer[0]
+    hidden = torch.randn(1, 5, model.config.backbone_config.hidden_size)
+    with torch.no_grad():
+        output = layer(hidden)
+    assert steps == [1]
+    with torch.no_grad():
+        plain = layer._call_impl(hidden)
+    assert torch.equal(output, plain) and output.data_ptr() != plain.data_ptr()
+    left, right = random_pair()
+    with torch.no_grad():
+        model(left, right, num_iterations=2)
+    assert len(steps) == 1 + model.config.backbone_config.num_hidden_layers + 2  # layers, then one per iteration
+
+
 def test_compiled_repeated_blocks_give_the_same_disparity_and_keep_the_weight_names(tmp_path):
     model = tiny_model().eval()
     left, right = random_pair()

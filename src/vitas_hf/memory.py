@@ -115,11 +115,12 @@ def estimate_inference_memory(
 
 
 def available_memory(device: torch.device | str) -> int:
-    """Bytes that a pass on `device` may use now: free GPU memory on CUDA, available RAM otherwise."""
+    """Bytes that a pass on `device` may use now: on CUDA the device's free memory plus what PyTorch's allocator holds
+    cached but unused (reserved, not allocated), available RAM otherwise."""
     device = torch.device(device)
     if device.type == "cuda":
         free, _ = torch.cuda.mem_get_info(device)
-        return free
+        return free + torch.cuda.memory_reserved(device) - torch.cuda.memory_allocated(device)
     import psutil
 
     return psutil.virtual_memory().available

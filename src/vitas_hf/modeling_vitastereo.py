@@ -7,6 +7,7 @@ from pathlib import Path
 import torch
 from safetensors import SafetensorError, safe_open
 from torch import nn
+from torch.utils._pytree import tree_map_only
 from transformers import PreTrainedModel
 from transformers import initialization as init
 from transformers.utils import ModelOutput, auto_docstring, can_return_tuple
@@ -55,6 +56,16 @@ class ViTAStereoOutput(ModelOutput):
     backbone_feature_maps: tuple[torch.FloatTensor, ...] | None = None
     feature_pyramid_left: tuple[torch.FloatTensor, ...] | None = None
     feature_pyramid_right: tuple[torch.FloatTensor, ...] | None = None
+
+
+def _outliving_graph_replays(call):
+    """`call` as one CUDA-graph step per call, with outputs cloned out of the graph's reused buffers."""
+
+    def run(*args, **kwargs):
+        torch.compiler.cudagraph_mark_step_begin()
+        return tree_map_only(torch.Tensor, torch.clone, call(*args, **kwargs))
+
+    return run
 
 
 def _unreadable_safetensors(folder: str | os.PathLike) -> Path | None:
@@ -182,11 +193,15 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         shapes: the DINOv2 layers (one graph for all 24 of ViT-L) and the back end's update step (one call per
         iteration). Regional compilation, as diffusers' `compile_repeated_blocks`: the whole model, its iteration
         loop unrolled, takes minutes to compile; these take seconds. Weight names are unchanged, so the model still
-        saves and loads as before. On CUDA, `mode="reduce-overhead"` replays each block as a CUDA graph.
+        saves and loads as before. On CUDA, `mode="reduce-overhead"` replays each block as a CUDA graph; a replay
+        reuses the graph's output buffers, so each call then starts a new CUDA-graph step and its outputs are
+        cloned (the hooked DINOv2 maps and the GRU state outlive the next replay of the same graph).
         """
         for module in self.modules():
             if type(module).__name__ in REPEATED_BLOCKS:
                 module.compile(**compile_options)
+                if compile_options.get("mode") == "reduce-overhead":
+                    module._compiled_call_impl = _outliving_graph_replays(module._compiled_call_impl)
         return self
 
     def freeze_batch_norm(self) -> None:
