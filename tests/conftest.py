@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 import torch
 from accelerate import Accelerator
@@ -14,6 +16,26 @@ from vitas_hf import ViTAStereoModel, hardware
 EXPORT_TESTS = "test_export.py"
 """Its module fixtures export the tiny model (torch.export, the ONNX conversion, an ONNX Runtime session): its first
 test's setup took over 90 s of CPU time (one thread, measured under load), what the whole fast loop may take."""
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--device",
+        default=os.environ.get("VITAS_TEST_DEVICE", "cpu"),
+        help="torch device for tests/test_device.py (default: $VITAS_TEST_DEVICE, else cpu), e.g. cuda",
+    )
+
+
+@pytest.fixture(scope="session")
+def device(request) -> torch.device:
+    """The device the device tests run on (`--device` / `VITAS_TEST_DEVICE`); skipped where it is absent."""
+    device = torch.device(request.config.getoption("--device"))
+    if device.type == "cuda" and not torch.cuda.is_available():
+        pytest.skip(f"--device {device}: this machine has no CUDA device")
+    if device.type == "cuda":  # parity on GPU: TF32 would move float32 results by about 1e-3 relative
+        torch.backends.cuda.matmul.allow_tf32 = False
+        torch.backends.cudnn.allow_tf32 = False
+    return device
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

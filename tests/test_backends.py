@@ -14,6 +14,8 @@ from tests.helpers import random_pair, tiny_config, tiny_model
 from tests.test_finetune_script import FINETUNE, run
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel
 from vitas_hf.backends import BACKEND_CLASSES
+from vitas_hf.backends.gmstereo.matching import global_correlation_disparity, local_correlation_disparity
+from vitas_hf.backends.igev.cost_volume import all_pairs_row_correlation
 from vitas_hf.configuration_vitastereo import BACKENDS
 from vitas_hf.conversion import CheckpointConversionError, load_backend_checkpoint
 
@@ -142,11 +144,14 @@ def test_two_processes_fine_tune_the_backend(backend, tmp_path):
     assert json.loads((output_dir / "final" / "config.json").read_text())["backend"] == backend
 
 
-@pytest.mark.parametrize("backend", ["igev", "gmstereo", "crestereo"])
-def test_float16_autocast_gives_finite_float32_disparities(backend):
-    """float16's range: GMStereo's masked scores and IGEV's unscaled row correlation are computed in float32."""
-    model = tiny_model(backend=backend, **TINY[backend])
-    left, right = random_pair()
-    with torch.no_grad(), torch.autocast("cpu", dtype=torch.float16):
-        disparity = model(left * 100, right * 100, num_iterations=2).predicted_disparity
-    assert disparity.dtype == torch.float32 and torch.isfinite(disparity).all()
+def test_float16_autocast_keeps_matching_scores_in_float32():
+    """float16's range: GMStereo's masked scores (-1e9) and IGEV's unscaled row correlation (a sum over channels of
+    products, here 64 x 40 x 40 = 102400 > 65504) are computed in float32."""
+    left, right = torch.full((2, 1, 64, 3, 8), 40.0).unbind(0)
+    with torch.autocast("cpu", dtype=torch.float16):
+        correlation = all_pairs_row_correlation(left, right)
+        global_disparity = global_correlation_disparity(left, right)
+        local_disparity = local_correlation_disparity(left, right, radius=2)
+    assert correlation.dtype == torch.float32 and torch.isfinite(correlation).all()
+    assert correlation.max() == 64 * 40 * 40
+    assert torch.isfinite(global_disparity).all() and torch.isfinite(local_disparity).all()
