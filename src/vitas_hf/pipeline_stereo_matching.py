@@ -15,6 +15,7 @@ from transformers.utils import logging
 
 from . import hardware
 from .configuration_vitastereo import ViTAStereoConfig
+from .consistency import DEFAULT_LR_THRESHOLD, flip_view, left_right_consistency
 from .data.io import read_image
 from .image_processing_vitastereo import ViTAStereoImageProcessor, check_depth_camera, disparity_to_depth
 from .memory import available_memory, check_inference_memory
@@ -59,7 +60,9 @@ class StereoMatchingPipeline(Pipeline):
     - `"predicted_disparity"`: float32 tensor (H, W), disparity in pixels at the original image size;
     - `"disparity"`: a `PIL.Image` of it, colourised by [`colorize_disparity`];
     - `"depth"`: float32 tensor (H, W) in metres, only when `focal_length` and `baseline` are given (0 where the
-      disparity is not positive).
+      disparity is not positive, and outside `valid_mask` with `lr_check`);
+    - `"valid_mask"`: bool tensor (H, W), only with `lr_check`: pixels that pass the left-right check and whose match
+      lies inside the right image (see [`~vitas_hf.consistency.left_right_consistency`]).
 
     Options (at construction or per call):
         batch_size (`int`): pairs per forward pass (pairs of different sizes are padded to a shared size).
@@ -75,6 +78,9 @@ class StereoMatchingPipeline(Pipeline):
             estimated above it is refused with an `InsufficientMemoryError` that gives the estimate and a `max_size`
             that fits. Default: the memory available when the pass starts; `float("inf")` turns the check off.
         focal_length (`float`, pixels) and baseline (`float`, metres): also return depth.
+        lr_check (`float` or `True`): also return `valid_mask`, with this threshold in pixels (`True`: 1 px). The right
+            view's disparity comes from the flip-and-swap pair `(flip(right), flip(left))`, run in the same forward
+            pass as the pair: each pass holds twice as many pairs (and takes about twice the time and memory).
         colormap (`str`) and max_disparity (`float`): the colour scale of `"disparity"`.
     """
 
@@ -115,12 +121,18 @@ class StereoMatchingPipeline(Pipeline):
         colormap: str | None = None,
         max_disparity: float | None = None,
         memory_limit: float | None = None,
+        lr_check: float | bool | None = None,
     ) -> tuple[dict, dict, dict]:
         preprocess_params = {
             name: value
             for name, value in (("resize_scale", resize_scale), ("max_size", max_size))
             if value is not None
         }
+        threshold = None
+        if lr_check is not None and lr_check is not False:
+            threshold = DEFAULT_LR_THRESHOLD if lr_check is True else float(lr_check)
+            if not threshold >= 0:
+                raise ValueError(f"lr_check must be True or a non-negative threshold in pixels, got {lr_check}")
         forward_params = {} if num_iterations is None else {"num_iterations": num_iterations}
         if dtype is not None:
             hardware.resolve_dtype(dtype, self.device)  # refuses an unknown dtype when it is given
@@ -140,6 +152,9 @@ class StereoMatchingPipeline(Pipeline):
             )
             if value is not None
         }
+        if lr_check is not None:  # False turns off a check set at construction
+            preprocess_params["with_flipped"] = threshold is not None
+            postprocess_params["lr_threshold"] = threshold
         return preprocess_params, forward_params, postprocess_params
 
     def __call__(
@@ -188,9 +203,15 @@ class StereoMatchingPipeline(Pipeline):
                 )
         return [tuple(pair) for pair in pairs], False
 
-    def preprocess(self, pairs: list[tuple[ImageSource, ImageSource]], **processor_options) -> dict[str, Any]:
-        lefts, rights = zip(*((_load_view(left), _load_view(right)) for left, right in pairs), strict=True)
-        return self.image_processor(list(lefts), list(rights), return_tensors="pt", **processor_options)
+    def preprocess(
+        self, pairs: list[tuple[ImageSource, ImageSource]], with_flipped: bool = False, **processor_options
+    ) -> dict[str, Any]:
+        """The processed batch of `pairs`; `with_flipped` appends their flip-and-swap pairs (for the right views)."""
+        lefts = [_load_view(left) for left, _ in pairs]
+        rights = [_load_view(right) for _, right in pairs]
+        if with_flipped:
+            lefts, rights = lefts + [flip_view(view) for view in rights], rights + [flip_view(view) for view in lefts]
+        return self.image_processor(lefts, rights, return_tensors="pt", **processor_options)
 
     def _forward(
         self,
@@ -234,17 +255,25 @@ class StereoMatchingPipeline(Pipeline):
         baseline: float | None = None,
         colormap: str = DEFAULT_COLORMAP,
         max_disparity: float | None = None,
+        lr_threshold: float | None = None,
     ) -> list[dict[str, Any]]:
         results = self.image_processor.post_process_disparity(
             model_outputs["predicted_disparity"],
             target_sizes=model_outputs["original_sizes"],
             resized_sizes=model_outputs["resized_sizes"],
         )
+        if lr_threshold is not None:  # the second half holds the flip-and-swap passes, mirrored right disparities
+            results, flipped = results[: len(results) // 2], results[len(results) // 2 :]
+            for result, right in zip(results, flipped, strict=True):
+                result["valid_mask"] = left_right_consistency(
+                    result["predicted_disparity"], right["predicted_disparity"].flip(-1), lr_threshold
+                )
         for result in results:
             disparity = result["predicted_disparity"]
             result["disparity"] = colorize_disparity(disparity, max_disparity=max_disparity, colormap=colormap)
             if focal_length is not None:
-                result["depth"] = disparity_to_depth(disparity, focal_length, baseline)
+                depth = disparity_to_depth(disparity, focal_length, baseline)
+                result["depth"] = depth if lr_threshold is None else torch.where(result["valid_mask"], depth, 0.0)
         return results
 
 
