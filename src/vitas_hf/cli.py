@@ -1,4 +1,5 @@
-"""The `vitas-hf` command line: `vitas-hf convert ...`, `vitas-hf predict ...` and `vitas-hf export ...`."""
+"""The `vitas-hf` command line: `vitas-hf convert ...`, `vitas-hf predict ...`, `vitas-hf rectify ...` and
+`vitas-hf export ...`."""
 
 from __future__ import annotations
 
@@ -9,11 +10,11 @@ from collections.abc import Sequence
 
 def build_parser() -> argparse.ArgumentParser:
     """The `vitas-hf` parser with one sub-command per task."""
-    from . import conversion, export, predict
+    from . import conversion, export, predict, rectify
 
     parser = argparse.ArgumentParser(prog="vitas-hf", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
-    for name, module in (("convert", conversion), ("predict", predict), ("export", export)):
+    for name, module in (("convert", conversion), ("predict", predict), ("rectify", rectify), ("export", export)):
         sub = commands.add_parser(name, help=module.__doc__.strip().splitlines()[0], description=module.__doc__)
         module.add_arguments(sub)
         sub.set_defaults(run=module.main)

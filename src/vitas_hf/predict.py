@@ -6,7 +6,8 @@ order) or from `--input DIR`, a dataset folder in a known layout: KITTI 2015 (`i
 
 Per pair `<name>`, the output folder gets `<name>_color.png` (colourised disparity), `<name>_disp.png` (KITTI 16-bit
 PNG, disparity x 256, 0 where not positive), `<name>_disp.pfm` (float32), with `--save-npy` also `<name>_disp.npy`,
-and with `--focal-length` and `--baseline` also `<name>_depth.pfm` (metres; and `.npy`). Existing files are never
+and with `--focal-length` and `--baseline` (or `--calibration`) also `<name>_depth.pfm` (metres; and `.npy`); the camera
+flags (`--calibration`, `--lr-check`, `--save-ply`) are in `predict_camera`, video input in `video`. Existing files are never
 replaced without `--overwrite`, and input files never. An unreadable pair is reported and skipped. Exit code: 0 when
 every pair was written, 1 when some failed, 2 when the arguments were refused before running.
 """
@@ -24,9 +25,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from . import predict_camera, video
 from .data.io import ImageFileError, read_image, write_kitti_disparity, write_pfm
 from .image_processing_vitastereo import check_depth_camera
 from .memory import InsufficientMemoryError
+from .predict_camera import PredictCamera
 from .visualization import COLORMAPS, DEFAULT_COLORMAP
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp")
@@ -214,6 +217,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--baseline", type=float, help="camera baseline in metres; with --focal-length writes depth")
     parser.add_argument("--colormap", choices=sorted(COLORMAPS), default=DEFAULT_COLORMAP, help="colour scale")
     parser.add_argument("--max-disparity", type=float, help="top of the colour scale (default: 99th percentile)")
+    predict_camera.add_arguments(parser)
+    video.add_arguments(parser)
 
 
 def _find_pairs(args: argparse.Namespace) -> list[StereoPairFiles]:
@@ -274,29 +279,43 @@ def _check_options(args: argparse.Namespace) -> None:
         raise ValueError(f"--output {args.output} exists and is not a folder")
 
 
-def main(args: argparse.Namespace) -> int:
-    """Runs `vitas-hf predict`; returns the exit code (0: all written, 1: some pair failed, 2: nothing run)."""
-    try:
-        _check_options(args)
-        _check_device(args.device)
-        _check_model(args.model)
-        pairs = _find_pairs(args)
-    except ValueError as error:
-        print(f"vitas-hf predict: {error}", file=sys.stderr)
-        return 2
+def plan_outputs(args: argparse.Namespace, camera: PredictCamera) -> dict[StereoPairFiles, dict[str, Path]]:
+    """
+    Pairs the inputs; returns each pair's output files, by kind.
 
-    with_depth = args.focal_length is not None
-    outputs = {pair.name: output_paths(pair.name, args.output, args.save_npy, with_depth) for pair in pairs}
+    Raises:
+        ValueError: a pair that cannot be formed, outputs that would replace an input image, or (without
+            `--overwrite`) existing outputs.
+    """
+    pairs = _find_pairs(args)
+    with_depth = args.focal_length is not None or camera.with_depth
+    outputs = {
+        pair: output_paths(pair.name, args.output, args.save_npy, with_depth)
+        | camera.output_paths(pair.name, args.output, first=index == 0)
+        for index, pair in enumerate(pairs)
+    }
     inputs = {path.resolve() for pair in pairs for path in (pair.left, pair.right)}
-    clobbered = [path for paths in outputs.values() for path in paths.values() if path.resolve() in inputs]
-    if clobbered:
-        print(f"vitas-hf predict: outputs would replace input images: {_listing(clobbered)}", file=sys.stderr)
-        return 2
-    existing = [path for paths in outputs.values() for path in paths.values() if path.exists()]
-    if existing and not args.overwrite:
-        print(f"vitas-hf predict: refusing to overwrite {_listing(existing)} (pass --overwrite)", file=sys.stderr)
-        return 2
+    check_outputs([path for paths in outputs.values() for path in paths.values()], inputs, args.overwrite)
+    return outputs
 
+
+def check_outputs(paths: list[Path], inputs: set[Path], overwrite: bool) -> None:
+    """Refuses outputs that would replace an input, or existing files without `--overwrite`."""
+    clobbered = [path for path in paths if path.resolve() in inputs]
+    if clobbered:
+        raise ValueError(f"outputs would replace input images: {_listing(clobbered)}")
+    existing = [path for path in paths if path.exists()]
+    if existing and not overwrite:
+        raise ValueError(f"refusing to overwrite {_listing(existing)} (pass --overwrite)")
+
+
+def load_pipeline(args: argparse.Namespace):
+    """
+    The `stereo-matching` pipeline of `--model` on `--device`, its repeated blocks compiled with `--compile`.
+
+    Raises:
+        ValueError: the model cannot be loaded, or the processor refuses `--resize-scale` / `--max-size`.
+    """
     from transformers import AutoModel, pipeline
 
     from . import hardware
@@ -308,13 +327,17 @@ def main(args: argparse.Namespace) -> int:
         stereo = pipeline("stereo-matching", model=model, image_processor=args.model, device=args.device)
     except (OSError, ValueError) as error:
         where = "" if Path(args.model).exists() else " (no such local folder; Hub ids need a network connection)"
-        print(f"vitas-hf predict: cannot load a model from {args.model}{where}: {error}", file=sys.stderr)
-        return 2
-    try:
-        stereo.image_processor.check_resize_options(args.resize_scale, args.max_size)
-    except ValueError as error:
-        print(f"vitas-hf predict: {error}", file=sys.stderr)
-        return 2
+        raise ValueError(f"cannot load a model from {args.model}{where}: {error}") from None
+    stereo.image_processor.check_resize_options(args.resize_scale, args.max_size)
+    if args.dtype == "auto":
+        print(hardware.describe_auto_dtype(stereo.device))
+    if args.compile:
+        stereo.model.compile_repeated_blocks()
+    return stereo
+
+
+def pipeline_options(args: argparse.Namespace, camera: PredictCamera) -> dict:
+    """The pipeline's keyword arguments for every pass of this run."""
     options = {
         name: getattr(args, name)
         for name in ("num_iterations", "max_size", "resize_scale", "focal_length", "baseline", "max_disparity")
@@ -322,38 +345,64 @@ def main(args: argparse.Namespace) -> int:
     }
     if args.memory_limit is not None:
         options["memory_limit"] = args.memory_limit * 2**30
-    if args.dtype == "auto":
-        print(hardware.describe_auto_dtype(stereo.device))
-    if args.compile:
-        stereo.model.compile_repeated_blocks()
-    args.output.mkdir(parents=True, exist_ok=True)
+    return options | camera.pipeline_options() | {"dtype": args.dtype, "colormap": args.colormap}
 
-    failed = []
+
+def run_pairs(
+    stereo, outputs: dict[StereoPairFiles, dict[str, Path]], camera: PredictCamera, args: argparse.Namespace
+) -> list[str]:
+    """Predicts and writes every pair, `--batch-size` at a time; returns the names of the pairs that failed."""
+    options = pipeline_options(args, camera)
+    args.output.mkdir(parents=True, exist_ok=True)
+    pairs, failed = list(outputs), []
     with tqdm(total=len(pairs), desc="predict", unit="pair") as progress:
         for start in range(0, len(pairs), args.batch_size):
             batch, views = [], []
             for pair in pairs[start : start + args.batch_size]:
                 try:
-                    views.append(_load_pair(pair))
+                    views.append(camera.prepare(pair.name, *_load_pair(pair)))
                     batch.append(pair)
-                except ImageFileError as error:
-                    failed.append(pair)
+                except ValueError as error:  # unreadable images, or not of the calibration's size
+                    failed.append(pair.name)
                     tqdm.write(f"failed {pair.name}: {error}", file=sys.stderr)
                     progress.update()
             if batch:
                 try:
-                    results = stereo(views, batch_size=len(batch), dtype=args.dtype, colormap=args.colormap, **options)
+                    results = stereo(views, batch_size=len(batch), **options)
                 except InsufficientMemoryError as error:
-                    failed.extend(batch)
+                    failed.extend(pair.name for pair in batch)
                     tqdm.write(f"failed {_listing([pair.name for pair in batch])}: {error}", file=sys.stderr)
                     progress.update(len(batch))
                     continue
-                for pair, result in zip(batch, results, strict=True):
-                    write_prediction(result, outputs[pair.name])
+                for pair, (left, _), result in zip(batch, views, results, strict=True):
+                    camera.complete(pair.name, result, left)
+                    write_prediction(result, outputs[pair])
+                    camera.write(result, outputs[pair])
                 progress.update(len(batch))
+    return failed
 
-    written = len(pairs) - len(failed)
-    print(f"{written} written, {len(failed)} failed (outputs in {args.output})")
+
+def report(num_pairs: int, failed: list[str], output: Path) -> int:
+    """Prints how many pairs were written and which failed; returns the exit code (0: all written, 1: some not)."""
+    print(f"{num_pairs - len(failed)} written, {len(failed)} failed (outputs in {output})")
     if failed:
-        print(f"failed: {_listing([pair.name for pair in failed])}", file=sys.stderr)
+        print(f"failed: {_listing(failed)}", file=sys.stderr)
     return 1 if failed else 0
+
+
+def main(args: argparse.Namespace) -> int:
+    """Runs `vitas-hf predict`; returns the exit code (0: all written, 1: some pair failed, 2: nothing run)."""
+    try:
+        _check_options(args)
+        _check_device(args.device)
+        _check_model(args.model)
+        camera = PredictCamera(args)
+        if video.requested(args):
+            plan = video.plan_video(args, camera)
+            return video.run_video(plan, load_pipeline(args), camera, args)
+        outputs = plan_outputs(args, camera)
+        stereo = load_pipeline(args)
+    except ValueError as error:
+        print(f"vitas-hf predict: {error}", file=sys.stderr)
+        return 2
+    return report(len(outputs), run_pairs(stereo, outputs, camera, args), args.output)

@@ -1,0 +1,163 @@
+"""
+What `vitas-hf predict` does with a camera: `--calibration` (rectify each pair on the fly, depth from the file's
+focal length, baseline and `doffs`), `--lr-check` (`<name>_valid.png`), `--save-ply` / `--max-depth` (`<name>.ply`)
+and the checks that warn when a pair looks swapped or unrectified.
+
+The checks match ORB features between the views (tens of milliseconds on a 741 x 500 pair, next to seconds for the
+model), so they run by default (`--no-pair-check` turns them off); with `--lr-check` a pair whose left-right check keeps
+under half the pixels is warned about too (that check doubles the model's work, so it is not on by default).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import PIL.Image
+import torch
+from tqdm import tqdm
+
+from .camera import BASELINE_UNITS, RectifiedCalibration, StereoRectifier, check_rectified, read_calibration
+from .consistency import DEFAULT_LR_THRESHOLD
+from .pointcloud import disparity_to_points, write_ply
+
+MIN_KEPT_SHARE = 0.5
+"""Under this share of pixels kept by the left-right check, a pair is warned about (swapped or unrectified views)."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The camera flags of `vitas-hf predict`."""
+    camera = parser.add_argument_group("camera (see docs/camera.md)")
+    camera.add_argument(
+        "--calibration",
+        type=Path,
+        help="stereo calibration: OpenCV .yaml/.xml/.json (K1, D1, K2, D2, R, T), KITTI calib (P2/P3, P_rect_02/03), "
+        "Middlebury calib.txt or a rectified_calibration.json; unrectified pairs are rectified on the fly, depth uses "
+        "its focal length, baseline and doffs (outputs are in the rectified left camera's frame)",
+    )
+    camera.add_argument("--baseline-unit", choices=sorted(BASELINE_UNITS), help="unit of T in an OpenCV file")
+    camera.add_argument(
+        "--lr-check",
+        type=float,
+        nargs="?",
+        const=DEFAULT_LR_THRESHOLD,
+        metavar="PX",
+        help=f"left-right check (default {DEFAULT_LR_THRESHOLD:g} px when given): writes <name>_valid.png; depth and "
+        "points keep only the pixels it passes (about twice the time: both views' disparity in one batch)",
+    )
+    camera.add_argument("--save-ply", action="store_true", help="write <name>.ply point clouds (needs --calibration)")
+    camera.add_argument("--max-depth", type=float, metavar="M", help="leave points farther than M metres out of PLYs")
+    camera.add_argument(
+        "--no-pair-check",
+        action="store_true",
+        help="skip the ORB check that warns about swapped or unrectified views",
+    )
+
+
+class PredictCamera:
+    """
+    The camera side of one `vitas-hf predict` run, built from its arguments.
+
+    Raises:
+        ValueError: conflicting or bad camera flags, or a calibration file that cannot be used (one line).
+    """
+
+    def __init__(self, args: argparse.Namespace):
+        if args.calibration is not None and args.focal_length is not None:
+            raise ValueError("Give --calibration or --focal-length and --baseline, not both")
+        if args.save_ply and args.calibration is None:
+            raise ValueError("--save-ply needs --calibration (the principal point, focal length and baseline)")
+        if args.max_depth is not None and not (args.save_ply and args.max_depth > 0):
+            raise ValueError(f"--max-depth must be positive and goes with --save-ply, got {args.max_depth}")
+        if args.lr_check is not None and not args.lr_check >= 0:
+            raise ValueError(f"--lr-check must be a non-negative number of pixels, got {args.lr_check}")
+        self.lr_check = args.lr_check
+        self.save_ply = args.save_ply
+        self.max_depth = args.max_depth
+        self.check_pairs = not args.no_pair_check
+        self.rectifier = None
+        if args.calibration is not None:
+            self.rectifier = StereoRectifier(read_calibration(args.calibration, args.baseline_unit))
+        self._rectified: RectifiedCalibration | None = None
+
+    @property
+    def with_depth(self) -> bool:
+        return self.rectifier is not None
+
+    def output_paths(self, name: str, output: Path, first: bool) -> dict[str, Path]:
+        """The camera's files for pair `name` (and, for the first pair, the run's `rectified_calibration.json`)."""
+        paths = {}
+        if self.lr_check is not None:
+            paths["valid"] = output / f"{name}_valid.png"
+        if self.save_ply:
+            paths["ply"] = output / f"{name}.ply"
+        if first and self.rectifier is not None and self.rectifier.changes_images:
+            paths["rectified_calibration"] = output / "rectified_calibration.json"
+        return paths
+
+    def pipeline_options(self) -> dict:
+        return {} if self.lr_check is None else {"lr_check": self.lr_check}
+
+    def prepare(self, name: str, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """
+        The pair the model sees: rectified with `--calibration`, checked (warnings on stderr).
+
+        Raises:
+            ValueError: the images do not have the calibration's size.
+        """
+        if self.rectifier is not None:
+            left, right = self.rectifier.rectify(left, right, name)
+            self._rectified = self.rectifier.rectified_calibration((left.shape[1], left.shape[0]))
+        if self.check_pairs:
+            self._warn_about(name, left, right)
+        return left, right
+
+    def _warn_about(self, name: str, left: np.ndarray, right: np.ndarray) -> None:
+        check = check_rectified(left, right)
+        if not check.rectified:
+            remedy = (
+                "the calibration may not be this rig's"
+                if self.rectifier is not None
+                else "pass --calibration FILE to rectify it"
+            )
+            warn(
+                f"{name}: the pair does not look rectified (median vertical offset {check.vertical_offset:.1f} px "
+                f"over {check.matches} ORB matches, more than 1 px); {remedy}"
+            )
+        elif check.swapped:
+            warn(
+                f"{name}: the views look swapped ({100 * check.negative_share:.0f}% of {check.matches} ORB matches "
+                "lie to the right in the right view); swap --left and --right"
+            )
+
+    def complete(self, name: str, result: dict, left: np.ndarray) -> None:
+        """Adds depth from the calibration (valid pixels only) and the point cloud to one pipeline result."""
+        valid = result.get("valid_mask")
+        valid = None if valid is None else valid.numpy()
+        if valid is not None and valid.mean() < MIN_KEPT_SHARE:
+            warn(
+                f"{name}: the left-right check keeps only {100 * valid.mean():.0f}% of the pixels; are the views "
+                "swapped (--left is the left camera) and rectified?"
+            )
+        if self._rectified is None:
+            return
+        disparity = result["predicted_disparity"].numpy()
+        result["depth"] = torch.from_numpy(self._rectified.depth(disparity, valid))
+        if self.save_ply:
+            colours = left if left.dtype == np.uint8 else (left // 257).astype(np.uint8)
+            result["points"] = disparity_to_points(disparity, self._rectified, valid, colours[..., :3], self.max_depth)
+
+    def write(self, result: dict, paths: dict[str, Path]) -> None:
+        """Writes the camera's files of one result (after [`complete`])."""
+        if "valid" in paths:
+            PIL.Image.fromarray(result["valid_mask"].numpy().astype(np.uint8) * 255).save(paths["valid"])
+        if "ply" in paths:
+            write_ply(paths["ply"], *result["points"])
+        if "rectified_calibration" in paths:
+            self._rectified.save(paths["rectified_calibration"])
+
+
+def warn(message: str) -> None:
+    tqdm.write(f"warning: {message}", file=sys.stderr)

@@ -1,0 +1,202 @@
+"""`vitas-hf predict` with a camera (calibration, lr check, PLY, pair checks), video input, and `vitas-hf rectify`."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import cv2
+import numpy as np
+import PIL.Image
+import pytest
+
+from tests.dataset_writers import write_image
+from vitas_hf.camera import read_calibration
+from vitas_hf.cli import main
+from vitas_hf.data import read_image, read_pfm
+from vitas_hf.pointcloud import read_ply
+from vitas_hf.predict_camera import PredictCamera, add_arguments
+
+HEIGHT, WIDTH = 32, 48
+MOTORCYCLE = Path(__file__).resolve().parents[1] / "examples" / "data" / "motorcycle"
+FOCAL, CX, CY, DOFFS, BASELINE_MM = 60.0, 23.5, 15.5, 2.0, 100.0
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory, model) -> Path:
+    path = tmp_path_factory.mktemp("model")
+    model.save_pretrained(path)
+    return path
+
+
+@pytest.fixture
+def pair(tmp_path) -> tuple[Path, Path]:
+    rng = np.random.default_rng(0)
+    left = rng.integers(0, 256, (HEIGHT, WIDTH, 3), dtype=np.uint8)
+    return write_image(tmp_path / "in" / "a.png", left), write_image(tmp_path / "in" / "b.png", np.roll(left, -3, 1))
+
+
+def middlebury(path: Path, width: int = WIDTH, height: int = HEIGHT) -> Path:
+    path.write_text(
+        f"cam0=[{FOCAL} 0 {CX}; 0 {FOCAL} {CY}; 0 0 1]\ncam1=[{FOCAL} 0 {CX + DOFFS}; 0 {FOCAL} {CY}; 0 0 1]\n"
+        f"doffs={DOFFS}\nbaseline={BASELINE_MM}\nwidth={width}\nheight={height}\n"
+    )
+    return path
+
+
+def predict(model_dir: Path, *flags) -> int:
+    return main(["predict", "--model", str(model_dir), *map(str, flags)])
+
+
+def test_calibration_lr_check_and_ply(model_dir, pair, tmp_path, capsys):
+    output, calibration = tmp_path / "out", middlebury(tmp_path / "calib.txt")
+    flags = ("--left", pair[0], "--right", pair[1], "--output", output, "--calibration", calibration)
+    assert predict(model_dir, *flags, "--lr-check", "--save-ply", "--no-pair-check") == 0
+    assert sorted(path.name for path in output.iterdir()) == [
+        "a.ply", "a_color.png", "a_depth.pfm", "a_disp.pfm", "a_disp.png", "a_valid.png",
+    ]  # fmt: skip
+    disparity, depth = read_pfm(output / "a_disp.pfm"), read_pfm(output / "a_depth.pfm")
+    valid = np.asarray(PIL.Image.open(output / "a_valid.png"))
+    assert valid.shape == (HEIGHT, WIDTH) and valid.dtype == np.uint8
+    assert set(np.unique(valid)) <= {0, 255}
+    valid = valid > 0
+    assert np.isfinite(disparity).all()  # the disparity keeps every pixel; depth only the valid ones
+    np.testing.assert_allclose(depth[valid], FOCAL * BASELINE_MM / 1000 / (disparity[valid] + DOFFS), rtol=1e-5)
+    assert (depth[~valid] == 0).all()
+    vertices = read_ply(output / "a.ply")
+    assert len(vertices["z"]) == np.count_nonzero(valid & (disparity + DOFFS > 0))
+    np.testing.assert_allclose(np.sort(vertices["z"]), np.sort(depth[valid & (disparity + DOFFS > 0)]), rtol=1e-5)
+
+    capsys.readouterr()
+    (output / "a.ply").write_bytes(b"mine")
+    assert predict(model_dir, *flags, "--save-ply") == 2
+    assert "refusing to overwrite" in capsys.readouterr().err and (output / "a.ply").read_bytes() == b"mine"
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (("--save-ply",), "--save-ply needs --calibration"),
+        (("--calibration", "CALIB", "--focal-length", "10", "--baseline", "1"), "Give --calibration or --focal"),
+        (("--calibration", "CALIB", "--save-ply", "--max-depth", "0"), "--max-depth must be positive"),
+        (("--calibration", "MISSING"), "MISSING: no such calibration file"),
+    ],
+)
+def test_bad_camera_flags_are_refused_before_anything_runs(model_dir, pair, tmp_path, capsys, flags, message):
+    calibration = str(middlebury(tmp_path / "calib.txt"))
+    flags = [calibration if flag == "CALIB" else str(tmp_path / flag) if flag == "MISSING" else flag for flag in flags]
+    assert predict(model_dir, "--left", pair[0], "--right", pair[1], "--output", tmp_path / "out", *flags) == 2
+    error = capsys.readouterr().err
+    assert message in error and error.count("\n") == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_calibration_of_another_size_fails_the_pair_by_name(model_dir, pair, tmp_path, capsys):
+    calibration = middlebury(tmp_path / "calib.txt", width=64, height=48)
+    flags = ("--left", pair[0], "--right", pair[1], "--output", tmp_path / "out", "--calibration", calibration)
+    assert predict(model_dir, *flags) == 1
+    assert "calib.txt is for 64x48 images but a is 48x32" in capsys.readouterr().err
+    assert not any((tmp_path / "out").iterdir())
+
+
+def test_an_unrectified_rig_is_rectified_on_the_fly(model_dir, pair, tmp_path):
+    storage = cv2.FileStorage(str(tmp_path / "rig.yaml"), cv2.FILE_STORAGE_WRITE)
+    matrix = np.array([[FOCAL, 0, CX], [0, FOCAL, CY], [0, 0, 1]])
+    for key, value in (("K1", matrix), ("D1", np.zeros(5)), ("K2", matrix), ("D2", np.array([0.01, 0, 0, 0, 0]))):
+        storage.write(key, value)
+    storage.write("R", cv2.Rodrigues(np.array([0.0, 0.01, 0.0]))[0])
+    storage.write("T", np.array([[-0.1], [0.0], [0.0]]))
+    storage.release()
+    output = tmp_path / "out"
+    flags = ("--left", pair[0], "--right", pair[1], "--output", output, "--no-pair-check")
+    assert predict(model_dir, *flags, "--calibration", tmp_path / "rig.yaml", "--baseline-unit", "m") == 0
+    rectified = read_calibration(output / "rectified_calibration.json")
+    assert rectified.baseline == pytest.approx(0.1) and rectified.image_size == (WIDTH, HEIGHT)
+    assert (output / "a_depth.pfm").exists()
+
+
+def camera_of(*flags: str) -> PredictCamera:
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    parser.add_argument("--focal-length", type=float)
+    return PredictCamera(parser.parse_args(list(flags)))
+
+
+def test_swapped_and_unrectified_pairs_are_warned_about_and_the_example_is_not(capsys):
+    left, right = (read_image(MOTORCYCLE / name) for name in ("im0.png", "im1.png"))
+    turn = cv2.getRotationMatrix2D((370, 250), 1.0, 1.0)
+    cases = {
+        "fine": (left, right),
+        "swapped": (right, left),
+        "turned": (left, cv2.warpAffine(right, turn, (741, 500))),
+    }
+    camera = camera_of()
+    warnings = {}
+    for name, views in cases.items():
+        capsys.readouterr()
+        assert camera.prepare(name, *views)[0] is views[0]
+        warnings[name] = capsys.readouterr().err.strip().splitlines()
+    assert warnings["fine"] == []
+    assert len(warnings["swapped"]) == 1 and "swapped: the views look swapped" in warnings["swapped"][0]
+    assert "swap --left and --right" in warnings["swapped"][0]
+    assert len(warnings["turned"]) == 1 and "turned: the pair does not look rectified" in warnings["turned"][0]
+    assert "pass --calibration FILE" in warnings["turned"][0]
+    camera_of("--no-pair-check").prepare("swapped", right, left)
+    assert capsys.readouterr().err == ""
+
+
+def write_video(path: Path, frames: list[np.ndarray]) -> Path:
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 5, frames[0].shape[1::-1])
+    for frame in frames:
+        writer.write(frame[..., ::-1])
+    writer.release()
+    return path
+
+
+def test_video_pairs_stream_to_per_frame_outputs_and_one_movie(model_dir, tmp_path, capsys):
+    rng = np.random.default_rng(1)
+    lefts = [rng.integers(0, 256, (HEIGHT, WIDTH, 3), dtype=np.uint8) for _ in range(3)]
+    left = write_video(tmp_path / "left.mp4", lefts)
+    right = write_video(tmp_path / "right.mp4", [np.roll(frame, -2, 1) for frame in lefts])
+    output = tmp_path / "out"
+    flags = ("--left-video", left, "--right-video", right, "--output", output, "--batch-size", 2)
+    assert predict(model_dir, *flags, "--no-pair-check") == 0
+    assert sorted(path.name for path in output.glob("*_disp.pfm")) == [f"left_00000{i}_disp.pfm" for i in range(3)]
+    movie = cv2.VideoCapture(str(output / "disparity.mp4"))
+    assert movie.get(cv2.CAP_PROP_FRAME_COUNT) == 3 and movie.get(cv2.CAP_PROP_FRAME_WIDTH) == WIDTH
+    movie.release()
+    assert "3 of 3 frames written" in capsys.readouterr().out
+
+    side_by_side = write_video(tmp_path / "both.mp4", [np.concatenate([frame, frame], 1) for frame in lefts[:2]])
+    assert predict(model_dir, "--side-by-side", side_by_side, "--output", tmp_path / "sbs", "--no-pair-check") == 0
+    assert read_pfm(tmp_path / "sbs" / "both_000001_disp.pfm").shape == (HEIGHT, WIDTH)
+
+    short = write_video(tmp_path / "short.mp4", lefts[:2])
+    capsys.readouterr()
+    assert predict(model_dir, "--left-video", left, "--right-video", short, "--output", tmp_path / "bad") == 2
+    assert "left.mp4 has 3 frames but" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+    assert predict(model_dir, *flags) == 2  # outputs exist
+    assert "refusing to overwrite" in capsys.readouterr().err
+
+
+def test_rectify_writes_rectified_pairs_and_their_calibration(tmp_path, capsys):
+    left, right = (read_image(MOTORCYCLE / name)[150:342, 200:456] for name in ("im0.png", "im1.png"))
+    write_image(tmp_path / "l.png", left)
+    write_image(tmp_path / "r.png", right)
+    storage = cv2.FileStorage(str(tmp_path / "rig.json"), cv2.FILE_STORAGE_WRITE)
+    matrix = np.array([[250.0, 0, 128], [0, 250.0, 96], [0, 0, 1]])
+    for key, value in (("M1", matrix), ("D1", np.zeros(5)), ("M2", matrix), ("D2", np.zeros(5))):
+        storage.write(key, value)
+    storage.write("R", cv2.Rodrigues(np.array([0.0, 0.0, 0.02]))[0])
+    storage.write("T", np.array([-193.0, 0.0, 0.0]))
+    storage.write("image_size", np.array([256.0, 192.0]))
+    storage.write("baseline_unit", "mm")
+    storage.release()
+    flags = ["rectify", "--calibration", str(tmp_path / "rig.json"), "--left", str(tmp_path / "l.png")]
+    flags += ["--right", str(tmp_path / "r.png"), "--output", str(tmp_path / "out")]
+    assert main(flags) == 0
+    assert read_image(tmp_path / "out" / "left" / "l.png").shape == (192, 256, 3)
+    assert read_image(tmp_path / "out" / "right" / "l.png").shape == (192, 256, 3)
+    assert read_calibration(tmp_path / "out" / "rectified_calibration.json").baseline == pytest.approx(0.193)
+    capsys.readouterr()
+    assert main(flags) == 2 and "refusing to overwrite" in capsys.readouterr().err
