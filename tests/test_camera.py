@@ -97,7 +97,7 @@ def test_a_synthetic_rig_rectifies_back_to_aligned_rows(scene, rig):
                 (calibration.left_distortion, calibration.right_distortion), turns, strict=True)
         )
     ]  # fmt: skip
-    assert np.abs(landed[0][:, 1] - landed[1][:, 1]).max() < 0.5
+    assert np.abs(landed[0][:, 1] - landed[1][:, 1]).max() < 1e-3  # (the issue asks for 0.5 px)
     # and their depth: the rectified camera's f * B / d is the scene's depth f * B / d along the same rays.
     rectified = rectifier.rectified_calibration((WIDTH, HEIGHT))
     assert rectified.baseline == pytest.approx(BASELINE)
@@ -108,7 +108,7 @@ def test_a_synthetic_rig_rectifies_back_to_aligned_rows(scene, rig):
     landed_rays = np.c_[landed[0], np.ones(300)] - [rectified.cx, rectified.cy, 0]
     landed_rays[:, :2] /= rectified.focal_length
     landed_depth = rectified.focal_length * rectified.baseline / landed_disparity
-    np.testing.assert_allclose(np.linalg.norm(landed_rays * landed_depth[:, None], axis=1), distance, rtol=1e-3)
+    np.testing.assert_allclose(np.linalg.norm(landed_rays * landed_depth[:, None], axis=1), distance, rtol=1e-6)
 
 
 def test_rectifier_computes_its_maps_once_per_size_and_refuses_other_sizes(rig):
