@@ -153,7 +153,7 @@ class RectifiedCalibration:
 
     @property
     def Q(self) -> np.ndarray:  # noqa: N802 (OpenCV's name)
-        """(4, 4) float64 reprojection matrix: `Q @ [x, y, d, 1]` is the homogeneous 3D point, as `cv2.stereoRectify`."""
+        """(4, 4) float64 reprojection matrix (`cv2.stereoRectify`'s): `Q @ [x, y, d, 1]` is the homogeneous point."""
         return np.array(
             [
                 [1.0, 0.0, 0.0, -self.cx],
