@@ -21,11 +21,11 @@ def render(points: np.ndarray, colours: np.ndarray, size: tuple[int, int], yaw: 
     centre = np.median(points, axis=0)
     turn = cv2.Rodrigues(np.radians([pitch, yaw, 0.0]))[0]
     seen = (points - centre) @ turn.T
-    spread = np.percentile(np.abs(seen[:, :2]), 98, axis=0)
-    distance = 2.2 * max(spread[0] * size[1] / size[0], spread[1])  # the whole cloud in view
-    seen[:, 2] += distance
-    focal = size[1] / 2.0
-    pixels = seen[:, :2] / seen[:, 2:] * focal + np.array([size[0], size[1]]) / 2.0
+    seen[:, 2] += 1.5 * np.percentile(np.linalg.norm(seen, axis=1), 95)  # the virtual camera, in front of the cloud
+    projected = seen[:, :2] / seen[:, 2:]
+    low, high = np.percentile(projected, [0.5, 99.5], axis=0)  # fit the cloud (but a few stray points) in the frame
+    scale = 0.92 * min(size[0] / (high[0] - low[0]), size[1] / (high[1] - low[1]))
+    pixels = (projected - (low + high) / 2) * scale + np.array(size) / 2
     picture = np.full((size[1], size[0], 3), 255, np.uint8)
     order = np.argsort(-seen[:, 2])  # far first: near points cover them
     columns, rows = np.round(pixels[order]).astype(int).T
@@ -43,8 +43,8 @@ def main() -> None:
     parser.add_argument("png")
     parser.add_argument("--width", type=int, default=900)
     parser.add_argument("--height", type=int, default=600)
-    parser.add_argument("--yaw", type=float, default=-35.0, help="degrees, turning the view about the vertical axis")
-    parser.add_argument("--pitch", type=float, default=-15.0, help="degrees, looking down (negative) or up")
+    parser.add_argument("--yaw", type=float, default=-25.0, help="degrees, turning the view about the vertical axis")
+    parser.add_argument("--pitch", type=float, default=20.0, help="degrees, looking down from above (positive) or up")
     args = parser.parse_args()
     vertices = read_ply(args.ply)
     points = np.stack([vertices[name] for name in "xyz"], axis=1).astype(np.float64)

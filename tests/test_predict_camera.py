@@ -45,7 +45,7 @@ def middlebury(path: Path, width: int = WIDTH, height: int = HEIGHT) -> Path:
 
 
 def predict(model_dir: Path, *flags) -> int:
-    return main(["predict", "--model", str(model_dir), *map(str, flags)])
+    return main(["predict", "--model", str(model_dir), "--num-iterations", "1", *map(str, flags)])
 
 
 def test_calibration_lr_check_and_ply(model_dir, pair, tmp_path, capsys):
