@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import PIL.Image
 import pytest
+import torch
 
 from tests.dataset_writers import write_image
 from vitas_hf.camera import read_calibration
@@ -16,6 +17,7 @@ from vitas_hf.cli import main
 from vitas_hf.data import read_image, read_pfm
 from vitas_hf.pointcloud import read_ply
 from vitas_hf.predict_camera import PredictCamera, add_arguments
+from vitas_hf.video import StereoVideo
 
 HEIGHT, WIDTH = 32, 48
 MOTORCYCLE = Path(__file__).resolve().parents[1] / "examples" / "data" / "motorcycle"
@@ -145,6 +147,16 @@ def test_swapped_and_unrectified_pairs_are_warned_about_and_the_example_is_not(c
     assert capsys.readouterr().err == ""
 
 
+def test_a_pair_the_lr_check_mostly_rejects_is_warned_about(capsys):
+    result = {"predicted_disparity": torch.ones(HEIGHT, WIDTH), "valid_mask": torch.zeros(HEIGHT, WIDTH, dtype=bool)}
+    result["valid_mask"][:10] = True
+    camera_of("--lr-check").complete("a", result, np.zeros((HEIGHT, WIDTH, 3), np.uint8))
+    assert "a: the left-right check keeps only 31% of the pixels; are the views swapped" in capsys.readouterr().err
+    result["valid_mask"][:] = True
+    camera_of("--lr-check").complete("a", result, np.zeros((HEIGHT, WIDTH, 3), np.uint8))
+    assert capsys.readouterr().err == ""
+
+
 def write_video(path: Path, frames: list[np.ndarray]) -> Path:
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 5, frames[0].shape[1::-1])
     for frame in frames:
@@ -177,6 +189,19 @@ def test_video_pairs_stream_to_per_frame_outputs_and_one_movie(model_dir, tmp_pa
     assert "left.mp4 has 3 frames but" in capsys.readouterr().err and not (tmp_path / "bad").exists()
     assert predict(model_dir, *flags) == 2  # outputs exist
     assert "refusing to overwrite" in capsys.readouterr().err
+
+
+def test_videos_of_other_sizes_or_unreadable_ones_are_refused(tmp_path):
+    frames = [np.zeros((HEIGHT, WIDTH, 3), np.uint8)] * 2
+    left = write_video(tmp_path / "left.mp4", frames)
+    small = write_video(tmp_path / "small.mp4", [frame[:16, :24] for frame in frames])
+    with pytest.raises(ValueError, match=r"left.mp4 is 48x32 but .*small.mp4 is 24x16$"):
+        StereoVideo(left, small)
+    side_by_side = write_video(tmp_path / "both.mp4", [np.zeros((HEIGHT, 50, 3), np.uint8)] * 2)
+    assert StereoVideo(side_by_side).size == (25, HEIGHT)
+    (tmp_path / "broken.mp4").write_bytes(b"not a video")
+    with pytest.raises(ValueError, match=r"broken.mp4: not a readable video"):
+        StereoVideo(tmp_path / "broken.mp4", left)
 
 
 def test_rectify_writes_rectified_pairs_and_their_calibration(tmp_path, capsys):
