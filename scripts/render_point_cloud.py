@@ -41,8 +41,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     parser.add_argument("ply")
     parser.add_argument("png")
-    parser.add_argument("--width", type=int, default=900)
-    parser.add_argument("--height", type=int, default=600)
+    parser.add_argument("--width", type=int, default=720)
+    parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--yaw", type=float, default=-25.0, help="degrees, turning the view about the vertical axis")
     parser.add_argument("--pitch", type=float, default=20.0, help="degrees, looking down from above (positive) or up")
     args = parser.parse_args()
@@ -50,7 +50,7 @@ def main() -> None:
     points = np.stack([vertices[name] for name in "xyz"], axis=1).astype(np.float64)
     colours = np.stack([vertices[name] for name in ("red", "green", "blue")], axis=1)
     picture = render(points, colours, (args.width, args.height), args.yaw, args.pitch)
-    cv2.imwrite(args.png, cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+    cv2.imwrite(args.png, cv2.cvtColor(picture, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])
     print(f"{len(points)} points -> {args.png}")
 
 
