@@ -189,7 +189,7 @@ class RectifiedCalibration:
         }
 
     def save(self, path: str | os.PathLike) -> None:
-        """Writes `rectified_calibration.json` (or `path`): focal length, principal point, baseline, doffs, Q."""
+        """Writes the camera as JSON (`rectified_calibration.json`): f, cx, cy, baseline, doffs, image size, Q."""
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
 
 

@@ -8,8 +8,8 @@ Per pair `<name>`, the output folder gets `<name>_color.png` (colourised dispari
 PNG, disparity x 256, 0 where not positive), `<name>_disp.pfm` (float32), with `--save-npy` also `<name>_disp.npy`,
 and with `--focal-length` and `--baseline` (or `--calibration`) also `<name>_depth.pfm` (metres; and `.npy`). The
 camera flags (`--calibration`, `--lr-check`, `--save-ply`) are in `predict_camera`, video input in `video`. Existing
-files are never replaced without `--overwrite`, and input files never. An unreadable pair is reported and skipped. Exit code: 0 when
-every pair was written, 1 when some failed, 2 when the arguments were refused before running.
+files are never replaced without `--overwrite`, and input files never. An unreadable pair is reported and skipped.
+Exit code: 0 when every pair was written, 1 when some failed, 2 when the arguments were refused before running.
 """
 
 from __future__ import annotations
