@@ -575,7 +575,7 @@ def check_rectified(left: np.ndarray, right: np.ndarray) -> PairCheck:
     """
     ORB features matched between the views (mutual best, Hamming), RANSAC on the fundamental matrix (1 px), then
     the median vertical offset and the share of negative horizontal offsets of the inliers; see [`PairCheck`].
-    Tens of milliseconds on a 741 x 500 pair.
+    Pairs larger than 1280 px along their longer side are checked shrunk to it.
     """
     left, right = _gray(left), _gray(right)
     scale = min(1.0, MAX_CHECK_SIZE / max(left.shape))

@@ -3,9 +3,9 @@ What `vitas-hf predict` does with a camera: `--calibration` (rectify each pair o
 focal length, baseline and `doffs`), `--lr-check` (`<name>_valid.png`), `--save-ply` / `--max-depth` (`<name>.ply`)
 and the checks that warn when a pair looks swapped or unrectified.
 
-The checks match ORB features between the views (tens of milliseconds on a 741 x 500 pair, next to seconds for the
-model), so they run by default (`--no-pair-check` turns them off); with `--lr-check` a pair whose left-right check keeps
-under half the pixels is warned about too (that check doubles the model's work, so it is not on by default).
+The checks match ORB features between the views, a small fraction of a model pass (see docs/camera.md), so they run
+by default (`--no-pair-check` turns them off); with `--lr-check` a pair whose left-right check keeps under half the
+pixels is warned about too (that check doubles the model's work, so it is not on by default).
 """
 
 from __future__ import annotations
