@@ -18,6 +18,7 @@ from vitas_hf.data import read_image, read_pfm
 from vitas_hf.pointcloud import read_ply
 from vitas_hf.predict_camera import PredictCamera, add_arguments
 from vitas_hf.video import StereoVideo
+from vitas_hf.visualization import colorize_disparity
 
 HEIGHT, WIDTH = 32, 48
 MOTORCYCLE = Path(__file__).resolve().parents[1] / "examples" / "data" / "motorcycle"
@@ -178,6 +179,10 @@ def test_video_pairs_stream_to_per_frame_outputs_and_one_movie(model_dir, tmp_pa
     assert movie.get(cv2.CAP_PROP_FRAME_COUNT) == 3 and movie.get(cv2.CAP_PROP_FRAME_WIDTH) == WIDTH
     movie.release()
     assert "3 of 3 frames written" in capsys.readouterr().out
+    first_batch = np.concatenate([read_pfm(output / f"left_00000{i}_disp.pfm").ravel() for i in range(2)])
+    scale = np.percentile(first_batch[first_batch > 0], 99)  # the whole video's colour scale, from its first batch
+    expected = colorize_disparity(read_pfm(output / "left_000002_disp.pfm"), scale)
+    np.testing.assert_array_equal(read_image(output / "left_000002_color.png"), np.asarray(expected))
 
     side_by_side = write_video(tmp_path / "both.mp4", [np.concatenate([frame, frame], 1) for frame in lefts[:2]])
     assert predict(model_dir, "--side-by-side", side_by_side, "--output", tmp_path / "sbs", "--no-pair-check") == 0
