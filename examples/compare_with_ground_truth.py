@@ -22,6 +22,7 @@ import torch
 
 from vitas_hf import StereoMetrics
 from vitas_hf.data.io import read_image, read_pfm
+from vitas_hf.disparity import valid_disparity_mask
 from vitas_hf.visualization import comparison_panel
 
 
@@ -47,7 +48,7 @@ def main() -> int:
             file=sys.stderr,
         )
         return 2
-    valid = np.isfinite(truth) & (truth > 0)
+    valid = valid_disparity_mask(truth)
     metrics = StereoMetrics(max_disparity=None, thresholds=(1.0, 2.0, 3.0))
     metrics.update(
         torch.from_numpy(prediction)[None],

@@ -15,7 +15,6 @@ from vitas_hf import (
     ViTAStereoConfig,
     ViTAStereoImageProcessor,
     colorize_disparity,
-    disparity_to_depth,
     hardware,
 )
 from vitas_hf.data import ImageFileError
@@ -171,12 +170,6 @@ def test_unreadable_file_names_the_path(stereo, tmp_path, pair_files):
 def test_bad_pipeline_inputs(stereo, call, message):
     with pytest.raises(ValueError, match=message):
         call(stereo, random_view(8, 8, seed=0))
-
-
-def test_disparity_to_depth_is_finite_and_zero_where_invalid():
-    disparity = torch.tensor([10.0, 0.0, -2.0, float("nan"), float("inf"), 0.5])
-    depth = disparity_to_depth(disparity, focal_length=100.0, baseline=0.5)
-    assert torch.equal(depth, torch.tensor([5.0, 0.0, 0.0, 0.0, 0.0, 100.0]))
 
 
 def test_colorize_disparity_scale_and_invalid_pixels():

@@ -4,7 +4,8 @@ from transformers import AutoConfig, AutoImageProcessor, AutoModel
 from transformers.pipelines import PIPELINE_REGISTRY
 
 from .configuration_vitastereo import ViTAStereoConfig
-from .image_processing_vitastereo import ViTAStereoImageProcessor, disparity_to_depth
+from .disparity import disparity_to_depth
+from .image_processing_vitastereo import ViTAStereoImageProcessor
 from .metrics import StereoMetrics
 from .modeling_vitastereo import ViTAStereoModel, ViTAStereoOutput, ViTAStereoPreTrainedModel
 from .pipeline_stereo_matching import StereoMatchingPipeline

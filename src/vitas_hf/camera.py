@@ -30,6 +30,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .disparity import disparity_to_depth
+
 BASELINE_UNITS = {"m": 1.0, "mm": 1e-3}
 """Units of a calibration's translation, in metres."""
 OPENCV_SUFFIXES = (".yaml", ".yml", ".xml", ".json")
@@ -165,16 +167,15 @@ class RectifiedCalibration:
 
     def depth(self, disparity: np.ndarray, valid_mask: np.ndarray | None = None) -> np.ndarray:
         """
-        Depth in metres of a (H, W) disparity map in pixels: `f * B / (d + doffs)`; 0 where `d + doffs` is not
-        positive or not finite, or outside `valid_mask`.
+        Depth in metres of a (H, W) disparity map in pixels: `f * B / (d + doffs)` ([`disparity_to_depth`]); 0 where
+        the disparity is not valid (not finite and positive) or `d + doffs` is not positive, or outside `valid_mask`.
         """
-        shifted = np.asarray(disparity, dtype=np.float64) + self.doffs
-        valid = np.isfinite(shifted) & (shifted > 0)
-        if valid_mask is not None:
-            valid &= np.asarray(valid_mask, dtype=bool)
-        return np.where(valid, self.focal_length * self.baseline / np.where(valid, shifted, 1.0), 0.0).astype(
-            np.float32
+        depth = disparity_to_depth(
+            np.asarray(disparity, dtype=np.float64), self.focal_length, self.baseline, self.doffs
         )
+        if valid_mask is not None:
+            depth = np.where(np.asarray(valid_mask, dtype=bool), depth, 0.0)
+        return depth.astype(np.float32)
 
     def to_dict(self) -> dict:
         return {

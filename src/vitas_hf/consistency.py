@@ -14,6 +14,8 @@ import PIL.Image
 import PIL.ImageOps
 import torch
 
+from .disparity import valid_disparity_mask
+
 DEFAULT_LR_THRESHOLD = 1.0
 """Pixels; the usual threshold of the left-right check (not tuned on any data here)."""
 
@@ -48,7 +50,7 @@ def left_right_consistency(
         raise ValueError(f"the left-right threshold must be a non-negative number of pixels, got {threshold}")
     width = left_disparity.shape[-1]
     columns = torch.arange(width, dtype=left_disparity.dtype, device=left_disparity.device)
-    finite = torch.isfinite(left_disparity) & (left_disparity > 0)
+    finite = valid_disparity_mask(left_disparity)
     match = columns - torch.where(finite, left_disparity, 0.0)
     inside = finite & (match >= 0) & (match <= width - 1)
     match = match.clamp(0, width - 1)

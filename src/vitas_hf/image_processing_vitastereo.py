@@ -251,15 +251,6 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
             scale = max_size / max(height, width)
         return max(1, round(height * scale)), max(1, round(width * scale))
 
-    def __call__(
-        self,
-        left_images: StereoImage | Sequence[StereoImage],
-        right_images: StereoImage | Sequence[StereoImage],
-        return_tensors: str | TensorType | None = None,
-        **kwargs: Unpack[ViTAStereoImageProcessorKwargs],
-    ) -> BatchFeature:
-        return self.preprocess(left_images, right_images, return_tensors=return_tensors, **kwargs)
-
     def preprocess(
         self,
         left_images: StereoImage | Sequence[StereoImage],
@@ -439,41 +430,8 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
         return results
 
 
-def check_depth_camera(
-    focal_length: float | None, baseline: float | None, names: tuple[str, str] = ("focal_length", "baseline")
-) -> None:
-    """
-    The rule for the camera of [`disparity_to_depth`], where a user gives it (the pipeline, `vitas-hf predict`): both
-    or neither, and both positive. `names` are the two options as the user spells them, for the message.
-    """
-    if (focal_length is None) != (baseline is None):
-        raise ValueError(
-            f"Depth needs both {names[0]} and {names[1]} (focal length in pixels, baseline in metres); got only one"
-        )
-    if focal_length is not None and not (focal_length > 0 and baseline > 0):
-        raise ValueError(f"{names[0]} and {names[1]} must be positive, got {focal_length} and {baseline}")
-
-
-def disparity_to_depth(disparity: torch.Tensor, focal_length: float, baseline: float) -> torch.Tensor:
-    """
-    Depth in metres from disparity in pixels: `focal_length * baseline / disparity`.
-
-    Args:
-        disparity: disparity map in pixels, any shape.
-        focal_length: focal length of the rectified cameras in pixels (at the resolution of `disparity`).
-        baseline: distance between the two camera centres in metres.
-
-    Returns:
-        A tensor like `disparity`; 0 where the disparity is not positive (no finite depth), never inf or NaN.
-    """
-    valid = torch.isfinite(disparity) & (disparity > 0)
-    return torch.where(valid, focal_length * baseline / torch.where(valid, disparity, 1.0), 0.0)
-
-
 __all__ = [
     "ViTAStereoImageProcessor",
-    "check_depth_camera",
-    "disparity_to_depth",
     "pad_to_multiple",
     "pad_to_size",
     "padded_size",

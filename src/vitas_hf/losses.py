@@ -7,10 +7,7 @@ from collections.abc import Callable, Sequence
 import torch
 import torch.nn.functional as F
 
-
-def valid_disparity_mask(target: torch.Tensor, max_disparity: float) -> torch.Tensor:
-    """Pixels whose ground truth counts: finite and `0 < target < max_disparity` (0 marks unknown)."""
-    return torch.isfinite(target) & (target > 0) & (target < max_disparity)
+from .disparity import valid_disparity_mask
 
 
 def _check_label_shape(prediction: torch.Tensor, target: torch.Tensor) -> None:
@@ -155,4 +152,4 @@ def flow_sequence_loss(
     return torch.where(valid.any(), loss, torch.full_like(loss, float("nan")))
 
 
-__all__ = ["flow_sequence_loss", "sequence_loss", "smooth_l1_sequence_loss", "valid_disparity_mask"]
+__all__ = ["flow_sequence_loss", "sequence_loss", "smooth_l1_sequence_loss"]

@@ -28,6 +28,8 @@ from collections.abc import Sequence
 
 import torch
 
+from .disparity import valid_disparity_mask
+
 REGIONS = ("all", "noc")
 DEFAULT_THRESHOLDS = (1.0, 2.0, 3.0, 4.0, 5.0)
 
@@ -106,9 +108,7 @@ class StereoMetrics:
             valid = None if valid is None else valid[None]
             noc_valid = None if noc_valid is None else noc_valid[None]
         prediction, target = prediction.double(), target.double()
-        mask = torch.isfinite(target) & (target > 0)
-        if self.max_disparity is not None:
-            mask &= target < self.max_disparity
+        mask = valid_disparity_mask(target, self.max_disparity)
         if valid is not None:
             mask &= valid.bool()
         error = (prediction - target).abs()

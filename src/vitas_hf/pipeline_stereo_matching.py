@@ -17,7 +17,8 @@ from . import hardware
 from .configuration_vitastereo import ViTAStereoConfig
 from .consistency import DEFAULT_LR_THRESHOLD, flip_view, left_right_consistency
 from .data.io import read_image
-from .image_processing_vitastereo import ViTAStereoImageProcessor, check_depth_camera, disparity_to_depth
+from .disparity import check_depth_camera, disparity_to_depth
+from .image_processing_vitastereo import ViTAStereoImageProcessor
 from .memory import available_memory, check_inference_memory
 from .visualization import DEFAULT_COLORMAP, colorize_disparity
 

@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from . import predict_camera, video
 from .data.io import ImageFileError, read_image, write_kitti_disparity, write_pfm
-from .image_processing_vitastereo import check_depth_camera
+from .disparity import check_depth_camera
 from .memory import InsufficientMemoryError
 from .predict_camera import PredictCamera
 from .visualization import COLORMAPS, DEFAULT_COLORMAP

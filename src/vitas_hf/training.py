@@ -40,8 +40,8 @@ from accelerate.logging import get_logger
 from accelerate.utils import gather_object
 
 from .data.transforms import TENSOR_KEYS
+from .disparity import valid_disparity_mask
 from .image_processing_vitastereo import ViTAStereoImageProcessor
-from .losses import valid_disparity_mask
 
 logger = get_logger(__name__)
 

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from .disparity import valid_disparity_mask
 from .memory import InsufficientMemoryError
 from .visualization import MAX_DISPARITY_PERCENTILE, colorize_disparity
 
@@ -181,7 +182,7 @@ def run_video(plan: VideoPlan, stereo, camera, args: argparse.Namespace) -> int:
                 results = stereo(views, batch_size=len(views), **options)
                 if scale is None:  # one colour scale for the whole video, from its first frames
                     disparities = np.concatenate([result["predicted_disparity"].numpy().ravel() for result in results])
-                    valid = disparities[np.isfinite(disparities) & (disparities > 0)]
+                    valid = disparities[valid_disparity_mask(disparities)]
                     scale = float(np.percentile(valid, MAX_DISPARITY_PERCENTILE)) if valid.size else 1.0
                 for (left, _), result in zip(views, results, strict=True):
                     paths = plan.frame_outputs[written]

@@ -7,6 +7,8 @@ import numpy as np
 import PIL.Image
 import torch
 
+from .disparity import valid_disparity_mask
+
 COLORMAPS = {
     "turbo": cv2.COLORMAP_TURBO,
     "inferno": cv2.COLORMAP_INFERNO,
@@ -46,7 +48,7 @@ def colorize_disparity(
     if disparity.ndim != 2:
         raise ValueError(f"colorize_disparity expects a (H, W) disparity map, got shape {disparity.shape}")
 
-    valid = np.isfinite(disparity) & (disparity > 0)
+    valid = valid_disparity_mask(disparity)
     if max_disparity is None:
         max_disparity = float(np.percentile(disparity[valid], MAX_DISPARITY_PERCENTILE)) if valid.any() else 1.0
     if not max_disparity > 0:
@@ -108,7 +110,7 @@ def comparison_panel(
         ground_truth = np.asarray(ground_truth, dtype=np.float32)
         if ground_truth.shape != prediction.shape:
             raise ValueError(f"ground truth {ground_truth.shape} and prediction {prediction.shape} differ in size")
-        valid = np.isfinite(ground_truth) & (ground_truth > 0)
+        valid = valid_disparity_mask(ground_truth)
         scale = float(np.percentile(ground_truth[valid], MAX_DISPARITY_PERCENTILE)) if valid.any() else None
         error = np.abs(prediction - np.where(valid, ground_truth, 0))
         tiles += [

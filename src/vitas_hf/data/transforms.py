@@ -12,6 +12,7 @@ import datasets
 import numpy as np
 import torch
 
+from ..disparity import depth_to_disparity, valid_disparity_mask
 from ..image_processing_vitastereo import ViTAStereoImageProcessor
 from .augmentation import StereoAugmentation, StereoSample
 from .io import KITTI_DISPARITY_SCALE, DisparityFileError, ImageFileError, read_image, read_kitti_disparity, read_pfm
@@ -33,12 +34,12 @@ def _read_disparity(path: str, file_format: str) -> tuple[np.ndarray, np.ndarray
     elif file_format == "pfm":
         disparity = read_pfm(path)
         disparity = disparity[..., 0] if disparity.ndim == 3 else disparity
-        valid = np.isfinite(disparity) & (disparity > 0)
+        valid = valid_disparity_mask(disparity)
     elif file_format == "vkitti2_depth":
         # The depth PNG holds centimetres in 16 bits, which read_kitti_disparity returns divided by 256.
         scaled_depth, valid = read_kitti_disparity(path)
         depth = scaled_depth.astype(np.float64) * KITTI_DISPARITY_SCALE / 100.0
-        disparity = VKITTI2_FOCAL_LENGTH * VKITTI2_BASELINE / np.where(valid, depth, 1.0)
+        disparity = depth_to_disparity(depth, VKITTI2_FOCAL_LENGTH, VKITTI2_BASELINE)
     else:
         raise ValueError(f"unknown disparity format {file_format!r}")
     return np.where(valid, disparity, 0).astype(np.float32), valid
@@ -86,9 +87,7 @@ def has_valid_ground_truth(record: dict[str, Any], max_disparity: float | None) 
         disparity, valid = _read_disparity(record["disparity_path"], record["disparity_format"])
     except DisparityFileError as error:
         raise StereoSampleError(f"{record['dataset']} {record['frame_id']}: {error}") from error
-    if max_disparity is not None:
-        valid &= disparity < max_disparity
-    return bool(valid.any())
+    return bool((valid & valid_disparity_mask(disparity, max_disparity)).any())
 
 
 class StereoTransform:
