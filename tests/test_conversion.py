@@ -148,12 +148,14 @@ def test_corrupt_and_missing_files(tmp_path):
     ],
     ids=["random_bytes", "random_bytes_after_a_pickle_opcode", "a_zip_archive_cut_short", "empty"],
 )
-def test_cli_says_a_file_is_not_a_checkpoint(tmp_path, caplog, content, message, allow_pickle):
+def test_cli_says_a_file_is_not_a_checkpoint(tmp_path, capsys, content, message, allow_pickle):
     path = tmp_path / "weights.ckpt"
     path.write_bytes(content)
     args = ["convert", "--checkpoint", str(path), "--output", str(tmp_path / "out")]
-    assert cli_main(args + ["--allow-pickle"] * allow_pickle) == 1
-    assert re.search(message, caplog.text) and "--allow-pickle" not in caplog.text
+    assert cli_main(args + ["--allow-pickle"] * allow_pickle) == 2
+    error = capsys.readouterr().err
+    assert error.startswith("vitas-hf convert: error: ") and error.count("\n") == 1, error
+    assert re.search(message, error) and "--allow-pickle" not in error
 
 
 def test_cli_convert_writes_a_loadable_folder_and_never_overwrites(official, reference_state, tmp_path):
@@ -170,7 +172,7 @@ def test_cli_convert_writes_a_loadable_folder_and_never_overwrites(official, ref
     keep = tmp_path / "occupied"
     keep.mkdir()
     (keep / "notes.txt").write_text("mine")
-    assert cli_main(["convert", "--checkpoint", str(checkpoint), "--output", str(keep)]) == 1
+    assert cli_main(["convert", "--checkpoint", str(checkpoint), "--output", str(keep)]) == 2
     assert (keep / "notes.txt").read_text() == "mine" and len(list(keep.iterdir())) == 1
 
 
@@ -291,11 +293,12 @@ def test_other_sizes_convert_exactly(overrides, tmp_path):
     assert inferred.backbone_config.num_hidden_layers == model.config.backbone_config.num_hidden_layers
 
 
-def test_cli_reports_a_missing_config_without_a_traceback(official, tmp_path, caplog):
+def test_cli_reports_a_missing_config_without_a_traceback(official, tmp_path, capsys):
     _, state_dict = official
     checkpoint = tmp_path / "vitas.pth"
     torch.save(state_dict, checkpoint)
     args = ["convert", "--checkpoint", str(checkpoint), "--output", str(tmp_path / "out")]
-    assert cli_main([*args, "--config", str(tmp_path / "no-such-config")]) == 1
-    assert "no-such-config" in caplog.text
+    assert cli_main([*args, "--config", str(tmp_path / "no-such-config")]) == 2
+    error = capsys.readouterr().err
+    assert "no-such-config" in error and "Traceback" not in error
     assert not (tmp_path / "out").exists()

@@ -1,5 +1,10 @@
 """The `vitas-hf` command line: `vitas-hf convert ...`, `vitas-hf predict ...`, `vitas-hf rectify ...` and
-`vitas-hf export ...`."""
+`vitas-hf export ...`.
+
+Exit codes, alike for every command: 0 when it did what was asked; 2 when it refused its arguments or inputs before
+running (argparse's own refusals and every [`UsageError`], printed as one line `vitas-hf <command>: error: ...`);
+1 when it ran and some of the work failed (a pair that could not be read, an export that failed its check).
+"""
 
 from __future__ import annotations
 
@@ -8,23 +13,47 @@ import sys
 from collections.abc import Sequence
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The `vitas-hf` parser with one sub-command per task."""
+class UsageError(ValueError):
+    """
+    A bad argument or input, found before a command changes anything. Raise it where the problem is found;
+    [`main`] prints its message as one line and exits with 2. `prog` names the command (by default the one run).
+    """
+
+    def __init__(self, message: str, prog: str | None = None):
+        super().__init__(message)
+        self.prog = prog
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser, whose refusals (a missing or malformed flag) are [`UsageError`]s like the commands' own."""
+
+    def error(self, message: str):
+        raise UsageError(message, self.prog)
+
+
+def build_parser() -> ArgumentParser:
+    """The `vitas-hf` parser with one sub-command per task; each module gives `add_arguments` and `main(args)`."""
     from . import conversion, export, predict, rectify
 
-    parser = argparse.ArgumentParser(prog="vitas-hf", description=__doc__)
+    parser = ArgumentParser(prog="vitas-hf", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     for name, module in (("convert", conversion), ("predict", predict), ("rectify", rectify), ("export", export)):
         sub = commands.add_parser(name, help=module.__doc__.strip().splitlines()[0], description=module.__doc__)
         module.add_arguments(sub)
-        sub.set_defaults(run=module.main)
+        sub.set_defaults(run=module.main, prog=sub.prog)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the `vitas-hf` console script; returns the process exit code."""
-    args = build_parser().parse_args(argv)
-    return args.run(args)
+    """Entry point of the `vitas-hf` console script; returns the process exit code (see the module docstring)."""
+    prog = "vitas-hf"
+    try:
+        args = build_parser().parse_args(argv)
+        prog = args.prog
+        return args.run(args)
+    except UsageError as error:
+        print(f"{error.prog or prog}: error: {error}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

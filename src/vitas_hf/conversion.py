@@ -23,6 +23,7 @@ from pathlib import Path
 import torch
 from huggingface_hub.errors import StrictDataclassClassValidationError
 
+from .cli import UsageError
 from .configuration_vitastereo import ViTAStereoConfig
 from .modeling_vitastereo import ViTAStereoModel
 
@@ -431,13 +432,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    """Runs `vitas-hf convert`; returns the exit code."""
+    """
+    Runs `vitas-hf convert`; returns 0 when the model was written.
+
+    Raises:
+        UsageError: the checkpoint, the config or the output folder was refused; nothing was written (`vitas-hf`
+            exits 2).
+    """
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
         model = convert_checkpoint(args.checkpoint, args.output, args.config, args.allow_pickle, args.overwrite)
     except (ValueError, OSError, StrictDataclassClassValidationError) as error:  # bad inputs, said in one line
-        logger.error("vitas-hf convert: %s", error)
-        return 1
+        raise UsageError(str(error)) from None
     count = sum(p.numel() for p in model.parameters())
     print(f"wrote {args.output}: ViTAStereoModel with {count:,} parameters")
     return 0

@@ -16,7 +16,7 @@ wrong operation or weight) moves it by far more.
 
 ONNX export needs `pip install vitas-hf[export]` (onnx, onnxscript; onnxruntime for `--check`). Existing files are
 never replaced without `--overwrite`. Exit code: 0 when written (and, with `--check`, passed), 1 when the check
-failed, 2 when nothing was written.
+failed, 2 when nothing was written (one line `vitas-hf export: error: ...`).
 """
 
 from __future__ import annotations
@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import logging
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
@@ -34,6 +33,7 @@ import torch
 from torch import nn
 from torch.export import Dim, ExportedProgram
 
+from .cli import UsageError
 from .data.synthetic import SyntheticSceneConfig, SyntheticStereoGenerator
 from .image_processing_vitastereo import ViTAStereoImageProcessor
 from .modeling_vitastereo import ViTAStereoModel
@@ -297,39 +297,40 @@ def check_export(args: argparse.Namespace, model: ViTAStereoModel, program: Expo
     )
 
 
-def main(args: argparse.Namespace) -> int:
-    """Runs `vitas-hf export`; returns the exit code (0: written and checked, 1: check failed, 2: nothing written)."""
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
+def _check_arguments(args: argparse.Namespace) -> None:
+    """Refuses, with a [`UsageError`], what cannot give a checked export, before the model is loaded."""
     if args.output.exists() and not args.overwrite:
-        print(f"vitas-hf export: refusing to overwrite {args.output} (pass --overwrite)", file=sys.stderr)
-        return 2
+        raise UsageError(f"refusing to overwrite {args.output} (pass --overwrite)")
     if args.output.exists() and not args.output.is_file():
-        print(f"vitas-hf export: --output {args.output} is not a file", file=sys.stderr)
-        return 2
+        raise UsageError(f"--output {args.output} is not a file")
     if args.batch_size < 1:
-        print(f"vitas-hf export: --batch-size must be positive, got {args.batch_size}", file=sys.stderr)
-        return 2
+        raise UsageError(f"--batch-size must be positive, got {args.batch_size}")
     if args.check and args.format == "onnx" and args.dtype == "bf16":
-        print(
-            "vitas-hf export: --check runs ONNX Runtime's CPU provider, which has no bfloat16 Conv and refuses the "
-            "graph; check an fp32 or fp16 export, or run the bf16 file where bfloat16 kernels exist (TensorRT)",
-            file=sys.stderr,
+        raise UsageError(
+            "--check runs ONNX Runtime's CPU provider, which has no bfloat16 Conv and refuses the graph; check an fp32 "
+            "or fp16 export, or run the bf16 file where bfloat16 kernels exist (TensorRT)"
         )
-        return 2
     needed = ONNX_PACKAGES + (CHECK_PACKAGES if args.check else ()) if args.format == "onnx" else ()
     missing = missing_packages(needed)
     if missing:
-        print(
-            f"vitas-hf export: --format onnx needs {', '.join(missing)}: pip install 'vitas-hf[export]'",
-            file=sys.stderr,
-        )
-        return 2
+        raise UsageError(f"--format onnx needs {', '.join(missing)}: pip install 'vitas-hf[export]'")
+
+
+def main(args: argparse.Namespace) -> int:
+    """
+    Runs `vitas-hf export`; returns the exit code (0: written and, with `--check`, passed; 1: the check failed).
+
+    Raises:
+        UsageError: the arguments or the model were refused, or the model cannot be exported; nothing was written
+            (`vitas-hf` exits 2).
+    """
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    _check_arguments(args)
     logger.info("loading %s (%s)", args.model, args.dtype)
     try:
         model = ViTAStereoModel.from_pretrained(args.model, dtype=DTYPES[args.dtype]).eval()
     except (OSError, ValueError) as error:
-        print(f"vitas-hf export: cannot load a model from {args.model}: {error}", file=sys.stderr)
-        return 2
+        raise UsageError(f"cannot load a model from {args.model}: {error}") from None
     options = dict(
         height=args.height,
         width=args.width,
@@ -345,8 +346,7 @@ def main(args: argparse.Namespace) -> int:
         else:
             program = export_torch_program(model, args.output, **options)
     except (ImportError, ValueError) as error:
-        print(f"vitas-hf export: {error}", file=sys.stderr)
-        return 2
+        raise UsageError(str(error)) from None
     shapes = (
         f"{args.batch_size}x3x{args.height}x{args.width}" if args.static_shapes else "dynamic batch, height, width"
     )

@@ -9,7 +9,8 @@ PNG, disparity x 256, 0 where not positive), `<name>_disp.pfm` (float32), with `
 and with `--focal-length` and `--baseline` (or `--calibration`) also `<name>_depth.pfm` (metres; and `.npy`). The
 camera flags (`--calibration`, `--lr-check`, `--save-ply`) are in `predict_camera`, video input in `video`. Existing
 files are never replaced without `--overwrite`, and input files never. An unreadable pair is reported and skipped.
-Exit code: 0 when every pair was written, 1 when some failed, 2 when the arguments were refused before running.
+Exit code: 0 when every pair was written, 1 when some failed, 2 when the arguments were refused before running (one
+line `vitas-hf predict: error: ...`).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import numpy as np
 from tqdm import tqdm
 
 from . import predict_camera, video
+from .cli import UsageError
 from .data.io import ImageFileError, read_image, write_kitti_disparity, write_pfm
 from .disparity import check_depth_camera
 from .memory import InsufficientMemoryError
@@ -391,7 +393,15 @@ def report(num_pairs: int, failed: list[str], output: Path) -> int:
 
 
 def main(args: argparse.Namespace) -> int:
-    """Runs `vitas-hf predict`; returns the exit code (0: all written, 1: some pair failed, 2: nothing run)."""
+    """
+    Runs `vitas-hf predict`: checks the arguments, plans the outputs, loads the model, runs every pair, reports.
+
+    Returns:
+        0 when every pair was written, 1 when some failed.
+
+    Raises:
+        UsageError: the arguments, inputs or model were refused before anything was written (`vitas-hf` exits 2).
+    """
     try:
         _check_options(args)
         _check_device(args.device)
@@ -402,7 +412,6 @@ def main(args: argparse.Namespace) -> int:
             return video.run_video(plan, load_pipeline(args), camera, args)
         outputs = plan_outputs(args, camera)
         stereo = load_pipeline(args)
-    except ValueError as error:
-        print(f"vitas-hf predict: {error}", file=sys.stderr)
-        return 2
+    except ValueError as error:  # every refusal of the steps above, each raised where it is found
+        raise UsageError(str(error)) from None
     return report(len(outputs), run_pairs(stereo, outputs, camera, args), args.output)

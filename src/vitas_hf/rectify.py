@@ -6,7 +6,8 @@ Rectify stereo pairs with a calibration file: `vitas-hf rectify --calibration FI
 tables computed once per image size) and `rectified_calibration.json` (focal length, principal point, baseline in
 metres, doffs, Q), so that `vitas-hf predict --left DIR/left --right DIR/right --calibration
 DIR/rectified_calibration.json` predicts them. Existing files are not replaced without `--overwrite`. Exit code: 0
-when every pair was written, 1 when some failed, 2 when the arguments were refused before writing.
+when every pair was written, 1 when some failed, 2 when the arguments were refused before writing (one line
+`vitas-hf rectify: error: ...`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from pathlib import Path
 import cv2
 
 from .camera import BASELINE_UNITS, StereoRectifier, read_calibration
+from .cli import UsageError
 from .data.io import read_image
 
 
@@ -38,7 +40,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    """Runs `vitas-hf rectify`; returns the exit code."""
+    """
+    Runs `vitas-hf rectify`; returns 0 when every pair was written, 1 when some failed.
+
+    Raises:
+        UsageError: the arguments or the calibration were refused before anything was written (`vitas-hf` exits 2).
+    """
     from .predict import _listing, check_outputs, pair_arguments
 
     try:
@@ -53,9 +60,8 @@ def main(args: argparse.Namespace) -> int:
         calibration_path = args.output / "rectified_calibration.json"
         inputs = {path.resolve() for pair in pairs for path in (pair.left, pair.right)}
         check_outputs([calibration_path, *(path for paths in outputs for path in paths)], inputs, args.overwrite)
-    except ValueError as error:
-        print(f"vitas-hf rectify: {error}", file=sys.stderr)
-        return 2
+    except ValueError as error:  # every refusal of the checks above
+        raise UsageError(str(error)) from None
 
     failed, cameras = [], {}
     for pair, (left_path, right_path) in zip(pairs, outputs, strict=True):
