@@ -4,6 +4,7 @@ matches a measured peak and refuses passes that would not fit, in the pipeline a
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -17,8 +18,10 @@ from transformers import pipeline
 
 from tests.helpers import random_pair, tiny_config, tiny_model
 from vitas_hf import ViTAStereoModel
+from vitas_hf.backends import BACKEND_CLASSES
 from vitas_hf.backends.igev.update import ConvGRU
 from vitas_hf.cli import main
+from vitas_hf.configuration_vitastereo import BACKENDS
 from vitas_hf.memory import InsufficientMemoryError, check_inference_memory, estimate_inference_memory
 
 
@@ -47,8 +50,9 @@ def test_state_dict_keeps_the_separate_gate_weights():
     assert "backend.update_block.gru04.convz.weight" in keys and "backend.update_block.gru04.convr.weight" in keys
 
 
-def test_memory_estimate_grows_with_size_batch_and_precision():
-    config = tiny_config()
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_memory_estimate_grows_with_size_batch_and_precision(backend):
+    config = tiny_config(backend=backend)
     sizes = [(128, 256), (256, 256), (256, 512), (512, 1024), (1024, 1536), (2048, 3008)]
     estimates = [estimate_inference_memory(config, size) for size in sizes]
     assert estimates == sorted(estimates) and len(set(estimates)) == len(estimates)
@@ -56,30 +60,30 @@ def test_memory_estimate_grows_with_size_batch_and_precision():
     assert estimate_inference_memory(config, (256, 512), torch.bfloat16) < estimates[2]
 
 
-MEASURE_PEAK = """
-import sys, torch
-from pathlib import Path
-from tests.helpers import tiny_model, random_pair
-model = tiny_model()
-left, right = random_pair(1, 256, 512)
-status = lambda field: next(int(l.split()[1]) * 1024 for l in Path("/proc/self/status").read_text().splitlines()
-                            if l.startswith(field + ":"))
-Path("/proc/self/clear_refs").write_text("5")
-before = status("VmRSS")
-with torch.inference_mode():
-    model(left, right, num_iterations=2)
-print(status("VmHWM") - before)
-"""
+def test_only_gmstereo_memory_grows_with_the_square_of_the_pixels():
+    """GMStereo's global propagation attends over every pair of 1/8 pixels; the other back ends are local."""
+    growth = {}
+    for backend in BACKENDS:
+        estimate = BACKEND_CLASSES[backend].estimate_memory
+        growth[backend] = estimate(tiny_config(backend=backend), (1024, 2048)) / estimate(
+            tiny_config(backend=backend), (512, 1024)
+        )
+    assert growth.pop("gmstereo") > 8  # 4x the pixels: 16x the quadratic term
+    assert all(ratio < 4.5 for ratio in growth.values()), growth
 
 
+@pytest.mark.slow  # starts a process per back end and size
 @pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(), reason="needs Linux's resettable VmHWM")
-def test_memory_estimate_matches_a_measured_peak():
-    """The peak resident-set rise of one pass in a fresh process (as the check runs before a first pass)."""
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_memory_estimate_is_within_2x_of_the_measured_peak_at_two_sizes(backend):
+    """The peak resident-set rise of one pass in a fresh process (as the check runs before a first pass), by the
+    benchmark that docs/performance.md quotes."""
     root = Path(__file__).resolve().parents[1]
-    run = subprocess.run([sys.executable, "-c", MEASURE_PEAK], cwd=root, capture_output=True, text=True, check=True)
-    measured = int(run.stdout.split()[-1])
-    estimate = estimate_inference_memory(tiny_config(), (256, 512))
-    assert 0.5 * measured <= estimate <= 2 * measured, (estimate, measured)
+    command = [sys.executable, "benchmarks/measure_memory.py", "--backends", backend, "--sizes", "256x512", "512x1024"]
+    run = subprocess.run(command, cwd=root, capture_output=True, text=True, check=True)
+    rows = [json.loads(line) for line in run.stdout.splitlines()]
+    assert [row["size"] for row in rows] == ["256x512", "512x1024"]
+    assert all(0.5 <= row["ratio"] <= 2 for row in rows), rows
 
 
 def test_memory_check_refuses_with_the_estimate_and_a_max_size_that_fits():

@@ -1,6 +1,6 @@
 """Export a ViTAStereo model for deployment: an ONNX graph or a `torch.export` program, checked against eager.
 
-Either holds the inference path with a fixed number of GRU iterations as one graph: the two padded, normalised views
+Either holds the inference path with a fixed number of refinement iterations as one graph: the two padded, normalised views
 `pixel_values_left` and `pixel_values_right`, `(batch_size, 3, height, width)` in the model's dtype, in; the
 disparity `predicted_disparity`, `(batch_size, height, width)` float32 pixels, out. Batch, height and width are
 dynamic, height and width in multiples of `config.padding_multiple` (64); `--static-shapes` fixes them to
@@ -11,7 +11,7 @@ traced at and `--check` compares at.
 the two disparities with eager's own noise floor: how far eager PyTorch moves when the left view changes in its last
 digits ([`check_against_eager`]). The export passes when its difference is within `--tolerance` pixels or within
 `--noise-multiple` times that floor: the export computes the same operations in another order, which moves the
-output by rounding alone, and the GRU iterations amplify rounding as much for one as for the other; a real fault (a
+output by rounding alone, and the refinement iterations amplify rounding as much for one as for the other; a real fault (a
 wrong operation or weight) moves it by far more.
 
 ONNX export needs `pip install vitas-hf[export]` (onnx, onnxscript; onnxruntime for `--check`). Existing files are
@@ -55,7 +55,7 @@ NOISE_MULTIPLE = 2.0
 
 class ViTAStereoForExport(nn.Module):
     """
-    The inference path of a [`ViTAStereoModel`] with a fixed number of GRU iterations, as a module of tensors only:
+    The inference path of a [`ViTAStereoModel`] with a fixed number of refinement iterations, as a module of tensors only:
     `(left, right)`, each `(batch_size, 3, height, width)`, to the `(batch_size, height, width)` disparity.
     """
 
@@ -178,7 +178,7 @@ def export_program(
     Args:
         model: the model, in the dtype and on the device the graph is to compute in.
         height, width: the traced size; multiples of `config.padding_multiple`.
-        num_iterations: GRU iterations (default `config.eval_iterations`).
+        num_iterations: the back end's refinement iterations (default `config.eval_iterations`).
         static_shapes: fix the inputs to `(batch_size, 3, height, width)`; otherwise batch, height and width are
             dynamic, height and width in multiples of `config.padding_multiple`.
         batch_size: the batch of a static graph.
@@ -199,7 +199,7 @@ def export_program(
         dynamic_shapes = {name: image for name in INPUT_NAMES}
     module = ViTAStereoForExport(model.eval(), num_iterations)
     shapes = f"{batch_size}x3x{height}x{width}" + ("" if static_shapes else " (dynamic batch, height and width)")
-    logger.info("torch.export: tracing %s, %d GRU iterations, %s", shapes, module.num_iterations, model.dtype)
+    logger.info("torch.export: tracing %s, %d iterations, %s", shapes, module.num_iterations, model.dtype)
     with torch.no_grad():
         return torch.export.export(
             module, example_inputs(model, batch_size, height, width), dynamic_shapes=dynamic_shapes, strict=False
@@ -268,7 +268,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     parser.add_argument("--height", type=int, default=256, help="traced (and checked) padded height")
     parser.add_argument("--width", type=int, default=512, help="traced (and checked) padded width")
-    parser.add_argument("--num-iterations", type=int, help="GRU iterations (default: the model's eval_iterations)")
+    parser.add_argument(
+        "--num-iterations",
+        type=int,
+        help="refinement iterations of the back end (default: the model's eval_iterations)",
+    )
     parser.add_argument("--dtype", choices=sorted(DTYPES), default="fp32", help="dtype of the weights and inputs")
     parser.add_argument("--static-shapes", action="store_true", help="fix batch, height and width")
     parser.add_argument("--batch-size", type=int, default=1, help="batch of a --static-shapes graph and of --check")

@@ -20,8 +20,6 @@ from .configuration_vitastereo import ViTAStereoConfig
 from .interpolation import resize_bilinear
 
 BACKBONE_STRIDE = 16  # the images are resized so that patch tokens land at 1/16 of the input
-REPEATED_BLOCKS = ("Dinov2Layer", "BasicMultiUpdateBlock", "BasicUpdateBlock")
-"""Classes of the blocks `compile_repeated_blocks` compiles: DINOv2's layers and the back ends' update steps."""
 
 
 @dataclass
@@ -126,7 +124,8 @@ class ViTAStereoPreTrainedModel(PreTrainedModel):
 class ViTAStereoModel(ViTAStereoPreTrainedModel):
     """
     ViTAStereo (Liu, Chen, Fan, IEEE T-IV 2024): DINOv2 features of both views, turned by the ViTAS adapter (SDM,
-    PAFM, CAM) into a twin 1/4..1/32 pyramid, from which the back end (IGEV-Stereo) computes disparity.
+    PAFM, CAM) into a twin 1/4..1/32 pyramid, from which the back end `config.backend` (IGEV-Stereo by default, or
+    GMStereo, CREStereo; each a [`~vitas_hf.backends.base.StereoBackend`]) computes disparity.
 
     Inputs are RGB images scaled to [0, 1] and normalised with the ImageNet mean and std, padded bottom and right to a
     multiple of `config.padding_multiple`; [`ViTAStereoImageProcessor`] does all of that.
@@ -143,6 +142,9 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
     ...     disparity = model(left, right).predicted_disparity  # (1, 384, 1280)
     ```
     """
+
+    _repeated_blocks = ("Dinov2Layer",)
+    """The backbone's blocks that `compile_repeated_blocks` compiles; the back end declares its own."""
 
     def __init__(self, config: ViTAStereoConfig):
         super().__init__(config)
@@ -190,15 +192,17 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
     def compile_repeated_blocks(self, **compile_options) -> "ViTAStereoModel":
         """
         Compiles in place, with `torch.compile(**compile_options)`, the blocks a pass runs many times with the same
-        shapes: the DINOv2 layers (one graph for all 24 of ViT-L) and the back end's update step (one call per
-        iteration). Regional compilation, as diffusers' `compile_repeated_blocks`: the whole model, its iteration
-        loop unrolled, takes minutes to compile; these take seconds. Weight names are unchanged, so the model still
-        saves and loads as before. On CUDA, `mode="reduce-overhead"` replays each block as a CUDA graph; a replay
-        reuses the graph's output buffers, so each call then starts a new CUDA-graph step and its outputs are
-        cloned (the hooked DINOv2 maps and the GRU state outlive the next replay of the same graph).
+        shapes: the DINOv2 layers (one graph for all 24 of ViT-L) and the blocks the back end declares in its
+        `_repeated_blocks` (its update step, one call per iteration). Regional compilation, as diffusers'
+        `compile_repeated_blocks`: the whole model, its iteration loop unrolled, takes minutes to compile; these
+        take seconds. Weight names are unchanged, so the model still saves and loads as before. On CUDA,
+        `mode="reduce-overhead"` replays each block as a CUDA graph; a replay reuses the graph's output buffers, so
+        each call then starts a new CUDA-graph step and its outputs are cloned (the hooked DINOv2 maps and the GRU
+        state outlive the next replay of the same graph).
         """
+        repeated = {*self._repeated_blocks, *self.backend._repeated_blocks}
         for module in self.modules():
-            if type(module).__name__ in REPEATED_BLOCKS:
+            if type(module).__name__ in repeated:
                 module.compile(**compile_options)
                 if compile_options.get("mode") == "reduce-overhead":
                     module._compiled_call_impl = _outliving_graph_replays(module._compiled_call_impl)
@@ -271,8 +275,8 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         pixel_values_right (`torch.FloatTensor` of shape `(batch_size, 3, height, width)`):
             Normalised right images, same shape.
         num_iterations (`int`, *optional*):
-            GRU iterations; defaults to `config.train_iterations` in training mode and `config.eval_iterations`
-            in eval mode.
+            The back end's refinement steps at its finest scale (IGEV's GRU iterations; see each back end);
+            defaults to `config.train_iterations` in training mode and `config.eval_iterations` in eval mode.
         labels (`torch.FloatTensor` of shape `(batch_size, height, width)`, *optional*):
             Ground-truth disparity, 0 where unknown. Gives `loss`.
         output_disparity_predictions (`bool`, *optional*):

@@ -263,7 +263,7 @@ class GuardedOptimizationStep:
         model, optimizer, scheduler: prepared by the accelerator.
         max_grad_norm: clip the gradient norm to this (None or <= 0: no clipping).
         nan_policy: `"skip"` or `"stop"`.
-        num_iterations: GRU iterations (None: `config.train_iterations`).
+        num_iterations: the back end's refinement iterations (None: `config.train_iterations`).
         image_processor: pads the inputs (by default to the model's `config.padding_multiple`).
     """
 

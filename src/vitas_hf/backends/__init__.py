@@ -1,28 +1,25 @@
 """
-Back ends: each takes the ViTAS [`FeaturePyramid`] and the images and returns a [`StereoBackendOutput`] from
-`forward(pyramid, image_left, image_right, num_iterations, output_all)`, and its own training loss of that output
-from `loss(output, labels)`.
+Back ends: each a [`StereoBackend`] (its contract is that class's docstring, in `base.py`) in a folder of its own,
+named here in `BACKEND_CLASSES` by the `config.backend` that selects it.
 """
 
 from __future__ import annotations
 
-from torch import nn
-
 from ..adapter.pyramid import FeaturePyramid
 from ..configuration_vitastereo import ViTAStereoConfig
-from .base import StereoBackendOutput
+from .base import StereoBackend, StereoBackendOutput
 from .crestereo import CREStereoBackend
 from .gmstereo import GMStereoBackend
 from .igev import IGEVBackend
 
-BACKEND_CLASSES: dict[str, type[nn.Module]] = {
+BACKEND_CLASSES: dict[str, type[StereoBackend]] = {
     "igev": IGEVBackend,
     "gmstereo": GMStereoBackend,
     "crestereo": CREStereoBackend,
 }
 
 
-def build_backend(config: ViTAStereoConfig) -> nn.Module:
+def build_backend(config: ViTAStereoConfig) -> StereoBackend:
     """The back end named by `config.backend`."""
     return BACKEND_CLASSES[config.backend](config)
 
@@ -33,6 +30,7 @@ __all__ = [
     "FeaturePyramid",
     "GMStereoBackend",
     "IGEVBackend",
+    "StereoBackend",
     "StereoBackendOutput",
     "build_backend",
 ]

@@ -122,3 +122,20 @@ def convex_upsample(flow: torch.Tensor, mask: torch.Tensor, factor: int) -> torc
     neighbours = F.unfold(factor * flow.float(), 3, padding=1).view(batch, channels, 9, 1, 1, height, width)
     upsampled = (weights * neighbours).sum(2)  # (B, F, factor, factor, h, w)
     return upsampled.permute(0, 1, 4, 2, 5, 3).reshape(batch, channels, factor * height, factor * width)
+
+
+def convex_upsample_bytes(pixels: int, factor: int, flow_channels: int) -> int:
+    """Bytes [`convex_upsample`] allocates for `pixels` low-resolution pixels (batch included): the float32 softmax
+    weights, the gathered neighbours, their weighted products and the upsampled flow."""
+    weights = 9 * factor**2 * pixels
+    return 4 * (weights * (1 + flow_channels) + flow_channels * pixels * (9 + factor**2))
+
+
+def update_step_bytes(pixels: int, factor: int, flow_channels: int, element_size: int) -> int:
+    """Bytes one [`BasicUpdateBlock`] step and the convex upsampling of its output hold at `pixels` pixels (batch
+    included): state and context, the motion encoder's maps, the GRU's inputs and gates, the mask logits."""
+    encoder = 256 + 192 + 128 + 64 + MOTION_CHANNELS
+    gru = 2 * (2 * HIDDEN_CHANNELS + MOTION_CHANNELS) + 3 * HIDDEN_CHANNELS
+    heads = 2 * 256 + 9 * factor**2
+    maps = (2 * HIDDEN_CHANNELS + encoder + gru + heads) * pixels * element_size
+    return maps + convex_upsample_bytes(pixels, factor, flow_channels)

@@ -11,8 +11,8 @@ from ...adapter.pyramid import FeaturePyramid
 from ...configuration_vitastereo import ViTAStereoConfig
 from ...interpolation import resize_bilinear
 from ...losses import flow_sequence_loss
-from ..base import StereoBackendOutput
-from ..raft_update import HIDDEN_CHANNELS, BasicUpdateBlock, convex_upsample
+from ..base import StereoBackend, StereoBackendOutput, bytes_per_element
+from ..raft_update import HIDDEN_CHANNELS, BasicUpdateBlock, convex_upsample, update_step_bytes
 from .correlation import NUM_GROUPS, SEARCH_POINTS, deformable_group_correlation, warped_group_correlation
 
 FEATURE_CHANNELS = 2 * HIDDEN_CHANNELS  # the 1/4 features double as GRU state and context, as in CREStereo
@@ -21,7 +21,7 @@ OFFSET_RANGE = 1.0  # largest deformable offset, in pixels of its scale
 MASK_SCALE = 0.25  # CREStereo scales the mask logits "to balance gradients"
 
 
-class CREStereoBackend(nn.Module):
+class CREStereoBackend(StereoBackend):
     """
     CREStereo (Li et al., "Practical Stereo Matching via Cascaded Recurrent Network with Adaptive Correlation",
     CVPR 2022) on the ViTAS feature pyramid.
@@ -36,7 +36,10 @@ class CREStereoBackend(nn.Module):
 
     As in CREStereo's code, the flow carried from one cascade to the next changes sign (`-scale * upsampled`) while
     each cascade's predictions are negated, so the network learns its own sign convention per cascade.
+    `num_iterations` counts the steps at 1/4 (at least 2); the compiled repeated block is the shared update step.
     """
+
+    _repeated_blocks = ("BasicUpdateBlock",)
 
     def __init__(self, config: ViTAStereoConfig):
         super().__init__()
@@ -61,15 +64,9 @@ class CREStereoBackend(nn.Module):
         output_all: bool = False,
     ) -> StereoBackendOutput:
         """
-        Args:
-            pyramid: the adapter's features of both views.
-            image_left, image_right: (B, 3, H, W) normalised images (only their size is used).
-            num_iterations: update steps at 1/4 (half as many at 1/16 and at 1/8); at least 2.
-            output_all: also return every step's disparity and vertical flow; otherwise only the final disparity.
-
-        Returns:
-            `initial_disparity` is the first 1/16 step's, `disparity_predictions` every step of the three cascades,
-            `vertical_flow_predictions` their vertical components.
+        [`StereoBackend.forward`]; only the images' size is used, and `num_iterations // 2` steps run at 1/16 and at
+        1/8 before the `num_iterations` at 1/4. With `output_all`, every step of the three cascades:
+        `initial_disparity` is the first 1/16 step's, `vertical_flow_predictions` the steps' vertical components.
         """
         if num_iterations < 2:
             raise ValueError(
@@ -145,3 +142,24 @@ class CREStereoBackend(nn.Module):
             max_disparity=self.max_disparity,
             gamma=self.loss_gamma,
         )
+
+    @staticmethod
+    def estimate_memory(
+        config: ViTAStereoConfig, size: tuple[int, int], dtype: torch.dtype = torch.float32, batch_size: int = 1
+    ) -> float:
+        """
+        [`StereoBackend.estimate_memory`]: the projected features of both views at 1/4, 1/8 and 1/16 (in the compute
+        dtype and as float32 copies) held throughout, plus the largest of a coarse cascade's deformable correlation
+        and a 1/4 step (its warped correlation, one update and the convex upsampling). Local correlations only:
+        it grows linearly with the pixels. Measured with `benchmarks/measure_memory.py` (see docs/performance.md).
+        """
+        height, width = size
+        act, f32 = bytes_per_element(dtype), 4
+        pixels = [batch_size * (height // (4 * 2**level)) * (width // (4 * 2**level)) for level in range(3)]
+        features = 2 * FEATURE_CHANNELS * sum(pixels) * (act + f32)
+        # the 1/8 cascade's (B, C, 9, H, W) sampled windows and their products with the left features
+        deformable = 2 * FEATURE_CHANNELS * SEARCH_POINTS * pixels[1] * f32
+        # at 1/4: the warped right view, its padded copy and one window point's product
+        warped = 3 * FEATURE_CHANNELS * pixels[0] * f32
+        step = warped + update_step_bytes(pixels[0], UPSAMPLE_FACTOR, 2, act)
+        return features + max(deformable, step)

@@ -10,8 +10,14 @@ from ...adapter.pyramid import FeaturePyramid
 from ...configuration_vitastereo import ViTAStereoConfig
 from ...interpolation import resize_bilinear
 from ...losses import smooth_l1_sequence_loss
-from ..base import StereoBackendOutput
-from ..raft_update import HIDDEN_CHANNELS, BasicUpdateBlock, convex_upsample
+from ..base import StereoBackend, StereoBackendOutput, bytes_per_element
+from ..raft_update import (
+    HIDDEN_CHANNELS,
+    BasicUpdateBlock,
+    convex_upsample,
+    convex_upsample_bytes,
+    update_step_bytes,
+)
 from .matching import (
     global_correlation_disparity,
     local_correlation_around_disparity,
@@ -24,7 +30,7 @@ UPSAMPLE_FACTOR = 4  # the finest scale is the pyramid's 1/4 level
 REFINEMENT_RADIUS = 4  # window radius of the regression refinement's correlation, as in GMStereo
 
 
-class GMStereoBackend(nn.Module):
+class GMStereoBackend(StereoBackend):
     """
     GMStereo (Xu et al., "Unifying Flow, Stereo and Depth Estimation", TPAMI 2023) on the ViTAS feature pyramid.
 
@@ -36,8 +42,11 @@ class GMStereoBackend(nn.Module):
     the features and the disparity) or refined by `num_iterations` steps of GMStereo's local regression (a
     separable ConvGRU on a 2D local correlation), each convex-upsampled by its own mask.
 
-    Disparities are clamped at 0 after every matching and refinement, as in GMStereo.
+    Disparities are clamped at 0 after every matching and refinement, as in GMStereo. `num_iterations` counts the
+    regression refinement's steps at 1/4 (none without it); the compiled repeated block is its update step.
     """
+
+    _repeated_blocks = ("BasicUpdateBlock",)
 
     def __init__(self, config: ViTAStereoConfig):
         super().__init__()
@@ -76,15 +85,9 @@ class GMStereoBackend(nn.Module):
         output_all: bool = False,
     ) -> StereoBackendOutput:
         """
-        Args:
-            pyramid: the adapter's features of both views.
-            image_left, image_right: (B, 3, H, W) normalised images (only their size is used).
-            num_iterations: regression refinement steps (unused without `gmstereo_regression_refinement`).
-            output_all: also return every intermediate disparity, bilinearly upsampled, in GMStereo's order (what
-                its loss supervises); otherwise only the final disparity is upsampled.
-
-        Returns:
-            `initial_disparity` is the global matching's, `disparity_predictions` the whole supervised sequence.
+        [`StereoBackend.forward`]; only the images' size is used. With `output_all`, every intermediate disparity,
+        bilinearly upsampled, in GMStereo's order (what its loss supervises); `initial_disparity` is the global
+        matching's.
         """
         full_size = image_left.shape[-2:]
         predictions = []
@@ -142,3 +145,50 @@ class GMStereoBackend(nn.Module):
         return smooth_l1_sequence_loss(
             output.disparity_predictions, target, max_disparity=self.max_disparity, gamma=self.loss_gamma
         )
+
+    @staticmethod
+    def estimate_memory(
+        config: ViTAStereoConfig, size: tuple[int, int], dtype: torch.dtype = torch.float32, batch_size: int = 1
+    ) -> float:
+        """
+        [`StereoBackend.estimate_memory`]: the largest of its phases as `forward` runs them. The global
+        propagation at the coarsest scale attends over every pair of its pixels, so that phase grows with the
+        square of the pixel count and is the largest at large sizes. Measured with `benchmarks/measure_memory.py`
+        (see docs/performance.md).
+        """
+        height, width = size
+        act, f32 = bytes_per_element(dtype), 4
+        channels = config.gmstereo_feature_channels
+        scales = [
+            (height // (UPSAMPLE_FACTOR * 2**level), width // (UPSAMPLE_FACTOR * 2**level))
+            for level in range(config.gmstereo_num_scales)
+        ]
+        pixels = [batch_size * level_height * level_width for level_height, level_width in scales]
+        # both views' projected features at the finest scale, held to the end (coarser ones are dropped on the way)
+        features = 2 * channels * pixels[0] * (act + f32)
+        coarsest_width = scales[-1][1]
+        # global matching: row scores (B, H, W, W), masked and softmax-normalised, float32
+        matching = 3 * pixels[-1] * coarsest_width * f32
+        # global propagation: (B, HW, HW) float32 scores, scaled, and their softmax (the quadratic term)
+        propagation = 3 * pixels[-1] * pixels[-1] / batch_size * f32 + 3 * channels * pixels[-1] * f32
+        global_phase = max(matching, propagation)
+        # local matching and propagation at each finer scale: windows of the features, float32, as einsum copies them
+        correlation_window = 2 * config.gmstereo_correlation_radius + 1
+        propagation_window = (2 * config.gmstereo_propagation_radius + 1) ** 2
+        local_phase = max(
+            [
+                2 * channels * level_pixels * max(correlation_window, propagation_window) * f32
+                for level_pixels in pixels[:-1]
+            ],
+            default=0,
+        )
+        if config.gmstereo_regression_refinement:
+            # the GRU state and context held, and one row offset of the 2D window at a time: the float32 features,
+            # the sampled rows, their interpolation weights, the einsum copy (counted as five, as the measured peaks
+            # of the tiny model show); or one update step and its convex upsampling
+            window = 2 * REFINEMENT_RADIUS + 1
+            refinement_phase = 2 * HIDDEN_CHANNELS * pixels[0] * act + 5 * channels * pixels[0] * window * f32
+            refinement_phase = max(refinement_phase, update_step_bytes(pixels[0], UPSAMPLE_FACTOR, 1, act))
+        else:
+            refinement_phase = 256 * pixels[0] * act + convex_upsample_bytes(pixels[0], UPSAMPLE_FACTOR, 1)
+        return features + max(global_phase, local_phase, refinement_phase)

@@ -8,6 +8,8 @@ from torch import nn
 
 from .blocks import ResidualBlock
 
+CONTEXT_CHANNELS = 64  # the width of the full-resolution stage, the network's largest maps
+
 
 def _stage(in_channels: int, out_channels: int, stride: int) -> nn.Sequential:
     return nn.Sequential(ResidualBlock(in_channels, out_channels, stride), ResidualBlock(out_channels, out_channels))
@@ -24,10 +26,10 @@ class MultiBasicEncoder(nn.Module):
     def __init__(self, hidden_dims: list[int]):
         super().__init__()
         dim_4, dim_8, dim_16 = hidden_dims
-        self.conv1 = nn.Conv2d(3, 64, kernel_size=7, stride=1, padding=3)
-        self.norm1 = nn.BatchNorm2d(64)
-        self.layer1 = _stage(64, 64, stride=1)
-        self.layer2 = _stage(64, 96, stride=2)
+        self.conv1 = nn.Conv2d(3, CONTEXT_CHANNELS, kernel_size=7, stride=1, padding=3)
+        self.norm1 = nn.BatchNorm2d(CONTEXT_CHANNELS)
+        self.layer1 = _stage(CONTEXT_CHANNELS, CONTEXT_CHANNELS, stride=1)
+        self.layer2 = _stage(CONTEXT_CHANNELS, 96, stride=2)
         self.layer3 = _stage(96, 128, stride=2)
         self.layer4 = _stage(128, 128, stride=2)
         self.layer5 = _stage(128, 128, stride=2)

@@ -9,9 +9,9 @@ from torch import nn
 from ...adapter.pyramid import FeaturePyramid, split_views
 from ...configuration_vitastereo import ViTAStereoConfig
 from ...losses import sequence_loss
-from ..base import StereoBackendOutput
+from ..base import StereoBackend, StereoBackendOutput, bytes_per_element
 from .blocks import BasicConv, Conv2x, Conv3d, FeatureAtt
-from .context import MultiBasicEncoder
+from .context import CONTEXT_CHANNELS, MultiBasicEncoder
 from .cost_volume import (
     CombinedGeoEncodingVolume,
     Hourglass,
@@ -23,6 +23,7 @@ from .update import BasicMultiUpdateBlock
 
 STEM_CHANNELS = (32, 48)  # the CNN stems at 1/2 and 1/4
 VOLUME_CHANNELS = 8  # width of the regularised volumes
+UPSAMPLING_NEIGHBOURS = 9  # the convex upsampling's 3x3 weights per full-resolution pixel
 
 
 def _stem(in_channels: int, out_channels: int) -> nn.Sequential:
@@ -35,7 +36,7 @@ def _stem(in_channels: int, out_channels: int) -> nn.Sequential:
     )
 
 
-class IGEVBackend(nn.Module):
+class IGEVBackend(StereoBackend):
     """
     Iterative Geometry Encoding Volume back end (Xu et al., CVPR 2023) on the ViTAS feature pyramid.
 
@@ -43,8 +44,11 @@ class IGEVBackend(nn.Module):
     matching features built from it is regularised by a 3D hourglass guided by the coarser pyramid levels into the
     geometry encoding volume, whose soft-argmin is the initial disparity. ConvGRUs then refine the disparity, looking
     up the geometry volume and an all-pairs correlation around the current estimate; convex upsampling driven by the
-    GRU state and the 1/2 stem brings it to full resolution.
+    GRU state and the 1/2 stem brings it to full resolution. `num_iterations` counts the GRU iterations at 1/4 (one
+    update of all `igev_num_gru_layers` levels each); the compiled repeated block is that update.
     """
+
+    _repeated_blocks = ("BasicMultiUpdateBlock",)
 
     def __init__(self, config: ViTAStereoConfig):
         super().__init__()
@@ -66,7 +70,9 @@ class IGEVBackend(nn.Module):
         )
         self.stem_2 = _stem(3, stem_2)
         self.stem_4 = _stem(stem_2, stem_4)
-        self.spx = nn.Sequential(nn.ConvTranspose2d(2 * stem_2, 9, kernel_size=4, stride=2, padding=1))
+        self.spx = nn.Sequential(
+            nn.ConvTranspose2d(2 * stem_2, UPSAMPLING_NEIGHBOURS, kernel_size=4, stride=2, padding=1)
+        )
         self.spx_2 = Conv2x(24, stem_2, instance_norm=True)
         self.spx_4 = nn.Sequential(
             BasicConv(channels_4, 24, instance_norm=True, kernel_size=3, stride=1, padding=1),
@@ -75,7 +81,9 @@ class IGEVBackend(nn.Module):
             nn.ReLU(),
         )
         self.spx_2_gru = Conv2x(32, stem_2)
-        self.spx_gru = nn.Sequential(nn.ConvTranspose2d(2 * stem_2, 9, kernel_size=4, stride=2, padding=1))
+        self.spx_gru = nn.Sequential(
+            nn.ConvTranspose2d(2 * stem_2, UPSAMPLING_NEIGHBOURS, kernel_size=4, stride=2, padding=1)
+        )
         self.conv = BasicConv(channels_4, channels_4, instance_norm=True, kernel_size=3, padding=1, stride=1)
         self.desc = nn.Conv2d(channels_4, channels_4, kernel_size=1)
         self.corr_stem = BasicConv(self.num_groups, VOLUME_CHANNELS, is_3d=True, kernel_size=3, stride=1, padding=1)
@@ -96,14 +104,8 @@ class IGEVBackend(nn.Module):
         num_iterations: int,
         output_all: bool = False,
     ) -> StereoBackendOutput:
-        """
-        Args:
-            pyramid: the adapter's features of both views.
-            image_left, image_right: (B, 3, H, W) normalised images.
-            num_iterations: GRU iterations.
-            output_all: also return the upsampled initial disparity and every iteration (training, or when asked);
-                otherwise only the last iteration is upsampled.
-        """
+        """[`StereoBackend.forward`]; with `output_all`, also the upsampled initial disparity (the geometry volume's
+        soft-argmin) and every iteration."""
         # the context network first: its full-resolution stage is the largest working set of the back end, and
         # run here it does not overlap the cost volumes
         context = self.cnet(image_left, num_levels=self.num_gru_layers)
@@ -168,3 +170,50 @@ class IGEVBackend(nn.Module):
             max_disparity=self.max_disparity,
             gamma=self.loss_gamma,
         )
+
+    @staticmethod
+    def estimate_memory(
+        config: ViTAStereoConfig, size: tuple[int, int], dtype: torch.dtype = torch.float32, batch_size: int = 1
+    ) -> float:
+        """
+        [`StereoBackend.estimate_memory`]: the largest of its phases (context network, cost volume, iterations,
+        upsampling) as `forward` runs them. Measured with `benchmarks/measure_memory.py` (see docs/performance.md).
+        """
+        height, width = size
+        act, f32 = bytes_per_element(dtype), 4
+        views = 2 * batch_size
+        # at 1/4: stems, the matching features, the group-wise volume through the 3D hourglass, the float32
+        # geometry volume and its lookup pyramid, the all-pairs row correlation pyramid
+        quarter_height, quarter_width = height // 4, width // 4
+        quarter = batch_size * quarter_height * quarter_width
+        disparities = config.max_disparity // 4
+        stems = views * (STEM_CHANNELS[0] * 4 + STEM_CHANNELS[1]) * quarter * act / batch_size
+        matching = 3 * views * (config.sdm_channels[0] + STEM_CHANNELS[1]) * quarter * act / batch_size
+        volume = quarter * disparities * VOLUME_CHANNELS
+        pyramid_factor = sum(0.5**level for level in range(config.igev_correlation_levels))
+        lookup = pyramid_factor * (volume * f32 + quarter * quarter_width * f32)
+        cost_phase = stems + matching + volume * max(config.igev_correlation_groups, VOLUME_CHANNELS) * act / 2
+        cost_phase += 3 * volume * act + volume * f32 + lookup
+
+        # the context network on the left image, run before the cost volume: its full-resolution stage holds three
+        # maps at once; counted as five for the convolutions' scratch and the allocator, as the measured peaks of
+        # the tiny model (whose largest phase this is) show
+        context_phase = 5 * CONTEXT_CHANNELS * batch_size * height * width * act
+
+        # iterations: context biases and states at three scales, the looked-up features and one GRU step's
+        # temporaries
+        hidden_dims = config.igev_hidden_dims
+        context = sum(4 * dim * quarter / 4**level * act for level, dim in enumerate(hidden_dims))
+        cost_phase += context
+        geometry_channels = (
+            config.igev_correlation_levels * (2 * config.igev_correlation_radius + 1) * (VOLUME_CHANNELS + 1)
+        )
+        step = quarter * (2 * geometry_channels * f32 + 8 * max(hidden_dims) * act + 256 * act)
+        iteration_phase = stems + lookup + context + step
+
+        # upsampling to full size: the mask logits, their float32 softmax and the gathered neighbours
+        full = batch_size * height * width
+        upsampling = full * UPSAMPLING_NEIGHBOURS * (act + 3 * f32)
+        upsampling += views * 2 * STEM_CHANNELS[0] * full / 4 * act
+        upsampling_phase = iteration_phase - step + upsampling
+        return max(cost_phase, context_phase, iteration_phase, upsampling_phase)
