@@ -3,6 +3,8 @@ synthetic scenes (random weights are about 100 px off there, so these checks fai
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import PIL.Image
 import pytest
@@ -15,7 +17,7 @@ from vitas_hf.data.datasets import StereoTransform, load_stereo_records
 from vitas_hf.data.io import read_pfm
 from vitas_hf.predict import SHIPPED_MODEL
 
-MOTORCYCLE = SHIPPED_MODEL.parents[1] / "examples" / "data" / "motorcycle"
+MOTORCYCLE = Path(__file__).resolve().parents[1] / "examples" / "data" / "motorcycle"
 
 
 @pytest.fixture(scope="module")

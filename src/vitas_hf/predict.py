@@ -172,8 +172,21 @@ def _load_pair(pair: StereoPairFiles) -> tuple[np.ndarray, np.ndarray]:
     return left, right
 
 
-SHIPPED_MODEL = Path(__file__).resolve().parents[2] / "models" / "vitastereo-small-synthetic"
-"""The model that ships with the repository (`models/vitastereo-small-synthetic`), the default of `--model`."""
+SHIPPED_MODEL_NAME = "vitastereo-small-synthetic"
+
+
+def shipped_model_path() -> Path:
+    """
+    The folder of the model that ships with vitas-hf, the default of `--model`: `vitas_hf/models/<name>` in an
+    installed wheel (package data), else `models/<name>` of the source checkout this package runs from.
+    """
+    package = Path(__file__).resolve().parent
+    installed = package / "models" / SHIPPED_MODEL_NAME
+    return installed if installed.is_dir() else package.parents[1] / "models" / SHIPPED_MODEL_NAME
+
+
+SHIPPED_MODEL = shipped_model_path()
+"""The shipped model's folder (see [`shipped_model_path`])."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -181,8 +194,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--model",
         default=str(SHIPPED_MODEL),
-        help="folder of a saved ViTAStereoModel (config.json, weights); default: the model shipped in the "
-        "repository's models/ folder (trained on synthetic scenes, see its model card)",
+        help="folder of a saved ViTAStereoModel (config.json, weights); default: the model shipped with vitas-hf "
+        f"({SHIPPED_MODEL_NAME}, trained on synthetic scenes, see its model card)",
     )
     parser.add_argument("--left", help="left image, folder of left images, or glob pattern (quote it)")
     parser.add_argument("--right", help="right image, folder of right images, or glob pattern (quote it)")
@@ -190,7 +203,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--output", type=Path, required=True, help="folder to write the predictions into")
     parser.add_argument("--overwrite", action="store_true", help="replace existing output files")
     parser.add_argument("--save-npy", action="store_true", help="also write float32 .npy files")
-    parser.add_argument("--num-iterations", type=int, help="GRU iterations (default: the model's eval_iterations)")
+    parser.add_argument(
+        "--num-iterations",
+        type=int,
+        help="refinement iterations of the back end (default: the model's eval_iterations)",
+    )
     resize = parser.add_mutually_exclusive_group()
     resize.add_argument("--max-size", type=int, help="shrink pairs whose longer side is larger than this")
     resize.add_argument("--resize-scale", type=float, help="resize pairs by this factor before the model")
