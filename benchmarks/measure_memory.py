@@ -2,7 +2,7 @@
 The memory estimate of each back end against the measured peak of one inference pass, at two sizes.
 
 Each (back end, size) runs in a fresh process, as the pipeline's check runs before a first pass: the peak
-resident-set rise of one `torch.inference_mode()` forward pass of the tiny test model (`tests/helpers.py`) at the
+resident-set rise of one `torch.inference_mode()` forward pass of the tiny test model (`tests/helpers`) at the
 model's default iterations, float32, measured with Linux's resettable high-water mark (`/proc/self/clear_refs`, then
 `VmHWM - VmRSS` before the pass). A peak in memory (not a time) does not depend on the machine's load.
 

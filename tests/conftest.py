@@ -1,5 +1,5 @@
-"""Fixtures shared by the test files (the tiny model, Accelerate's process-wide state, one torch thread), and the
-`slow` marker on the export tests."""
+"""Fixtures shared by the test files (the tiny model, Accelerate's process-wide state, one torch thread), and the one
+place that marks tests `slow`."""
 
 from __future__ import annotations
 
@@ -13,9 +13,17 @@ from accelerate.state import AcceleratorState, GradientState
 from tests.helpers import tiny_model
 from vitas_hf import ViTAStereoModel, hardware
 
-EXPORT_TESTS = "test_export.py"
-"""Its module fixtures export the tiny model (torch.export, the ONNX conversion, an ONNX Runtime session): its first
-test's setup took over 90 s of CPU time (one thread, measured under load), what the whole fast loop may take."""
+SLOW = {
+    "test_export.py": "its module fixtures export the tiny model (torch.export, the ONNX conversion, an ONNX Runtime "
+    "session): its first test's setup took over 90 s of CPU time, one thread, under load",
+    "test_finetune_script.py": "every test starts Accelerate / torchrun subprocesses",
+    "test_packaging.py": "builds a wheel and runs vitas-hf predict in a subprocess",
+    "test_backends.py::test_two_processes_fine_tune_the_backend": "starts Accelerate subprocesses",
+    "test_speed_memory.py::test_memory_estimate_is_within_2x_of_the_measured_peak_at_two_sizes": "starts a process "
+    "per back end and size",
+}
+"""The tests `pytest -m "not slow"` (the fast loop) leaves out, by file or by `file::test`, with the reason: they start
+subprocesses or export the model."""
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -39,9 +47,9 @@ def device(request) -> torch.device:
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Marks the export tests `slow`, as the Accelerate-subprocess tests are, so that `pytest -m "not slow"` is fast."""
+    """Marks the tests of [`SLOW`] `slow`."""
     for item in items:
-        if item.path.name == EXPORT_TESTS:
+        if item.path.name in SLOW or f"{item.path.name}::{item.originalname}" in SLOW:
             item.add_marker(pytest.mark.slow)
 
 

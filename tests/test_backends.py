@@ -1,5 +1,9 @@
-"""Every back end on a tiny model: builds from its name, predicts, trains a step, saves and loads; public head
-checkpoints of GMStereo and CREStereo load into theirs; 2-process fine-tuning runs train them."""
+"""The back-end suite: every back end of `BACKENDS` on a tiny model fulfils the `StereoBackend` contract (builds from
+its name, predicts only what inference needs, trains every parameter in a step, saves and loads exactly, gives float32
+disparity from bfloat16 weights and a NaN loss without a valid pixel, declares blocks that exist); a new back end gets
+these tests by adding its name there. Public head checkpoints of GMStereo and CREStereo load into theirs; 2-process
+fine-tuning runs train them. Each back end's own rules and its parity with its public code are in
+`test_<backend>.py` (IGEV's: `test_modeling.py`, `test_parity.py`)."""
 
 from __future__ import annotations
 
@@ -9,33 +13,40 @@ import math
 import pytest
 import torch
 
-from tests.dataset_writers import write_kitti
 from tests.helpers import random_pair, tiny_config, tiny_model
-from tests.test_finetune_script import FINETUNE, run
-from vitas_hf import ViTAStereoConfig, ViTAStereoModel
-from vitas_hf.backends import BACKEND_CLASSES
+from tests.helpers.dataset_writers import write_kitti
+from tests.helpers.training import FINETUNE, run
+from vitas_hf import ViTAStereoModel
+from vitas_hf.backends import BACKEND_CLASSES, StereoBackend
 from vitas_hf.backends.gmstereo.matching import global_correlation_disparity, local_correlation_disparity
 from vitas_hf.backends.igev.cost_volume import all_pairs_row_correlation
 from vitas_hf.configuration_vitastereo import BACKENDS
 from vitas_hf.conversion import CheckpointConversionError, load_backend_checkpoint
 
-TINY = {"igev": {}, "gmstereo": {"gmstereo_feature_channels": 32}, "crestereo": {}}
+SIZES = {"gmstereo": {"gmstereo_feature_channels": 32}}
+"""Tiny sizes beyond `tiny_config`'s, per back end (none needed for the others)."""
+
+
+def tiny_backend_model(backend: str, **overrides) -> ViTAStereoModel:
+    return tiny_model(backend=backend, **{**SIZES.get(backend, {}), **overrides})
 
 
 def test_every_backend_is_registered():
-    assert set(BACKEND_CLASSES) == set(BACKENDS) == set(TINY)
+    assert set(BACKEND_CLASSES) == set(BACKENDS)
+    assert all(issubclass(backend_class, StereoBackend) for backend_class in BACKEND_CLASSES.values())
 
 
-@pytest.mark.parametrize("backend", ["gmstereo", "crestereo"])
-def test_config_selects_the_backend(backend):
-    config = ViTAStereoConfig(backend=backend)
-    assert isinstance(tiny_model(backend=backend, **TINY[backend]).backend, BACKEND_CLASSES[backend])
-    assert config.train_iterations != ViTAStereoConfig().train_iterations  # each back end its own defaults
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_config_selects_the_backend_and_its_repeated_blocks_exist(backend):
+    model = tiny_backend_model(backend)
+    assert isinstance(model.backend, BACKEND_CLASSES[backend])
+    repeated = set(type(model.backend)._repeated_blocks)
+    assert repeated and repeated <= {type(module).__name__ for module in model.backend.modules()}
 
 
-@pytest.mark.parametrize("backend", ["gmstereo", "crestereo"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_inference_returns_only_the_final_disparity(backend):
-    model = tiny_model(backend=backend, **TINY[backend])
+    model = tiny_backend_model(backend)
     left, right = random_pair(batch_size=2)
     with torch.no_grad():
         output = model(left, right)
@@ -46,9 +57,9 @@ def test_inference_returns_only_the_final_disparity(backend):
     torch.testing.assert_close(output.predicted_disparity[1:], single, rtol=1e-3, atol=2e-3)
 
 
-@pytest.mark.parametrize("backend", ["gmstereo", "crestereo"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_a_training_step_changes_every_backend_parameter(backend):
-    model = tiny_model(backend=backend, **TINY[backend]).train()
+    model = tiny_backend_model(backend).train()
     before = {name: param.detach().clone() for name, param in model.backend.named_parameters()}
     optimizer = torch.optim.SGD(model.parameters(), lr=1e-2)
     left, right = random_pair()
@@ -61,9 +72,9 @@ def test_a_training_step_changes_every_backend_parameter(backend):
         assert not torch.equal(param, before[name]), name
 
 
-@pytest.mark.parametrize("backend", ["gmstereo", "crestereo"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_save_load_round_trip_is_exact(backend, tmp_path):
-    model = tiny_model(backend=backend, **TINY[backend])
+    model = tiny_backend_model(backend)
     model.save_pretrained(tmp_path)
     assert json.loads((tmp_path / "config.json").read_text())["backend"] == backend
     reloaded = ViTAStereoModel.from_pretrained(tmp_path).eval()
@@ -73,18 +84,18 @@ def test_save_load_round_trip_is_exact(backend, tmp_path):
         assert torch.equal(model(left, right).predicted_disparity, reloaded(left, right).predicted_disparity)
 
 
-@pytest.mark.parametrize("backend", ["gmstereo", "crestereo"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_bfloat16_weights_give_float32_disparities(backend, onednn_bfloat16):
-    model = tiny_model(backend=backend, **TINY[backend]).to(torch.bfloat16)
+    model = tiny_backend_model(backend).to(torch.bfloat16)
     left, right = random_pair()
     with torch.no_grad():
         disparity = model(left, right).predicted_disparity
     assert disparity.dtype == torch.float32 and torch.isfinite(disparity).all()
 
 
-@pytest.mark.parametrize("backend", ["gmstereo", "crestereo"])
+@pytest.mark.parametrize("backend", BACKENDS)
 def test_labels_without_a_valid_pixel_give_a_nan_loss(backend):
-    model = tiny_model(backend=backend, **TINY[backend])
+    model = tiny_backend_model(backend)
     left, right = random_pair()
     with torch.no_grad():
         assert torch.isnan(model(left, right, labels=torch.zeros(1, 64, 128)).loss)
@@ -123,12 +134,13 @@ def test_a_head_checkpoint_of_other_sizes_is_refused(tmp_path):
         load_backend_checkpoint(tiny_model(), tmp_path / "public.pth")
 
 
-@pytest.mark.slow  # starts Accelerate subprocesses
-@pytest.mark.parametrize("backend", ["gmstereo", "crestereo"])
+@pytest.mark.parametrize(
+    "backend", [backend for backend in BACKENDS if backend != "igev"]
+)  # IGEV's: test_finetune_script
 def test_two_processes_fine_tune_the_backend(backend, tmp_path):
     """`examples/finetune_kitti.py` with a config naming the back end, on 2 CPU processes, 2 steps and an evaluation."""
     write_kitti(tmp_path / "kitti", num_frames=6, density=1.0)
-    tiny_config(backend=backend, pafm_drop_path=0.0, **TINY[backend]).save_pretrained(tmp_path / "config")
+    tiny_config(backend=backend, pafm_drop_path=0.0, **SIZES.get(backend, {})).save_pretrained(tmp_path / "config")
     output_dir = tmp_path / "run"
     run(
         FINETUNE,

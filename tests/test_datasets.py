@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.dataset_writers import write_kitti, write_middlebury_scene, write_sceneflow, write_vkitti2
+from tests.helpers.dataset_writers import write_kitti, write_middlebury_scene, write_sceneflow, write_vkitti2
 from vitas_hf.data.augmentation import StereoAugmentation
 from vitas_hf.data.datasets import (
     StereoSampleError,

@@ -19,9 +19,7 @@ import os
 import re
 import shutil
 import signal
-import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -30,50 +28,13 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from tests.dataset_writers import write_kitti
 from tests.helpers import tiny_model
+from tests.helpers.dataset_writers import write_kitti
+from tests.helpers.training import EVALUATE, FINETUNE, REPO, command, environment, run
 from vitas_hf import ViTAStereoModel
 
-pytestmark = pytest.mark.slow  # every test here starts Accelerate / torchrun subprocesses
-
-REPO = Path(__file__).resolve().parents[1]
-FINETUNE = REPO / "examples/finetune_kitti.py"
-EVALUATE = REPO / "examples/evaluate.py"
 MAX_STEPS = 3
 STEPS_PER_EPOCH = 2  # 4 KITTI Train frames, 2 processes x batch 1
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def command(script: Path, *arguments: str, num_processes: int = 1) -> list[str]:
-    if num_processes == 1:
-        return [sys.executable, str(script), *arguments]
-    # `accelerate launch --cpu --num_processes 2` starts ONE process (multi-CPU there means mpirun): launch like
-    # multi-GPU, with ACCELERATE_USE_CPU set (see environment()), which gives 2 gloo processes on the CPU.
-    launch = ["-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", str(num_processes)]
-    launch += ["--num_machines", "1", "--mixed_precision", "no", "--dynamo_backend", "no"]
-    return [sys.executable, *launch, "--main_process_port", str(free_port()), str(script), *arguments]
-
-
-def environment() -> dict:
-    # One thread per process: the machine's cores are shared by both processes (and by other test runs).
-    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO), "ACCELERATE_USE_CPU": "true"}
-
-
-def run(script: Path, *arguments: str, num_processes: int = 1) -> subprocess.CompletedProcess:
-    result = subprocess.run(
-        command(script, *arguments, num_processes=num_processes),
-        env=environment(),
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-6000:]
-    return result
 
 
 @pytest.fixture(scope="module")
@@ -289,7 +250,7 @@ def test_evaluate_script_matches_the_evaluation_during_training(workspace, two_p
 
 @pytest.mark.parametrize("nan_policy", ["skip", "stop"])
 def test_a_nan_on_one_process_is_handled_alike_on_every_process(tmp_path, nan_policy):
-    run(REPO / "tests/training_helpers.py", str(tmp_path), nan_policy, num_processes=2)
+    run(REPO / "tests/helpers/training.py", str(tmp_path), nan_policy, num_processes=2)
     ranks = [json.loads((tmp_path / f"rank{rank}.json").read_text()) for rank in (0, 1)]
     assert ranks[0]["before"] == ranks[1]["before"]
     if nan_policy == "stop":

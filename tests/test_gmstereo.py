@@ -14,8 +14,7 @@ import torch
 from huggingface_hub.errors import StrictDataclassClassValidationError
 from safetensors.torch import load_file
 
-from tests.helpers import FIXTURES, random_pair, recipe_weights, tiny_config, tiny_model
-from tests.test_parity import relative_error
+from tests.helpers import FIXTURES, random_pair, recipe_weights, relative_error, tiny_config, tiny_model
 from vitas_hf import ViTAStereoConfig
 from vitas_hf.backends import FeaturePyramid, GMStereoBackend
 

@@ -11,16 +11,14 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
-import pytest
 
-from tests.dataset_writers import write_image
+from tests.helpers.dataset_writers import write_image
 from vitas_hf.predict import SHIPPED_MODEL_NAME
 
 ROOT = Path(__file__).resolve().parents[1]
 BUILD_INPUTS = ("pyproject.toml", "setup.py", "README.md", "src", "models")
 
 
-@pytest.mark.slow  # builds a wheel and runs vitas-hf predict in a subprocess
 def test_an_installed_wheel_predicts_with_the_shipped_model_by_default(tmp_path):
     source = tmp_path / "source"  # a copy, so that the build writes nothing into the checkout
     source.mkdir()

@@ -10,14 +10,10 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from tests.helpers import FIXTURES, fixture_config, official_fixture, write_lightning_checkpoint
+from tests.helpers import FIXTURES, fixture_config, official_fixture, relative_error, write_lightning_checkpoint
 from vitas_hf.conversion import convert_checkpoint, convert_state_dict
 
 FIXTURE = FIXTURES / "vitas_igev_tiny"
-
-
-def relative_error(actual: torch.Tensor, expected: torch.Tensor) -> float:
-    return ((actual - expected).norm() / expected.norm().clamp(min=1e-12)).item()
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import pytest
 import torch
 from transformers import AutoConfig, AutoImageProcessor, AutoModel, BertConfig, BertModel, pipeline
 
-from tests.dataset_writers import write_image
+from tests.helpers.dataset_writers import write_image
 from vitas_hf import (
     StereoMatchingPipeline,
     ViTAStereoConfig,

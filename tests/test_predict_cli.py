@@ -12,7 +12,7 @@ import pytest
 import torch
 from transformers import BertConfig, BertModel
 
-from tests.dataset_writers import write_image
+from tests.helpers.dataset_writers import write_image
 from vitas_hf import StereoMatchingPipeline, hardware
 from vitas_hf.cli import main
 from vitas_hf.data import read_image, read_kitti_disparity, read_pfm

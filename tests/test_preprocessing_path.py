@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import torch
 
-from tests.dataset_writers import write_kitti
+from tests.helpers.dataset_writers import write_kitti
 from vitas_hf import StereoMatchingPipeline
 from vitas_hf.data.layouts import load_stereo_records
 from vitas_hf.data.transforms import StereoTransform, collate_stereo_batch

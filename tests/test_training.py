@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 import torch
 
-from tests.dataset_writers import write_kitti
 from tests.helpers import tiny_model
-from tests.training_helpers import guarded_step, make_batch, stack_batches
+from tests.helpers.dataset_writers import write_kitti
+from tests.helpers.training import guarded_step, make_batch, stack_batches
 from vitas_hf.data.io import write_kitti_disparity
 from vitas_hf.evaluation import evaluate_stereo
 from vitas_hf.image_processing_vitastereo import pad_to_multiple

@@ -1,4 +1,5 @@
-"""Shared helpers for the test suite: the one place that builds tiny random-init models and inputs."""
+"""Shared helpers for the test suite, the one place each is written: tiny random-init models and inputs (here), tiny
+datasets on disk (`tests.helpers.dataset_writers`), training batches and the script launcher (`tests.helpers.training`)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import torch
 
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel
 
-FIXTURES = Path(__file__).parent / "fixtures"
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 
 
 def tiny_config(**overrides) -> ViTAStereoConfig:
@@ -53,6 +54,11 @@ def random_pair(batch_size: int = 1, height: int = 64, width: int = 128, seed: i
     left = torch.randn(batch_size, 3, height, width, generator=generator)
     right = torch.roll(left, shifts=-3, dims=-1) + 0.05 * torch.randn(left.shape, generator=generator)
     return left, right
+
+
+def relative_error(actual: torch.Tensor, expected: torch.Tensor) -> float:
+    """`|actual - expected| / |expected|` in the Frobenius norm, as the parity tests compare gradients."""
+    return ((actual - expected).norm() / expected.norm().clamp(min=1e-12)).item()
 
 
 def official_fixture() -> tuple[dict, dict[str, torch.Tensor]]:

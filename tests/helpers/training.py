@@ -1,7 +1,8 @@
 """
-Helpers for the training tests: a stereo batch and a guarded optimisation step on a tiny model.
+Helpers for the training tests: a stereo batch and a guarded optimisation step on a tiny model, and the launcher of
+the example scripts on one or more CPU processes ([`run`]).
 
-Run as a script under `accelerate launch --cpu --num_processes 2 tests/training_helpers.py OUTPUT_DIR POLICY`, it
+Run as a script under `accelerate launch --cpu --num_processes 2 tests/helpers/training.py OUTPUT_DIR POLICY`, it
 checks the NaN guard across processes: process 1 alone sees a NaN loss, and every process must skip (or stop)
 alike, then take the next step alike. Each process writes what it saw to `OUTPUT_DIR/rank<i>.json`.
 """
@@ -10,6 +11,8 @@ from __future__ import annotations
 
 import json
 import os
+import socket
+import subprocess
 import sys
 from pathlib import Path
 
@@ -18,6 +21,47 @@ from accelerate import Accelerator
 
 from tests.helpers import tiny_model
 from vitas_hf.training import GuardedOptimizationStep, NonFiniteLossError
+
+REPO = Path(__file__).resolve().parents[2]
+FINETUNE = REPO / "examples/finetune_kitti.py"
+EVALUATE = REPO / "examples/evaluate.py"
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def command(script: Path, *arguments: str, num_processes: int = 1) -> list[str]:
+    """The command line that runs `script` on `num_processes` CPU processes."""
+    if num_processes == 1:
+        return [sys.executable, str(script), *arguments]
+    # `accelerate launch --cpu --num_processes 2` starts ONE process (multi-CPU there means mpirun): launch like
+    # multi-GPU, with ACCELERATE_USE_CPU set (see environment()), which gives 2 gloo processes on the CPU.
+    launch = ["-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", str(num_processes)]
+    launch += ["--num_machines", "1", "--mixed_precision", "no", "--dynamo_backend", "no"]
+    return [sys.executable, *launch, "--main_process_port", str(free_port()), str(script), *arguments]
+
+
+def environment() -> dict:
+    """One thread per process (the machine's cores are shared by both processes and by other test runs), and this
+    checkout's `vitas_hf` and `tests` importable."""
+    path = os.pathsep.join([str(REPO / "src"), str(REPO)])
+    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": path, "ACCELERATE_USE_CPU": "true"}
+
+
+def run(script: Path, *arguments: str, num_processes: int = 1) -> subprocess.CompletedProcess:
+    """Runs `script` to completion (5 minutes at most); fails the test, with the output's end, on a non-zero exit."""
+    result = subprocess.run(
+        command(script, *arguments, num_processes=num_processes),
+        env=environment(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-6000:]
+    return result
 
 
 def make_batch(nan: bool = False, ground_truth: float = 10.0, frame_id: str = "frame") -> dict:
