@@ -11,7 +11,7 @@ import PIL.Image
 import pytest
 import torch
 
-from tests.dataset_writers import write_image
+from tests.helpers.dataset_writers import write_image
 from vitas_hf.camera import read_calibration
 from vitas_hf.cli import main
 from vitas_hf.data import read_image, read_pfm
