@@ -169,8 +169,9 @@ class GMStereoBackend(StereoBackend):
         coarsest_width = scales[-1][1]
         # global matching: row scores (B, H, W, W), masked and softmax-normalised, float32
         matching = 3 * pixels[-1] * coarsest_width * f32
-        # global propagation: (B, HW, HW) float32 scores, scaled, and their softmax (the quadratic term)
-        propagation = 3 * pixels[-1] * pixels[-1] / batch_size * f32 + 3 * channels * pixels[-1] * f32
+        # global propagation: the (B, HW, HW) float32 scores and their softmax, the quadratic term (2 x 256 MiB for
+        # 64 x 128 pixels at 1/8; measured 523 MiB for that step alone)
+        propagation = 2 * pixels[-1] * pixels[-1] / batch_size * f32 + 3 * channels * pixels[-1] * f32
         global_phase = max(matching, propagation)
         # local matching and propagation at each finer scale: windows of the features, float32, as einsum copies them
         correlation_window = 2 * config.gmstereo_correlation_radius + 1
