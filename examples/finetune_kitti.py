@@ -24,17 +24,15 @@ import datasets
 import torch
 from accelerate import Accelerator
 from accelerate.logging import get_logger
-from accelerate.utils import gather_object, set_seed
+from accelerate.utils import set_seed
 from tqdm.auto import tqdm
 
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel
 from vitas_hf.data.augmentation import ColorJitter, StereoAugmentation
 from vitas_hf.data.datasets import (
     DATASET_READERS,
-    StereoSampleError,
     StereoTransform,
     collate_stereo_batch,
-    has_valid_ground_truth,
     load_stereo_records,
     mix_datasets,
     reader_options,
@@ -42,6 +40,7 @@ from vitas_hf.data.datasets import (
     with_stereo_transform,
 )
 from vitas_hf.evaluation import evaluate_stereo, seconds_per_pair
+from vitas_hf.ground_truth import CropWarnings, records_with_ground_truth
 from vitas_hf.metrics import StereoMetrics
 from vitas_hf.training import (
     CHECKPOINT_PATTERN,
@@ -197,36 +196,6 @@ def dataset_options(name: str, args: argparse.Namespace) -> dict:
     )
 
 
-def without_empty_ground_truth(
-    records: datasets.Dataset, max_disparity: float, use: str, accelerator: Accelerator
-) -> tuple[datasets.Dataset, int]:
-    """
-    The records whose ground truth has a valid pixel below `max_disparity`, and how many were left out (warned about
-    once per dataset). Each process reads the disparity files of its share of the records. A corrupt file is kept
-    here for the transform to report (or skip, with --skip_bad_samples).
-    """
-
-    def is_empty(index: int) -> bool:
-        try:
-            return not has_valid_ground_truth(records[index], max_disparity)
-        except StereoSampleError:
-            return False
-
-    shard = range(accelerator.process_index, len(records), accelerator.num_processes)
-    empty = set(gather_object([index for index in shard if is_empty(index)]))
-    if not empty:
-        return records, 0
-    names, frame_ids = records["dataset"], records["frame_id"]
-    for name in sorted({names[index] for index in empty}):
-        left_out = sorted(frame_ids[index] for index in empty if names[index] == name)
-        logger.warning(
-            f"{name}: {len(left_out)} of {names.count(name)} samples have no valid ground-truth pixel "
-            f"(0 < disparity < {max_disparity}); left out of {use}, e.g. {', '.join(left_out[:3])}",
-            main_process_only=True,
-        )
-    return records.filter(lambda _, index: index not in empty, with_indices=True), len(empty)
-
-
 def load_records(
     names: list[str], roots: list[str], split: str, args: argparse.Namespace
 ) -> tuple[datasets.Dataset, int]:
@@ -338,7 +307,7 @@ def build_train_loader(
     for missing files and for ground truth without a valid pixel.
     """
     records, missing = load_records(args.dataset, args.data_root, args.train_split, args)
-    records, no_ground_truth = without_empty_ground_truth(records, config.max_disparity, "training", accelerator)
+    records, no_ground_truth = records_with_ground_truth(records, config.max_disparity, "training", accelerator)
     if len(records) == 0:
         raise ValueError(f"no training sample of {args.dataset} has a valid ground-truth pixel")
     transform = StereoTransform(training_augmentation(args), seed=args.seed, skip_bad_samples=args.skip_bad_samples)
@@ -370,7 +339,7 @@ def build_eval_loader(
         return None
     if args.max_eval_samples:
         records = records.select(range(min(args.max_eval_samples, len(records))))
-    records, _ = without_empty_ground_truth(records, metrics_max_disparity(args, config), "evaluation", accelerator)
+    records, _ = records_with_ground_truth(records, metrics_max_disparity(args, config), "evaluation", accelerator)
     if len(records) == 0:
         logger.warning(f"no evaluation during training: no {name} evaluation pair has valid ground truth")
         return None
@@ -422,6 +391,63 @@ def append_to_log(accelerator: Accelerator, path: Path, entry: dict) -> None:
     if accelerator.is_main_process:
         with path.open("a") as log:
             log.write(json.dumps(entry) + "\n")
+
+
+def log_train_step(accelerator: Accelerator, log_path: Path, state: TrainingState, epoch: int, result) -> None:
+    """One optimisation step's line in `train_log.jsonl` and the trackers."""
+    entry = {"step": state.global_step, "epoch": epoch, "loss": result.loss}
+    entry.update(learning_rate=result.learning_rate, skipped=result.skipped, frames=result.frame_ids)
+    entry.update(no_ground_truth=len(result.no_ground_truth))
+    append_to_log(accelerator, log_path, entry)
+    scalars = {"learning_rate": result.learning_rate} | ({} if result.skipped else {"loss": result.loss})
+    accelerator.log(scalars, step=state.global_step)
+
+
+def maybe_evaluate(model, eval_loader, accelerator: Accelerator, args, state: TrainingState, done: bool) -> None:
+    """
+    Every `--eval_steps` and at the last step: evaluates, logs the metrics, and saves `best/` when the EPE is finite
+    and the best so far.
+    """
+    if eval_loader is None or not (state.global_step % args.eval_steps == 0 or done):
+        return
+    output_dir = Path(args.output_dir)
+    results = evaluate(model, eval_loader, accelerator, args)
+    append_to_log(accelerator, output_dir / TRAIN_LOG_NAME, {"step": state.global_step, "eval": results})
+    accelerator.log({f"eval/{k}": v for k, v in results.items()}, step=state.global_step)
+    logger.info(f"step {state.global_step}: {json.dumps(results)}", main_process_only=True)
+    epe = results["epe_all"]
+    if not math.isfinite(epe):
+        logger.warning(
+            f"step {state.global_step}: evaluation EPE is {epe}; best/ is chosen on finite EPEs only and stays as it "
+            "was",
+            main_process_only=True,
+        )
+    elif state.best_epe is None or epe < state.best_epe:
+        state.best_epe, state.best_step = epe, state.global_step
+        save_pretrained_atomically(accelerator, model, output_dir / "best")
+
+
+def maybe_checkpoint(accelerator: Accelerator, args, state: TrainingState, local_bad_samples: int, done: bool) -> int:
+    """
+    Every `--checkpointing_steps` and at the last step: adds every process's bad-sample count to the state, saves a
+    checkpoint and prunes old ones. Returns this process's bad samples not yet counted (0 after a checkpoint).
+    """
+    if not ((args.checkpointing_steps and state.global_step % args.checkpointing_steps == 0) or done):
+        return local_bad_samples
+    state.bad_samples += int(accelerator.reduce(torch.tensor(local_bad_samples, device=accelerator.device)))
+    save_checkpoint(accelerator, args.output_dir, state)
+    if accelerator.is_main_process and args.checkpoints_total_limit:
+        prune_checkpoints(args.output_dir, args.checkpoints_total_limit)
+    return 0
+
+
+def stop_if_the_launcher_died(accelerator: Accelerator, launcher: LauncherWatch, state: TrainingState) -> None:
+    """Stops every worker together, after the step they are in, once their launcher has exited (`kill -9`)."""
+    if any_process(accelerator, launcher.launcher_died()):
+        raise SystemExit(
+            f"step {state.global_step}: the launcher (process {launcher.launcher_pid}) has died; stopping this worker "
+            "(resume with --resume_from_checkpoint latest)"
+        )
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -493,7 +519,7 @@ def main(argv: list[str] | None = None) -> None:
     progress = tqdm(total=max_steps, initial=state.global_step, disable=not accelerator.is_local_main_process)
     launcher = LauncherWatch()
     local_bad_samples = 0
-    warned_no_ground_truth = set()
+    warn_about_crops = CropWarnings()
     while state.global_step < max_steps:
         # Resuming mid-epoch: skip the batches this epoch has used; the order is seeded by the epoch. The epoch is set
         # on the prepared loader, whose `set_epoch` reaches the sampler: the skipping loader shares that sampler, but
@@ -508,60 +534,22 @@ def main(argv: list[str] | None = None) -> None:
             local_bad_samples += len(batch["bad_samples"])
             for message in batch["bad_samples"]:
                 logger.warning(f"skipping a bad sample: {message}", main_process_only=False)
-            result = trainer.micro_batch(batch, state.global_step + 1)
+            result = trainer.micro_batch(batch, state.global_step + 1)  # None until the accumulation fills a step
             if result is None:
                 continue
             state.global_step += 1
             state.skipped_steps += result.skipped
             state.no_ground_truth_samples += len(result.no_ground_truth)
-            for name, frame_id in result.no_ground_truth:
-                if name not in warned_no_ground_truth:
-                    warned_no_ground_truth.add(name)
-                    logger.warning(
-                        f"{name} {frame_id}: no valid ground-truth pixel in its training crop; left out of the loss "
-                        "(said once per dataset; the count is in the summary)",
-                        main_process_only=True,
-                    )
+            warn_about_crops(result.no_ground_truth)
             done = state.global_step >= max_steps
             progress.update(1)
             progress.set_postfix(loss=result.loss, lr=result.learning_rate)
-            entry = {"step": state.global_step, "epoch": epoch, "loss": result.loss}
-            entry.update(learning_rate=result.learning_rate, skipped=result.skipped, frames=result.frame_ids)
-            entry.update(no_ground_truth=len(result.no_ground_truth))
-            append_to_log(accelerator, log_path, entry)
-            scalars = {"learning_rate": result.learning_rate} | ({} if result.skipped else {"loss": result.loss})
-            accelerator.log(scalars, step=state.global_step)
-
-            if eval_loader is not None and (state.global_step % args.eval_steps == 0 or done):
-                results = evaluate(model, eval_loader, accelerator, args)
-                append_to_log(accelerator, log_path, {"step": state.global_step, "eval": results})
-                accelerator.log({f"eval/{k}": v for k, v in results.items()}, step=state.global_step)
-                logger.info(f"step {state.global_step}: {json.dumps(results)}", main_process_only=True)
-                epe = results["epe_all"]
-                if not math.isfinite(epe):
-                    logger.warning(
-                        f"step {state.global_step}: evaluation EPE is {epe}; best/ is chosen on finite EPEs only and "
-                        "stays as it was",
-                        main_process_only=True,
-                    )
-                elif state.best_epe is None or epe < state.best_epe:
-                    state.best_epe, state.best_step = epe, state.global_step
-                    save_pretrained_atomically(accelerator, model, output_dir / "best")
-            if (args.checkpointing_steps and state.global_step % args.checkpointing_steps == 0) or done:
-                state.bad_samples += int(
-                    accelerator.reduce(torch.tensor(local_bad_samples, device=accelerator.device))
-                )
-                local_bad_samples = 0
-                save_checkpoint(accelerator, output_dir, state)
-                if accelerator.is_main_process and args.checkpoints_total_limit:
-                    prune_checkpoints(output_dir, args.checkpoints_total_limit)
+            log_train_step(accelerator, log_path, state, epoch, result)
+            maybe_evaluate(model, eval_loader, accelerator, args, state, done)
+            local_bad_samples = maybe_checkpoint(accelerator, args, state, local_bad_samples, done)
             if done:
                 break
-            if any_process(accelerator, launcher.launcher_died()):
-                raise SystemExit(
-                    f"step {state.global_step}: the launcher (process {launcher.launcher_pid}) has died; stopping "
-                    "this worker (resume with --resume_from_checkpoint latest)"
-                )
+            stop_if_the_launcher_died(accelerator, launcher, state)
     progress.close()
 
     save_pretrained_atomically(accelerator, model, output_dir / "final")

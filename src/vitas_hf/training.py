@@ -39,8 +39,7 @@ from accelerate import Accelerator
 from accelerate.logging import get_logger
 from accelerate.utils import gather_object
 
-from .data.transforms import TENSOR_KEYS
-from .disparity import valid_disparity_mask
+from .ground_truth import drop_samples_without_ground_truth
 from .image_processing_vitastereo import ViTAStereoImageProcessor
 
 logger = get_logger(__name__)
@@ -207,29 +206,6 @@ class LauncherWatch:
         return self.launcher_pid is not None and os.getppid() != self.launcher_pid
 
 
-def drop_samples_without_ground_truth(
-    batch: dict[str, Any], max_disparity: float
-) -> tuple[dict[str, Any], list[tuple[str, str]]]:
-    """
-    A collated batch without its samples that have no valid ground-truth pixel (finite, `0 < gt < max_disparity` and
-    in `valid`; e.g. a training crop of sparse LiDAR ground truth that holds no point), which carry nothing to learn
-    from. Returns the batch (its tensors None if no sample is left, as
-    [`~vitas_hf.data.datasets.collate_stereo_batch`] leaves them) and the `(dataset, frame_id)` of each sample dropped.
-    """
-    if batch["left"] is None:
-        return batch, []
-    keep = (valid_disparity_mask(batch["disparity"], max_disparity) & batch["valid"]).flatten(1).any(dim=1)
-    if keep.all():
-        return batch, []
-    kept = dict(batch)
-    for key in ("dataset", "frame_id"):
-        kept[key] = [value for value, use in zip(batch[key], keep.tolist(), strict=True) if use]
-    for key in TENSOR_KEYS:
-        kept[key] = batch[key][keep] if batch[key] is not None and keep.any() else None
-    samples = zip(batch["dataset"], batch["frame_id"], strict=True)
-    return kept, [sample for sample, use in zip(samples, keep.tolist(), strict=True) if not use]
-
-
 @dataclass
 class StepResult:
     """
@@ -353,7 +329,6 @@ __all__ = [
     "TrainingState",
     "any_process",
     "checkpoint_dirs",
-    "drop_samples_without_ground_truth",
     "find_latest_checkpoint",
     "prune_checkpoints",
     "resolve_checkpoint",
