@@ -9,7 +9,8 @@ PNG, disparity x 256, 0 where not positive), `<name>_disp.pfm` (float32), with `
 and with `--focal-length` and `--baseline` (or `--calibration`) also `<name>_depth.pfm` (metres; and `.npy`). The
 camera flags (`--calibration`, `--lr-check`, `--save-ply`) are in `predict_camera`, video input in `video`. Existing
 files are never replaced without `--overwrite`, and input files never. An unreadable pair is reported and skipped.
-Exit code: 0 when every pair was written, 1 when some failed, 2 when the arguments were refused before running.
+Exit code: 0 when every pair was written, 1 when some failed, 2 when the arguments were refused before running (one
+line `vitas-hf predict: error: ...`).
 """
 
 from __future__ import annotations
@@ -26,8 +27,9 @@ import numpy as np
 from tqdm import tqdm
 
 from . import predict_camera, video
+from .cli import UsageError
 from .data.io import ImageFileError, read_image, write_kitti_disparity, write_pfm
-from .image_processing_vitastereo import check_depth_camera
+from .disparity import check_depth_camera
 from .memory import InsufficientMemoryError
 from .predict_camera import PredictCamera
 from .visualization import COLORMAPS, DEFAULT_COLORMAP
@@ -170,8 +172,21 @@ def _load_pair(pair: StereoPairFiles) -> tuple[np.ndarray, np.ndarray]:
     return left, right
 
 
-SHIPPED_MODEL = Path(__file__).resolve().parents[2] / "models" / "vitastereo-small-synthetic"
-"""The model that ships with the repository (`models/vitastereo-small-synthetic`), the default of `--model`."""
+SHIPPED_MODEL_NAME = "vitastereo-small-synthetic"
+
+
+def shipped_model_path() -> Path:
+    """
+    The folder of the model that ships with vitas-hf, the default of `--model`: `vitas_hf/models/<name>` in an
+    installed wheel (package data), else `models/<name>` of the source checkout this package runs from.
+    """
+    package = Path(__file__).resolve().parent
+    installed = package / "models" / SHIPPED_MODEL_NAME
+    return installed if installed.is_dir() else package.parents[1] / "models" / SHIPPED_MODEL_NAME
+
+
+SHIPPED_MODEL = shipped_model_path()
+"""The shipped model's folder (see [`shipped_model_path`])."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -179,8 +194,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--model",
         default=str(SHIPPED_MODEL),
-        help="folder of a saved ViTAStereoModel (config.json, weights); default: the model shipped in the "
-        "repository's models/ folder (trained on synthetic scenes, see its model card)",
+        help="folder of a saved ViTAStereoModel (config.json, weights); default: the model shipped with vitas-hf "
+        f"({SHIPPED_MODEL_NAME}, trained on synthetic scenes, see its model card)",
     )
     parser.add_argument("--left", help="left image, folder of left images, or glob pattern (quote it)")
     parser.add_argument("--right", help="right image, folder of right images, or glob pattern (quote it)")
@@ -188,7 +203,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--output", type=Path, required=True, help="folder to write the predictions into")
     parser.add_argument("--overwrite", action="store_true", help="replace existing output files")
     parser.add_argument("--save-npy", action="store_true", help="also write float32 .npy files")
-    parser.add_argument("--num-iterations", type=int, help="GRU iterations (default: the model's eval_iterations)")
+    parser.add_argument(
+        "--num-iterations",
+        type=int,
+        help="refinement iterations of the back end (default: the model's eval_iterations)",
+    )
     resize = parser.add_mutually_exclusive_group()
     resize.add_argument("--max-size", type=int, help="shrink pairs whose longer side is larger than this")
     resize.add_argument("--resize-scale", type=float, help="resize pairs by this factor before the model")
@@ -391,7 +410,15 @@ def report(num_pairs: int, failed: list[str], output: Path) -> int:
 
 
 def main(args: argparse.Namespace) -> int:
-    """Runs `vitas-hf predict`; returns the exit code (0: all written, 1: some pair failed, 2: nothing run)."""
+    """
+    Runs `vitas-hf predict`: checks the arguments, plans the outputs, loads the model, runs every pair, reports.
+
+    Returns:
+        0 when every pair was written, 1 when some failed.
+
+    Raises:
+        UsageError: the arguments, inputs or model were refused before anything was written (`vitas-hf` exits 2).
+    """
     try:
         _check_options(args)
         _check_device(args.device)
@@ -402,7 +429,6 @@ def main(args: argparse.Namespace) -> int:
             return video.run_video(plan, load_pipeline(args), camera, args)
         outputs = plan_outputs(args, camera)
         stereo = load_pipeline(args)
-    except ValueError as error:
-        print(f"vitas-hf predict: {error}", file=sys.stderr)
-        return 2
+    except ValueError as error:  # every refusal of the steps above, each raised where it is found
+        raise UsageError(str(error)) from None
     return report(len(outputs), run_pairs(stereo, outputs, camera, args), args.output)
