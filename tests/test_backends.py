@@ -13,7 +13,7 @@ import math
 import pytest
 import torch
 
-from tests.helpers import random_pair, tiny_config, tiny_model
+from tests.helpers import BACKEND_SIZES, random_pair, tiny_backend_model, tiny_config, tiny_model
 from tests.helpers.dataset_writers import write_kitti
 from tests.helpers.training import FINETUNE, run
 from vitas_hf import ViTAStereoModel
@@ -22,13 +22,6 @@ from vitas_hf.backends.gmstereo.matching import global_correlation_disparity, lo
 from vitas_hf.backends.igev.cost_volume import all_pairs_row_correlation
 from vitas_hf.configuration_vitastereo import BACKENDS
 from vitas_hf.conversion import CheckpointConversionError, load_backend_checkpoint
-
-SIZES = {"gmstereo": {"gmstereo_feature_channels": 32}}
-"""Tiny sizes beyond `tiny_config`'s, per back end (none needed for the others)."""
-
-
-def tiny_backend_model(backend: str, **overrides) -> ViTAStereoModel:
-    return tiny_model(backend=backend, **{**SIZES.get(backend, {}), **overrides})
 
 
 def test_every_backend_is_registered():
@@ -140,7 +133,9 @@ def test_a_head_checkpoint_of_other_sizes_is_refused(tmp_path):
 def test_two_processes_fine_tune_the_backend(backend, tmp_path):
     """`examples/finetune_kitti.py` with a config naming the back end, on 2 CPU processes, 2 steps and an evaluation."""
     write_kitti(tmp_path / "kitti", num_frames=6, density=1.0)
-    tiny_config(backend=backend, pafm_drop_path=0.0, **SIZES.get(backend, {})).save_pretrained(tmp_path / "config")
+    tiny_config(backend=backend, pafm_drop_path=0.0, **BACKEND_SIZES.get(backend, {})).save_pretrained(
+        tmp_path / "config"
+    )
     output_dir = tmp_path / "run"
     run(
         FINETUNE,

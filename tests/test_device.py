@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from tests.helpers import random_pair, tiny_model
+from tests.helpers import random_pair, tiny_backend_model, tiny_model
 from vitas_hf import StereoMatchingPipeline, hardware
+from vitas_hf.configuration_vitastereo import BACKENDS
 
-BACKENDS = {"igev": {}, "gmstereo": {"gmstereo_feature_channels": 32}, "crestereo": {}}
 TOLERANCE_PX = 1e-3
 
 
@@ -38,7 +38,7 @@ def no_host_syncs(device: torch.device):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_forward_on_the_device_matches_the_cpu(device, backend):
-    model = tiny_model(backend=backend, **BACKENDS[backend])
+    model = tiny_backend_model(backend)
     left, right = random_pair(1, 64, 128)
     with torch.no_grad():
         expected = model(left, right, num_iterations=2).predicted_disparity

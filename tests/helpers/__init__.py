@@ -48,6 +48,15 @@ def tiny_model(seed: int = 0, **overrides) -> ViTAStereoModel:
     return ViTAStereoModel(tiny_config(**overrides)).eval()
 
 
+BACKEND_SIZES = {"gmstereo": {"gmstereo_feature_channels": 32}}
+"""Tiny sizes beyond `tiny_config`'s, per back end (none needed for the others)."""
+
+
+def tiny_backend_model(backend: str, **overrides) -> ViTAStereoModel:
+    """[`tiny_model`] with `backend` and its tiny sizes."""
+    return tiny_model(backend=backend, **{**BACKEND_SIZES.get(backend, {}), **overrides})
+
+
 def random_pair(batch_size: int = 1, height: int = 64, width: int = 128, seed: int = 0):
     """A normalised-looking random stereo pair of shape (B, 3, H, W) each."""
     generator = torch.Generator().manual_seed(seed)
