@@ -81,7 +81,7 @@ def test_emulated_bfloat16_warns_once_with_the_measured_factor(cpu_bfloat16, mon
         hardware.warn_if_emulated(torch.bfloat16, "cpu")  # native: silent
         hardware.warn_if_emulated(torch.float32, "cpu")
     cpu_bfloat16(False)
-    with pytest.warns(UserWarning, match=rf"about {hardware.EMULATED_BFLOAT16_SLOWDOWN:.0f}x slower than float32"):
+    with pytest.warns(UserWarning, match=rf"about {hardware.EMULATED_BFLOAT16_SLOWDOWN:g}x slower than float32"):
         hardware.warn_if_emulated(torch.bfloat16, "cpu")
 
 

@@ -31,9 +31,9 @@ import torch
 import torch.nn.functional as F
 from torch.overrides import TorchFunctionMode
 
-EMULATED_BFLOAT16_SLOWDOWN = 3.0
-"""Whole-pass time in bfloat16 over float32 on a CPU without native bfloat16 (docs/performance.md: the shipped model
-at 256 x 512 on an AMD EPYC with AVX2 only)."""
+EMULATED_BFLOAT16_SLOWDOWN = 1.25
+"""Whole-pass time in bfloat16 over float32 on a CPU without native bfloat16, with the float32 convolution fallback
+(docs/performance.md: the shipped model at 256 x 512 on an AMD EPYC with AVX2 only, minima of alternating runs)."""
 
 DTYPE_NAMES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
@@ -174,7 +174,7 @@ def describe_auto_dtype(device: torch.device | str) -> str:
 def _warn_emulated_bfloat16() -> None:
     warnings.warn(
         "bfloat16 on this CPU runs emulated (no AMX or AVX-512 BF16): expect a pass about "
-        f"{EMULATED_BFLOAT16_SLOWDOWN:.0f}x slower than float32 (docs/performance.md); dtype='auto' picks float32 here",
+        f"{EMULATED_BFLOAT16_SLOWDOWN:g}x slower than float32 (docs/performance.md); dtype='auto' picks float32 here",
         UserWarning,
         stacklevel=4,
     )

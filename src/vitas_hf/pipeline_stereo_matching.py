@@ -73,8 +73,8 @@ class StereoMatchingPipeline(Pipeline):
         dtype (`"auto"`, `"float32"`, `"bfloat16"`, `"float16"` or `torch.dtype`): autocast the forward pass to this
             dtype. `"auto"` (the default) is bfloat16 where the device computes it natively (CUDA with bfloat16, CPUs
             with AMX or AVX-512 BF16) and float32 elsewhere ([`vitas_hf.hardware.auto_dtype`]); bfloat16 asked for
-            on a CPU that emulates it runs, about 3x slower, with a warning. The model's convolution weights are laid
-            out as is fastest for the compute dtype ([`~ViTAStereoModel.to_fastest_layout`]).
+            on a CPU that emulates it runs, slower than float32, with a warning. The model's convolution weights
+            are laid out as is fastest for the compute dtype ([`~ViTAStereoModel.to_fastest_layout`]).
         memory_limit (`int`): bytes a forward pass may need, by `vitas_hf.memory.estimate_inference_memory`; a pass
             estimated above it is refused with an `InsufficientMemoryError` that gives the estimate and a `max_size`
             that fits. Default: the memory available when the pass starts; `float("inf")` turns the check off.
