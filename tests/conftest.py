@@ -18,6 +18,7 @@ SLOW = {
     "session): its first test's setup took over 90 s of CPU time, one thread, under load",
     "test_finetune_script.py": "every test starts Accelerate / torchrun subprocesses",
     "test_packaging.py": "builds a wheel and runs vitas-hf predict in a subprocess",
+    "test_cli.py::test_python_dash_m_gives_the_same_one_line": "runs python -m vitas_hf.cli in a subprocess",
     "test_backends.py::test_two_processes_fine_tune_the_backend": "starts Accelerate subprocesses",
     "test_speed_memory.py::test_memory_estimate_is_within_2x_of_the_measured_peak_at_two_sizes": "starts a process "
     "per back end and size",

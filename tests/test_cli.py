@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
 from vitas_hf.cli import UsageError, main
@@ -43,3 +48,19 @@ def test_a_refusal_is_one_line_and_exit_code_2(argv, prefix, message, capsys, tm
 def test_usage_error_is_a_value_error_that_names_its_command():
     error = UsageError("bad", "vitas-hf predict")
     assert isinstance(error, ValueError) and str(error) == "bad" and error.prog == "vitas-hf predict"
+
+
+def test_python_dash_m_gives_the_same_one_line(tmp_path):
+    """As `python -m vitas_hf.cli`, the commands' UsageError is the one `main` catches (not a `__main__` copy)."""
+    source = Path(__file__).resolve().parents[1] / "src"
+    command = [sys.executable, "-m", "vitas_hf.cli", "export", "--model", "m", "--format", "onnx", "--output", "x"]
+    run = subprocess.run(
+        [*command, "--batch-size", "0"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(source)},
+    )
+    assert run.returncode == 2, run.stderr
+    assert "Traceback" not in run.stderr, run.stderr
+    assert run.stderr.splitlines()[-1] == "vitas-hf export: error: --batch-size must be positive, got 0"

@@ -56,5 +56,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # `python -m vitas_hf.cli`: run the package's module, whose UsageError the commands raise
+    from vitas_hf.cli import main as package_main
+
+    sys.exit(package_main())
