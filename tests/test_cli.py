@@ -34,6 +34,11 @@ from vitas_hf.cli import UsageError, main
             "invalid choice",
         ),
         (["convert", "--output", "o"], "vitas-hf convert: error: ", "required: --checkpoint"),
+        (
+            ["rectify", "--calibration", "no.json", "--left", "a", "--right", "b", "--output", "o"],
+            "vitas-hf rectify: error: ",
+            "no.json: no such calibration file",
+        ),
         (["convert", "--checkpoint", "no/such.ckpt", "--output", "o"], "vitas-hf convert: error: ", "does not exist"),
     ],
 )
