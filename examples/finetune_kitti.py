@@ -52,6 +52,7 @@ from vitas_hf.training import (
     TrainingState,
     any_process,
     checkpoint_dirs,
+    epoch_batches,
     prune_checkpoints,
     resolve_checkpoint,
     save_checkpoint,
@@ -316,6 +317,11 @@ def build_train_loader(
         dataset,
         batch_size=args.per_device_train_batch_size,
         sampler=EpochSampler(len(dataset), seed=args.seed),
+        # Each iterator draws its workers' base seed from this generator; without one it would draw from torch's
+        # global generator, which stochastic depth draws from and Accelerate checkpoints: a run resumed mid-epoch
+        # (one more iterator, created after the state is restored) would then drop other paths than the run it
+        # continues. The workers draw nothing from their seeds: the augmentation is keyed by (seed, epoch, index).
+        generator=torch.Generator().manual_seed(args.seed),
         collate_fn=collate_stereo_batch,
         num_workers=args.dataloader_num_workers,
         drop_last=True,
@@ -521,14 +527,10 @@ def main(argv: list[str] | None = None) -> None:
     local_bad_samples = 0
     warn_about_crops = CropWarnings()
     while state.global_step < max_steps:
-        # Resuming mid-epoch: skip the batches this epoch has used; the order is seeded by the epoch. The epoch is set
-        # on the prepared loader, whose `set_epoch` reaches the sampler: the skipping loader shares that sampler, but
-        # its own `set_epoch` stops short of it with several processes (one more wrapper in between).
+        # Resuming mid-epoch: skip the batches this epoch has used; the order is seeded by the epoch.
         epoch, steps_done = divmod(state.global_step, steps_per_epoch)
-        transform.set_epoch(epoch)
-        train_loader.set_epoch(epoch)
         used_batches = steps_done * args.gradient_accumulation_steps
-        loader = accelerator.skip_first_batches(train_loader, used_batches) if used_batches else train_loader
+        loader = epoch_batches(accelerator, train_loader, transform, epoch, used_batches)
         micro_batches_left = steps_per_epoch * args.gradient_accumulation_steps - used_batches
         for _, batch in zip(range(micro_batches_left), loader, strict=False):  # leftovers that fill no step: unused
             local_bad_samples += len(batch["bad_samples"])

@@ -1,14 +1,15 @@
 """
 End to end on CPU: `examples/finetune_kitti.py` on two CPU processes scales like one process with the global batch
-(as one batch or accumulated), resumes a killed run exactly (from any step, in any epoch), stops its workers when
-the launcher is killed, and `examples/evaluate.py` agrees with its evaluation; the NaN guard decides alike on every
-process.
+(as one batch or accumulated), resumes a killed run exactly (from any step, in any epoch, under the recipe's own
+settings), stops its workers when the launcher is killed, and `examples/evaluate.py` agrees with its evaluation; the
+NaN guard decides alike on every process.
 
-The tiny KITTI 2015 folder has dense ground truth and the runs crop only (`--no_augmentation`): the loss is a mean
-over valid pixels, so one process with batch 2 equals two processes with batch 1 (gradients averaged) only when
-every sample has as many valid pixels. Adam's epsilon is set far above the gradients, which makes its update
-proportional to the gradient (lr * g / eps), and clipping is off: with the default epsilon, or with clipping, the
-update is scale-free, and a gradient off by the process count would go unnoticed.
+The scaling tests use a tiny KITTI 2015 folder with dense ground truth and crop only (`--no_augmentation`): the loss
+is a mean over valid pixels, so one process with batch 2 equals two processes with batch 1 (gradients averaged) only
+when every sample has as many valid pixels. Adam's epsilon is set far above the gradients there, which makes its
+update proportional to the gradient (lr * g / eps), and clipping is off: with the default epsilon, or with clipping,
+the update is scale-free, and a gradient off by the process count would go unnoticed. The resume tests use the
+recipe's defaults instead (augmentation, learning rate, Adam epsilon, clipping, the model's stochastic depth).
 """
 
 from __future__ import annotations
@@ -34,14 +35,16 @@ from tests.helpers.training import EVALUATE, FINETUNE, REPO, command, environmen
 from vitas_hf import ViTAStereoModel
 
 MAX_STEPS = 3
-STEPS_PER_EPOCH = 2  # 4 KITTI Train frames, 2 processes x batch 1
+STEPS_PER_EPOCH = 3  # 6 KITTI Train frames, 2 processes x batch 1 (or 1 process x batch 1 x 2 accumulated)
 
 
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory):
     root = tmp_path_factory.mktemp("finetune")
     tiny_model(pafm_drop_path=0.0).save_pretrained(root / "model")
-    write_kitti(root / "kitti", num_frames=6, density=1.0)  # KITTI Train: 000001-000004, KITTI Eval: 000000, 000005
+    tiny_model().save_pretrained(root / "recipe_model")  # the config's stochastic depth, as users train
+    # KITTI Train: 000001-000004, 000006, 000007; KITTI Eval: 000000, 000005
+    write_kitti(root / "kitti", num_frames=8, density=1.0)
     return root
 
 
@@ -169,31 +172,66 @@ def test_a_killed_run_resumes_with_the_same_steps_schedule_and_data(workspace, t
     assert_resumed_exactly(two_processes, output_dir, MAX_STEPS)
 
 
+def recipe_arguments(workspace: Path, output_dir: Path, accumulation: int) -> list[str]:
+    """The recipe's defaults (augmentation, learning rate, Adam epsilon, clipping) over two epochs, tiny crops."""
+    return [
+        "--model_name_or_path", str(workspace / "recipe_model"), "--dataset", "kitti2015",
+        "--data_root", str(workspace / "kitti"), "--output_dir", str(output_dir),
+        "--max_steps", str(2 * STEPS_PER_EPOCH), "--per_device_train_batch_size", "1",
+        "--gradient_accumulation_steps", str(accumulation), "--crop_size", "64", "128", "--num_iterations", "2",
+        "--checkpointing_steps", "1", "--eval_steps", str(STEPS_PER_EPOCH), "--report_to", "none", "--seed", "5",
+    ]  # fmt: skip
+
+
+RECIPE_RUNS = {"two_processes": (2, 1), "one_process_accumulating_2": (1, 2)}  # (processes, accumulation)
+
+
 @pytest.fixture(scope="module")
-def two_epochs(workspace):
-    """An uninterrupted 2-process run over two epochs."""
-    output_dir = workspace / "two_epochs"
-    run(FINETUNE, *training_arguments(workspace, output_dir, 1, max_steps=2 * STEPS_PER_EPOCH), num_processes=2)
-    return output_dir
+def recipe_runs(workspace):
+    """One uninterrupted two-epoch run per layout of `RECIPE_RUNS`, made when first asked for, then shared."""
+    made = {}
+
+    def uninterrupted(layout: str) -> Path:
+        if layout not in made:
+            num_processes, accumulation = RECIPE_RUNS[layout]
+            output_dir = workspace / f"recipe_{layout}"
+            run(FINETUNE, *recipe_arguments(workspace, output_dir, accumulation), num_processes=num_processes)
+            made[layout] = output_dir
+        return made[layout]
+
+    return uninterrupted
 
 
-@pytest.mark.parametrize("resume_step", [1, 2, 3], ids=["mid_epoch_0", "epoch_boundary", "mid_epoch_1"])
-def test_a_run_resumed_at_any_step_is_bit_identical(workspace, two_epochs, resume_step):
+@pytest.mark.parametrize(
+    ("layout", "resume_step"),
+    [("two_processes", 1), ("two_processes", 4), ("one_process_accumulating_2", 4)],
+    ids=["two_processes-mid_epoch_0", "two_processes-mid_epoch_1", "one_process_accumulating_2-mid_epoch_1"],
+)
+def test_a_run_resumed_at_any_step_is_bit_identical(workspace, recipe_runs, layout, resume_step):
     """
     The run as a kill after checkpoint `resume_step` leaves it (later checkpoints, models and log lines are the
-    resumed run's to write) continues exactly; mid-epoch after epoch 0 it must skip into that epoch's own order.
+    resumed run's to write) continues exactly: every later checkpoint and the final model bit for bit, every step on
+    the same frames. Resuming mid-epoch 0 tests the epoch after it too; mid-epoch 1 that the skip goes into epoch 1's
+    own order (with one process, Accelerate's skipping loader would otherwise reset the sampler to epoch 0).
     """
+    reference = recipe_runs(layout)
+    num_processes, accumulation = RECIPE_RUNS[layout]
     max_steps = 2 * STEPS_PER_EPOCH
-    output_dir = workspace / f"resumed_at_{resume_step}"
-    shutil.copytree(two_epochs, output_dir)
+    output_dir = workspace / f"resumed_{layout}_at_{resume_step}"
+    shutil.copytree(reference, output_dir)
     for path in output_dir.iterdir():
         step = re.fullmatch(r"checkpoint-(\d+)", path.name)
         if path.name in ("best", "final") or (step and int(step[1]) > resume_step):
             shutil.rmtree(path)
-    arguments = training_arguments(workspace, output_dir, 1, max_steps=max_steps)
-    resumed_run = run(FINETUNE, *arguments, "--resume_from_checkpoint", "latest", num_processes=2)
+    arguments = [*recipe_arguments(workspace, output_dir, accumulation), "--resume_from_checkpoint", "latest"]
+    resumed_run = run(FINETUNE, *arguments, num_processes=num_processes)
     assert f"at step {resume_step}" in resumed_run.stderr
-    assert_resumed_exactly(two_epochs, output_dir, max_steps)
+    for step in range(resume_step + 1, max_steps + 1):
+        reference_weights = weights(reference / f"checkpoint-{step}")
+        resumed_weights = weights(output_dir / f"checkpoint-{step}")
+        for name, value in reference_weights.items():
+            assert torch.equal(value, resumed_weights[name]), f"checkpoint-{step}: {name}"
+    assert_resumed_exactly(reference, output_dir, max_steps)
 
 
 def test_workers_stop_when_their_launcher_is_killed(workspace):

@@ -1,7 +1,8 @@
 """
 Pieces of the ViTAStereo training loop on Accelerate, shared by `examples/finetune_kitti.py` and the tests.
 
-- [`EpochSampler`]: a shuffle per epoch from `(seed, epoch)`, the same on every process and after a resume.
+- [`EpochSampler`]: a shuffle per epoch from `(seed, epoch)`, the same on every process and after a resume;
+  [`epoch_batches`]: an epoch's batches from the prepared loader, resumed mid-epoch if need be, in that order.
 - [`GuardedOptimizationStep`]: forward and backward of each micro-batch under `accelerator.accumulate`, a NaN / inf
   guard decided the same on every process before anything touches the weights, gradient clipping, the optimiser and
   scheduler steps.
@@ -73,6 +74,32 @@ class EpochSampler(torch.utils.data.Sampler[int]):
 
     def __iter__(self) -> Iterator[int]:
         return iter(np.random.default_rng((self.seed, self.epoch)).permutation(self.num_samples).tolist())
+
+
+def epoch_batches(
+    accelerator: Accelerator,
+    train_loader: torch.utils.data.DataLoader,
+    transform: Any,
+    epoch: int,
+    skip_batches: int = 0,
+) -> torch.utils.data.DataLoader:
+    """
+    The batches of `epoch` from the prepared `train_loader` (over an [`EpochSampler`]), without its first
+    `skip_batches` (those a resumed run trained on before its checkpoint); `transform` (a
+    [`~vitas_hf.data.transforms.StereoTransform`]) draws that epoch's augmentation.
+
+    `accelerator.skip_first_batches` returns a new loader over the same sampler whose epoch counter starts at 0, and
+    iterating it sets that counter as the epoch of the sampler it reaches: with one process, the shared
+    [`EpochSampler`] (several processes add a wrapper that stops it short). Its epoch is set here too, so that a
+    run resumed inside epoch 1 or later goes on in that epoch's order, not epoch 0's.
+    """
+    transform.set_epoch(epoch)
+    train_loader.set_epoch(epoch)
+    if not skip_batches:
+        return train_loader
+    loader = accelerator.skip_first_batches(train_loader, skip_batches)
+    loader.set_epoch(epoch)
+    return loader
 
 
 @dataclass
@@ -329,6 +356,7 @@ __all__ = [
     "TrainingState",
     "any_process",
     "checkpoint_dirs",
+    "epoch_batches",
     "find_latest_checkpoint",
     "prune_checkpoints",
     "resolve_checkpoint",
