@@ -1,9 +1,10 @@
-"""Export to ONNX and `torch.export`: one export of a tiny model runs at two other sizes and matches eager PyTorch; the
-check against eager and its noise floor; the model-code pieces that make it exportable compute what they replaced;
-`vitas-hf export` end to end.
+"""Export to ONNX and `torch.export`: one export per config layout (a tiny config, and the released model's layout
+with narrow widths) runs at its traced size, at a smaller and at a larger size of another aspect ratio and matches
+eager PyTorch; the check against eager and its noise floor; the model-code pieces that make it exportable compute
+what they replaced; `vitas-hf export` end to end.
 
-Tracing is most of this file's time, so it traces twice: the dynamic float32 program (shared by the ONNX and the
-torch.export tests) and the CLI's static bfloat16 one."""
+Tracing is most of this file's time, so it traces three times: one dynamic float32 program per layout (each shared
+by the ONNX and the torch.export tests) and the CLI's static bfloat16 one."""
 
 from __future__ import annotations
 
@@ -22,9 +23,12 @@ from vitas_hf.backbone import bicubic_interpolation_matrix
 from vitas_hf.cli import main
 from vitas_hf.export import (
     INPUT_NAMES,
+    MIN_DYNAMIC_BLOCKS,
     ExportCheck,
     ViTAStereoForExport,
     check_against_eager,
+    check_sizes,
+    eager_noise_floor,
     export_program,
     onnxruntime_session,
     program_to_onnx,
@@ -34,16 +38,38 @@ from vitas_hf.export import (
 
 TOLERANCE_PX = 1e-3
 NUM_ITERATIONS = 2
-# two sizes other than the traced one (batch 2, 128 x 192): another batch, wider and taller than traced
-SIZES = [(1, 128, 256), (3, 256, 128)]
+# Per layout: config overrides of tests.helpers.tiny_config, the traced size and the (batch, height, width) run at:
+# the traced size, a smaller one and a larger one of another aspect ratio (batch 2 is traced).
+LAYOUTS = {
+    # 4 blocks of width 32, 2 heads, hooks 1-4, a 4 x 4 position grid
+    "tiny": ({}, (128, 192), [(2, 128, 192), (1, 128, 128), (3, 256, 128)]),
+    # the released ViT-L/14 layout at width 64: 24 blocks, 16 heads, hooks 5/12/18/24, the 37 x 37 grid of 518 px,
+    # the default adapter and disparity range; narrow SDM and GRU widths (the released ones cost minutes on a CPU)
+    "released_layout": (
+        dict(
+            backbone=dict(
+                hidden_size=64,
+                num_hidden_layers=24,
+                num_attention_heads=16,
+                intermediate_size=256,
+                image_size=518,
+                out_indices=[5, 12, 18, 24],
+            ),
+            pafm_num_heads=8,
+            max_disparity=192,
+        ),
+        (256, 512),
+        [(1, 256, 512), (1, 128, 256), (1, 192, 320), (1, 384, 1280)],
+    ),
+}
+CASES = [(layout, size) for layout, (_, _, sizes) in LAYOUTS.items() for size in sizes]
 
 
-@pytest.fixture(scope="module")
-def model():
-    """The tiny model with its disparity head scaled down to updates of about a pixel per GRU iteration, as a trained
+def calmed_model(**overrides) -> ViTAStereoModel:
+    """A tiny model with its disparity head scaled down to updates of about a pixel per GRU iteration, as a trained
     model makes. Random weights move tens of pixels per iteration and amplify float32 rounding about tenfold per
     iteration (a 1e-6 relative change of the input moves eager PyTorch itself by 1.5e-3 px after two iterations)."""
-    model = tiny_model()
+    model = tiny_model(**overrides)
     with torch.no_grad():
         for parameter in model.backend.update_block.disp_head.conv2.parameters():
             parameter.mul_(0.1)
@@ -51,18 +77,8 @@ def model():
 
 
 @pytest.fixture(scope="module")
-def program(model):
-    return export_program(model, height=128, width=192, num_iterations=NUM_ITERATIONS)
-
-
-@pytest.fixture(scope="module")
-def onnx_path(program, tmp_path_factory):
-    return program_to_onnx(program, tmp_path_factory.mktemp("onnx") / "tiny.onnx")
-
-
-@pytest.fixture(scope="module")
-def onnx_session(onnx_path):
-    return onnxruntime_session(onnx_path)
+def model():
+    return calmed_model()
 
 
 def eager(model, left, right):
@@ -70,42 +86,84 @@ def eager(model, left, right):
         return ViTAStereoForExport(model, NUM_ITERATIONS)(left, right)
 
 
+class LayoutExport:
+    """One layout's model, its dynamic program (traced once), that program saved and reloaded, its ONNX session, and
+    per size a random pair with eager PyTorch's disparity and noise floor (computed once for both formats)."""
+
+    def __init__(self, layout: str, folder):
+        overrides, (height, width), sizes = LAYOUTS[layout]
+        self.model = model = calmed_model(**overrides) if overrides else calmed_model()
+        self.program = export_program(model, height=height, width=width, num_iterations=NUM_ITERATIONS)
+        torch.export.save(self.program, folder / "program.pt2")
+        self.reloaded = torch.export.load(folder / "program.pt2").module()
+        self.onnx_path = program_to_onnx(self.program, folder / "model.onnx")
+        self.session = onnxruntime_session(self.onnx_path)
+        self.cases = {}
+        for batch_size, size_height, size_width in sizes:
+            left, right = random_pair(batch_size, size_height, size_width, seed=size_height + size_width)
+            expected = eager(model, left, right)
+            floor = eager_noise_floor(ViTAStereoForExport(model, NUM_ITERATIONS), left, right, expected)
+            self.cases[batch_size, size_height, size_width] = left, right, expected, floor
+
+    def check(self, run_export, size) -> ExportCheck:
+        left, right, expected, floor = self.cases[size]
+        with torch.no_grad():
+            exported = run_export(left, right)
+        assert exported.shape == size
+        return ExportCheck((exported - expected).abs().max().item(), floor, TOLERANCE_PX)
+
+
 @pytest.fixture(scope="module")
-def pairs_and_eager(model):
-    """Per size of `SIZES`: a random pair and eager PyTorch's disparity, computed once for both export formats."""
-    cases = {}
-    for batch_size, height, width in SIZES:
-        left, right = random_pair(batch_size, height, width, seed=height + width)
-        cases[batch_size, height, width] = left, right, eager(model, left, right)
-    return cases
+def exports(tmp_path_factory):
+    """`exports(layout)`: that layout's [`LayoutExport`], made when first asked for, then shared."""
+    made = {}
+
+    def get(layout: str) -> LayoutExport:
+        if layout not in made:
+            made[layout] = LayoutExport(layout, tmp_path_factory.mktemp(layout))
+        return made[layout]
+
+    return get
 
 
-@pytest.mark.parametrize("size", SIZES)
-def test_onnxruntime_matches_eager_at_other_sizes(onnx_session, pairs_and_eager, size):
-    left, right, expected = pairs_and_eager[size]
-    exported = run_onnx(onnx_session, left, right)
-    assert exported.shape == size
-    torch.testing.assert_close(exported, expected, rtol=0, atol=TOLERANCE_PX)
+@pytest.mark.parametrize(("layout", "size"), CASES)
+def test_onnxruntime_matches_eager_at_the_traced_a_smaller_and_a_larger_size(exports, layout, size):
+    export = exports(layout)
+    check = export.check(partial(run_onnx, export.session), size)
+    print(f"{layout} {size}: |onnx - eager| {check.difference:.3g} px, eager's noise floor {check.noise_floor:.3g} px")
+    assert check.passed, check  # 1e-3 px, or twice eager's own noise floor where that is larger
 
 
-@pytest.fixture(scope="module")
-def reloaded_program(program, tmp_path_factory):
-    path = tmp_path_factory.mktemp("program") / "tiny.pt2"
-    torch.export.save(program, path)
-    return torch.export.load(path).module()
+@pytest.mark.parametrize(("layout", "size"), CASES)
+def test_saved_torch_export_program_matches_eager_at_the_traced_a_smaller_and_a_larger_size(exports, layout, size):
+    export = exports(layout)
+    check = export.check(export.reloaded, size)
+    print(f"{layout} {size}: |program - eager| {check.difference:.3g} px, noise floor {check.noise_floor:.3g} px")
+    assert check.passed, check
 
 
-@pytest.mark.parametrize("size", SIZES)
-def test_saved_torch_export_program_matches_eager_at_other_sizes(reloaded_program, pairs_and_eager, size):
-    left, right, expected = pairs_and_eager[size]
-    with torch.no_grad():
-        exported = reloaded_program(left, right)
-    assert exported.shape == size
-    torch.testing.assert_close(exported, expected, rtol=0, atol=TOLERANCE_PX)
+def test_the_program_declares_the_sizes_it_serves(exports):
+    program = exports("tiny").program
+    left = next(node for node in program.graph.nodes if node.op == "placeholder" and node.name == INPUT_NAMES[0])
+    for size in left.meta["val"].shape[2:]:  # 64 * blocks
+        (blocks,) = size.node.expr.free_symbols
+        assert program.range_constraints[blocks].lower == MIN_DYNAMIC_BLOCKS
 
 
-def test_onnx_graph_has_named_dynamic_inputs(onnx_path):
-    graph = onnx.load(str(onnx_path)).graph
+def test_check_sizes_are_the_traced_a_smaller_and_a_larger_one_of_another_aspect_ratio():
+    assert check_sizes(256, 512, 64) == [(256, 512), (128, 256), (384, 1280)]
+    assert check_sizes(128, 192, 64) == [(128, 192), (128, 128), (192, 448)]
+    assert check_sizes(128, 128, 64) == [(128, 128), (192, 320)]  # traced at the smallest size served
+    assert check_sizes(64, 128, 64, static_shapes=True) == [(64, 128)]
+
+
+def test_export_refuses_to_trace_a_dynamic_graph_below_the_sizes_it_serves(model):
+    with pytest.raises(ValueError, match="multiples of 64 from 128"):
+        export_program(model, height=64, width=128)
+
+
+def test_onnx_graph_has_named_dynamic_inputs(exports):
+    graph = onnx.load(str(exports("tiny").onnx_path)).graph
     assert [value.name for value in graph.input] == list(INPUT_NAMES)
     assert [value.name for value in graph.output] == ["predicted_disparity"]
     for value in graph.input:
@@ -115,10 +173,10 @@ def test_onnx_graph_has_named_dynamic_inputs(onnx_path):
 
 
 @pytest.mark.parametrize(("height", "width"), [(96, 128), (128, 160), (64, 128)])
-def test_exported_program_refuses_unpadded_and_too_small_sizes(reloaded_program, height, width):
+def test_exported_program_refuses_unpadded_and_too_small_sizes(exports, height, width):
     left, right = random_pair(1, height, width)
     with pytest.raises(AssertionError):  # the program's shape guards: multiples of 64, at least 128
-        reloaded_program(left, right)
+        exports("tiny").reloaded(left, right)
 
 
 def test_export_refuses_unpadded_trace_sizes(model):
@@ -133,11 +191,13 @@ def test_check_accepts_the_tolerance_or_a_multiple_of_the_noise_floor():
     assert not ExportCheck(difference=3e-3, noise_floor=2e-3, tolerance=1e-3, noise_multiple=0.0).passed
 
 
-def test_check_compares_onnxruntime_with_eager_on_a_synthetic_scene(model, onnx_session):
-    left, right = scene_inputs(model, 1, 128, 256)
+def test_check_compares_onnxruntime_with_eager_on_a_synthetic_scene(exports):
+    export = exports("tiny")
+    left, right = scene_inputs(export.model, 1, 128, 256)
     assert left.shape == right.shape == (1, 3, 128, 256) and left.dtype == torch.float32
     assert -2.2 < left.min() and left.max() < 2.7 and not torch.equal(left, right)  # normalised uint8 views
-    check = check_against_eager(partial(run_onnx, onnx_session), model, left, right, NUM_ITERATIONS)
+    session = export.session
+    check = check_against_eager(partial(run_onnx, session), export.model, left, right, NUM_ITERATIONS)
     assert check.passed and check.difference <= TOLERANCE_PX
     assert 0 < check.noise_floor < TOLERANCE_PX  # the left view scaled by 1 + 1e-6 moves eager, a little
 

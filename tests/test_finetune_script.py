@@ -172,12 +172,15 @@ def test_a_killed_run_resumes_with_the_same_steps_schedule_and_data(workspace, t
     assert_resumed_exactly(two_processes, output_dir, MAX_STEPS)
 
 
+RECIPE_STEPS = 2 * STEPS_PER_EPOCH - 1  # into epoch 1, far enough for a resume inside it
+
+
 def recipe_arguments(workspace: Path, output_dir: Path, accumulation: int) -> list[str]:
-    """The recipe's defaults (augmentation, learning rate, Adam epsilon, clipping) over two epochs, tiny crops."""
+    """The recipe's defaults (augmentation, learning rate, Adam epsilon, clipping) into epoch 1, tiny crops."""
     return [
         "--model_name_or_path", str(workspace / "recipe_model"), "--dataset", "kitti2015",
         "--data_root", str(workspace / "kitti"), "--output_dir", str(output_dir),
-        "--max_steps", str(2 * STEPS_PER_EPOCH), "--per_device_train_batch_size", "1",
+        "--max_steps", str(RECIPE_STEPS), "--per_device_train_batch_size", "1",
         "--gradient_accumulation_steps", str(accumulation), "--crop_size", "64", "128", "--num_iterations", "2",
         "--checkpointing_steps", "1", "--eval_steps", str(STEPS_PER_EPOCH), "--report_to", "none", "--seed", "5",
     ]  # fmt: skip
@@ -188,7 +191,7 @@ RECIPE_RUNS = {"two_processes": (2, 1), "one_process_accumulating_2": (1, 2)}  #
 
 @pytest.fixture(scope="module")
 def recipe_runs(workspace):
-    """One uninterrupted two-epoch run per layout of `RECIPE_RUNS`, made when first asked for, then shared."""
+    """One uninterrupted run per layout of `RECIPE_RUNS`, made when first asked for, then shared."""
     made = {}
 
     def uninterrupted(layout: str) -> Path:
@@ -216,7 +219,7 @@ def test_a_run_resumed_at_any_step_is_bit_identical(workspace, recipe_runs, layo
     """
     reference = recipe_runs(layout)
     num_processes, accumulation = RECIPE_RUNS[layout]
-    max_steps = 2 * STEPS_PER_EPOCH
+    max_steps = RECIPE_STEPS
     output_dir = workspace / f"resumed_{layout}_at_{resume_step}"
     shutil.copytree(reference, output_dir)
     for path in output_dir.iterdir():

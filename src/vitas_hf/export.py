@@ -3,12 +3,14 @@
 Either holds the inference path with a fixed number of refinement iterations as one graph: the two padded, normalised views
 `pixel_values_left` and `pixel_values_right`, `(batch_size, 3, height, width)` in the model's dtype, in; the
 disparity `predicted_disparity`, `(batch_size, height, width)` float32 pixels, out. Batch, height and width are
-dynamic, height and width in multiples of `config.padding_multiple` (64); `--static-shapes` fixes them to
+dynamic, height and width multiples of `config.padding_multiple` (64) from twice that (128; the range is declared
+in the program's dynamic-shape constraints, see [`MIN_DYNAMIC_BLOCKS`]); `--static-shapes` fixes them to
 `--batch-size` x `--height` x `--width` instead. `--height`/`--width` otherwise only set the example the graph is
-traced at and `--check` compares at.
+traced at.
 
-`--check` runs the written export and eager PyTorch on a synthetic stereo scene ([`scene_inputs`]) and compares
-the two disparities with eager's own noise floor: how far eager PyTorch moves when the left view changes in its last
+`--check` runs the written export and eager PyTorch on synthetic stereo scenes ([`scene_inputs`]) at the traced size
+and, for a dynamic graph, at a smaller size and at a larger one of another aspect ratio ([`check_sizes`]), and
+compares the two disparities with eager's own noise floor: how far eager PyTorch moves when the left view changes in its last
 digits ([`check_against_eager`]). The export passes when its difference is within `--tolerance` pixels or within
 `--noise-multiple` times that floor: the export computes the same operations in another order, which moves the
 output by rounding alone, and the refinement iterations amplify rounding as much for one as for the other; a real fault (a
@@ -47,6 +49,10 @@ OUTPUT_NAMES = ("predicted_disparity",)
 ONNX_PACKAGES = ("onnx", "onnxscript")
 CHECK_PACKAGES = ("onnxruntime",)
 DYNAMIC_EXAMPLE_BATCH_SIZE = 2  # a traced size of 1 would be specialised: the example batch of a dynamic graph
+MIN_DYNAMIC_BLOCKS = 2
+"""A dynamic graph's smallest height and width, in `config.padding_multiple`s (128 px). At one multiple (64 px) the
+coarsest CAM level (1/32, two windows per axis) has one-pixel windows, which eager PyTorch attends without the Swin
+shift; a graph traced at 128 px or more holds the shifted branch only, so the program's constraints start at two."""
 NOISE_FLOOR_SCALE = 1e-6
 """The relative change of the left view that measures eager's noise floor (in float16 / bfloat16: their epsilon)."""
 NOISE_MULTIPLE = 2.0
@@ -180,7 +186,8 @@ def export_program(
         height, width: the traced size; multiples of `config.padding_multiple`.
         num_iterations: the back end's refinement iterations (default `config.eval_iterations`).
         static_shapes: fix the inputs to `(batch_size, 3, height, width)`; otherwise batch, height and width are
-            dynamic, height and width in multiples of `config.padding_multiple`.
+            dynamic, height and width multiples of `config.padding_multiple` from [`MIN_DYNAMIC_BLOCKS`] of them
+            (declared in the program's range constraints; the program raises on other sizes).
         batch_size: the batch of a static graph.
 
     Returns:
@@ -193,9 +200,16 @@ def export_program(
         raise ValueError(f"num_iterations must be at least 1, got {num_iterations}")
     dynamic_shapes = None
     if not static_shapes:
+        minimum = MIN_DYNAMIC_BLOCKS * multiple
+        if min(height, width) < minimum:
+            raise ValueError(
+                f"a dynamic graph serves heights and widths that are multiples of {multiple} from {minimum}; trace it "
+                f"at such a size, not {height}x{width} (or pass --static-shapes for a graph of that size only)"
+            )
         batch_size = DYNAMIC_EXAMPLE_BATCH_SIZE
         batch = Dim("batch")
-        image = {0: batch, 2: multiple * Dim("height_blocks"), 3: multiple * Dim("width_blocks")}
+        blocks = {axis: Dim(f"{axis}_blocks", min=MIN_DYNAMIC_BLOCKS) for axis in ("height", "width")}
+        image = {0: batch, 2: multiple * blocks["height"], 3: multiple * blocks["width"]}
         dynamic_shapes = {name: image for name in INPUT_NAMES}
     module = ViTAStereoForExport(model.eval(), num_iterations)
     shapes = f"{batch_size}x3x{height}x{width}" + ("" if static_shapes else " (dynamic batch, height and width)")
@@ -266,8 +280,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--format", required=True, choices=FORMATS, help="ONNX graph or torch.export program (.pt2)")
     parser.add_argument("--output", type=Path, required=True, help="file to write")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output file")
-    parser.add_argument("--height", type=int, default=256, help="traced (and checked) padded height")
-    parser.add_argument("--width", type=int, default=512, help="traced (and checked) padded width")
+    parser.add_argument("--height", type=int, default=256, help="traced padded height (checked at, and around)")
+    parser.add_argument("--width", type=int, default=512, help="traced padded width (checked at, and around)")
     parser.add_argument(
         "--num-iterations",
         type=int,
@@ -278,7 +292,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, default=1, help="batch of a --static-shapes graph and of --check")
     parser.add_argument("--opset", type=int, help="ONNX opset (default: torch's recommended one)")
     parser.add_argument(
-        "--check", action="store_true", help="compare the export with eager PyTorch on a synthetic scene at H x W"
+        "--check",
+        action="store_true",
+        help="compare the export with eager PyTorch on synthetic scenes at H x W and (dynamic graphs) at a smaller "
+        "and a larger size of another aspect ratio",
     )
     parser.add_argument("--tolerance", type=float, default=1e-3, help="--check difference always accepted, in pixels")
     parser.add_argument(
@@ -289,16 +306,44 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def check_export(args: argparse.Namespace, model: ViTAStereoModel, program: ExportedProgram | None) -> ExportCheck:
-    """The written export against eager PyTorch on a synthetic scene of `--batch-size` x `--height` x `--width`."""
+def check_sizes(height: int, width: int, multiple: int, static_shapes: bool = False) -> list[tuple[int, int]]:
+    """
+    The sizes `--check` runs at: the traced `height` x `width`; for a dynamic graph also a smaller one (half of each
+    side, at least the graph's minimum; left out when traced at the minimum) and a larger one of another aspect
+    ratio (1.5 x the height, 2.5 x the width: 384 x 1280 for 256 x 512), all multiples of `multiple`.
+    """
+    if static_shapes:
+        return [(height, width)]
+    minimum = MIN_DYNAMIC_BLOCKS * multiple
+
+    def size(length: float) -> int:
+        return max(minimum, int(length) // multiple * multiple)
+
+    smaller = (size(height / 2), size(width / 2))
+    larger = (size(1.5 * height), size(2.5 * width))
+    return [(height, width)] + ([smaller] if smaller != (height, width) else []) + [larger]
+
+
+def check_export(
+    args: argparse.Namespace, model: ViTAStereoModel, program: ExportedProgram | None
+) -> list[tuple[tuple[int, int], ExportCheck]]:
+    """
+    The written export against eager PyTorch on a synthetic scene of `--batch-size` pairs at each size of
+    [`check_sizes`]; `(height, width)` and the check per size.
+    """
     if args.format == "onnx":
         run_export = partial(run_onnx, onnxruntime_session(args.output))
     else:
         run_export = program.module()
-    left, right = scene_inputs(model, args.batch_size, args.height, args.width)
-    return check_against_eager(
-        run_export, model, left, right, args.num_iterations, args.tolerance, args.noise_multiple
-    )
+    checks = []
+    for height, width in check_sizes(args.height, args.width, model.config.padding_multiple, args.static_shapes):
+        logger.info("checking against eager PyTorch at %dx3x%dx%d", args.batch_size, height, width)
+        left, right = scene_inputs(model, args.batch_size, height, width)
+        check = check_against_eager(
+            run_export, model, left, right, args.num_iterations, args.tolerance, args.noise_multiple
+        )
+        checks.append(((height, width), check))
+    return checks
 
 
 def _check_arguments(args: argparse.Namespace) -> None:
@@ -357,12 +402,14 @@ def main(args: argparse.Namespace) -> int:
     print(f"wrote {args.output}: {args.format}, {args.dtype}, {shapes}")
     if not args.check:
         return 0
-    logger.info("checking against eager PyTorch at %dx3x%dx%d", args.batch_size, args.height, args.width)
-    check = check_export(args, model, program)
-    print(
-        f"check on a synthetic scene at {args.batch_size}x3x{args.height}x{args.width}: "
-        f"max |export - eager| = {check.difference:.3g} px; eager's noise floor {check.noise_floor:.3g} px; "
-        f"accepted up to max({check.tolerance:g}, {check.noise_multiple:g} x floor) = {check.bound:.3g} px: "
-        + ("PASSED" if check.passed else "FAILED")
-    )
-    return 0 if check.passed else 1
+    checks = check_export(args, model, program)
+    for (height, width), check in checks:
+        print(
+            f"check on a synthetic scene at {args.batch_size}x3x{height}x{width}: "
+            f"max |export - eager| = {check.difference:.3g} px; eager's noise floor {check.noise_floor:.3g} px; "
+            f"accepted up to max({check.tolerance:g}, {check.noise_multiple:g} x floor) = {check.bound:.3g} px: "
+            + ("PASSED" if check.passed else "FAILED")
+        )
+    passed = all(check.passed for _, check in checks)
+    print(f"check at {len(checks)} size(s): " + ("PASSED" if passed else "FAILED"))
+    return 0 if passed else 1
