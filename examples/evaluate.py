@@ -27,6 +27,7 @@ from vitas_hf.data.datasets import (
     collate_stereo_batch,
     load_stereo_records,
     reader_options,
+    split_mismatched_files,
     split_missing_files,
 )
 from vitas_hf.evaluation import evaluate_stereo, seconds_per_pair
@@ -47,6 +48,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--split", default="eval", choices=SPLITS, help="the paper's evaluation split by default")
     parser.add_argument("--sceneflow_pass", default="finalpass", choices=("finalpass", "cleanpass"))
     parser.add_argument("--middlebury_resolution", default="F", choices=("F", "H", "Q"))
+    parser.add_argument(
+        "--val_fraction", type=float, help="'folder': the held-out share, where there is no split.json"
+    )
+    parser.add_argument(
+        "--disparity_scale", type=float, default=256.0, help="'folder': 16-bit PNGs hold disparity x this"
+    )
     parser.add_argument("--max_samples", type=int, help="evaluate the first N pairs only")
     parser.add_argument("--num_iterations", type=int, help="GRU iterations (default: config.eval_iterations, 32)")
     parser.add_argument("--max_disparity", type=float, help="ground truth limit (default: config.max_disparity)")
@@ -78,11 +85,19 @@ def main(argv: list[str] | None = None) -> dict:
         args.dataset,
         args.data_root,
         args.split,
-        **reader_options(args.dataset, args.sceneflow_pass, args.middlebury_resolution),
+        **reader_options(
+            args.dataset,
+            args.sceneflow_pass,
+            args.middlebury_resolution,
+            val_fraction=args.val_fraction,
+            disparity_scale=args.disparity_scale,
+        ),
     )
     records, missing = split_missing_files(records)
+    records, mismatched = split_mismatched_files(records)
+    missing += mismatched
     if missing and not args.skip_bad_samples:
-        raise FileNotFoundError(f"{len(missing)} pair(s) with missing files, e.g. {missing[0]} (--skip_bad_samples)")
+        raise FileNotFoundError(f"{len(missing)} bad pair(s), e.g. {missing[0]} (--skip_bad_samples skips them)")
     if len(records) == 0:
         raise ValueError(f"no usable pairs left in {args.dataset} ({args.split})")
     if args.max_samples:

@@ -18,13 +18,14 @@ import json
 import logging
 import math
 import shutil
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import datasets
 import torch
 from accelerate import Accelerator
 from accelerate.logging import get_logger
-from accelerate.utils import set_seed
+from accelerate.utils import send_to_device, set_seed
 from tqdm.auto import tqdm
 
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel
@@ -36,9 +37,11 @@ from vitas_hf.data.datasets import (
     load_stereo_records,
     mix_datasets,
     reader_options,
+    split_mismatched_files,
     split_missing_files,
     with_stereo_transform,
 )
+from vitas_hf.data.hf_datasets import StreamingStereoDataset, stream_stereo_rows
 from vitas_hf.evaluation import evaluate_stereo, seconds_per_pair
 from vitas_hf.ground_truth import CropWarnings, records_with_ground_truth
 from vitas_hf.metrics import StereoMetrics
@@ -124,6 +127,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     data.add_argument("--synthetic_num_samples", type=int, help="synthetic scenes per split (default 200000 / 48)")
     data.add_argument("--synthetic_max_disparity", type=float, default=128.0, help="largest synthetic disparity")
     data.add_argument(
+        "--val_fraction",
+        type=float,
+        help="'folder': the share of stems held out for evaluation (every 1/f-th), where there is no split.json",
+    )
+    data.add_argument(
+        "--disparity_scale", type=float, default=256.0, help="'folder': 16-bit PNG disparities hold disparity x this"
+    )
+    data.add_argument(
         "--crop_size",
         nargs=2,
         type=int,
@@ -138,6 +149,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="skip and count missing or corrupt samples instead of stopping with an error",
     )
     data.add_argument("--dataloader_num_workers", type=int, default=0)
+    data.add_argument(
+        "--streaming",
+        action="store_true",
+        help="--dataset hf: stream the training rows (a save_to_disk or parquet folder, or a Hub id) instead of "
+        "loading them; needs --max_steps",
+    )
+    data.add_argument("--shuffle_buffer", type=int, default=1000, help="--streaming: rows in the shuffle buffer")
 
     optimization = parser.add_argument_group("optimisation")
     optimization.add_argument("--max_steps", type=int, help="optimisation steps (default: from --num_train_epochs)")
@@ -182,6 +200,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         parser.error(f"--data_root needs one folder per --dataset ({len(args.dataset)}), got {len(args.data_root)}")
     if args.dataset_weights is not None and len(args.dataset_weights) != len(args.dataset):
         parser.error("--dataset_weights needs one weight per --dataset")
+    if args.streaming and (args.dataset != ["hf"] or args.max_steps is None or args.dataloader_num_workers):
+        parser.error("--streaming streams one --dataset hf and needs --max_steps (and --dataloader_num_workers 0)")
     return args
 
 
@@ -193,26 +213,37 @@ def dataset_options(name: str, args: argparse.Namespace) -> dict:
         synthetic_size=tuple(args.synthetic_size),
         synthetic_num_samples=args.synthetic_num_samples,
         synthetic_max_disparity=args.synthetic_max_disparity,
+        val_fraction=args.val_fraction,
+        disparity_scale=args.disparity_scale,
     )
+
+
+def without_bad_samples(records: datasets.Dataset, use: str, args: argparse.Namespace) -> tuple[datasets.Dataset, int]:
+    """
+    `records` without the samples whose files are missing, unreadable or of different sizes, and how many those were;
+    they stop the run here, named, unless --skip_bad_samples (then they are dropped and counted).
+    """
+    records, missing = split_missing_files(records)
+    records, mismatched = split_mismatched_files(records)
+    bad = missing + mismatched
+    if bad and not args.skip_bad_samples:
+        listed = "\n  ".join(bad[:10]) + (f"\n  ... and {len(bad) - 10} more" if len(bad) > 10 else "")
+        raise FileNotFoundError(f"{len(bad)} bad {use} sample(s):\n  {listed}\n(--skip_bad_samples skips them)")
+    if bad:
+        logger.warning(f"skipping {len(bad)} bad {use} sample(s), e.g. {bad[0]}")
+    return records, len(bad)
 
 
 def load_records(
     names: list[str], roots: list[str], split: str, args: argparse.Namespace
 ) -> tuple[datasets.Dataset, int]:
-    """The records of each dataset's split, mixed; missing files fail here (or are dropped with --skip_bad_samples)."""
+    """The records of each dataset's split, mixed, without bad samples (see `without_bad_samples`), and their count."""
     parts = [load_stereo_records(n, r, split, **dataset_options(n, args)) for n, r in zip(names, roots, strict=True)]
     records = parts[0] if len(parts) == 1 else mix_datasets(parts, args.dataset_weights, seed=args.seed)
-    records, missing = split_missing_files(records)
-    if missing and not args.skip_bad_samples:
-        listed = "\n  ".join(missing[:10]) + (f"\n  ... and {len(missing) - 10} more" if len(missing) > 10 else "")
-        raise FileNotFoundError(
-            f"{len(missing)} sample(s) with missing files:\n  {listed}\n(--skip_bad_samples skips)"
-        )
-    if missing:
-        logger.warning(f"skipping {len(missing)} sample(s) with missing files, e.g. {missing[0]}")
+    records, bad = without_bad_samples(records, "training", args)
     if len(records) == 0:
-        raise ValueError(f"no usable samples in {names} ({split}) after dropping {len(missing)} with missing files")
-    return records, len(missing)
+        raise ValueError(f"no usable samples in {names} ({split}) after dropping {bad} bad sample(s)")
+    return records, bad
 
 
 def training_augmentation(args: argparse.Namespace) -> StereoAugmentation:
@@ -323,6 +354,37 @@ def build_train_loader(
     return loader, transform, missing, no_ground_truth
 
 
+def build_stream_loader(args: argparse.Namespace, accelerator: Accelerator) -> Callable[[int], Iterator[dict]]:
+    """
+    --streaming: `batches(start)`, this process's training batches on its device from its `start`-th sample on
+    (its samples of the earlier steps: `global_step * batch size * accumulation steps`), in the order an
+    uninterrupted run takes them.
+    """
+    stream = stream_stereo_rows(args.data_root[0], args.train_split)
+    transform = StereoTransform(training_augmentation(args), seed=args.seed, skip_bad_samples=args.skip_bad_samples)
+
+    def batches(start: int) -> Iterator[dict]:
+        samples = StreamingStereoDataset(
+            stream,
+            transform,
+            args.seed,
+            args.shuffle_buffer,
+            accelerator.process_index,
+            accelerator.num_processes,
+            start,
+        )
+        # Its own generator, as the map-style loader's: the global one is checkpointed and drawn from by the model.
+        loader = torch.utils.data.DataLoader(
+            samples,
+            batch_size=args.per_device_train_batch_size,
+            collate_fn=collate_stereo_batch,
+            generator=torch.Generator().manual_seed(args.seed),
+        )
+        return (send_to_device(batch, accelerator.device) for batch in loader)
+
+    return batches
+
+
 def build_eval_loader(
     args: argparse.Namespace, config: ViTAStereoConfig, accelerator: Accelerator
 ) -> torch.utils.data.DataLoader | None:
@@ -339,6 +401,7 @@ def build_eval_loader(
         return None
     if args.max_eval_samples:
         records = records.select(range(min(args.max_eval_samples, len(records))))
+    records, _ = without_bad_samples(records, "evaluation", args)
     records, _ = records_with_ground_truth(records, metrics_max_disparity(args, config), "evaluation", accelerator)
     if len(records) == 0:
         logger.warning(f"no evaluation during training: no {name} evaluation pair has valid ground truth")
@@ -467,13 +530,17 @@ def main(argv: list[str] | None = None) -> None:
         prepare_fresh_start(output_dir, args, accelerator)
 
     config = load_config(args)
-    train_loader, transform, missing, no_ground_truth = build_train_loader(args, config, accelerator)
+    if args.streaming:  # one endless pass over the stream, resumed by counting samples
+        stream_batches, missing, no_ground_truth = build_stream_loader(args, accelerator), 0, 0
+        steps_per_epoch, train_size = args.max_steps, "streamed"
+    else:
+        train_loader, transform, missing, no_ground_truth = build_train_loader(args, config, accelerator)
+        train_loader = accelerator.prepare(train_loader)
+        steps_per_epoch, train_size = len(train_loader) // args.gradient_accumulation_steps, len(train_loader.dataset)
     eval_loader = build_eval_loader(args, config, accelerator)
-    train_loader = accelerator.prepare(train_loader)
-    steps_per_epoch = len(train_loader) // args.gradient_accumulation_steps
     if steps_per_epoch == 0:
         raise ValueError(
-            f"{len(train_loader.dataset)} training samples do not fill one step of "
+            f"{train_size} training samples do not fill one step of "
             f"{args.per_device_train_batch_size} x {accelerator.num_processes} processes x "
             f"{args.gradient_accumulation_steps} accumulation steps"
         )
@@ -511,7 +578,7 @@ def main(argv: list[str] | None = None) -> None:
         num_iterations=args.num_iterations,
     )
     logger.info(
-        f"{len(train_loader.dataset)} training pairs, {steps_per_epoch} steps per epoch, {max_steps} steps, global "
+        f"{train_size} training pairs, {steps_per_epoch} steps per epoch, {max_steps} steps, global "
         f"batch {args.per_device_train_batch_size * accelerator.num_processes * args.gradient_accumulation_steps}",
         main_process_only=True,
     )
@@ -525,10 +592,13 @@ def main(argv: list[str] | None = None) -> None:
         # on the prepared loader, whose `set_epoch` reaches the sampler: the skipping loader shares that sampler, but
         # its own `set_epoch` stops short of it with several processes (one more wrapper in between).
         epoch, steps_done = divmod(state.global_step, steps_per_epoch)
-        transform.set_epoch(epoch)
-        train_loader.set_epoch(epoch)
         used_batches = steps_done * args.gradient_accumulation_steps
-        loader = accelerator.skip_first_batches(train_loader, used_batches) if used_batches else train_loader
+        if args.streaming:
+            loader = stream_batches(used_batches * args.per_device_train_batch_size)
+        else:
+            transform.set_epoch(epoch)
+            train_loader.set_epoch(epoch)
+            loader = accelerator.skip_first_batches(train_loader, used_batches) if used_batches else train_loader
         micro_batches_left = steps_per_epoch * args.gradient_accumulation_steps - used_batches
         for _, batch in zip(range(micro_batches_left), loader, strict=False):  # leftovers that fill no step: unused
             local_bad_samples += len(batch["bad_samples"])

@@ -150,7 +150,8 @@ def test_script_fails_at_start_on_an_empty_dataset_or_a_missing_file(tmp_path, t
 def test_script_skips_and_counts_bad_samples(tmp_path, tiny_model_dir, fresh_accelerate_state, caplog):
     write_kitti(tmp_path / "kitti", num_frames=4)
     (tmp_path / "kitti/training/image_3/000001_10.png").unlink()  # missing: dropped at start
-    (tmp_path / "kitti/training/disp_occ_0/000002_10.png").write_bytes(b"corrupt")  # found while training
+    corrupt = tmp_path / "kitti/training/disp_occ_0/000002_10.png"
+    corrupt.write_bytes(corrupt.read_bytes()[:200])  # its header reads: found while training
     script = load_finetune_script()
     arguments = finetune_args(tmp_path / "kitti", tiny_model_dir, tmp_path / "out", "--skip_bad_samples",
                               "--max_steps", "2", "--num_iterations", "1")  # fmt: skip

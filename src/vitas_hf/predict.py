@@ -8,8 +8,13 @@ Per pair `<name>`, the output folder gets `<name>_color.png` (colourised dispari
 PNG, disparity x 256, 0 where not positive), `<name>_disp.pfm` (float32), with `--save-npy` also `<name>_disp.npy`,
 and with `--focal-length` and `--baseline` (or `--calibration`) also `<name>_depth.pfm` (metres; and `.npy`). The
 camera flags (`--calibration`, `--lr-check`, `--save-ply`) are in `predict_camera`, video input in `video`. Existing
-files are never replaced without `--overwrite`, and input files never. An unreadable pair is reported and skipped.
-Exit code: 0 when every pair was written, 1 when some failed, 2 when the arguments were refused before running (one
+files are never replaced without `--overwrite` (`--skip-existing` keeps the pairs whose files are all there and
+redoes the others), and input files never; every file is written under a temporary name and renamed, so a killed run
+leaves none half-written. `--submission kitti2015|kitti2012|middlebury|eth3d` writes a benchmark's test set in its
+server's layout instead, and a zip of it ([`~vitas_hf.submission`]). Under `accelerate launch -m vitas_hf.cli
+predict ...` the pairs are shared between the processes ([`~vitas_hf.processes`]). An unreadable pair is reported
+and skipped. Exit code: 0 when every pair was written, 1 when some failed, 2 when the arguments were refused before
+running (one
 line `vitas-hf predict: error: ...`).
 """
 
@@ -20,6 +25,7 @@ import glob
 import os
 import re
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,10 +34,11 @@ from tqdm import tqdm
 
 from . import predict_camera, video
 from .cli import UsageError
-from .data.io import ImageFileError, read_image, write_kitti_disparity, write_pfm
+from .data.io import ImageFileError, read_image, write_atomically, write_kitti_disparity, write_pfm
 from .disparity import check_depth_camera
 from .memory import InsufficientMemoryError
 from .predict_camera import PredictCamera
+from .processes import PredictSummary, gather_summary, launched_state, share_of
 from .visualization import COLORMAPS, DEFAULT_COLORMAP
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp")
@@ -149,18 +156,18 @@ def output_paths(name: str, output: Path, save_npy: bool, with_depth: bool) -> d
 
 
 def write_prediction(result: dict, paths: dict[str, Path]) -> None:
-    """Writes one pipeline result to the files `output_paths` named."""
+    """Writes one pipeline result to the files `output_paths` named, each one atomically."""
     disparity = result["predicted_disparity"].numpy()
-    result["disparity"].save(paths["color"])
-    write_kitti_disparity(paths["kitti"], disparity)
-    write_pfm(paths["pfm"], disparity)
+    write_atomically(paths["color"], result["disparity"].save)
+    write_atomically(paths["kitti"], lambda path: write_kitti_disparity(path, disparity))
+    write_atomically(paths["pfm"], lambda path: write_pfm(path, disparity))
     if "npy" in paths:
-        np.save(paths["npy"], disparity)
+        write_atomically(paths["npy"], lambda path: np.save(path, disparity))
     if "depth_pfm" in paths:
         depth = result["depth"].numpy()
-        write_pfm(paths["depth_pfm"], depth)
+        write_atomically(paths["depth_pfm"], lambda path: write_pfm(path, depth))
         if "depth_npy" in paths:
-            np.save(paths["depth_npy"], depth)
+            write_atomically(paths["depth_npy"], lambda path: np.save(path, depth))
 
 
 def _load_pair(pair: StereoPairFiles) -> tuple[np.ndarray, np.ndarray]:
@@ -201,7 +208,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--right", help="right image, folder of right images, or glob pattern (quote it)")
     parser.add_argument("--input", type=Path, help="dataset folder: KITTI 2015/2012, Middlebury or ETH3D layout")
     parser.add_argument("--output", type=Path, required=True, help="folder to write the predictions into")
-    parser.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    existing = parser.add_mutually_exclusive_group()
+    existing.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    existing.add_argument(
+        "--skip-existing",
+        action="store_true",
+        help="resume: keep the pairs whose output files are all there, redo the others",
+    )
+    parser.add_argument(
+        "--submission",
+        choices=("kitti2015", "kitti2012", "middlebury", "eth3d"),
+        help="write the benchmark's test set (--input: its test folder) in its server's layout, and <output>.zip",
+    )
+    parser.add_argument(
+        "--method-name", default="ViTAStereo", help="--submission middlebury: the METHOD in file names"
+    )
+    parser.add_argument("--allow-partial", action="store_true", help="--submission: run with test frames missing")
     parser.add_argument("--save-npy", action="store_true", help="also write float32 .npy files")
     parser.add_argument(
         "--num-iterations",
@@ -241,6 +263,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _find_pairs(args: argparse.Namespace) -> list[StereoPairFiles]:
+    if args.submission is not None:
+        from .submission import check_method_name, find_test_pairs
+
+        if args.input is None or args.left is not None or args.right is not None:
+            raise ValueError("--submission needs --input (the benchmark's test folder), not --left / --right")
+        check_method_name(args.method_name)
+        return find_test_pairs(args.submission, args.input, args.allow_partial)
     if args.input is not None:
         if args.left is not None or args.right is not None:
             raise ValueError("Give --input, or --left and --right, not both")
@@ -307,15 +336,40 @@ def plan_outputs(args: argparse.Namespace, camera: PredictCamera) -> dict[Stereo
             `--overwrite`) existing outputs.
     """
     pairs = _find_pairs(args)
-    with_depth = args.focal_length is not None or camera.with_depth
-    outputs = {
-        pair: output_paths(pair.name, args.output, args.save_npy, with_depth)
-        | camera.output_paths(pair.name, args.output, first=index == 0)
-        for index, pair in enumerate(pairs)
-    }
+    if args.submission is not None:  # the benchmark's files, nothing else
+        from .submission import submission_files
+
+        outputs = {pair: submission_files(args.submission, pair.name, args.output, args.method_name) for pair in pairs}
+    else:
+        with_depth = args.focal_length is not None or camera.with_depth
+        outputs = {
+            pair: output_paths(pair.name, args.output, args.save_npy, with_depth)
+            | camera.output_paths(pair.name, args.output, first=index == 0)
+            for index, pair in enumerate(pairs)
+        }
     inputs = {path.resolve() for pair in pairs for path in (pair.left, pair.right)}
-    check_outputs([path for paths in outputs.values() for path in paths.values()], inputs, args.overwrite)
+    paths = [path for paths in outputs.values() for path in paths.values()]
+    check_outputs(paths, inputs, args.overwrite or args.skip_existing)
     return outputs
+
+
+def share_pairs(
+    outputs: dict[StereoPairFiles, dict[str, Path]], args: argparse.Namespace, state
+) -> tuple[dict[StereoPairFiles, dict[str, Path]], int]:
+    """
+    This process's pairs to run (all of them on one process) and how many pairs the run skips: with
+    `--skip-existing`, those whose files are all there. The temporary files of a killed run are removed first, and
+    under several processes every process has planned before any writes.
+    """
+    done = [pair for pair, paths in outputs.items() if args.skip_existing and all(p.exists() for p in paths.values())]
+    if state is None or state.is_main_process:
+        for path in (path for paths in outputs.values() for path in paths.values()):
+            for stale in path.parent.glob(f".{glob.escape(path.stem)}.partial-*{path.suffix}"):
+                stale.unlink()  # left by a killed run
+    if state is not None:
+        state.wait_for_everyone()
+    mine = share_of(state, [pair for pair in outputs if pair not in done])
+    return {pair: outputs[pair] for pair in mine}, len(done)
 
 
 def check_outputs(paths: list[Path], inputs: set[Path], overwrite: bool) -> None:
@@ -328,9 +382,10 @@ def check_outputs(paths: list[Path], inputs: set[Path], overwrite: bool) -> None
         raise ValueError(f"refusing to overwrite {_listing(existing)} (pass --overwrite)")
 
 
-def load_pipeline(args: argparse.Namespace):
+def load_pipeline(args: argparse.Namespace, state=None):
     """
-    The `stereo-matching` pipeline of `--model` on `--device`, its repeated blocks compiled with `--compile`.
+    The `stereo-matching` pipeline of `--model` on `--device` (by default, under several processes, the process's
+    own device), its repeated blocks compiled with `--compile`.
 
     Raises:
         ValueError: the model cannot be loaded, or the processor refuses `--resize-scale` / `--max-size`.
@@ -343,12 +398,13 @@ def load_pipeline(args: argparse.Namespace):
         # Loaded here, not by the pipeline: its loader would wrap the error (e.g. a truncated weights file, named by
         # from_pretrained) in a listing of each class it tried, with their tracebacks.
         model = AutoModel.from_pretrained(args.model)
-        stereo = pipeline("stereo-matching", model=model, image_processor=args.model, device=args.device)
+        device = args.device if args.device is not None or state is None else state.device
+        stereo = pipeline("stereo-matching", model=model, image_processor=args.model, device=device)
     except (OSError, ValueError) as error:
         where = "" if Path(args.model).exists() else " (no such local folder; Hub ids need a network connection)"
         raise ValueError(f"cannot load a model from {args.model}{where}: {error}") from None
     stereo.image_processor.check_resize_options(args.resize_scale, args.max_size)
-    if args.dtype == "auto":
+    if args.dtype == "auto" and (state is None or state.is_main_process):
         print(hardware.describe_auto_dtype(stereo.device))
     if args.compile:
         stereo.model.compile_repeated_blocks()
@@ -368,13 +424,17 @@ def pipeline_options(args: argparse.Namespace, camera: PredictCamera) -> dict:
 
 
 def run_pairs(
-    stereo, outputs: dict[StereoPairFiles, dict[str, Path]], camera: PredictCamera, args: argparse.Namespace
+    stereo,
+    outputs: dict[StereoPairFiles, dict[str, Path]],
+    camera: PredictCamera,
+    args: argparse.Namespace,
+    show_progress: bool = True,
 ) -> list[str]:
     """Predicts and writes every pair, `--batch-size` at a time; returns the names of the pairs that failed."""
     options = pipeline_options(args, camera)
     args.output.mkdir(parents=True, exist_ok=True)
     pairs, failed = list(outputs), []
-    with tqdm(total=len(pairs), desc="predict", unit="pair") as progress:
+    with tqdm(total=len(pairs), desc="predict", unit="pair", disable=not show_progress) as progress:
         for start in range(0, len(pairs), args.batch_size):
             batch, views = [], []
             for pair in pairs[start : start + args.batch_size]:
@@ -386,6 +446,7 @@ def run_pairs(
                     tqdm.write(f"failed {pair.name}: {error}", file=sys.stderr)
                     progress.update()
             if batch:
+                batch_start = time.perf_counter()
                 try:
                     results = stereo(views, batch_size=len(batch), **options)
                 except InsufficientMemoryError as error:
@@ -393,20 +454,38 @@ def run_pairs(
                     tqdm.write(f"failed {_listing([pair.name for pair in batch])}: {error}", file=sys.stderr)
                     progress.update(len(batch))
                     continue
+                seconds = (time.perf_counter() - batch_start) / len(batch)  # a submission's time per pair
                 for pair, (left, _), result in zip(batch, views, results, strict=True):
                     camera.complete(pair.name, result, left)
-                    write_prediction(result, outputs[pair])
-                    camera.write(result, outputs[pair])
+                    if args.submission is not None:
+                        from .submission import write_submission_files
+
+                        disparity = result["predicted_disparity"].numpy()
+                        write_submission_files(args.submission, disparity, seconds, outputs[pair])
+                    else:
+                        write_prediction(result, outputs[pair])
+                        camera.write(result, outputs[pair])
                 progress.update(len(batch))
     return failed
 
 
-def report(num_pairs: int, failed: list[str], output: Path) -> int:
-    """Prints how many pairs were written and which failed; returns the exit code (0: all written, 1: some not)."""
-    print(f"{num_pairs - len(failed)} written, {len(failed)} failed (outputs in {output})")
-    if failed:
-        print(f"failed: {_listing(failed)}", file=sys.stderr)
-    return 1 if failed else 0
+def report(
+    summary: PredictSummary, outputs: dict[StereoPairFiles, dict[str, Path]], args: argparse.Namespace, state=None
+) -> int:
+    """
+    On the main process: writes a submission's zip (when every pair was written) and prints the run's summary and
+    which pairs failed. Returns the exit code (0: all written, 1: some not), on every process.
+    """
+    if state is None or state.is_main_process:
+        if args.submission is not None and not summary.failed:
+            from .submission import write_submission_zip
+
+            paths = [path for paths in outputs.values() for path in paths.values()]
+            print(f"submission: {write_submission_zip(args.output, paths)}")
+        print(f"{summary.line()} (outputs in {args.output})")
+        if summary.failed:
+            print(f"failed: {_listing(summary.failed)}", file=sys.stderr)
+    return 1 if summary.failed else 0
 
 
 def main(args: argparse.Namespace) -> int:
@@ -428,7 +507,12 @@ def main(args: argparse.Namespace) -> int:
             plan = video.plan_video(args, camera)
             return video.run_video(plan, load_pipeline(args), camera, args)
         outputs = plan_outputs(args, camera)
-        stereo = load_pipeline(args)
+        state = launched_state()  # several processes: each runs its share of the pairs
+        mine, skipped = share_pairs(outputs, args, state)
+        stereo = load_pipeline(args, state)
     except ValueError as error:  # every refusal of the steps above, each raised where it is found
         raise UsageError(str(error)) from None
-    return report(len(outputs), run_pairs(stereo, outputs, camera, args), args.output)
+    started = time.perf_counter()
+    failed = run_pairs(stereo, mine, camera, args, show_progress=state is None or state.is_local_main_process)
+    summary = PredictSummary(len(mine) - len(failed), failed, skipped, time.perf_counter() - started)
+    return report(gather_summary(state, summary), outputs, args, state)

@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 from .camera import BASELINE_UNITS, RectifiedCalibration, StereoRectifier, check_rectified, read_calibration
 from .consistency import DEFAULT_LR_THRESHOLD
+from .data.io import write_atomically
 from .pointcloud import disparity_to_points, write_ply
 
 MIN_KEPT_SHARE = 0.5
@@ -152,11 +153,12 @@ class PredictCamera:
     def write(self, result: dict, paths: dict[str, Path]) -> None:
         """Writes the camera's files of one result (after [`complete`])."""
         if "valid" in paths:
-            PIL.Image.fromarray(result["valid_mask"].numpy().astype(np.uint8) * 255).save(paths["valid"])
+            mask = PIL.Image.fromarray(result["valid_mask"].numpy().astype(np.uint8) * 255)
+            write_atomically(paths["valid"], mask.save)
         if "ply" in paths:
-            write_ply(paths["ply"], *result["points"])
+            write_atomically(paths["ply"], lambda path: write_ply(path, *result["points"]))
         if "rectified_calibration" in paths:
-            self._rectified.save(paths["rectified_calibration"])
+            write_atomically(paths["rectified_calibration"], self._rectified.save)
 
 
 def warn(message: str) -> None:

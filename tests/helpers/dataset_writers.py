@@ -100,3 +100,40 @@ def write_middlebury_scene(scene: Path, disparity_name: str, height: int = 32, w
     write_image(scene / "mask0nocc.png", mask)
     (scene / "calib.txt").write_text(f"cam0=[1 0 0; 0 1 0; 0 0 1]\ndoffs=0\nbaseline=100\nwidth={width}\nndisp=64\n")
     return disparity, mask
+
+
+def write_folder(
+    root: Path,
+    stems: tuple[str, ...] = ("a", "b", "c", "d"),
+    disparity_suffix: str = ".pfm",
+    height: int = 32,
+    width: int = 48,
+    density: float = 1.0,
+    disparity_scale: float = 256.0,
+    valid_masks: bool = False,
+    seed: int = 0,
+) -> dict[str, np.ndarray]:
+    """
+    A dataset of one's own: `left/`, `right/`, `disparity/` (`.pfm`, `.npy` or 16-bit `.png` of disparity x
+    `disparity_scale`), with `valid_masks` also `valid/` (0/255, every fourth column unknown). Returns the disparity
+    maps written, by stem.
+    """
+    rng = np.random.default_rng(seed)
+    written = {}
+    for stem in stems:
+        write_pair(root / "left" / f"{stem}.png", root / "right" / f"{stem}.png", height, width, rng)
+        disparity = random_disparity(height, width, rng, density)
+        path = root / "disparity" / f"{stem}{disparity_suffix}"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if disparity_suffix == ".pfm":
+            write_pfm(path, disparity)
+        elif disparity_suffix == ".npy":
+            np.save(path, disparity)
+        else:
+            write_image(path, np.round(disparity * disparity_scale).astype(np.uint16))
+        if valid_masks:
+            mask = np.full((height, width), 255, np.uint8)
+            mask[:, ::4] = 0
+            write_image(root / "valid" / f"{stem}.png", mask)
+        written[stem] = disparity
+    return written

@@ -14,6 +14,7 @@ from .layouts import (
     mix_datasets,
     read_calibration,
     reader_options,
+    split_mismatched_files,
     split_missing_files,
 )
 from .transforms import (
@@ -42,6 +43,7 @@ __all__ = [
     "mix_datasets",
     "read_calibration",
     "reader_options",
+    "split_mismatched_files",
     "split_missing_files",
     "with_stereo_transform",
 ]

@@ -1,4 +1,4 @@
-"""Reading and writing stereo images and disparity maps (PNG/JPEG images, PFM, KITTI 16-bit PNG).
+"""Reading and writing stereo images and disparity maps (PNG/JPEG images, PFM, 16-bit PNG, `.npy`, OpenEXR).
 
 Every reader returns arrays with the top row first and raises an error that names the file and the problem:
 [`ImageFileError`] for images, [`DisparityFileError`] for disparity maps.
@@ -6,12 +6,18 @@ Every reader returns arrays with the top row first and raises an error that name
 
 from __future__ import annotations
 
+import io
 import logging
 import os
 import re
+from collections.abc import Callable
+from pathlib import Path
 
 import cv2
 import numpy as np
+from PIL import Image
+
+from ..disparity import valid_disparity_mask
 
 logger = logging.getLogger(__name__)
 
@@ -135,9 +141,11 @@ def write_pfm(path: str | os.PathLike, array: np.ndarray) -> None:
         file.write(header + np.ascontiguousarray(array[::-1], dtype="<f4").tobytes())
 
 
-def read_kitti_disparity(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+def read_kitti_disparity(
+    path: str | os.PathLike, scale: float = KITTI_DISPARITY_SCALE
+) -> tuple[np.ndarray, np.ndarray]:
     """
-    Reads a KITTI disparity map: a 16-bit one-channel PNG holding `disparity * 256`, 0 where unknown.
+    Reads a KITTI disparity map: a 16-bit one-channel PNG holding `disparity * scale` (KITTI: 256), 0 where unknown.
 
     Returns:
         `(disparity, valid)`: float32 (H, W) disparity in pixels and a bool (H, W) mask of known pixels (value > 0).
@@ -152,7 +160,70 @@ def read_kitti_disparity(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarra
             f"{os.fspath(path)}: not a KITTI disparity map (expected a 16-bit one-channel PNG, got {encoded.dtype} "
             f"with {channels} channel(s))"
         )
-    return (encoded / KITTI_DISPARITY_SCALE).astype(np.float32), encoded > 0
+    return (encoded / scale).astype(np.float32), encoded > 0
+
+
+def read_float_disparity(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Reads a float disparity map from a `.pfm`, `.npy` (a 2-D array) or `.exr` file (OpenEXR, where the installed
+    OpenCV reads it: pip's builds need `OPENCV_IO_ENABLE_OPENEXR=1`, some have no OpenEXR at all). The first channel
+    of a 3-channel file is the disparity.
+
+    Returns:
+        `(disparity, valid)`: float32 (H, W) and bool (H, W), valid where finite and positive (0, inf, NaN: unknown).
+
+    Raises:
+        DisparityFileError: the file is missing, unreadable, of another kind or not a 2-D map.
+    """
+    name, suffix = os.fspath(path), os.path.splitext(os.fspath(path))[1].lower()
+    if suffix == ".pfm":
+        disparity = read_pfm(path)
+    elif suffix == ".npy":
+        try:
+            disparity = np.load(io.BytesIO(_read_bytes(path, DisparityFileError)), allow_pickle=False)
+        except ValueError as exc:
+            raise DisparityFileError(f"{name}: not a numpy .npy array ({exc})") from None
+    elif suffix == ".exr":
+        data = np.frombuffer(_read_bytes(path, DisparityFileError), dtype=np.uint8)
+        disparity = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+        if disparity is None:
+            raise DisparityFileError(
+                f"{name}: OpenCV cannot decode it (OpenEXR support: set OPENCV_IO_ENABLE_OPENEXR=1, or an OpenCV built "
+                "with OpenEXR; or convert it to .pfm / .npy)"
+            )
+    else:
+        raise DisparityFileError(f"{name}: not a float disparity file (expected .pfm, .npy or .exr)")
+    if disparity.ndim == 3 and disparity.shape[2] in (1, 3, 4):
+        disparity = disparity[..., 0]
+    if disparity.ndim != 2 or not np.issubdtype(disparity.dtype, np.number):
+        raise DisparityFileError(f"{name}: expected a 2-D disparity map, got {disparity.dtype} {disparity.shape}")
+    disparity = disparity.astype(np.float32)
+    valid = valid_disparity_mask(disparity)
+    return np.where(valid, disparity, 0).astype(np.float32), valid
+
+
+def file_size(path: str | os.PathLike) -> tuple[int, int]:
+    """
+    `(height, width)` of an image or disparity file, read from its header (PNG, JPEG and the other image formats,
+    PFM); `.npy` and OpenEXR files are read whole.
+
+    Raises:
+        ImageFileError / DisparityFileError: the file is missing or its header is unreadable.
+    """
+    name, suffix = os.fspath(path), os.path.splitext(os.fspath(path))[1].lower()
+    if suffix == ".pfm":
+        lines = _read_bytes(path, DisparityFileError)[:256].split(b"\n", 2)
+        match = _PFM_DIMENSIONS.match(lines[1]) if len(lines) > 2 else None
+        if match is None:
+            raise DisparityFileError(f"{name}: malformed PFM header")
+        return int(match.group(2)), int(match.group(1))
+    if suffix in (".npy", ".exr"):
+        return read_float_disparity(path)[0].shape
+    try:
+        with Image.open(path) as image:
+            return image.height, image.width
+    except OSError as exc:  # PIL's UnidentifiedImageError is an OSError
+        raise ImageFileError(f"{name}: not a readable image ({exc})") from None
 
 
 def write_kitti_disparity(path: str | os.PathLike, disparity: np.ndarray) -> None:
@@ -186,13 +257,32 @@ def write_kitti_disparity(path: str | os.PathLike, disparity: np.ndarray) -> Non
         file.write(data.tobytes())
 
 
+def write_atomically(path: str | os.PathLike, write: Callable[[Path], object]) -> None:
+    """
+    Writes `path` by `write(temporary)` at a hidden name beside it with the same suffix
+    (`.<stem>.partial-<pid><suffix>`), then renames it into place: a run killed while writing leaves no half-written
+    file under the final name.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.stem}.partial-{os.getpid()}{path.suffix}")
+    try:
+        write(temporary)
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)
+
+
 __all__ = [
     "KITTI_MAX_DISPARITY",
     "DisparityFileError",
     "ImageFileError",
+    "file_size",
+    "read_float_disparity",
     "read_image",
     "read_kitti_disparity",
     "read_pfm",
+    "write_atomically",
     "write_kitti_disparity",
     "write_pfm",
 ]

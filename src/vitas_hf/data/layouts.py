@@ -2,9 +2,10 @@
 Where the stereo datasets keep their files, in their public layouts: `datasets.Dataset` records of file paths and
 metadata, by dataset and split ([`load_stereo_records`]).
 
-A record holds paths, not pixels: `left_path`, `right_path`, `disparity_path` (+ `disparity_format`), `noc_path`
-(+ `noc_format`, or None where the dataset publishes no non-occlusion mask), `sparse`, `dataset`, `frame_id` and
-`ndisp` (Middlebury / ETH3D `calib.txt`). [`~vitas_hf.data.transforms.StereoTransform`] decodes records into model
+A record holds paths, not pixels: `left_path`, `right_path`, `disparity_path` (+ `disparity_format`, and
+`disparity_scale` for a `"png16"` file), `valid_path` (a mask of known ground truth, or None), `noc_path` (+
+`noc_format`, or None where the dataset publishes no non-occlusion mask), `sparse` (None: decided from the ground
+truth's density when decoded), `dataset`, `frame_id` and `ndisp` (Middlebury / ETH3D `calib.txt`). [`~vitas_hf.data.transforms.StereoTransform`] decodes records into model
 tensors.
 
 Each dataset is a [`StereoLayout`]: a glob for its left images and how the right image, the disparity and the mask
@@ -19,6 +20,7 @@ are found from a left image's path. The paper's splits ([`load_stereo_records`])
 | `vkitti2`     | every frame                                  | -                                           |
 | `middlebury`  | Midd Train: 2005, 2006, 2014, 2021           | Midd Eval: MiddEval3 training set           |
 | `eth3d`       | - (evaluation only, as in the paper)         | the 27 two-view training pairs              |
+| `folder`      | your own `left/`, `right/`, `disparity/`: `split.json`, else all but `val_fraction` | `split.json`'s or every 1/`val_fraction`-th stem |
 
 `"all"` is every frame of the dataset. The paper splits the KITTI training sets into "KITTI Train" and "KITTI Eval"
 without publishing which frames went where; this library fixes the split to a documented rule: frames whose number
@@ -27,6 +29,7 @@ is a multiple of five (000000, 000005, ...) are KITTI Eval, 39 of 2012's 194 and
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -35,6 +38,7 @@ from typing import Any
 
 import datasets
 
+from .io import KITTI_DISPARITY_SCALE, DisparityFileError, ImageFileError, file_size
 from .synthetic import synthetic_records
 
 SPLITS = ("train", "eval", "all")
@@ -53,6 +57,8 @@ RECORD_FEATURES = datasets.Features(
         "right_path": datasets.Value("string"),
         "disparity_path": datasets.Value("string"),
         "disparity_format": datasets.Value("string"),
+        "disparity_scale": datasets.Value("float32"),
+        "valid_path": datasets.Value("string"),
         "noc_path": datasets.Value("string"),
         "noc_format": datasets.Value("string"),
         "sparse": datasets.Value("bool"),
@@ -133,6 +139,8 @@ class StereoLayout:
                     "right_path": str(self.right(left)),
                     "disparity_path": str(self.disparity(left)),
                     "disparity_format": self.disparity_format,
+                    "disparity_scale": None,
+                    "valid_path": None,
                     "noc_path": None if self.noc is None else str(self.noc(left)),
                     "noc_format": self.noc_format if self.noc is not None else None,
                     "sparse": self.sparse,
@@ -250,7 +258,111 @@ def _eth3d_records(root: Path, split: str) -> list[dict]:
     return _middlebury_layout("eth3d", f"two_view_training/*/{SCENE_VIEWS[0]}", _eth3d_ground_truth).records(root)
 
 
-DATASET_READERS: dict[str, Callable[..., list[dict]]] = {
+FOLDER_VIEWS = ("left", "right")
+FOLDER_DISPARITY_FORMATS = {".pfm": "pfm", ".png": "png16", ".npy": "npy", ".exr": "exr"}
+"""A folder dataset's disparity files by suffix: PFM, 16-bit PNG of `disparity * disparity_scale`, `.npy`, OpenEXR."""
+ANY_DISPARITY_SUFFIX = ".{" + ",".join(suffix[1:] for suffix in FOLDER_DISPARITY_FORMATS) + "}"
+"""How a missing disparity file is named in messages: `<stem>.{pfm,png,npy,exr}`."""
+FOLDER_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff", ".webp")
+FOLDER_SPLIT_FILE = "split.json"
+
+
+def _by_stem(folder: Path, suffixes: Iterable[str]) -> dict[str, Path]:
+    """The files of `folder` with one of `suffixes`, by stem; a stem with several such files is refused by name."""
+    files: dict[str, list[Path]] = {}
+    for path in sorted(folder.iterdir()) if folder.is_dir() else []:
+        if path.is_file() and path.suffix.lower() in suffixes:
+            files.setdefault(path.stem, []).append(path)
+    repeated = [", ".join(path.name for path in paths) for paths in files.values() if len(paths) > 1]
+    if repeated:
+        raise ValueError(f"{folder}: several files for one stem, keep one: {'; '.join(repeated[:5])}")
+    return {stem: paths[0] for stem, paths in files.items()}
+
+
+def held_out_every(stems: Sequence[str], fraction: float) -> set[str]:
+    """
+    Every (1 / `fraction`)-th of the sorted `stems`, evenly spaced: `round(len(stems) * fraction)` of them, the same
+    ones for the same stems.
+    """
+    if not 0 < fraction < 1:
+        raise ValueError(f"val_fraction must be between 0 and 1, got {fraction}")
+    ordered = sorted(stems)
+    return {stem for index, stem in enumerate(ordered) if int((index + 1) * fraction) > int(index * fraction)}
+
+
+def _folder_split(root: Path, stems: list[str], split: str, val_fraction: float | None) -> list[str]:
+    """The stems of `split`: from `<root>/split.json` (`{"train": [...], "eval": [...]}`), else by `val_fraction`."""
+    split_file = root / FOLDER_SPLIT_FILE
+    if split_file.is_file():
+        if val_fraction is not None:
+            raise ValueError(f"{split_file} fixes the split; drop val_fraction (--val_fraction)")
+        try:
+            splits = json.loads(split_file.read_text())
+            listed = {name: [str(stem) for stem in splits[name]] for name in ("train", "eval") if name in splits}
+        except (ValueError, TypeError) as error:
+            raise ValueError(f'{split_file}: expected {{"train": [stems], "eval": [stems]}} ({error})') from None
+        if not listed:
+            raise ValueError(f"{split_file}: has neither a 'train' nor an 'eval' list of stems")
+        if split == "all":
+            return sorted(set().union(*listed.values()))
+        if split not in listed:
+            raise ValueError(f"{split_file}: has no {split!r} list of stems")
+        return listed[split]
+    if split == "all":
+        return stems
+    if val_fraction is None:
+        if split == "eval":
+            raise ValueError(f"{root}: no {FOLDER_SPLIT_FILE} and no val_fraction (--val_fraction): no eval split")
+        return stems
+    held_out = held_out_every(stems, val_fraction)
+    return [stem for stem in stems if (stem in held_out) == (split == "eval")]
+
+
+def _folder_records(
+    root: Path, split: str, val_fraction: float | None = None, disparity_scale: float = KITTI_DISPARITY_SCALE
+) -> list[dict]:
+    """
+    Your own data: `<root>/left/`, `<root>/right/`, `<root>/disparity/`, optional `<root>/valid/` (nonzero = known
+    ground truth), paired by file stem. A stem that lacks a file gets the path it was looked for at, so that
+    [`split_missing_files`] names it.
+    """
+    if disparity_scale <= 0:
+        raise ValueError(f"disparity_scale must be positive, got {disparity_scale}")
+    lefts, rights = (_by_stem(root / view, FOLDER_IMAGE_SUFFIXES) for view in FOLDER_VIEWS)
+    disparities = _by_stem(root / "disparity", FOLDER_DISPARITY_FORMATS)
+    masks = _by_stem(root / "valid", (".png",)) if (root / "valid").is_dir() else None
+    records = []
+    for stem in _folder_split(root, sorted(lefts), split, val_fraction):
+        left = lefts.get(stem, root / "left" / f"{stem}.png")
+        disparity = disparities.get(stem, root / "disparity" / f"{stem}{ANY_DISPARITY_SUFFIX}")
+        disparity_format = FOLDER_DISPARITY_FORMATS.get(disparity.suffix.lower())  # None: missing, dropped later
+        records.append(
+            {
+                "left_path": str(left),
+                "right_path": str(rights.get(stem, root / "right" / left.name)),
+                "disparity_path": str(disparity),
+                "disparity_format": disparity_format,
+                "disparity_scale": disparity_scale if disparity_format == "png16" else None,
+                "valid_path": None if masks is None else str(masks.get(stem, root / "valid" / f"{stem}.png")),
+                "noc_path": None,
+                "noc_format": None,
+                "sparse": None,
+                "dataset": "folder",
+                "frame_id": stem,
+                "ndisp": None,
+                "synthetic_scene": None,
+            }
+        )
+    return records
+
+
+def _hf_records(root: Path, split: str, val_fraction: float | None = None) -> datasets.Dataset:
+    from .hf_datasets import hf_stereo_records  # it decodes with the transforms, which import this module
+
+    return hf_stereo_records(root, split, val_fraction)
+
+
+DATASET_READERS: dict[str, Callable[..., list[dict] | datasets.Dataset]] = {
     "kitti": lambda root, split, **options: _kitti_records(root, split, (2012, 2015), **options),
     "kitti2012": lambda root, split, **options: _kitti_records(root, split, (2012,), **options),
     "kitti2015": lambda root, split, **options: _kitti_records(root, split, (2015,), **options),
@@ -259,11 +371,16 @@ DATASET_READERS: dict[str, Callable[..., list[dict]]] = {
     "middlebury": _middlebury_records,
     "eth3d": _eth3d_records,
     "synthetic": synthetic_records,
+    "folder": _folder_records,
+    "hf": _hf_records,
 }
 """Dataset name -> reader `(root, split, **options) -> records`. Options: `eval_every` (KITTI), `pass_name`
 (SceneFlow: `"finalpass"` or `"cleanpass"`), `resolution` (Middlebury's MiddEval3: `"F"`, `"H"` or `"Q"`),
 `num_samples`, `height`, `width`, `max_disparity` (synthetic scenes, rendered on the fly; the root, which may be
-None, is an optional folder of extra texture photographs)."""
+None, is an optional folder of extra texture photographs), `val_fraction`, `disparity_scale` (a folder of your own:
+the share held out for evaluation where there is no `split.json`, the factor of 16-bit PNG disparities; `hf` takes
+`val_fraction` too). `hf` returns a `datasets.Dataset` of pixels (see [`~vitas_hf.data.hf_datasets`]), the others
+lists of file records."""
 
 
 def reader_options(
@@ -273,6 +390,8 @@ def reader_options(
     synthetic_size: tuple[int, int] = (320, 640),
     synthetic_num_samples: int | None = None,
     synthetic_max_disparity: float = 128.0,
+    val_fraction: float | None = None,
+    disparity_scale: float = KITTI_DISPARITY_SCALE,
 ) -> dict[str, Any]:
     """The options of [`DATASET_READERS`] that dataset `name` takes, from the scripts' common flags."""
     synthetic = {
@@ -285,6 +404,8 @@ def reader_options(
         "sceneflow": {"pass_name": sceneflow_pass},
         "middlebury": {"resolution": middlebury_resolution},
         "synthetic": synthetic,
+        "folder": {"val_fraction": val_fraction, "disparity_scale": disparity_scale},
+        "hf": {"val_fraction": val_fraction},
     }.get(name, {})
 
 
@@ -297,6 +418,8 @@ DATASET_LAYOUTS = {
     "middlebury": "<root>/{2005,2006,2014,2021}/**/im0.png and <root>/MiddEval3/training<F|H|Q>/*/im0.png",
     "eth3d": "<root>/two_view_training/*/im0.png",
     "synthetic": "no files: scenes are rendered from their seeds (<root>: optional texture photographs)",
+    "folder": "<root>/left/<stem>.png, <root>/right/<stem>.png, <root>/disparity/<stem>.{pfm,png,npy,exr}",
+    "hf": "a save_to_disk folder of vitas_hf.data.to_hf_dataset rows, or a folder of their parquet files",
 }
 
 
@@ -308,7 +431,7 @@ def load_stereo_records(
 
     Args:
         name: a key of [`DATASET_READERS`] (`"kitti"`, `"kitti2012"`, `"kitti2015"`, `"sceneflow"`, `"vkitti2"`,
-            `"middlebury"`, `"eth3d"`, `"synthetic"`).
+            `"middlebury"`, `"eth3d"`, `"synthetic"`, `"folder"`, `"hf"`).
         root: the dataset's folder (layouts in `docs/training.md`); None for `"synthetic"` with its own textures.
         split: `"train"`, `"eval"` or `"all"` (the paper's splits, see the module docstring).
         options: dataset options, see [`DATASET_READERS`].
@@ -323,10 +446,12 @@ def load_stereo_records(
     if (root is not None or name != "synthetic") and not (root is not None and Path(root).is_dir()):
         raise ValueError(f"{name}: data root {None if root is None else os.fspath(root)!r} is not a folder")
     records = DATASET_READERS[name](None if root is None else Path(root), split, **options)
-    if not records:
+    if not len(records):
         raise ValueError(
             f"{name}: no frames of split {split!r} found under {os.fspath(root)!r} (expected {DATASET_LAYOUTS[name]})"
         )
+    if isinstance(records, datasets.Dataset):
+        return records
     return datasets.Dataset.from_list(records, features=RECORD_FEATURES)
 
 
@@ -340,6 +465,8 @@ def mix_datasets(
     With weights, `datasets.interleave_datasets` draws each record's source with probability proportional to its
     weight (seeded) until every dataset has been used up at least once, so smaller datasets repeat.
     """
+    if len({tuple(sorted(part.column_names)) for part in records}) > 1:
+        raise ValueError("datasets of pixels (hf) and of files cannot be mixed; convert the files with to_hf_dataset")
     if weights is None:
         return datasets.concatenate_datasets(list(records))
     if len(weights) != len(records) or any(w <= 0 for w in weights):
@@ -355,7 +482,9 @@ def split_missing_files(records: datasets.Dataset) -> tuple[datasets.Dataset, li
     Checks that every record's files exist; returns the records whose files all exist and, for each of the others,
     a message naming the frame and its first missing file.
     """
-    columns = ["left_path", "right_path", "disparity_path", "noc_path"]
+    columns = ["left_path", "right_path", "disparity_path", "valid_path", "noc_path"]
+    if "left_path" not in records.column_names:  # pixels, not files
+        return records, []
     absent = [
         next((path for path in paths if path is not None and not os.path.isfile(path)), None)
         for paths in zip(*(records[column] for column in columns), strict=True)
@@ -367,17 +496,54 @@ def split_missing_files(records: datasets.Dataset) -> tuple[datasets.Dataset, li
     return records.filter(lambda _, index: absent[index] is None, with_indices=True), missing
 
 
+def _size_problem(paths: dict[str, str]) -> str | None:
+    """What is wrong with one record's files, read from their headers: an unreadable file, or sizes that differ."""
+    sizes = {}
+    for kind, path in paths.items():
+        try:
+            sizes[kind] = file_size(path)
+        except (ImageFileError, DisparityFileError) as error:
+            return str(error)
+    if len(set(sizes.values())) > 1:
+        return "sizes differ: " + ", ".join(f"{kind} {h}x{w} ({paths[kind]})" for kind, (h, w) in sizes.items())
+    return None
+
+
+def split_mismatched_files(records: datasets.Dataset) -> tuple[datasets.Dataset, list[str]]:
+    """
+    Reads the headers of every record's files (sizes, not pixels; see [`~vitas_hf.data.io.file_size`]); returns the
+    records whose files are readable and of one size and, for each of the others, a message naming the frame and the
+    file (or the sizes). Run after [`split_missing_files`]; rendered records have no files and pass.
+    """
+    columns = {"left": "left_path", "right": "right_path", "disparity": "disparity_path", "valid mask": "valid_path"}
+    columns |= {"noc mask": "noc_path"}
+    if "left_path" not in records.column_names:  # pixels, not files
+        return records, []
+    problems = [
+        _size_problem({kind: path for kind, path in zip(columns, paths, strict=True) if path is not None})
+        for paths in zip(*(records[column] for column in columns.values()), strict=True)
+    ]
+    named = zip(records["dataset"], records["frame_id"], problems, strict=True)
+    bad = [f"{dataset} {frame_id}: {problem}" for dataset, frame_id, problem in named if problem is not None]
+    if not bad:
+        return records, []
+    return records.filter(lambda _, index: problems[index] is None, with_indices=True), bad
+
+
 __all__ = [
     "DATASET_LAYOUTS",
     "DATASET_READERS",
+    "FOLDER_DISPARITY_FORMATS",
     "KITTI_FOLDERS",
     "RECORD_FEATURES",
     "SCENE_VIEWS",
     "SPLITS",
     "StereoLayout",
+    "held_out_every",
     "load_stereo_records",
     "mix_datasets",
     "read_calibration",
     "reader_options",
+    "split_mismatched_files",
     "split_missing_files",
 ]

@@ -532,6 +532,7 @@ def synthetic_records(
             records.append(
                 {
                     **dict.fromkeys(("left_path", "right_path", "disparity_path", "noc_path", "noc_format")),
+                    **dict.fromkeys(("disparity_scale", "valid_path")),
                     "disparity_format": "synthetic",
                     "sparse": False,
                     "dataset": "synthetic",

@@ -11,30 +11,43 @@ from typing import Any
 import datasets
 import numpy as np
 import torch
+from PIL import Image
 
 from ..disparity import depth_to_disparity, valid_disparity_mask
 from ..image_processing_vitastereo import ViTAStereoImageProcessor
 from .augmentation import StereoAugmentation, StereoSample
-from .io import KITTI_DISPARITY_SCALE, DisparityFileError, ImageFileError, read_image, read_kitti_disparity, read_pfm
+from .io import (
+    KITTI_DISPARITY_SCALE,
+    DisparityFileError,
+    ImageFileError,
+    read_float_disparity,
+    read_image,
+    read_kitti_disparity,
+)
 from .synthetic import render_synthetic_record
 
 TENSOR_KEYS = ("left", "right", "disparity", "valid", "noc_valid")
 VKITTI2_FOCAL_LENGTH = 725.0087  # pixels
 VKITTI2_BASELINE = 0.532725  # metres
+SPARSE_DENSITY = 0.5
+"""A record whose `sparse` is None (a folder of one's own) is sparse where fewer pixels than this are known."""
 
 
 class StereoSampleError(ValueError):
     """A record whose files are missing, corrupt or inconsistent; the message names the frame and the file."""
 
 
-def _read_disparity(path: str, file_format: str) -> tuple[np.ndarray, np.ndarray]:
-    """(disparity float32 (H, W), valid bool (H, W)); non-finite and non-positive values are invalid."""
+def _read_disparity(path: str, file_format: str, scale: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """
+    (disparity float32 (H, W), valid bool (H, W)); non-finite and non-positive values are invalid. `scale`: the
+    factor of a `"png16"` file (disparity x scale).
+    """
     if file_format == "kitti_png":
         disparity, valid = read_kitti_disparity(path)
-    elif file_format == "pfm":
-        disparity = read_pfm(path)
-        disparity = disparity[..., 0] if disparity.ndim == 3 else disparity
-        valid = valid_disparity_mask(disparity)
+    elif file_format == "png16":
+        disparity, valid = read_kitti_disparity(path, scale)
+    elif file_format in ("pfm", "npy", "exr"):
+        disparity, valid = read_float_disparity(path)
     elif file_format == "vkitti2_depth":
         # The depth PNG holds centimetres in 16 bits, which read_kitti_disparity returns divided by 256.
         scaled_depth, valid = read_kitti_disparity(path)
@@ -45,6 +58,47 @@ def _read_disparity(path: str, file_format: str) -> tuple[np.ndarray, np.ndarray
     return np.where(valid, disparity, 0).astype(np.float32), valid
 
 
+def _record_disparity(record: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """A record's ground truth and where it is known: its disparity file, and its validity mask where it has one."""
+    disparity, valid = _read_disparity(
+        record["disparity_path"], record["disparity_format"], record.get("disparity_scale")
+    )
+    if record.get("valid_path") is not None:
+        mask = read_image(record["valid_path"])[..., 0] > 0
+        if mask.shape != valid.shape:
+            raise DisparityFileError(
+                f"{record['valid_path']}: mask is {mask.shape[0]}x{mask.shape[1]} but the disparity "
+                f"{disparity.shape[0]}x{disparity.shape[1]}"
+            )
+        valid &= mask
+        disparity = np.where(valid, disparity, 0).astype(np.float32)
+    return disparity, valid
+
+
+def _rgb(image: Image.Image | np.ndarray) -> np.ndarray:
+    array = np.asarray(image.convert("RGB") if isinstance(image, Image.Image) else image)
+    return np.repeat(array[..., None], 3, axis=2) if array.ndim == 2 else array[..., :3]
+
+
+def _pixel_disparity(record: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    disparity = np.asarray(record["disparity"], dtype=np.float32)
+    valid = valid_disparity_mask(disparity)
+    return np.where(valid, disparity, 0).astype(np.float32), valid
+
+
+def _decode_pixel_record(record: dict[str, Any]) -> StereoSample:
+    """A row of [`~vitas_hf.data.hf_datasets.to_hf_dataset`] (views as PIL images, disparity as rows of floats)."""
+    left, right = _rgb(record["left"]), _rgb(record["right"])
+    disparity, valid = _pixel_disparity(record)
+    noc_valid = None if record.get("noc_mask") is None else (_rgb(record["noc_mask"])[..., 0] == 255) & valid
+    shapes = {"left": left.shape[:2], "right": right.shape[:2], "disparity": disparity.shape}
+    if noc_valid is not None:
+        shapes["noc mask"] = noc_valid.shape
+    if len(set(shapes.values())) > 1:
+        raise StereoSampleError(f"{record['dataset']} {record['frame_id']}: sizes differ {shapes}")
+    return StereoSample(left, right, disparity, valid, noc_valid, sparse=bool(record["sparse"]))
+
+
 def decode_record(record: dict[str, Any]) -> StereoSample:
     """
     Reads one record's files.
@@ -52,12 +106,14 @@ def decode_record(record: dict[str, Any]) -> StereoSample:
     Raises:
         StereoSampleError: a file is missing or corrupt, or the files disagree in size; names the frame and file.
     """
+    if "disparity" in record:
+        return _decode_pixel_record(record)
     if record["disparity_format"] == "synthetic":
         scene = render_synthetic_record(record["synthetic_scene"])
         return StereoSample(scene.left, scene.right, scene.disparity, scene.valid, scene.noc_valid)
     try:
         left, right = read_image(record["left_path"]), read_image(record["right_path"])
-        disparity, valid = _read_disparity(record["disparity_path"], record["disparity_format"])
+        disparity, valid = _record_disparity(record)
         noc_valid = None
         if record["noc_format"] == "kitti_png":
             noc_valid = read_kitti_disparity(record["noc_path"])[1] & valid
@@ -70,7 +126,8 @@ def decode_record(record: dict[str, Any]) -> StereoSample:
         shapes["noc mask"] = noc_valid.shape
     if len(set(shapes.values())) > 1:
         raise StereoSampleError(f"{record['dataset']} {record['frame_id']}: file sizes differ {shapes}")
-    return StereoSample(left, right, disparity, valid, noc_valid, sparse=record["sparse"])
+    sparse = record["sparse"] if record["sparse"] is not None else valid.mean() < SPARSE_DENSITY
+    return StereoSample(left, right, disparity, valid, noc_valid, sparse=bool(sparse))
 
 
 def has_valid_ground_truth(record: dict[str, Any], max_disparity: float | None) -> bool:
@@ -81,13 +138,20 @@ def has_valid_ground_truth(record: dict[str, Any], max_disparity: float | None) 
     Raises:
         StereoSampleError: the disparity file is missing or corrupt; names the frame and the file.
     """
-    if record["disparity_format"] == "synthetic":
+    if "disparity" in record:
+        disparity, valid = _pixel_disparity(record)
+    elif record["disparity_format"] == "synthetic":
         return True
-    try:
-        disparity, valid = _read_disparity(record["disparity_path"], record["disparity_format"])
-    except DisparityFileError as error:
-        raise StereoSampleError(f"{record['dataset']} {record['frame_id']}: {error}") from error
+    else:
+        disparity, valid = _record_ground_truth(record)
     return bool((valid & valid_disparity_mask(disparity, max_disparity)).any())
+
+
+def _record_ground_truth(record: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        return _record_disparity(record)
+    except (ImageFileError, DisparityFileError) as error:
+        raise StereoSampleError(f"{record['dataset']} {record['frame_id']}: {error}") from error
 
 
 class StereoTransform:
