@@ -4,15 +4,12 @@ number of frames: every frame counted once (the padding Accelerate adds to even 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 
-from tests.dataset_writers import write_folder
-from tests.test_finetune_script import EVALUATE, free_port
+from tests.helpers.dataset_writers import write_folder
+from tests.helpers.training import EVALUATE, run
 from tests.test_folder_dataset import load_example
-from tests.test_predict_processes import REPO, environment
 
 pytestmark = pytest.mark.slow  # starts Accelerate subprocesses
 
@@ -24,17 +21,7 @@ def test_two_processes_give_the_metrics_of_one_on_an_odd_number_of_frames(tmp_pa
                  str(tmp_path / "data"), "--split", "all"]  # fmt: skip
     one = load_example("evaluate").main([*arguments, "--output_dir", str(tmp_path / "one")])
 
-    launcher = ["-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1"]
-    launcher += ["--mixed_precision", "no", "--dynamo_backend", "no", "--main_process_port", str(free_port())]
-    result = subprocess.run(
-        [sys.executable, *launcher, str(EVALUATE), *arguments, "--output_dir", str(tmp_path / "two")],
-        env={**environment(), "PYTHONPATH": f"{REPO / 'src'}:{REPO}"},
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=REPO,
-    )
-    assert result.returncode == 0, result.stderr[-4000:]
+    run(EVALUATE, *arguments, "--output_dir", str(tmp_path / "two"), num_processes=2)
     two = json.loads((tmp_path / "two/metrics.json").read_text())
     assert two["settings"]["num_processes"] == 2 and one["settings"]["num_processes"] == 1
     assert one["num_images"] == two["num_images"] == 5

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.dataset_writers import write_folder, write_image
+from tests.helpers.dataset_writers import write_folder, write_image
 from vitas_hf.data.datasets import (
     decode_record,
     load_stereo_records,

@@ -11,7 +11,7 @@ import datasets
 import pytest
 import torch
 
-from tests.dataset_writers import write_folder, write_kitti
+from tests.helpers.dataset_writers import write_folder, write_kitti
 from tests.test_folder_dataset import load_example
 from vitas_hf import ViTAStereoModel
 from vitas_hf.data import StreamingStereoDataset, to_hf_dataset

@@ -18,25 +18,20 @@ import numpy as np
 import psutil
 import pytest
 
-from tests.dataset_writers import write_image
-from tests.test_finetune_script import free_port
+from tests.helpers.dataset_writers import write_image
+from tests.helpers.training import environment, free_port
 from vitas_hf.data import read_pfm
 
 pytestmark = pytest.mark.slow  # starts Accelerate subprocesses
 
-REPO = Path(__file__).resolve().parents[1]
 NUM_PAIRS = 6
 
 
 def launch(*arguments: str) -> list[str]:
-    # As in test_finetune_script: `--multi_gpu` with ACCELERATE_USE_CPU gives 2 gloo processes on the CPU.
+    # As tests.helpers.training.command: `--multi_gpu` with ACCELERATE_USE_CPU (environment()) gives 2 gloo processes.
     launcher = ["-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1"]
     launcher += ["--mixed_precision", "no", "--dynamo_backend", "no", "--main_process_port", str(free_port())]
     return [sys.executable, *launcher, "-m", "vitas_hf.cli", "predict", *arguments]
-
-
-def environment() -> dict:
-    return {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO / "src"), "ACCELERATE_USE_CPU": "true"}
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.dataset_writers import write_image
+from tests.helpers.dataset_writers import write_image
 from vitas_hf import StereoMatchingPipeline
 from vitas_hf.cli import main
 from vitas_hf.data import read_image, read_kitti_disparity, read_pfm
