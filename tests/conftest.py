@@ -21,6 +21,10 @@ SLOW = {
     "test_backends.py::test_two_processes_fine_tune_the_backend": "starts Accelerate subprocesses",
     "test_speed_memory.py::test_memory_estimate_is_within_2x_of_the_measured_peak_at_two_sizes": "starts a process "
     "per back end and size",
+    "test_predict_processes.py": "starts vitas-hf predict under accelerate launch on 2 CPU processes, twice",
+    "test_evaluate_processes.py": "starts examples/evaluate.py under accelerate launch on 2 CPU processes",
+    "test_hf_dataset.py::test_a_streamed_training_run_resumes_at_the_same_sample": "a streamed training run and its "
+    "resumed run, with checkpoints: about 30 s, one thread, under load",
 }
 """The tests `pytest -m "not slow"` (the fast loop) leaves out, by file or by `file::test`, with the reason: they start
 subprocesses or export the model."""

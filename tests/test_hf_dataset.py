@@ -114,7 +114,6 @@ def test_the_training_script_trains_from_a_saved_dataset(tmp_path, model, fresh_
     assert log[0]["step"] == 1 and set(log[0]["frames"]) <= {"a", "b"} and log[1]["eval"]["num_images"] == 1
 
 
-@pytest.mark.slow  # three training steps and their checkpoints, then a resumed run: about 30 s on a loaded CPU
 def test_a_streamed_training_run_resumes_at_the_same_sample(tmp_path, model, fresh_accelerate_state, monkeypatch):
     monkeypatch.setattr(datasets.config, "SLEEP_TIME_ON_THREADS_SHUTDOWN", 0)
     write_folder(tmp_path / "mine", stems=tuple("abcde"), height=64, width=128, density=0.5)

@@ -22,8 +22,6 @@ from tests.helpers.dataset_writers import write_image
 from tests.helpers.training import environment, free_port
 from vitas_hf.data import read_pfm
 
-pytestmark = pytest.mark.slow  # starts Accelerate subprocesses
-
 NUM_PAIRS = 6
 
 
