@@ -25,6 +25,8 @@ SLOW = {
     "test_evaluate_processes.py": "starts examples/evaluate.py under accelerate launch on 2 CPU processes",
     "test_hf_dataset.py::test_a_streamed_training_run_resumes_at_the_same_sample": "a streamed training run and its "
     "resumed run, with checkpoints: about 30 s, one thread, under load",
+    "test_hf_dataset.py::test_the_training_script_trains_from_a_saved_dataset": "a training step and an evaluation "
+    "of the script (its folder-dataset twin stays in the fast loop): about 11 s, one thread, under load",
 }
 """The tests `pytest -m "not slow"` (the fast loop) leaves out, by file or by `file::test`, with the reason: they start
 subprocesses or export the model."""
