@@ -93,3 +93,14 @@ def test_two_processes_predict_each_pair_once_and_resume_after_a_kill(workspace)
     after = finished(killed)
     assert len(after) == NUM_PAIRS and not list(killed.glob(".*"))  # the killed run's temporary files removed
     assert all(after[name] == written for name, written in done_before.items())  # finished pairs not redone
+
+
+def test_python_m_vitas_hf_cli_refuses_in_one_line_with_exit_code_2(workspace):
+    """The entry point `accelerate launch -m vitas_hf.cli` runs: its refusals are the console script's."""
+    flags = ["--model", str(workspace / "model"), "--submission", "eth3d", "--input", str(workspace), "--output",
+             str(workspace / "none")]  # fmt: skip
+    result = subprocess.run([sys.executable, "-m", "vitas_hf.cli", "predict", *flags], env=environment(),
+                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert result.returncode == 2, result.stderr[-2000:]
+    assert result.stderr.startswith("vitas-hf predict: error: eth3d: 20 of the 20 test frames are missing")
+    assert len(result.stderr.strip().splitlines()) == 1

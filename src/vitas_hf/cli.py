@@ -57,4 +57,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # `python -m vitas_hf.cli` (as `accelerate launch -m vitas_hf.cli` runs it) executes this file as `__main__`, a
+    # second copy beside `vitas_hf.cli`, whose UsageError the commands raise: the package's own `main` catches them.
+    from vitas_hf.cli import main as package_main
+
+    sys.exit(package_main())
