@@ -56,7 +56,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
 
 
-if __name__ == "__main__":  # `python -m vitas_hf.cli`: run the package's module, whose UsageError the commands raise
+if __name__ == "__main__":
+    # `python -m vitas_hf.cli` (as `accelerate launch -m vitas_hf.cli` runs it) executes this file as `__main__`, a
+    # second copy beside `vitas_hf.cli`, whose UsageError the commands raise: the package's own `main` catches them.
     from vitas_hf.cli import main as package_main
 
     sys.exit(package_main())
