@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 import torch
 
-from vitas_hf import StereoMatchingPipeline, StereoMetrics, ViTAStereoImageProcessor, ViTAStereoModel
+from vitas_hf import StereoMatchingPipeline, StereoMetrics, ViTAStereoImageProcessor, ViTAStereoModel, hardware
 from vitas_hf.data.io import read_image, read_kitti_disparity, read_pfm
 from vitas_hf.visualization import comparison_panel
 
@@ -43,6 +43,12 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--ground-truth", default=str(MOTORCYCLE / "disp0GT.pfm"), help="PFM, KITTI PNG or .npy")
     parser.add_argument("--num-disparities", type=int, help="SGBM range (default: ground truth max rounded up to 16)")
     parser.add_argument("--num-iterations", type=int, help="GRU iterations (default: config.eval_iterations)")
+    parser.add_argument(
+        "--dtype",
+        default="auto",
+        choices=["auto", "float32", "bfloat16"],
+        help="the model's compute dtype (auto: bfloat16 where the device computes it natively, else float32)",
+    )
     parser.add_argument("--repeats", type=int, default=3, help="timed runs per method (after one warm-up)")
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's)")
     parser.add_argument("--output", default="outputs/real_pair", help="folder for results.json/.md, comparison.png")
@@ -128,20 +134,23 @@ def main() -> None:
 
     model = ViTAStereoModel.from_pretrained(args.model).eval()
     stereo = StereoMatchingPipeline(model=model, image_processor=ViTAStereoImageProcessor.from_pretrained(args.model))
-    output, model_seconds = timed(lambda: stereo((left, right), num_iterations=args.num_iterations), args.repeats)
+    output, model_seconds = timed(
+        lambda: stereo((left, right), num_iterations=args.num_iterations, dtype=args.dtype), args.repeats
+    )
     prediction = output["predicted_disparity"].float().numpy()
     (raw, holes), sgbm_seconds = timed(lambda: sgbm(left, right, num_disparities), args.repeats)
     filled = fill_holes_from_background(raw, holes)
 
     rows = {
-        f"ViTAStereo ({Path(args.model).name})": (scores(prediction, ground_truth), model_seconds),
+        f"ViTAStereo ({Path(args.model).name}, {args.dtype})": (scores(prediction, ground_truth), model_seconds),
         f"SGBM (block 5, {num_disparities} disparities, holes = errors)": (scores(raw, ground_truth), sgbm_seconds),
         "SGBM, holes filled from the background": (scores(filled, ground_truth), sgbm_seconds),
     }
     pixels = int(np.isfinite(ground_truth).sum())
     lines = [
         f"{Path(args.left).parent.name}, {left.shape[1]}x{left.shape[0]}, {pixels} valid ground-truth pixels "
-        f"(dense: every pixel counts), torch threads {torch.get_num_threads()}",
+        f"(dense: every pixel counts), torch threads {torch.get_num_threads()}, "
+        f"{hardware.describe_auto_dtype('cpu') if args.dtype == 'auto' else f'dtype: {args.dtype}'}",
         "",
         "| method | EPE (px) | bad-1 (%) | bad-2 (%) | bad-3 (%) | time per pair (s) |",
         "|---|---|---|---|---|---|",
