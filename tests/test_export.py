@@ -9,16 +9,18 @@ by the ONNX and the torch.export tests) and the CLI's static bfloat16 one."""
 from __future__ import annotations
 
 import importlib.util
+import re
 from functools import partial
 
 import onnx
 import pytest
 import torch
 import torch.nn.functional as F
+from torch.export import Dim
 
 from tests.helpers import random_pair, tiny_model
 from vitas_hf import ViTAStereoModel
-from vitas_hf.adapter.cam import shifted_window_mask
+from vitas_hf.adapter.cam import CrossAttentionModule, shifted_window_mask
 from vitas_hf.backbone import bicubic_interpolation_matrix
 from vitas_hf.cli import main
 from vitas_hf.export import (
@@ -148,6 +150,30 @@ def test_the_program_declares_the_sizes_it_serves(exports):
     for size in left.meta["val"].shape[2:]:  # 64 * blocks
         (blocks,) = size.node.expr.free_symbols
         assert program.range_constraints[blocks].lower == MIN_DYNAMIC_BLOCKS
+
+
+def test_a_trace_after_eager_calls_at_other_sizes_is_the_same_graph():
+    """The sine position tables are cached per size in eager mode; a trace computes them in the graph, so eager calls
+    at other sizes (which fill the cache) change nothing in a later export of the CAM, which stays exact elsewhere."""
+    torch.manual_seed(0)
+    cam = CrossAttentionModule(channels=32, num_splits=2, num_layers=2, ffn_expansion=2).eval()
+    dynamic_shapes = ({2: 8 * Dim("height_blocks", min=2), 3: 8 * Dim("width_blocks", min=2)},)
+
+    def export():
+        return torch.export.export(cam, (torch.randn(4, 32, 16, 24),), dynamic_shapes=dynamic_shapes, strict=False)
+
+    def code(program):
+        return re.sub(r'File ".*?", line \d+', "", program.graph_module.code)
+
+    cold = export()
+    with torch.no_grad():
+        for height, width in [(16, 24), (8, 16), (32, 8)]:
+            cam(torch.randn(2, 32, height, width))
+    warm = export()
+    assert code(warm) == code(cold) and not warm.constants
+    features = torch.randn(4, 32, 32, 48)
+    with torch.no_grad():
+        torch.testing.assert_close(warm.module()(features), cam(features), rtol=0, atol=0)
 
 
 def test_check_sizes_are_the_traced_a_smaller_and_a_larger_one_of_another_aspect_ratio():
