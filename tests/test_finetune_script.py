@@ -215,7 +215,7 @@ def test_a_run_resumed_at_any_step_is_bit_identical(workspace, recipe_runs, layo
     The run as a kill after checkpoint `resume_step` leaves it (later checkpoints, models and log lines are the
     resumed run's to write) continues exactly: every later checkpoint and the final model bit for bit, every step on
     the same frames. Resuming mid-epoch 0 tests the epoch after it too; mid-epoch 1 that the skip goes into epoch 1's
-    own order (with one process, Accelerate's skipping loader would otherwise reset the sampler to epoch 0).
+    own order.
     """
     reference = recipe_runs(layout)
     num_processes, accumulation = RECIPE_RUNS[layout]
