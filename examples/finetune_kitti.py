@@ -18,6 +18,7 @@ import json
 import logging
 import math
 import shutil
+import time
 from pathlib import Path
 
 import datasets
@@ -39,6 +40,7 @@ from vitas_hf.data.datasets import (
     split_missing_files,
     with_stereo_transform,
 )
+from vitas_hf.data.synthetic import SCENE_MIXES
 from vitas_hf.evaluation import evaluate_stereo, seconds_per_pair
 from vitas_hf.ground_truth import CropWarnings, records_with_ground_truth
 from vitas_hf.metrics import StereoMetrics
@@ -124,6 +126,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     data.add_argument("--synthetic_num_samples", type=int, help="synthetic scenes per split (default 200000 / 48)")
     data.add_argument("--synthetic_max_disparity", type=float, default=128.0, help="largest synthetic disparity")
     data.add_argument(
+        "--synthetic_scene_mix",
+        default="layers",
+        choices=sorted(SCENE_MIXES),
+        help="synthetic scenes: 'layers' (planar layers) or 'kinds' (also curved, thin, edge, untextured scenes)",
+    )
+    data.add_argument(
         "--crop_size",
         nargs=2,
         type=int,
@@ -142,6 +150,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     optimization = parser.add_argument_group("optimisation")
     optimization.add_argument("--max_steps", type=int, help="optimisation steps (default: from --num_train_epochs)")
     optimization.add_argument("--num_train_epochs", type=float, default=200, help="paper: 200 for KITTI fine-tuning")
+    optimization.add_argument(
+        "--max_train_minutes",
+        type=float,
+        help="wall-clock budget of this process's training: at the first step past it, stop as at the last step "
+        "(evaluate, checkpoint, save final/); the schedule stays that of --max_steps",
+    )
     optimization.add_argument("--per_device_train_batch_size", type=int, default=2)
     optimization.add_argument("--gradient_accumulation_steps", type=int, default=1)
     optimization.add_argument("--learning_rate", type=float, default=2e-4, help="peak of the one-cycle schedule")
@@ -182,6 +196,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         parser.error(f"--data_root needs one folder per --dataset ({len(args.dataset)}), got {len(args.data_root)}")
     if args.dataset_weights is not None and len(args.dataset_weights) != len(args.dataset):
         parser.error("--dataset_weights needs one weight per --dataset")
+    if args.max_train_minutes is not None and not args.max_train_minutes > 0:
+        parser.error(f"--max_train_minutes must be positive, got {args.max_train_minutes}")
     return args
 
 
@@ -193,6 +209,7 @@ def dataset_options(name: str, args: argparse.Namespace) -> dict:
         synthetic_size=tuple(args.synthetic_size),
         synthetic_num_samples=args.synthetic_num_samples,
         synthetic_max_disparity=args.synthetic_max_disparity,
+        synthetic_scene_mix=args.synthetic_scene_mix,
     )
 
 
@@ -518,9 +535,11 @@ def main(argv: list[str] | None = None) -> None:
 
     progress = tqdm(total=max_steps, initial=state.global_step, disable=not accelerator.is_local_main_process)
     launcher = LauncherWatch()
+    deadline = None if args.max_train_minutes is None else time.monotonic() + 60 * args.max_train_minutes
+    out_of_time = False
     local_bad_samples = 0
     warn_about_crops = CropWarnings()
-    while state.global_step < max_steps:
+    while state.global_step < max_steps and not out_of_time:
         # Resuming mid-epoch: skip the batches this epoch has used; the order is seeded by the epoch. The epoch is set
         # on the prepared loader, whose `set_epoch` reaches the sampler: the skipping loader shares that sampler, but
         # its own `set_epoch` stops short of it with several processes (one more wrapper in between).
@@ -541,7 +560,11 @@ def main(argv: list[str] | None = None) -> None:
             state.skipped_steps += result.skipped
             state.no_ground_truth_samples += len(result.no_ground_truth)
             warn_about_crops(result.no_ground_truth)
-            done = state.global_step >= max_steps
+            # One process past the deadline stops them all, at the same step.
+            out_of_time = deadline is not None and bool(
+                accelerator.reduce(torch.tensor(int(time.monotonic() > deadline), device=accelerator.device), "max")
+            )
+            done = state.global_step >= max_steps or out_of_time
             progress.update(1)
             progress.set_postfix(loss=result.loss, lr=result.learning_rate)
             log_train_step(accelerator, log_path, state, epoch, result)
@@ -551,6 +574,12 @@ def main(argv: list[str] | None = None) -> None:
                 break
             stop_if_the_launcher_died(accelerator, launcher, state)
     progress.close()
+    if out_of_time:
+        logger.info(
+            f"--max_train_minutes {args.max_train_minutes}: stopped at step {state.global_step} of {max_steps} "
+            "(resume with --resume_from_checkpoint latest)",
+            main_process_only=True,
+        )
 
     save_pretrained_atomically(accelerator, model, output_dir / "final")
     accelerator.end_training()

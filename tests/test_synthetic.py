@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import cv2
 import numpy as np
@@ -12,10 +13,13 @@ import torch
 from vitas_hf.data.augmentation import StereoAugmentation
 from vitas_hf.data.datasets import StereoTransform, load_stereo_records, with_stereo_transform
 from vitas_hf.data.synthetic import (
+    SCENE_KINDS,
+    SCENE_MIXES,
     SyntheticSceneConfig,
     SyntheticStereoGenerator,
     load_texture_photos,
     synthetic_iterable_dataset,
+    synthetic_records,
 )
 
 CONFIG = SyntheticSceneConfig(height=96, width=192, max_disparity=48.0, min_disparity_range=16.0)
@@ -44,9 +48,21 @@ def interior(layers: np.ndarray, margin: int = 2) -> np.ndarray:
     return ~cv2.dilate(edges.astype(np.uint8), np.ones((2 * margin + 1, 2 * margin + 1), np.uint8)).astype(bool)
 
 
-@pytest.mark.parametrize("seed", SEEDS)
-def test_warping_the_right_view_reproduces_the_left_on_non_occluded_pixels(generator, seed):
-    scene = generator.render(seed, photometric=False)
+def kind_generator(kind: str, **changes) -> SyntheticStereoGenerator:
+    """A generator of scenes of one of the `kinds` mix's kinds."""
+    weights = tuple(float(name == kind) for name in SCENE_KINDS)
+    return SyntheticStereoGenerator(
+        dataclasses.replace(CONFIG, **(SCENE_MIXES["kinds"] | {"scene_kinds": weights} | changes))
+    )
+
+
+NEW_KIND_SCENES = [(kind, seed) for kind in SCENE_KINDS[1:] for seed in range(2)]
+
+
+@pytest.mark.parametrize(("kind", "seed"), [("layers", seed) for seed in SEEDS] + NEW_KIND_SCENES)
+def test_warping_the_right_view_reproduces_the_left_on_non_occluded_pixels(generator, kind, seed):
+    scene = (generator if kind == "layers" else kind_generator(kind)).render(seed, photometric=False)
+    assert scene.kind == kind
     xs = np.arange(CONFIG.width)[None, :]
     # Non-occluded, away from layer boundaries in both views, and with both bilinear taps inside the right view.
     right_interior = interior(scene.right_layers)
@@ -62,6 +78,8 @@ def test_warping_the_right_view_reproduces_the_left_on_non_occluded_pixels(gener
     error = warp_error(0.0)
     # Intensities are 0..255: what is left is bilinear resampling of the textures (larger on fine photo detail).
     assert np.median(error) <= 4.0
+    if kind == "untextured":  # flat surfaces match at any offset; the exactness is checked where there is texture
+        return
     # Sub-pixel exact: half a pixel either way matches clearly worse (the check has teeth).
     assert error.mean() < 0.5 * min(warp_error(0.5).mean(), warp_error(-0.5).mean())
 
@@ -115,6 +133,77 @@ def test_a_ground_plane_rises_towards_the_bottom_and_meets_the_background_at_its
     assert (flat.left_layers == 0).all()
 
 
+def test_the_first_models_scenes_render_as_they_did(generator):
+    """The `layers` scenes (the default, and the validation split of the models trained before the other kinds)
+    are the same seed for seed: sums recorded with the generator before the kinds were added."""
+    recorded = {0: (287909.24970436096, 6338899, 7766219), 1: (93944.50551891327, 7861233, 7603019)}
+    for seed, (disparity, left, right) in recorded.items():
+        scene = generator.render(seed)
+        assert scene.kind == "layers" and not scene.thin_structure.any()
+        assert scene.disparity.astype(np.float64).sum() == pytest.approx(disparity, rel=1e-9)
+        assert (int(scene.left.astype(np.int64).sum()), int(scene.right.astype(np.int64).sum())) == (left, right)
+    records = synthetic_records(None, "eval", num_samples=1, height=224, width=512, max_disparity=112)
+    assert records[0]["synthetic_scene"] == (
+        '{"seed": [1, 0], "config": {"height": 224, "width": 512, "max_disparity": 112.0, '
+        '"min_disparity_range": 24.0}, "texture_dir": null}'
+    )
+
+
+def test_curved_surfaces_have_per_pixel_disparity():
+    scene = kind_generator("curved").render(1, photometric=False)
+    curved = 0
+    rows, cols = np.mgrid[0 : CONFIG.height, 0 : CONFIG.width]
+    for index in np.unique(scene.left_layers):
+        region = interior(scene.left_layers == index, 1) & (scene.left_layers == index)
+        if region.sum() < 50:
+            continue
+        design = np.stack([cols[region], rows[region], np.ones(region.sum())], 1).astype(np.float64)
+        target = scene.disparity[region].astype(np.float64)
+        residual = target - design @ np.linalg.lstsq(design, target, rcond=None)[0]
+        curved += np.abs(residual).max() > 0.2  # no plane fits this layer's disparity
+    assert curved >= 1
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_thin_structures_are_one_to_a_few_pixels_wide_and_nearer_than_the_background(seed):
+    scene = kind_generator("thin").render(seed, photometric=False)
+    thin = scene.thin_structure
+    assert thin.sum() > 100
+    # No 6 x 6 square fits inside any thin structure (strokes of 1-4 px, crossings included) ...
+    for index in np.unique(scene.left_layers[thin]):
+        layer = (scene.left_layers == index).astype(np.uint8)
+        assert not cv2.erode(layer, np.ones((6, 6), np.uint8)).any()
+    # ... but they are there in both views, in front of a far background.
+    assert (scene.disparity[thin].mean()) > 2 * scene.disparity[scene.left_layers == 0].mean()
+    assert np.isin(scene.right_layers, np.unique(scene.left_layers[thin])).sum() > 0.5 * thin.sum()
+
+
+def test_camera_effects_change_each_view_on_its_own_and_never_the_geometry():
+    plain = kind_generator("layers", camera_effects=False)
+    camera = kind_generator("layers")
+    with_effects, without = camera.render(5), plain.render(5)
+    np.testing.assert_array_equal(with_effects.disparity, without.disparity)
+    left_change = with_effects.left.astype(np.float32) - without.left
+    right_change = with_effects.right.astype(np.float32) - without.right
+    assert np.abs(left_change).mean() > 1 and np.abs(right_change).mean() > 1
+    assert np.abs(left_change - right_change).mean() > 1
+
+
+def test_kinds_mix_draws_every_kind_and_its_evaluation_split_interleaves_held_out_seeds():
+    mix = SyntheticStereoGenerator(dataclasses.replace(CONFIG, **SCENE_MIXES["kinds"]))
+    assert {mix.render((0, index)).kind for index in range(24)} == set(SCENE_KINDS)
+    records = synthetic_records(None, "eval", num_samples=2 * len(SCENE_KINDS), scene_mix="kinds")
+    frame_ids = [record["frame_id"] for record in records]
+    assert frame_ids[: len(SCENE_KINDS)] == [f"eval/{kind}/000000" for kind in SCENE_KINDS]
+    first_model = synthetic_records(None, "eval", num_samples=2)
+    assert records[0]["synthetic_scene"] == first_model[0]["synthetic_scene"]  # the old validation scene
+    assert records[len(SCENE_KINDS)]["synthetic_scene"] == first_model[1]["synthetic_scene"]
+    train = synthetic_records(None, "train", num_samples=3, scene_mix="kinds")
+    assert [json.loads(record["synthetic_scene"])["seed"] for record in train] == [[0, 0], [0, 1], [0, 2]]
+    with pytest.raises(ValueError, match="scene mix"):
+        synthetic_records(None, "eval", num_samples=1, scene_mix="planes")
+
+
 def test_seeds_reproduce_and_photometry_changes_only_the_images(generator):
     first, again, other = generator.render(3), generator.render(3), generator.render(4)
     for name in ("left", "right", "disparity", "noc_valid", "left_layers"):
@@ -155,6 +244,10 @@ def test_config_refuses_impossible_scenes():
         SyntheticSceneConfig(max_disparity=10.0, min_disparity_range=20.0)
     with pytest.raises(ValueError, match="texture_probs"):
         SyntheticSceneConfig(texture_probs=(1.0, 0.0))
+    with pytest.raises(ValueError, match="scene_kinds"):
+        SyntheticSceneConfig(scene_kinds=(0.0,) * len(SCENE_KINDS))
+    with pytest.raises(ValueError, match="disparity_fraction"):
+        SyntheticSceneConfig(disparity_fraction=(0.2, 0.1))
 
 
 def test_records_decode_like_any_dataset_and_splits_never_share_a_scene():

@@ -262,8 +262,8 @@ DATASET_READERS: dict[str, Callable[..., list[dict]]] = {
 }
 """Dataset name -> reader `(root, split, **options) -> records`. Options: `eval_every` (KITTI), `pass_name`
 (SceneFlow: `"finalpass"` or `"cleanpass"`), `resolution` (Middlebury's MiddEval3: `"F"`, `"H"` or `"Q"`),
-`num_samples`, `height`, `width`, `max_disparity` (synthetic scenes, rendered on the fly; the root, which may be
-None, is an optional folder of extra texture photographs)."""
+`num_samples`, `height`, `width`, `max_disparity`, `scene_mix` (synthetic scenes, rendered on the fly; the root,
+which may be None, is an optional folder of extra texture photographs)."""
 
 
 def reader_options(
@@ -273,6 +273,7 @@ def reader_options(
     synthetic_size: tuple[int, int] = (320, 640),
     synthetic_num_samples: int | None = None,
     synthetic_max_disparity: float = 128.0,
+    synthetic_scene_mix: str = "layers",
 ) -> dict[str, Any]:
     """The options of [`DATASET_READERS`] that dataset `name` takes, from the scripts' common flags."""
     synthetic = {
@@ -280,6 +281,7 @@ def reader_options(
         "width": synthetic_size[1],
         "num_samples": synthetic_num_samples,
         "max_disparity": synthetic_max_disparity,
+        "scene_mix": synthetic_scene_mix,
     }
     return {
         "sceneflow": {"pass_name": sceneflow_pass},

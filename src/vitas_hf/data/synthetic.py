@@ -65,6 +65,19 @@ PHOTO_TEXTURES = (
 """scikit-image's bundled photographs used as textures. Never `stereo_motorcycle`: it is an evaluation pair."""
 
 TEXTURE_KINDS = ("photo", "noise", "stripes", "checkers", "flat")
+SCENE_KINDS = ("layers", "curved", "thin", "edges", "untextured")
+"""What a scene is made of: `layers`, planar objects of every shape (the generator of the first model); `curved`,
+spheres, cylinders and tilted paraboloids with per-pixel disparity, on a background that may curve too; `thin`,
+rods, wires, grids, fences and wheels of spokes 1-4 px wide in front of a far background; `edges`, large objects
+whose texture continues the background's, so that only the depth jumps at their edges; `untextured`, flat,
+striped and checkered surfaces (no unique match, or repeated ones)."""
+UNTEXTURED_TEXTURE_PROBS = (0.05, 0.1, 0.25, 0.2, 0.4)
+"""`texture_probs` of the `untextured` scenes."""
+THIN_KINDS = ("rod", "wire", "grid", "fence", "spokes")
+CURVED_KINDS = ("sphere", "cylinder", "paraboloid")
+MAX_RELIEF_GRADIENT = 0.45
+"""Largest horizontal disparity gradient of a curved surface's relief (px per px): with a slant up to 0.5 the
+right view's inverse mapping `x_left = x_right + d(x_left, y)` stays a contraction, solved by fixed-point steps."""
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 
@@ -86,6 +99,13 @@ class SyntheticSceneConfig:
         texture_probs: probabilities of the texture kinds `photo`, `noise`, `stripes`, `checkers`, `flat`
             (photo falls back to noise when no photograph is available).
         photometric: give each view its own gain, gamma, blur and noise.
+        scene_kinds: weights of the [`SCENE_KINDS`] a scene is drawn from (default: `layers` only, the scenes of
+            the first model, seed for seed).
+        camera_effects: give each view its own camera on top of `photometric`: exposure, vignetting, blur (also
+            motion blur), signal-dependent noise and JPEG compression, each drawn per view.
+        disparity_fraction: (min, max) of a scene's largest disparity as a fraction of the width, drawn
+            log-uniformly and clipped to `[min_disparity_range, max_disparity]` (Middlebury at quarter size reaches
+            about 0.08 of its width, KITTI about 0.15); None: uniform in `[min_disparity_range, max_disparity]`.
     """
 
     height: int = 320
@@ -100,8 +120,19 @@ class SyntheticSceneConfig:
     max_ground_slope: float = 0.6
     texture_probs: tuple[float, ...] = (0.45, 0.25, 0.1, 0.08, 0.12)
     photometric: bool = True
+    scene_kinds: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 0.0)
+    camera_effects: bool = False
+    disparity_fraction: tuple[float, float] | None = None
 
     def __post_init__(self):
+        for name in ("num_objects", "object_size", "texture_probs", "scene_kinds", "disparity_fraction"):
+            value = getattr(self, name)
+            if value is not None:  # records carry configs as JSON, where tuples come back as lists
+                object.__setattr__(self, name, tuple(value))
+        if len(self.scene_kinds) != len(SCENE_KINDS) or min(self.scene_kinds) < 0 or sum(self.scene_kinds) <= 0:
+            raise ValueError(f"scene_kinds needs {len(SCENE_KINDS)} non-negative weights for {SCENE_KINDS}")
+        if self.disparity_fraction is not None and not 0 < self.disparity_fraction[0] <= self.disparity_fraction[1]:
+            raise ValueError(f"disparity_fraction needs 0 < min <= max, got {self.disparity_fraction}")
         if self.height < 16 or self.width < 16:
             raise ValueError(f"synthetic scenes need at least 16x16 pixels, got {self.height}x{self.width}")
         if not 0 < self.min_disparity_range <= self.max_disparity:
@@ -133,6 +164,8 @@ class SyntheticStereoScene:
         valid: (H, W) bool, everywhere True.
         noc_valid: (H, W) bool, True where the left pixel's point is seen, on the same layer, in the right view.
         left_layers, right_layers: (H, W) int16 index of the front-most layer (0 = background, higher = nearer).
+        thin_structure: (H, W) bool, True where the left view's front-most layer is a thin structure (1-4 px).
+        kind: the scene's kind, one of [`SCENE_KINDS`].
     """
 
     left: np.ndarray
@@ -142,17 +175,32 @@ class SyntheticStereoScene:
     noc_valid: np.ndarray
     left_layers: np.ndarray
     right_layers: np.ndarray
+    thin_structure: np.ndarray
+    kind: str
 
 
 @dataclass
 class _Layer:
-    """A layer in left-view coordinates: a box `[y0, y0 + h) x [x0, x0 + w)`, its mask, texture and plane."""
+    """
+    A layer in left-view coordinates: a box `[y0, y0 + h) x [x0, x0 + w)`, its mask, texture and disparity, a plane
+    plus (curved surfaces) a relief: `d = a * x + b * y + c + relief[y - y0, x - x0]`.
+    """
 
     y0: int
     x0: int
     mask: np.ndarray  # (h, w) float32 coverage in [0, 1]
     texture: np.ndarray  # (h, w, 3) float32 in [0, 255]
     plane: tuple[float, float, float]  # (a, b, c): d = a * x + b * y + c in global left coordinates
+    relief: np.ndarray | None = None  # (h, w) float32 disparity added to the plane's; None: planar
+    thin: bool = False  # a thin structure (rod, wire, grid, fence, spokes)
+
+    def disparity(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """The disparity at global left coordinates `rows` (h, 1) and `cols` (1, w') of the box (w' <= w)."""
+        a, b, c = self.plane
+        planar = a * cols + b * rows + c
+        if self.relief is None:
+            return planar
+        return planar + self.relief[:, : cols.shape[1]]
 
 
 @functools.lru_cache(maxsize=8)
@@ -209,9 +257,13 @@ class SyntheticStereoGenerator:
         per-view photometric change (the geometry and textures do not depend on it).
         """
         config = self.config
-        geometry_seed, photometric_seed = np.random.SeedSequence(seed).spawn(2)
+        geometry_seed, photometric_seed, kind_seed, camera_seed = np.random.SeedSequence(seed).spawn(4)
         rng = np.random.default_rng(geometry_seed)
-        layers = self._scene_layers(rng)
+        kind = SCENE_KINDS[0]
+        if any(config.scene_kinds[1:]):
+            weights = np.asarray(config.scene_kinds, dtype=np.float64)
+            kind = SCENE_KINDS[np.random.default_rng(kind_seed).choice(len(SCENE_KINDS), p=weights / weights.sum())]
+        layers = self._scene_layers(rng, kind)
         height, width = config.height, config.width
         left, left_disparity, left_layers = self._composite_left(layers)
         right, right_layers = self._composite_right(layers)
@@ -226,6 +278,10 @@ class SyntheticStereoGenerator:
         if config.photometric if photometric is None else photometric:
             photo_rng = np.random.default_rng(photometric_seed)
             left, right = _photometric_change(left, photo_rng), _photometric_change(right, photo_rng)
+            if config.camera_effects:
+                camera_rng = np.random.default_rng(camera_seed)
+                left, right = _camera_effects(left, camera_rng), _camera_effects(right, camera_rng)
+        thin_layers = np.array([layer.thin for layer in layers])
         return SyntheticStereoScene(
             left=np.clip(np.rint(left), 0, 255).astype(np.uint8),
             right=np.clip(np.rint(right), 0, 255).astype(np.uint8),
@@ -234,27 +290,67 @@ class SyntheticStereoGenerator:
             noc_valid=noc_valid,
             left_layers=left_layers,
             right_layers=right_layers,
+            thin_structure=thin_layers[left_layers],
+            kind=kind,
         )
 
     # Scene layout ---------------------------------------------------------------------------------------------------
 
-    def _scene_layers(self, rng: np.random.Generator) -> list[_Layer]:
+    def _scene_layers(self, rng: np.random.Generator, kind: str = "layers") -> list[_Layer]:
+        """The layers of a scene of `kind`, far to near. The `layers` kind draws exactly what the first model's
+        generator drew (the same seed gives the same scene); the others change what is drawn after the sizes."""
         config = self.config
         height, width = config.height, config.width
-        scene_max = rng.uniform(config.min_disparity_range, config.max_disparity)
+        if config.disparity_fraction is None:
+            scene_max = rng.uniform(config.min_disparity_range, config.max_disparity)
+        else:
+            fraction = np.exp(rng.uniform(*np.log(config.disparity_fraction)))
+            scene_max = float(np.clip(fraction * width, config.min_disparity_range, config.max_disparity))
         # Background: a plane over the whole canvas (the right view sees up to `scene_max` px beyond the left's edge).
         canvas_width = width + math.ceil(scene_max) + 2
-        background_disparity = rng.uniform(0.0, 0.35) * scene_max
+        far = 0.12 if kind == "thin" else 0.35  # thin structures stand in front of a far background
+        background_disparity = rng.uniform(0.0, far) * scene_max
         background_plane = self._plane(rng, (height / 2, width / 2), background_disparity, (0, 0.5 * scene_max))
+        texture_probs = UNTEXTURED_TEXTURE_PROBS if kind == "untextured" else None
         layers = [_Layer(0, 0, np.ones((height, canvas_width), np.float32), None, background_plane)]
-        layers[0].texture = self._texture(rng, (height, canvas_width))
-        if rng.random() < config.ground_prob:
+        layers[0].texture = self._texture(rng, (height, canvas_width), texture_probs)
+        if kind == "curved" and rng.random() < 0.5:
+            layers[0] = self._curved_background(rng, layers[0], (0, 0.5 * scene_max))
+        # No ground under thin structures (a far background only) or under edges (their texture is the background's).
+        if rng.random() < config.ground_prob and kind in ("layers", "curved", "untextured"):
             layers.append(self._ground_layer(rng, background_plane, scene_max, canvas_width))
-        support = [layer.plane for layer in layers]
+        if kind == "layers":
+            return layers + self._planar_objects(rng, layers, scene_max, canvas_width)
+        if kind == "edges":
+            objects = self._edge_objects(rng, layers, scene_max, canvas_width)
+        else:
+            count = {"curved": (4, 16), "thin": (2, 8), "untextured": (8, 25)}[kind]
+            objects = self._planar_objects(rng, layers, scene_max, canvas_width, count, texture_probs)
+        if kind == "curved":
+            objects += self._curved_objects(rng, layers, scene_max, canvas_width)
+        elif kind == "thin":
+            objects += self._thin_objects(rng, layers, scene_max, canvas_width)
+        # Far to near (the painter's order) by each layer's median disparity.
+        return layers + sorted(objects, key=lambda layer: float(np.median(self._layer_disparity(layer))))
 
+    def _planar_objects(
+        self,
+        rng: np.random.Generator,
+        support_layers: list[_Layer],
+        scene_max: float,
+        canvas_width: int,
+        count: tuple[int, int] | None = None,
+        texture_probs: tuple[float, ...] | None = None,
+    ) -> list[_Layer]:
+        """`config.num_objects` (or `count`) planar objects of every shape in front of `support_layers`, far to
+        near."""
+        config = self.config
+        height, width = config.height, config.width
+        support = [layer.plane for layer in support_layers]
         objects = []
         short_side = min(height, width)
-        for _ in range(rng.integers(config.num_objects[0], config.num_objects[1] + 1)):
+        count = config.num_objects if count is None else count
+        for _ in range(rng.integers(count[0], count[1] + 1)):
             low, high = np.log(config.object_size)
             size = short_side * np.exp(rng.uniform(low, high)) * rng.uniform(0.6, 1.4, size=2)
             box_h, box_w = max(3, int(size[0])), max(3, int(size[1]))
@@ -264,6 +360,7 @@ class SyntheticStereoGenerator:
             floor = min(max(self._plane_value(plane, centre) for plane in support), scene_max)
             disparity = rng.uniform(floor, scene_max)
             objects.append((disparity, y0, x0, box_h, box_w, centre))
+        layers = []
         for disparity, y0, x0, box_h, box_w, centre in sorted(objects):  # far to near: the painter's order
             mask = _object_mask(rng, box_h, box_w)
             y1, x1 = min(y0 + box_h, height), min(x0 + box_w, canvas_width)
@@ -272,7 +369,138 @@ class SyntheticStereoGenerator:
             if mask.size == 0 or mask.max() < 0.5:
                 continue
             plane = self._plane(rng, centre, disparity, (0, scene_max))
-            layers.append(_Layer(y0, x0, mask, self._texture(rng, mask.shape), plane))
+            layers.append(_Layer(y0, x0, mask, self._texture(rng, mask.shape, texture_probs), plane))
+        return layers
+
+    def _place(
+        self, rng: np.random.Generator, size: tuple[int, int], canvas_width: int
+    ) -> tuple[int, int, tuple[float, float]]:
+        """A random box of `size` (h, w) overlapping the canvas: its corner (y0, x0) and centre."""
+        box_h, box_w = size
+        y0 = int(rng.integers(-box_h // 2, self.config.height - box_h // 2))
+        x0 = int(rng.integers(-box_w // 2, canvas_width - box_w // 2))
+        return y0, x0, (y0 + box_h / 2, x0 + box_w / 2)
+
+    def _clipped(
+        self, y0: int, x0: int, arrays: list[np.ndarray], canvas_width: int
+    ) -> tuple[int, int, list[np.ndarray]] | None:
+        """A box's arrays (its mask first) cut to the canvas, or None when the mask covers nothing there."""
+        box_h, box_w = arrays[0].shape[:2]
+        y1, x1 = min(y0 + box_h, self.config.height), min(x0 + box_w, canvas_width)
+        window = np.s_[max(0, -y0) : y1 - y0, max(0, -x0) : x1 - x0]
+        arrays = [np.ascontiguousarray(array[window]) for array in arrays]
+        if arrays[0].size == 0 or arrays[0].max() < 0.5:
+            return None
+        return max(0, y0), max(0, x0), arrays
+
+    def _support_disparity(self, support_layers: list[_Layer], centre: tuple[float, float], scene_max: float) -> float:
+        """The largest disparity of the support planes (background, ground) at `centre`, at most `scene_max`."""
+        return min(max(self._plane_value(layer.plane, centre) for layer in support_layers), scene_max)
+
+    def _curved_objects(
+        self, rng: np.random.Generator, support_layers: list[_Layer], scene_max: float, canvas_width: int
+    ) -> list[_Layer]:
+        """Spheres, cylinders and tilted paraboloids (per-pixel disparity) in front of the support layers."""
+        short_side = min(self.config.height, self.config.width)
+        layers = []
+        for _ in range(rng.integers(3, 10)):
+            shape = CURVED_KINDS[rng.integers(len(CURVED_KINDS))]
+            size = short_side * np.exp(rng.uniform(np.log(0.12), np.log(0.7))) * rng.uniform(0.7, 1.3, size=2)
+            box_h, box_w = max(8, int(size[0])), max(8, int(size[1]))
+            y0, x0, centre = self._place(rng, (box_h, box_w), canvas_width)
+            ys, xs = np.mgrid[-1 : 1 : box_h * 1j, -1 : 1 : box_w * 1j].astype(np.float32)
+            if shape == "sphere":
+                mask = _object_mask(rng, box_h, box_w, "ellipse")
+                profile = np.sqrt(1 - np.minimum(xs**2 + ys**2, 0.95))
+            elif shape == "cylinder":
+                mask, across = _band_mask(rng, box_h, box_w)
+                profile = np.sqrt(1 - np.minimum(across**2, 0.95))
+            else:
+                mask = _object_mask(rng, box_h, box_w, ("polygon", "ellipse", "blob")[rng.integers(3)])
+                profile = _paraboloid(rng, xs, ys)
+            relief = _relief(rng, profile, 0.5 * min(box_h, box_w))
+            texture = self._texture(rng, (box_h, box_w))
+            disparity = rng.uniform(self._support_disparity(support_layers, centre, scene_max), scene_max)
+            plane = self._plane(rng, centre, disparity, (0, scene_max))
+            clipped = self._clipped(y0, x0, [mask, texture, relief], canvas_width)
+            if clipped is not None:
+                (y0, x0, (mask, texture, relief)) = clipped
+                layers.append(self._within_range(_Layer(y0, x0, mask, texture, plane, relief), (0, scene_max)))
+        return layers
+
+    def _curved_background(self, rng: np.random.Generator, layer: _Layer, limits: tuple[float, float]) -> _Layer:
+        """The background `layer` bent into a tilted paraboloid (a bowl, a dome or a saddle)."""
+        height, width = layer.mask.shape
+        ys, xs = np.mgrid[-1 : 1 : height * 1j, -1 : 1 : width * 1j].astype(np.float32)
+        layer.relief = _relief(rng, _paraboloid(rng, xs, ys), 0.5 * (limits[1] - limits[0]))
+        return self._within_range(layer, limits)
+
+    def _within_range(self, layer: _Layer, limits: tuple[float, float]) -> _Layer:
+        """`layer` with its curved disparity moved (and flattened, when deeper than the range) into `limits`."""
+        planar = _Layer(layer.y0, layer.x0, layer.mask, layer.texture, layer.plane)
+        planar_span = float(np.ptp(self._layer_disparity(planar)))
+        span = float(np.ptp(self._layer_disparity(layer)))
+        if span > limits[1] - limits[0] and layer.relief is not None:
+            layer.relief = layer.relief * max(0.0, limits[1] - limits[0] - planar_span) / max(span, 1e-6)
+        disparity = self._layer_disparity(layer)
+        shift = max(0.0, limits[0] - float(disparity.min())) + min(0.0, limits[1] - float(disparity.max()))
+        a, b, c = layer.plane
+        layer.plane = (a, b, c + shift)
+        return layer
+
+    @staticmethod
+    def _layer_disparity(layer: _Layer) -> np.ndarray:
+        """`layer`'s (h, w) disparity over its box."""
+        height, width = layer.mask.shape
+        rows = np.arange(layer.y0, layer.y0 + height, dtype=np.float32)[:, None]
+        cols = np.arange(layer.x0, layer.x0 + width, dtype=np.float32)[None, :]
+        return layer.disparity(rows, cols)
+
+    def _thin_objects(
+        self, rng: np.random.Generator, support_layers: list[_Layer], scene_max: float, canvas_width: int
+    ) -> list[_Layer]:
+        """Rods, wires, grids, fences and wheels of spokes, 1-4 px wide, at the nearer half of the range."""
+        height, width = self.config.height, self.config.width
+        layers = []
+        for _ in range(rng.integers(4, 14)):
+            shape = THIN_KINDS[rng.integers(len(THIN_KINDS))]
+            scale = rng.uniform(0.3, 1.0) if shape in ("grid", "fence", "spokes") else rng.uniform(0.5, 1.2)
+            box_h = max(8, int(height * scale * rng.uniform(0.6, 1.2)))
+            box_w = max(8, int(min(width, canvas_width) * scale * rng.uniform(0.3, 0.9)))
+            y0, x0, centre = self._place(rng, (box_h, box_w), canvas_width)
+            mask = _thin_mask(rng, box_h, box_w, shape)
+            texture = self._texture(rng, (box_h, box_w))
+            floor = self._support_disparity(support_layers, centre, scene_max)
+            disparity = rng.uniform(max(floor, 0.4 * scene_max), scene_max) if floor < scene_max else scene_max
+            plane = self._plane(rng, centre, disparity, (0, scene_max))
+            clipped = self._clipped(y0, x0, [mask, texture], canvas_width)
+            if clipped is not None:
+                (y0, x0, (mask, texture)) = clipped
+                layers.append(_Layer(y0, x0, mask, texture, plane, thin=True))
+        return layers
+
+    def _edge_objects(
+        self, rng: np.random.Generator, support_layers: list[_Layer], scene_max: float, canvas_width: int
+    ) -> list[_Layer]:
+        """Large straight-edged objects cut out of the background's own texture at their place in the left view:
+        the texture continues across their edges there, and only the disparity jumps."""
+        short_side = min(self.config.height, self.config.width)
+        background = support_layers[0].texture
+        layers = []
+        for _ in range(rng.integers(3, 9)):
+            size = short_side * rng.uniform(0.2, 0.8, size=2)
+            box_h, box_w = max(8, int(size[0])), max(8, int(size[1]))
+            y0, x0, centre = self._place(rng, (box_h, box_w), canvas_width)
+            mask = _object_mask(rng, box_h, box_w, "polygon")
+            floor = self._support_disparity(support_layers, centre, scene_max)
+            disparity = rng.uniform(floor + 0.3 * (scene_max - floor), scene_max)
+            plane = self._plane(rng, centre, disparity, (0, scene_max))
+            shade = rng.uniform(0.9, 1.1) if rng.random() < 0.5 else 1.0  # a slight shade, or none: the edge
+            clipped = self._clipped(y0, x0, [mask], canvas_width)  # barely shows in the left view, or not at all
+            if clipped is not None:
+                (y0, x0, (mask,)) = clipped
+                texture = background[y0 : y0 + mask.shape[0], x0 : x0 + mask.shape[1]]
+                layers.append(_Layer(y0, x0, mask, np.clip(texture * shade, 0, 255), plane))
         return layers
 
     def _ground_layer(
@@ -331,9 +559,12 @@ class SyntheticStereoGenerator:
 
     # Textures -------------------------------------------------------------------------------------------------------
 
-    def _texture(self, rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
-        """A (h, w, 3) float32 texture in [0, 255], band-limited a little so that bilinear resampling is faithful."""
-        probs = np.asarray(self.config.texture_probs, dtype=np.float64)
+    def _texture(
+        self, rng: np.random.Generator, shape: tuple[int, int], texture_probs: tuple[float, ...] | None = None
+    ) -> np.ndarray:
+        """A (h, w, 3) float32 texture in [0, 255], band-limited a little so that bilinear resampling is faithful;
+        its kind drawn with `texture_probs` (default: the config's)."""
+        probs = np.asarray(texture_probs or self.config.texture_probs, dtype=np.float64)
         kind = TEXTURE_KINDS[rng.choice(len(TEXTURE_KINDS), p=probs / probs.sum())]
         if kind == "photo" and not self.photos:
             kind = "noise"
@@ -382,8 +613,8 @@ class SyntheticStereoGenerator:
             mask, texture = layer.mask[:, : x1 - layer.x0], layer.texture[:, : x1 - layer.x0]
             image[window] += mask[..., None] * (texture - image[window])
             front = mask > 0.5
-            a, b, c = layer.plane
-            disparity[window] = np.where(front, a * xs[window] + b * ys[window] + c, disparity[window])
+            layer_disparity = layer.disparity(ys[window][:, :1], xs[window][:1])
+            disparity[window] = np.where(front, layer_disparity, disparity[window])
             layer_index[window] = np.where(front, index, layer_index[window])
         return image, disparity, layer_index
 
@@ -395,14 +626,19 @@ class SyntheticStereoGenerator:
             h, w = layer.mask.shape
             a, b, c = layer.plane
             rows = np.arange(layer.y0, layer.y0 + h, dtype=np.float32)
-            # The box's right-view columns: x_right = x_left - d, with d over the box's corners.
-            corner_d = [a * x + b * y + c for x in (layer.x0, layer.x0 + w) for y in (rows[0], rows[-1])]
+            # The box's right-view columns: x_right = x_left - d, with d over the box's corners (its range when curved).
+            if layer.relief is None:
+                corner_d = [a * x + b * y + c for x in (layer.x0, layer.x0 + w) for y in (rows[0], rows[-1])]
+            else:
+                corner_d = [float(d) for d in _extremes(self._layer_disparity(layer))]
             xr0 = max(0, math.floor(layer.x0 - max(corner_d)) - 1)
             xr1 = min(width, math.ceil(layer.x0 + w - min(corner_d)) + 1)
             if xr1 <= xr0:
                 continue
             right_x = np.arange(xr0, xr1, dtype=np.float32)[None, :]
             left_x = (right_x + b * rows[:, None] + c) / (1 - a)
+            if layer.relief is not None:
+                left_x = _solve_curved_inverse(layer, right_x, rows[:, None], left_x)
             map_x = np.ascontiguousarray(left_x - layer.x0, dtype=np.float32)
             map_y = np.ascontiguousarray(np.broadcast_to((rows - layer.y0)[:, None], map_x.shape), dtype=np.float32)
             mask = cv2.remap(layer.mask, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
@@ -443,10 +679,122 @@ def _noise_texture(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarr
     return rng.uniform(60, 200, size=3).astype(np.float32) + rng.uniform(30, 110) * texture
 
 
-def _object_mask(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
-    """A (height, width) float32 coverage mask of a random shape, anti-aliased at its edges."""
+def _extremes(array: np.ndarray) -> tuple[float, float]:
+    return float(array.min()), float(array.max())
+
+
+def _solve_curved_inverse(layer: _Layer, right_x: np.ndarray, rows: np.ndarray, left_x: np.ndarray) -> np.ndarray:
+    """
+    The left-view columns `x_left` (h, w') of a curved `layer` seen at right-view columns `right_x` (1, w') on
+    `rows` (h, 1): the solution of `x_left = x_right + d(x_left, y)`, by fixed-point steps from the planar
+    solution `left_x` (a contraction: the disparity's horizontal gradient stays below 0.6 in magnitude, see
+    [`MAX_RELIEF_GRADIENT`]). Outside the box the relief continues its edge values.
+    """
+    a, b, c = layer.plane
+    map_y = np.ascontiguousarray(np.broadcast_to(rows - layer.y0, left_x.shape), dtype=np.float32)
+    for _ in range(40):
+        relief = cv2.remap(
+            layer.relief,
+            np.ascontiguousarray(left_x - layer.x0, dtype=np.float32),
+            map_y,
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+        updated = right_x + a * left_x + b * rows + c + relief
+        converged = np.abs(updated - left_x).max() < 1e-4
+        left_x = updated
+        if converged:
+            break
+    return left_x
+
+
+def _relief(rng: np.random.Generator, profile: np.ndarray, max_depth: float) -> np.ndarray:
+    """`profile` (h, w) scaled to a bulge of up to `max_depth` px, then flattened until its horizontal gradient is
+    at most [`MAX_RELIEF_GRADIENT`]; float32, its smallest value 0."""
+    relief = (rng.uniform(0.2, 1.0) * max_depth * (profile - profile.min())).astype(np.float32)
+    gradient = float(np.abs(np.diff(relief, axis=1)).max()) if relief.shape[1] > 1 else 0.0
+    if gradient > MAX_RELIEF_GRADIENT:
+        relief *= MAX_RELIEF_GRADIENT / gradient
+    return relief
+
+
+def _paraboloid(rng: np.random.Generator, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """A paraboloid over normalised coordinates `xs`, `ys` in [-1, 1]: a bowl, a dome or a saddle, rotated."""
+    angle = rng.uniform(0, np.pi)
+    u = xs * math.cos(angle) + ys * math.sin(angle)
+    v = -xs * math.sin(angle) + ys * math.cos(angle)
+    return rng.uniform(-1, 1) * u**2 + rng.uniform(-1, 1) * v**2
+
+
+def _band_mask(rng: np.random.Generator, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """A cylinder's outline: a band through the box's centre at a random angle, and the signed distance across it
+    as a fraction of its half-width ((h, w) each, float32; |across| <= 1 inside the band)."""
+    angle = rng.uniform(0, np.pi)
+    half_width = rng.uniform(0.2, 0.45) * min(height, width)
+    ys, xs = np.mgrid[0:height, 0:width].astype(np.float32)
+    across = ((xs - width / 2) * -math.sin(angle) + (ys - height / 2) * math.cos(angle)) / half_width
+    mask = np.clip((1 - np.abs(across)) * half_width + 0.5, 0, 1)  # anti-aliased over about a pixel
+    return mask.astype(np.float32), across.astype(np.float32)
+
+
+def _thin_mask(rng: np.random.Generator, height: int, width: int, shape: str) -> np.ndarray:
+    """
+    A (height, width) float32 coverage mask of a thin structure, its strokes 1-4 px wide, anti-aliased: a `rod`
+    (a straight bar), a `wire` (a sagging curve), a `grid` (two sets of parallel bars), a `fence` (slats and a rail
+    or two) or `spokes` (a wheel's spokes from a hub to a rim; no solid hub).
+    """
     mask = np.zeros((height, width), np.uint8)
-    shape = rng.choice(["polygon", "ellipse", "ring", "blob", "bar", "wire"], p=[0.3, 0.2, 0.08, 0.2, 0.12, 0.1])
+    shift, scale = 4, 2**4  # cv2 drawing with 4 fractional bits, for sub-pixel vertices
+
+    def stroke(points: np.ndarray, thickness: int, closed: bool = False) -> None:
+        cv2.polylines(mask, [np.rint(points * scale).astype(np.int32)], closed, 255, thickness, cv2.LINE_AA, shift)
+
+    if shape == "rod":
+        angle = rng.uniform(0, np.pi)
+        direction = np.array([math.cos(angle), math.sin(angle)]) * (height + width)
+        centre = np.array([width / 2, height / 2])
+        stroke(np.stack([centre - direction, centre + direction]), int(rng.integers(1, 5)))
+    elif shape == "wire":
+        xs = np.linspace(0, width, 24)
+        sag = rng.uniform(0.05, 0.6) * height
+        ys = rng.uniform(0.1, 0.4) * height + sag * (1 - ((xs - width / 2) / (width / 2)) ** 2)
+        stroke(np.stack([xs, ys], 1), int(rng.integers(1, 3)))
+    elif shape in ("grid", "fence"):
+        angle = rng.uniform(-0.3, 0.3)  # slats (or the grid's first bars) near vertical
+        thickness = int(rng.integers(1, 5))
+        reach = height + width
+
+        def parallel_bars(angle: float, spacing: float) -> None:
+            direction = np.array([math.sin(angle), math.cos(angle)]) * reach
+            for offset in np.arange(-reach, reach, spacing) + rng.uniform(0, spacing):
+                foot = np.array([width / 2 + offset * math.cos(angle), height / 2 - offset * math.sin(angle)])
+                stroke(np.stack([foot - direction, foot + direction]), thickness)
+
+        parallel_bars(angle, rng.uniform(5, 30))
+        if shape == "grid":
+            parallel_bars(angle + np.pi / 2, rng.uniform(5, 30))
+        else:  # a rail or two across the slats
+            for row in rng.uniform(0.1, 0.9, size=int(rng.integers(1, 3))) * height:
+                stroke(np.array([[-width, row], [2 * width, row + rng.uniform(-0.1, 0.1) * height]]), thickness)
+    else:  # spokes
+        centre = np.array([width / 2, height / 2])
+        radius = np.array([width / 2, height / 2]) * 0.95
+        count = int(rng.integers(8, 37))
+        hub = rng.uniform(0.08, 0.2)
+        angles = rng.uniform(0, 2 * np.pi) + np.arange(count) * 2 * np.pi / count
+        for angle in angles:
+            unit = np.array([math.cos(angle), math.sin(angle)]) * radius
+            stroke(np.stack([centre + hub * unit, centre + unit]), int(rng.integers(1, 3)))
+        circle = np.stack([np.cos(t := np.linspace(0, 2 * np.pi, 90)), np.sin(t)], 1) * radius + centre
+        stroke(circle, int(rng.integers(2, 5)), closed=True)
+    return mask.astype(np.float32) / 255.0
+
+
+def _object_mask(rng: np.random.Generator, height: int, width: int, shape: str | None = None) -> np.ndarray:
+    """A (height, width) float32 coverage mask of a random shape (or of `shape`), anti-aliased at its edges."""
+    mask = np.zeros((height, width), np.uint8)
+    if shape is None:
+        shape = rng.choice(["polygon", "ellipse", "ring", "blob", "bar", "wire"], p=[0.3, 0.2, 0.08, 0.2, 0.12, 0.1])
     centre = (width / 2, height / 2)
     shift = 4  # cv2 drawing with 4 fractional bits, for sub-pixel vertices
     if shape == "polygon":
@@ -493,12 +841,62 @@ def _photometric_change(image: np.ndarray, rng: np.random.Generator) -> np.ndarr
     return image + rng.normal(0, rng.uniform(0, 4), size=image.shape)
 
 
+def _camera_effects(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """
+    One view's camera beyond [`_photometric_change`], each effect drawn for this view alone: exposure (with
+    clipping), vignetting, Gaussian or motion blur, signal-dependent noise and JPEG compression. (H, W, 3) float32
+    in [0, 255] in and out.
+    """
+    height, width = image.shape[:2]
+    image = np.clip(image, 0, 255).astype(np.float32)
+    if rng.random() < 0.5:
+        image = np.clip(image * 2.0 ** rng.uniform(-0.6, 0.6), 0, 255)
+    if rng.random() < 0.5:
+        ys, xs = np.mgrid[-1 : 1 : height * 1j, -1 : 1 : width * 1j].astype(np.float32)
+        cy, cx = rng.uniform(-0.2, 0.2, size=2)
+        image = image * (1 - rng.uniform(0.1, 0.5) * ((xs - cx) ** 2 + (ys - cy) ** 2) / 2)[..., None]
+    blur = rng.random()
+    if blur < 0.2:
+        image = cv2.GaussianBlur(image, (0, 0), rng.uniform(0.4, 1.5))
+    elif blur < 0.3:
+        length = int(rng.integers(3, 6))
+        kernel = np.zeros((length, length), np.float32)
+        kernel[length // 2] = 1.0 / length
+        if rng.random() < 0.5:
+            kernel = kernel.T
+        image = cv2.filter2D(image, -1, kernel)
+    if rng.random() < 0.5:  # shot noise: larger in brighter pixels
+        image = image + rng.normal(size=image.shape).astype(np.float32) * np.sqrt(image * rng.uniform(0.05, 0.5))
+    if rng.random() < 0.4:
+        quality = int(rng.integers(30, 96))
+        encoded = cv2.imencode(
+            ".jpg", np.clip(np.rint(image), 0, 255).astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, quality]
+        )[1]
+        image = cv2.imdecode(encoded, cv2.IMREAD_UNCHANGED).astype(np.float32)
+    return image
+
+
 # Records for the dataset readers ------------------------------------------------------------------------------------
 
 SYNTHETIC_SPLIT_KEYS = {"train": 0, "eval": 1}
 """Seeds of split `s`, example `i` are `(key[s], i)`: the splits never share a scene."""
+KIND_EVAL_KEY = 2
+"""Seeds of the evaluation scenes of a new kind `k` (an index of [`SCENE_KINDS`] > 0), example `i`: `(2, k, i)`."""
 DEFAULT_SPLIT_SIZES = {"train": 200_000, "eval": 48}
 """Scenes per split when `num_samples` is not given (training scenes are rendered on the fly: no storage)."""
+SCENE_MIXES = {
+    "layers": {},
+    "kinds": {
+        "scene_kinds": (0.25, 0.2, 0.25, 0.15, 0.15),
+        "camera_effects": True,
+        "disparity_fraction": (0.05, 0.22),
+    },
+}
+"""What `synthetic_records(scene_mix=...)` renders, as [`SyntheticSceneConfig`] fields: `layers`, the planar layered
+scenes of the first model (its validation scenes seed for seed); `kinds`, every [`SCENE_KINDS`] with per-view camera
+effects and a disparity range drawn as a fraction of the width. The `kinds` evaluation split interleaves, for each
+example `i`, the `layers` scene `(1, i)` (the first model's validation scene) with one scene of each new kind
+`(2, k, i)`, so that its first `5 n` records hold `n` scenes of each kind."""
 
 
 def synthetic_records(
@@ -508,38 +906,53 @@ def synthetic_records(
     height: int = 320,
     width: int = 640,
     max_disparity: float = 128.0,
+    scene_mix: str = "layers",
 ) -> list[dict]:
     """
     Records of synthetic scenes for [`~vitas_hf.data.datasets.load_stereo_records`]: `num_samples` scenes of
-    `split` ("train", "eval" or "all" = both), rendered when decoded. `root`, if not None, is a folder of extra
-    texture photographs.
+    `split` ("train", "eval" or "all" = both) of [`SCENE_MIXES`] `scene_mix`, rendered when decoded. `root`, if not
+    None, is a folder of extra texture photographs.
     """
+    if scene_mix not in SCENE_MIXES:
+        raise ValueError(f"unknown synthetic scene mix {scene_mix!r}; choose from {sorted(SCENE_MIXES)}")
+    base = {
+        "height": height,
+        "width": width,
+        "max_disparity": float(max_disparity),
+        "min_disparity_range": min(SyntheticSceneConfig.min_disparity_range, float(max_disparity)),
+    }
+    mixed = base | {k: list(v) if isinstance(v, tuple) else v for k, v in SCENE_MIXES[scene_mix].items()}
     splits = ("train", "eval") if split == "all" else (split,)
     records = []
+
+    def record(seed: list[int], config: dict, frame_id: str) -> dict:
+        scene = {"seed": seed, "config": config, "texture_dir": None if root is None else os.fspath(root)}
+        return {
+            **dict.fromkeys(("left_path", "right_path", "disparity_path", "noc_path", "noc_format")),
+            "disparity_format": "synthetic",
+            "sparse": False,
+            "dataset": "synthetic",
+            "frame_id": frame_id,
+            "ndisp": int(math.ceil(max_disparity)),
+            "synthetic_scene": json.dumps(scene),
+        }
+
     for name in splits:
         count = num_samples if num_samples is not None else DEFAULT_SPLIT_SIZES[name]
-        for index in range(count):
-            scene = {
-                "seed": [SYNTHETIC_SPLIT_KEYS[name], index],
-                "config": {
-                    "height": height,
-                    "width": width,
-                    "max_disparity": float(max_disparity),
-                    "min_disparity_range": min(SyntheticSceneConfig.min_disparity_range, float(max_disparity)),
-                },
-                "texture_dir": None if root is None else os.fspath(root),
-            }
-            records.append(
-                {
-                    **dict.fromkeys(("left_path", "right_path", "disparity_path", "noc_path", "noc_format")),
-                    "disparity_format": "synthetic",
-                    "sparse": False,
-                    "dataset": "synthetic",
-                    "frame_id": f"{name}/{index:06d}",
-                    "ndisp": int(math.ceil(max_disparity)),
-                    "synthetic_scene": json.dumps(scene),
-                }
-            )
+        if name == "train" or scene_mix == "layers":
+            config = base if name == "eval" else mixed
+            records += [record([SYNTHETIC_SPLIT_KEYS[name], i], config, f"{name}/{i:06d}") for i in range(count)]
+            continue
+        for i in range(count):  # the kinds' evaluation split: the first model's scene i, then each new kind's
+            kind = i % len(SCENE_KINDS)
+            index = i // len(SCENE_KINDS)
+            if kind == 0:
+                records.append(record([SYNTHETIC_SPLIT_KEYS[name], index], base, f"{name}/layers/{index:06d}"))
+            else:
+                weights = [float(k == kind) for k in range(len(SCENE_KINDS))]
+                seed = [KIND_EVAL_KEY, kind, index]
+                frame_id = f"{name}/{SCENE_KINDS[kind]}/{index:06d}"
+                records.append(record(seed, mixed | {"scene_kinds": weights}, frame_id))
     return records
 
 
@@ -583,6 +996,8 @@ def synthetic_iterable_dataset(
 
 __all__ = [
     "PHOTO_TEXTURES",
+    "SCENE_KINDS",
+    "SCENE_MIXES",
     "SyntheticSceneConfig",
     "SyntheticStereoGenerator",
     "SyntheticStereoScene",
