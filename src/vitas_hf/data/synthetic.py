@@ -68,7 +68,7 @@ TEXTURE_KINDS = ("photo", "noise", "stripes", "checkers", "flat")
 SCENE_KINDS = ("layers", "curved", "thin", "edges", "untextured")
 """What a scene is made of: `layers`, planar objects of every shape (the generator of the first model); `curved`,
 spheres, cylinders and tilted paraboloids with per-pixel disparity, on a background that may curve too; `thin`,
-rods, wires, grids, fences and wheels of spokes 1-4 px wide in front of a far background; `edges`, large objects
+rods, wires, grids, fences and wheels of spokes 1-5 px wide in front of a far background; `edges`, large objects
 whose texture continues the background's, so that only the depth jumps at their edges; `untextured`, flat,
 striped and checkered surfaces (no unique match, or repeated ones)."""
 UNTEXTURED_TEXTURE_PROBS = (0.05, 0.1, 0.25, 0.2, 0.4)
@@ -164,7 +164,7 @@ class SyntheticStereoScene:
         valid: (H, W) bool, everywhere True.
         noc_valid: (H, W) bool, True where the left pixel's point is seen, on the same layer, in the right view.
         left_layers, right_layers: (H, W) int16 index of the front-most layer (0 = background, higher = nearer).
-        thin_structure: (H, W) bool, True where the left view's front-most layer is a thin structure (1-4 px).
+        thin_structure: (H, W) bool, True where the left view's front-most layer is a thin structure (1-5 px).
         kind: the scene's kind, one of [`SCENE_KINDS`].
     """
 
@@ -257,12 +257,9 @@ class SyntheticStereoGenerator:
         per-view photometric change (the geometry and textures do not depend on it).
         """
         config = self.config
-        geometry_seed, photometric_seed, kind_seed, camera_seed = np.random.SeedSequence(seed).spawn(4)
+        geometry_seed, photometric_seed, _, camera_seed = np.random.SeedSequence(seed).spawn(4)
         rng = np.random.default_rng(geometry_seed)
-        kind = SCENE_KINDS[0]
-        if any(config.scene_kinds[1:]):
-            weights = np.asarray(config.scene_kinds, dtype=np.float64)
-            kind = SCENE_KINDS[np.random.default_rng(kind_seed).choice(len(SCENE_KINDS), p=weights / weights.sum())]
+        kind = self.scene_kind(seed)
         layers = self._scene_layers(rng, kind)
         height, width = config.height, config.width
         left, left_disparity, left_layers = self._composite_left(layers)
@@ -293,6 +290,14 @@ class SyntheticStereoGenerator:
             thin_structure=thin_layers[left_layers],
             kind=kind,
         )
+
+    def scene_kind(self, seed: int | tuple[int, ...]) -> str:
+        """The kind of the scene of `seed` (drawn from its own stream: `layers` alone draws nothing)."""
+        weights = np.asarray(self.config.scene_kinds, dtype=np.float64)
+        if not weights[1:].any():
+            return SCENE_KINDS[0]
+        kind_seed = np.random.SeedSequence(seed).spawn(4)[2]
+        return SCENE_KINDS[np.random.default_rng(kind_seed).choice(len(SCENE_KINDS), p=weights / weights.sum())]
 
     # Scene layout ---------------------------------------------------------------------------------------------------
 
@@ -459,7 +464,7 @@ class SyntheticStereoGenerator:
     def _thin_objects(
         self, rng: np.random.Generator, support_layers: list[_Layer], scene_max: float, canvas_width: int
     ) -> list[_Layer]:
-        """Rods, wires, grids, fences and wheels of spokes, 1-4 px wide, at the nearer half of the range."""
+        """Rods, wires, grids, fences and wheels of spokes, 1-5 px wide, at the nearer half of the range."""
         height, width = self.config.height, self.config.width
         layers = []
         for _ in range(rng.integers(4, 14)):
@@ -739,7 +744,8 @@ def _band_mask(rng: np.random.Generator, height: int, width: int) -> tuple[np.nd
 
 def _thin_mask(rng: np.random.Generator, height: int, width: int, shape: str) -> np.ndarray:
     """
-    A (height, width) float32 coverage mask of a thin structure, its strokes 1-4 px wide, anti-aliased: a `rod`
+    A (height, width) float32 coverage mask of a thin structure, its strokes 1, 3 or 5 px wide (cv2's anti-aliased
+    strokes of thickness 1, 2, 3), with gaps of at least 2 px between strokes: a `rod`
     (a straight bar), a `wire` (a sagging curve), a `grid` (two sets of parallel bars), a `fence` (slats and a rail
     or two) or `spokes` (a wheel's spokes from a hub to a rim; no solid hub).
     """
@@ -753,7 +759,7 @@ def _thin_mask(rng: np.random.Generator, height: int, width: int, shape: str) ->
         angle = rng.uniform(0, np.pi)
         direction = np.array([math.cos(angle), math.sin(angle)]) * (height + width)
         centre = np.array([width / 2, height / 2])
-        stroke(np.stack([centre - direction, centre + direction]), int(rng.integers(1, 5)))
+        stroke(np.stack([centre - direction, centre + direction]), int(rng.integers(1, 4)))
     elif shape == "wire":
         xs = np.linspace(0, width, 24)
         sag = rng.uniform(0.05, 0.6) * height
@@ -761,7 +767,7 @@ def _thin_mask(rng: np.random.Generator, height: int, width: int, shape: str) ->
         stroke(np.stack([xs, ys], 1), int(rng.integers(1, 3)))
     elif shape in ("grid", "fence"):
         angle = rng.uniform(-0.3, 0.3)  # slats (or the grid's first bars) near vertical
-        thickness = int(rng.integers(1, 5))
+        thickness = int(rng.integers(1, 3))
         reach = height + width
 
         def parallel_bars(angle: float, spacing: float) -> None:
@@ -770,23 +776,25 @@ def _thin_mask(rng: np.random.Generator, height: int, width: int, shape: str) ->
                 foot = np.array([width / 2 + offset * math.cos(angle), height / 2 - offset * math.sin(angle)])
                 stroke(np.stack([foot - direction, foot + direction]), thickness)
 
-        parallel_bars(angle, rng.uniform(5, 30))
+        # Gaps of at least 2 px between bars, so that anti-aliasing never closes them.
+        parallel_bars(angle, rng.uniform(2 * thickness + 3, 30))
         if shape == "grid":
-            parallel_bars(angle + np.pi / 2, rng.uniform(5, 30))
+            parallel_bars(angle + np.pi / 2, rng.uniform(2 * thickness + 3, 30))
         else:  # a rail or two across the slats
             for row in rng.uniform(0.1, 0.9, size=int(rng.integers(1, 3))) * height:
                 stroke(np.array([[-width, row], [2 * width, row + rng.uniform(-0.1, 0.1) * height]]), thickness)
     else:  # spokes
         centre = np.array([width / 2, height / 2])
         radius = np.array([width / 2, height / 2]) * 0.95
-        count = int(rng.integers(8, 37))
-        hub = rng.uniform(0.08, 0.2)
+        # The spokes start on a hub wide enough for gaps between them (5 px per spoke round it), at most half-way.
+        count = int(np.clip(rng.integers(8, 37), 3, np.pi * radius.min() / 5))
+        hub = max(rng.uniform(0.08, 0.2), 5 * count / (2 * np.pi * max(radius.min(), 1.0)))
         angles = rng.uniform(0, 2 * np.pi) + np.arange(count) * 2 * np.pi / count
         for angle in angles:
             unit = np.array([math.cos(angle), math.sin(angle)]) * radius
-            stroke(np.stack([centre + hub * unit, centre + unit]), int(rng.integers(1, 3)))
+            stroke(np.stack([centre + min(hub, 0.9) * unit, centre + unit]), int(rng.integers(1, 3)))
         circle = np.stack([np.cos(t := np.linspace(0, 2 * np.pi, 90)), np.sin(t)], 1) * radius + centre
-        stroke(circle, int(rng.integers(2, 5)), closed=True)
+        stroke(circle, int(rng.integers(1, 3)), closed=True)
     return mask.astype(np.float32) / 255.0
 
 
