@@ -1,0 +1,104 @@
+#!/usr/bin/env python
+"""
+The synthetic validation split by scene kind: EPE, bad-1 and bad-2 over every pixel, on thin-structure pixels and on
+depth-edge pixels, for each model given, on the same held-out scenes (`synthetic_records(scene_mix="kinds")`'s
+evaluation split: the first model's `layers` validation scenes and each new kind's own seeds; never a training seed,
+never an evaluation pair).
+
+    python benchmarks/evaluate_synthetic_kinds.py --model models/vitastereo-small-synthetic outputs/run/final \
+        --scenes-per-kind 4 --height 224 --width 512 --max-disparity 112 --threads 2
+
+Edge pixels: within `--edge-radius` px of a depth discontinuity (a 4-neighbour whose disparity differs by more
+than `--edge-jump` px). Float32, the model's evaluation iterations.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import cv2
+import numpy as np
+import torch
+from transformers import pipeline
+
+import vitas_hf  # noqa: F401  (registers the stereo-matching pipeline)
+from vitas_hf.data.synthetic import SCENE_KINDS, render_synthetic_record, synthetic_records
+from vitas_hf.metrics import StereoMetrics
+
+REGIONS = ("all", "thin", "edge")
+
+
+def depth_edges(disparity: np.ndarray, jump: float, radius: int) -> np.ndarray:
+    """(H, W) bool: pixels within `radius` px of a 4-neighbour pair whose disparities differ by more than `jump`."""
+    edges = np.zeros(disparity.shape, bool)
+    horizontal = np.abs(np.diff(disparity, axis=1)) > jump
+    vertical = np.abs(np.diff(disparity, axis=0)) > jump
+    edges[:, 1:] |= horizontal
+    edges[:, :-1] |= horizontal
+    edges[1:] |= vertical
+    edges[:-1] |= vertical
+    kernel = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    return cv2.dilate(edges.astype(np.uint8), kernel).astype(bool)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", nargs="+", required=True, help="model folders (save_pretrained)")
+    parser.add_argument("--scenes-per-kind", type=int, default=4)
+    parser.add_argument("--height", type=int, default=224)
+    parser.add_argument("--width", type=int, default=512)
+    parser.add_argument("--max-disparity", type=float, default=112.0)
+    parser.add_argument("--edge-jump", type=float, default=1.0)
+    parser.add_argument("--edge-radius", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--device", default="cpu", help="the pipeline's device (e.g. cuda:0)")
+    parser.add_argument("--output", help="write the table as JSON here")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+
+    count = args.scenes_per_kind * len(SCENE_KINDS)
+    records = synthetic_records(None, "eval", count, args.height, args.width, args.max_disparity, scene_mix="kinds")
+    scenes = [render_synthetic_record(record["synthetic_scene"]) for record in records]
+    results = {}
+    for folder in args.model:
+        stereo = pipeline("stereo-matching", model=folder, device=args.device)
+        kinds = (*SCENE_KINDS, "all")
+        metrics = {(kind, region): StereoMetrics(max_disparity=None) for kind in kinds for region in REGIONS}
+        measured = set()
+        for scene in scenes:
+            prediction = torch.as_tensor(np.asarray(stereo((scene.left, scene.right))["predicted_disparity"]))
+            target = torch.from_numpy(scene.disparity)
+            masks = {
+                "all": torch.ones_like(target, dtype=torch.bool),
+                "thin": torch.from_numpy(scene.thin_structure),
+                "edge": torch.from_numpy(depth_edges(scene.disparity, args.edge_jump, args.edge_radius)),
+            }
+            for region, mask in masks.items():
+                if mask.any():
+                    for kind in (scene.kind, "all"):
+                        metrics[kind, region].update(prediction, target, mask)
+                        measured.add((kind, region))
+        table = {}
+        for (kind, region), metric in metrics.items():
+            if (kind, region) in measured:
+                values = metric.compute()
+                table[f"{kind}/{region}"] = {name: values[f"{name}_all"] for name in ("epe", "bad_1", "bad_2")}
+        results[folder] = table
+
+    names = list(results)
+    print("| kind / pixels | " + " | ".join(f"{n}: EPE, bad-1, bad-2" for n in names) + " |")
+    print("|---|" + "---|" * len(names))
+    for key in results[names[0]]:
+        cells = []
+        for name in names:
+            row = results[name].get(key)
+            cells.append("-" if row is None else f"{row['epe']:.2f}, {row['bad_1']:.1f}, {row['bad_2']:.1f}")
+        print(f"| {key} | " + " | ".join(cells) + " |")
+    if args.output:
+        with open(args.output, "w") as file:
+            json.dump(results, file, indent=2)
+
+
+if __name__ == "__main__":
+    main()
