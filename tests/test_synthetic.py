@@ -80,8 +80,10 @@ def test_warping_the_right_view_reproduces_the_left_on_non_occluded_pixels(gener
     assert np.median(error) <= 4.0
     if kind == "untextured":  # flat surfaces match at any offset; the exactness is checked where there is texture
         return
-    # Sub-pixel exact: half a pixel either way matches clearly worse (the check has teeth).
-    assert error.mean() < 0.5 * min(warp_error(0.5).mean(), warp_error(-0.5).mean())
+    # Sub-pixel exact: half a pixel either way matches clearly worse (the check has teeth; less so on the smooth far
+    # backgrounds that make up most of the checked pixels of the new kinds).
+    margin = 0.5 if kind == "layers" else 0.6
+    assert error.mean() < margin * min(warp_error(0.5).mean(), warp_error(-0.5).mean())
 
 
 @pytest.mark.parametrize("seed", SEEDS)
