@@ -260,3 +260,12 @@ def test_a_nan_on_one_process_is_handled_alike_on_every_process(tmp_path, nan_po
         assert rank["skipped"] and rank["after_skip"] == rank["before"] and rank["finite"]
         assert rank["after_step"] != rank["before"]
     assert ranks[0]["after_step"] == pytest.approx(ranks[1]["after_step"], rel=1e-9)
+
+
+def test_a_wall_clock_budget_ends_the_run_like_its_last_step(workspace):
+    output_dir = workspace / "out_of_time"
+    arguments = training_arguments(workspace, output_dir, 1, max_steps=50)
+    run(FINETUNE, *arguments, "--max_train_minutes", "0.0001")
+    steps = [json.loads(line)["step"] for line in (output_dir / "train_log.jsonl").read_text().splitlines()]
+    assert steps[0] == 1 and max(steps) == 1  # stopped at the first step past the budget, evaluated there
+    assert (output_dir / "final" / "config.json").is_file() and (output_dir / "checkpoint-1").is_dir()
