@@ -376,11 +376,11 @@ DATASET_READERS: dict[str, Callable[..., list[dict] | datasets.Dataset]] = {
 }
 """Dataset name -> reader `(root, split, **options) -> records`. Options: `eval_every` (KITTI), `pass_name`
 (SceneFlow: `"finalpass"` or `"cleanpass"`), `resolution` (Middlebury's MiddEval3: `"F"`, `"H"` or `"Q"`),
-`num_samples`, `height`, `width`, `max_disparity` (synthetic scenes, rendered on the fly; the root, which may be
-None, is an optional folder of extra texture photographs), `val_fraction`, `disparity_scale` (a folder of your own:
-the share held out for evaluation where there is no `split.json`, the factor of 16-bit PNG disparities; `hf` takes
-`val_fraction` too). `hf` returns a `datasets.Dataset` of pixels (see [`~vitas_hf.data.hf_datasets`]), the others
-lists of file records."""
+`num_samples`, `height`, `width`, `max_disparity`, `scene_mix` (synthetic scenes, rendered on the fly; the root,
+which may be None, is an optional folder of extra texture photographs), `val_fraction`, `disparity_scale` (a folder
+of your own: the share held out for evaluation where there is no `split.json`, the factor of 16-bit PNG disparities;
+`hf` takes `val_fraction` too). `hf` returns a `datasets.Dataset` of pixels (see [`~vitas_hf.data.hf_datasets`]), the
+others lists of file records."""
 
 
 def reader_options(
@@ -390,6 +390,7 @@ def reader_options(
     synthetic_size: tuple[int, int] = (320, 640),
     synthetic_num_samples: int | None = None,
     synthetic_max_disparity: float = 128.0,
+    synthetic_scene_mix: str = "layers",
     val_fraction: float | None = None,
     disparity_scale: float = KITTI_DISPARITY_SCALE,
 ) -> dict[str, Any]:
@@ -399,6 +400,7 @@ def reader_options(
         "width": synthetic_size[1],
         "num_samples": synthetic_num_samples,
         "max_disparity": synthetic_max_disparity,
+        "scene_mix": synthetic_scene_mix,
     }
     return {
         "sceneflow": {"pass_name": sceneflow_pass},
