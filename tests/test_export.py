@@ -40,13 +40,16 @@ from vitas_hf.export import (
 
 TOLERANCE_PX = 1e-3
 NUM_ITERATIONS = 2
-# Per layout: config overrides of tests.helpers.tiny_config, the traced size and the (batch, height, width) run at:
-# the traced size, a smaller one and a larger one of another aspect ratio (batch 2 is traced).
+# Per layout: config overrides of tests.helpers.tiny_config, the traced size, the (batch, height, width) run at (the
+# traced size, smaller ones and a larger one of another aspect ratio; batch 2 is traced) and the formats checked.
 LAYOUTS = {
-    # 4 blocks of width 32, 2 heads, hooks 1-4, a 4 x 4 position grid
-    "tiny": ({}, (128, 192), [(2, 128, 192), (1, 128, 128), (3, 256, 128)]),
+    # 4 blocks of width 32, 2 heads, hooks 1-4, a 4 x 4 position grid; traced at the CLI's default size
+    "tiny": ({}, (256, 512), [(2, 256, 512), (1, 128, 256), (1, 192, 320), (3, 384, 1280)], ("onnx", "program")),
     # the released ViT-L/14 layout at width 64: 24 blocks, 16 heads, hooks 5/12/18/24, the 37 x 37 grid of 518 px,
-    # the default adapter and disparity range; narrow SDM and GRU widths (the released ones cost minutes on a CPU)
+    # the default disparity range; narrow SDM and GRU widths (the released ones cost minutes on a CPU). The program
+    # only: translating its 24 blocks to ONNX takes most of the suite's time budget on a 2-core CPU (the ONNX
+    # graph is the program's, checked on the tiny layout; the released sizes were checked by `vitas-hf export
+    # --check`, docs/deployment.md)
     "released_layout": (
         dict(
             backbone=dict(
@@ -62,9 +65,18 @@ LAYOUTS = {
         ),
         (256, 512),
         [(1, 256, 512), (1, 128, 256), (1, 192, 320), (1, 384, 1280)],
+        ("program",),
     ),
 }
-CASES = [(layout, size) for layout, (_, _, sizes) in LAYOUTS.items() for size in sizes]
+CASES = {
+    export_format: [
+        (layout, size)
+        for layout, (_, _, sizes, formats) in LAYOUTS.items()
+        if export_format in formats
+        for size in sizes
+    ]
+    for export_format in ("onnx", "program")
+}
 
 
 def calmed_model(**overrides) -> ViTAStereoModel:
@@ -93,13 +105,14 @@ class LayoutExport:
     per size a random pair with eager PyTorch's disparity and noise floor (computed once for both formats)."""
 
     def __init__(self, layout: str, folder):
-        overrides, (height, width), sizes = LAYOUTS[layout]
+        overrides, (height, width), sizes, formats = LAYOUTS[layout]
         self.model = model = calmed_model(**overrides) if overrides else calmed_model()
         self.program = export_program(model, height=height, width=width, num_iterations=NUM_ITERATIONS)
         torch.export.save(self.program, folder / "program.pt2")
         self.reloaded = torch.export.load(folder / "program.pt2").module()
-        self.onnx_path = program_to_onnx(self.program, folder / "model.onnx")
-        self.session = onnxruntime_session(self.onnx_path)
+        if "onnx" in formats:
+            self.onnx_path = program_to_onnx(self.program, folder / "model.onnx")
+            self.session = onnxruntime_session(self.onnx_path)
         self.cases = {}
         for batch_size, size_height, size_width in sizes:
             left, right = random_pair(batch_size, size_height, size_width, seed=size_height + size_width)
@@ -128,7 +141,7 @@ def exports(tmp_path_factory):
     return get
 
 
-@pytest.mark.parametrize(("layout", "size"), CASES)
+@pytest.mark.parametrize(("layout", "size"), CASES["onnx"])
 def test_onnxruntime_matches_eager_at_the_traced_a_smaller_and_a_larger_size(exports, layout, size):
     export = exports(layout)
     check = export.check(partial(run_onnx, export.session), size)
@@ -136,7 +149,7 @@ def test_onnxruntime_matches_eager_at_the_traced_a_smaller_and_a_larger_size(exp
     assert check.passed, check  # 1e-3 px, or twice eager's own noise floor where that is larger
 
 
-@pytest.mark.parametrize(("layout", "size"), CASES)
+@pytest.mark.parametrize(("layout", "size"), CASES["program"])
 def test_saved_torch_export_program_matches_eager_at_the_traced_a_smaller_and_a_larger_size(exports, layout, size):
     export = exports(layout)
     check = export.check(export.reloaded, size)
