@@ -283,7 +283,12 @@ def test_cli_exports_a_checked_static_bfloat16_torch_export_program(saved_model,
     with torch.no_grad():
         exported = torch.export.load(output).module()(left, right)
     assert exported.dtype == torch.float32  # disparities stay float32 under bfloat16 weights
-    torch.testing.assert_close(exported, eager(bfloat16_model, left, right), rtol=0, atol=TOLERANCE_PX)
+    # bfloat16 rounding: within 1e-3 px or twice eager's own noise floor, as --check judges (on a CPU without oneDNN
+    # bfloat16, eager's convolutions run the float32 fallback and the graph PyTorch's bfloat16 kernels)
+    expected = eager(bfloat16_model, left, right)
+    floor = eager_noise_floor(ViTAStereoForExport(bfloat16_model, NUM_ITERATIONS), left, right, expected)
+    check = ExportCheck((exported - expected).abs().max().item(), floor, TOLERANCE_PX)
+    assert check.passed, check
 
 
 def test_cli_refuses_to_overwrite(saved_model, tmp_path, capsys):
