@@ -4,6 +4,7 @@ place that marks tests `slow`."""
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 import torch
@@ -14,8 +15,11 @@ from tests.helpers import tiny_model
 from vitas_hf import ViTAStereoModel, hardware
 
 SLOW = {
-    "test_export.py": "its module fixtures export the tiny model (torch.export, the ONNX conversion, an ONNX Runtime "
-    "session): its first test's setup took over 90 s of CPU time, one thread, under load",
+    "test_export.py": "its module fixture exports the tiny model (torch.export with dynamic shapes, the ONNX "
+    "translation, an ONNX Runtime session): about 5 min, one thread, AVX2 CPU",
+    "test_export_released_layout.py": "its module fixture traces the 24-block layout with dynamic shapes",
+    "test_export_cli.py::test_cli_exports_a_checked_static_bfloat16_torch_export_program": "traces and checks a "
+    "program",
     "test_finetune_script.py": "every test starts Accelerate / torchrun subprocesses",
     "test_packaging.py": "builds a wheel and runs vitas-hf predict in a subprocess",
     "test_cli.py::test_python_dash_m_gives_the_same_one_line": "runs python -m vitas_hf.cli in a subprocess",
@@ -64,6 +68,14 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
 def model() -> ViTAStereoModel:
     """The tiny random-init model of seed 0, in eval mode, shared by a test file (tests must not change it)."""
     return tiny_model(seed=0)
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory, model) -> Path:
+    """[`model`] saved with `save_pretrained` in a folder of its own, for the command-line tests."""
+    path = tmp_path_factory.mktemp("model")
+    model.save_pretrained(path)
+    return path
 
 
 @pytest.fixture(params=[False, True], ids=["emulated-bf16", "onednn-bf16"])

@@ -31,7 +31,7 @@ from safetensors.torch import load_file
 
 from tests.helpers import tiny_model
 from tests.helpers.dataset_writers import write_kitti
-from tests.helpers.training import EVALUATE, FINETUNE, REPO, command, environment, run
+from tests.helpers.training import EVALUATE, FINETUNE, REPO, command, environment, kill_when, run
 from vitas_hf import ViTAStereoModel
 
 MAX_STEPS = 3
@@ -151,19 +151,7 @@ def test_a_killed_run_resumes_with_the_same_steps_schedule_and_data(workspace, t
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    try:
-        deadline = time.monotonic() + 240
-        while not (output_dir / "checkpoint-1/training_state.json").exists():
-            assert process.poll() is None, "the run ended before its first checkpoint"
-            assert time.monotonic() < deadline, "no checkpoint within the time limit"
-            time.sleep(0.05)
-    finally:
-        # A hard crash of the whole run: the launcher and its workers (torchrun starts each in its own session).
-        tree = [process.pid, *(child.pid for child in psutil.Process(process.pid).children(recursive=True))]
-        for pid in tree:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
-        process.wait()
+    kill_when(process, (output_dir / "checkpoint-1/training_state.json").exists, "first checkpoint")
     assert not (output_dir / "final").exists(), "the run finished before it was killed"
 
     resumed_run = run(FINETUNE, *arguments, "--resume_from_checkpoint", "latest", num_processes=2)

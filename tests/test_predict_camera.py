@@ -25,13 +25,6 @@ MOTORCYCLE = Path(__file__).resolve().parents[1] / "examples" / "data" / "motorc
 FOCAL, CX, CY, DOFFS, BASELINE_MM = 60.0, 23.5, 15.5, 2.0, 100.0
 
 
-@pytest.fixture(scope="module")
-def model_dir(tmp_path_factory, model) -> Path:
-    path = tmp_path_factory.mktemp("model")
-    model.save_pretrained(path)
-    return path
-
-
 @pytest.fixture
 def pair(tmp_path) -> tuple[Path, Path]:
     rng = np.random.default_rng(0)

@@ -29,13 +29,6 @@ def written(folder: Path) -> list[str]:
     return sorted(path.name for path in folder.iterdir())
 
 
-@pytest.fixture(scope="module")
-def model_dir(tmp_path_factory, model) -> Path:
-    path = tmp_path_factory.mktemp("model")
-    model.save_pretrained(path)
-    return path
-
-
 @pytest.fixture
 def pair(tmp_path) -> tuple[Path, Path]:
     return write_view(tmp_path / "in" / "scene_L.png", 1), write_view(tmp_path / "in" / "scene_R.png", 2)

@@ -5,21 +5,16 @@ run killed half-way resumed with `--skip-existing` without redoing the finished 
 
 from __future__ import annotations
 
-import contextlib
-import os
 import re
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
-import psutil
 import pytest
 
 from tests.helpers.dataset_writers import write_image
-from tests.helpers.training import environment, free_port
+from tests.helpers.training import environment, free_port, kill_when
 from vitas_hf.data import read_pfm
 
 NUM_PAIRS = 6
@@ -65,18 +60,7 @@ def test_two_processes_predict_each_pair_once_and_resume_after_a_kill(workspace)
     killed = workspace / "killed"
     process = subprocess.Popen(launch(*arguments(workspace, killed)), env=environment(),
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
-    try:
-        deadline = time.monotonic() + 240
-        while len(finished(killed)) < 1:
-            assert process.poll() is None, "the run ended before its first pair"
-            assert time.monotonic() < deadline, "no pair written within the time limit"
-            time.sleep(0.02)
-    finally:
-        tree = [process.pid, *(child.pid for child in psutil.Process(process.pid).children(recursive=True))]
-        for pid in tree:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGKILL)
-        process.wait()
+    kill_when(process, lambda: len(finished(killed)) >= 1, "first pair")
     done_before = finished(killed)
     assert len(done_before) < NUM_PAIRS, "the run finished before it was killed"
     for path in killed.glob("pair*_disp.pfm"):  # a file under its final name is whole

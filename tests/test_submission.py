@@ -53,13 +53,6 @@ def fake_test_folder(root: Path, benchmark: str, names: list[str], size: tuple[i
     return {name: views[name] for name in names}
 
 
-@pytest.fixture(scope="module")
-def model_dir(tmp_path_factory, model) -> Path:
-    path = tmp_path_factory.mktemp("model")
-    model.save_pretrained(path)
-    return path
-
-
 @pytest.mark.parametrize(
     ("benchmark", "frames", "input_folder", "expected"),
     [

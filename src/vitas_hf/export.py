@@ -229,9 +229,10 @@ def export_torch_program(model: ViTAStereoModel, output: str | Path, **options) 
 
 def program_to_onnx(program: ExportedProgram, output: str | Path, opset_version: int | None = None) -> Path:
     """
-    Translates an [`export_program`] to ONNX with `torch.onnx.export(..., dynamo=True)` and saves it to `output`
-    (weights inside the file up to 2 GB, else in an external-data file beside it). The dynamic dimensions stay
-    dynamic; inputs are named `pixel_values_left` and `pixel_values_right`, the output `predicted_disparity`.
+    Translates an [`export_program`] to ONNX with `torch.onnx.export(..., dynamo=True)`, simplifies the graph with
+    [`simplify_onnx`] and saves it to `output` (weights inside the file up to 2 GB, else in an external-data file
+    beside it). The dynamic dimensions stay dynamic; inputs are named `pixel_values_left` and `pixel_values_right`,
+    the output `predicted_disparity`.
 
     Args:
         opset_version: the ONNX opset (default: torch's recommended one).
@@ -246,9 +247,35 @@ def program_to_onnx(program: ExportedProgram, output: str | Path, opset_version:
         output_names=list(OUTPUT_NAMES),
         opset_version=opset_version,
         dynamo=True,
+        optimize=False,
     )
+    simplify_onnx(onnx_program.model)
     onnx_program.save(output)
     return Path(output)
+
+
+def simplify_onnx(model) -> None:
+    """
+    Folds the constants of a translated ONNX graph (`onnx_ir.Model`, in place), removes what is then unused and
+    merges repeated subexpressions: `torch.onnx.export`'s `optimize=True` without onnxscript's pattern rewriter,
+    which spent 13 of the 15 minutes of a 2-core AVX2 CPU on the tiny test model's dynamic graph while the rest
+    takes seconds (12,941 nodes to 4,166 on that graph). ONNX Runtime fuses the operators itself when it loads the
+    graph.
+    """
+    import onnx_ir as ir
+    from onnx_ir.passes import common
+    from onnxscript.optimizer import fold_constants
+
+    ir.passes.Sequential(common.InlinePass(), common.RemoveUnusedFunctionsPass())(model)
+    fold_constants(model)
+    ir.passes.Sequential(
+        common.RemoveUnusedNodesPass(),
+        common.RemoveUnusedOpsetsPass(),
+        common.LiftConstantsToInitializersPass(lift_all_constants=True, size_limit=0),
+        common.DeduplicateInitializersPass(),
+        common.CommonSubexpressionEliminationPass(),
+        common.RemoveUnusedNodesPass(),
+    )(model)
 
 
 def export_onnx(model: ViTAStereoModel, output: str | Path, opset_version: int | None = None, **options) -> Path:

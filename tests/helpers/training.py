@@ -9,13 +9,18 @@ alike, then take the next step alike. Each process writes what it saw to `OUTPUT
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
+import psutil
 import torch
 from accelerate import Accelerator
 
@@ -62,6 +67,24 @@ def run(script: Path, *arguments: str, num_processes: int = 1) -> subprocess.Com
     )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-6000:]
     return result
+
+
+def kill_when(process: subprocess.Popen, ready: Callable[[], bool], what: str, timeout: float = 240) -> None:
+    """Waits until `ready()` (failing the test if `process` ends first or `timeout` seconds pass without `what`),
+    then kills `process` and all its children with SIGKILL: a hard crash of the whole run (torchrun starts each
+    worker in its own session)."""
+    try:
+        deadline = time.monotonic() + timeout
+        while not ready():
+            assert process.poll() is None, f"the run ended before {what}"
+            assert time.monotonic() < deadline, f"no {what} within the time limit"
+            time.sleep(0.02)
+    finally:
+        tree = [process.pid, *(child.pid for child in psutil.Process(process.pid).children(recursive=True))]
+        for pid in tree:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        process.wait()
 
 
 def make_batch(nan: bool = False, ground_truth: float = 10.0, frame_id: str = "frame") -> dict:

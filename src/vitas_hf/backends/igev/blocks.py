@@ -19,11 +19,17 @@ class Conv3d(nn.Conv3d):
     bfloat16 runs on oneDNN where this CPU's oneDNN computes it ([`vitas_hf.hardware.onednn_bfloat16`]); elsewhere
     it is computed in float32 and rounded to bfloat16, the sums oneDNN's bfloat16 kernel accumulates in float32
     (PyTorch's emulated bfloat16 kernel takes 12.4 s for that volume on an AVX2 CPU, float32 oneDNN 22 ms), in
-    training too. Training in float32, compiled, exported and traced graphs keep `F.conv3d`, as do other devices and
-    dtypes.
+    training too. Training in float32 and other devices and dtypes keep `F.conv3d`; compiled, exported and traced
+    graphs hold `aten.convolution`, the same sums: onnxscript 0.7 translates a bias-free `aten.conv3d` with a zero
+    bias of shape (out_channels, 2), which ONNX Runtime refuses unless onnxscript's slow rewrite pass removes it.
     """
 
     def _conv_forward(self, input: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
+        if hardware.is_tracing() and self.padding_mode == "zeros" and not isinstance(self.padding, str):
+            no_padding = [0] * len(self.stride)
+            return torch.ops.aten.convolution(
+                input, weight, bias, self.stride, self.padding, self.dilation, False, no_padding, self.groups
+            )
         if input.device.type != "cpu" or hardware.is_tracing():
             return super()._conv_forward(input, weight, bias)
         dtype = hardware.compute_dtype(input)

@@ -1,0 +1,68 @@
+"""`vitas-hf export` end to end on a saved tiny model: a checked static bfloat16 program, and the refusals that write
+nothing."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import pytest
+import torch
+
+from tests.helpers.export import NUM_ITERATIONS, calmed_model
+from vitas_hf.cli import main
+
+
+@pytest.fixture(scope="module")
+def saved_model(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("model")
+    calmed_model().save_pretrained(folder)
+    return folder
+
+
+def test_cli_exports_a_checked_static_bfloat16_torch_export_program(saved_model, tmp_path, capsys):
+    output = tmp_path / "tiny.pt2"
+    argv = ["export", "--model", str(saved_model), "--format", "torch-export", "--output", str(output)]
+    argv += ["--height", "64", "--width", "128", "--num-iterations", str(NUM_ITERATIONS), "--static-shapes"]
+    assert main([*argv, "--dtype", "bf16", "--check"]) == 0
+    printed = capsys.readouterr().out
+    # --check ran the program against eager (within 1e-3 px or twice eager's noise floor: on a CPU without oneDNN
+    # bfloat16, eager's convolutions run the float32 fallback and the graph PyTorch's bfloat16 kernels)
+    assert "max |export - eager|" in printed and "noise floor" in printed and printed.rstrip().endswith("PASSED")
+    program = torch.export.load(output)
+    views = [node.meta["val"] for node in program.graph.nodes if node.name in program.graph_signature.user_inputs]
+    (output_node,) = (node.args[0][0] for node in program.graph.nodes if node.op == "output")
+    disparity = output_node.meta["val"]
+    assert [(tuple(view.shape), view.dtype) for view in views] == [((1, 3, 64, 128), torch.bfloat16)] * 2  # static
+    assert disparity.dtype == torch.float32 and disparity.shape == (1, 64, 128)  # float32 under bfloat16 weights
+
+
+def test_cli_refuses_to_overwrite(saved_model, tmp_path, capsys):
+    output = tmp_path / "tiny.onnx"
+    output.write_bytes(b"keep")
+    argv = ["export", "--model", str(saved_model), "--format", "onnx", "--output", str(output)]
+    assert main(argv) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert output.read_bytes() == b"keep"
+
+
+def test_cli_reports_an_unloadable_model(tmp_path, capsys):
+    argv = ["export", "--model", str(tmp_path / "missing"), "--format", "onnx", "--output", str(tmp_path / "x.onnx")]
+    assert main(argv) == 2
+    assert "cannot load a model" in capsys.readouterr().err
+
+
+def test_cli_names_the_export_extra_when_onnxscript_is_missing(saved_model, tmp_path, capsys, monkeypatch):
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name: None if name == "onnxscript" else find_spec(name))
+    output = tmp_path / "tiny.onnx"
+    assert main(["export", "--model", str(saved_model), "--format", "onnx", "--output", str(output)]) == 2
+    assert "onnxscript: pip install 'vitas-hf[export]'" in capsys.readouterr().err
+    assert not output.exists()
+
+
+def test_cli_refuses_to_check_bfloat16_onnx_on_the_cpu_provider(saved_model, tmp_path, capsys):
+    output = tmp_path / "tiny.onnx"
+    argv = ["export", "--model", str(saved_model), "--format", "onnx", "--output", str(output), "--dtype", "bf16"]
+    assert main([*argv, "--check"]) == 2
+    assert "no bfloat16 Conv" in capsys.readouterr().err
+    assert not output.exists()
