@@ -57,11 +57,27 @@ def device(request) -> torch.device:
     return device
 
 
+LONGEST_FIRST = (
+    "test_export.py",
+    "test_finetune_script.py",
+    "test_export_released_layout.py",
+    "test_speed_memory.py",
+    "test_backends.py",
+    "test_export_cli.py",
+    "test_modeling.py",
+)
+"""The test files that take longest (in that order, as measured on a 2-core AVX2 CPU), collected first: the test
+command's workers (`pytest -n auto --dist loadfile --no-loadscope-reorder`) take whole files in collection order as
+they become free, so the long files start at once and the short ones fill in around them."""
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Marks the tests of [`SLOW`] `slow`."""
+    """Marks the tests of [`SLOW`] `slow` and moves the files of [`LONGEST_FIRST`] to the front."""
     for item in items:
         if item.path.name in SLOW or f"{item.path.name}::{item.originalname}" in SLOW:
             item.add_marker(pytest.mark.slow)
+    rank = {name: index for index, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order
 
 
 @pytest.fixture(scope="module")
