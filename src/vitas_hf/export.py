@@ -30,6 +30,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
@@ -39,6 +40,9 @@ from .cli import UsageError
 from .data.synthetic import SyntheticSceneConfig, SyntheticStereoGenerator
 from .image_processing_vitastereo import ViTAStereoImageProcessor
 from .modeling_vitastereo import ViTAStereoModel
+
+if TYPE_CHECKING:
+    import onnx_ir  # installed with onnxscript
 
 logger = logging.getLogger(__name__)
 
@@ -254,13 +258,12 @@ def program_to_onnx(program: ExportedProgram, output: str | Path, opset_version:
     return Path(output)
 
 
-def simplify_onnx(model) -> None:
+def simplify_onnx(model: onnx_ir.Model) -> None:
     """
-    Folds the constants of a translated ONNX graph (`onnx_ir.Model`, in place), removes what is then unused and
-    merges repeated subexpressions: `torch.onnx.export`'s `optimize=True` without onnxscript's pattern rewriter,
-    which spent 13 of the 15 minutes of a 2-core AVX2 CPU on the tiny test model's dynamic graph while the rest
-    takes seconds (12,941 nodes to 4,166 on that graph). ONNX Runtime fuses the operators itself when it loads the
-    graph.
+    Folds the constants of a translated ONNX graph (in place), removes what is then unused and merges repeated
+    subexpressions: `torch.onnx.export`'s `optimize=True` without onnxscript's pattern rewriter, which took about
+    13 minutes on the tiny test model's dynamic graph on a 2-core AVX2 CPU, where these passes take 8 s (12,941
+    nodes to 4,166). ONNX Runtime fuses the operators itself when it loads the graph.
     """
     import onnx_ir as ir
     from onnx_ir.passes import common
