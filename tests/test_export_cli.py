@@ -13,15 +13,14 @@ from vitas_hf.cli import main
 
 
 @pytest.fixture(scope="module")
-def saved_model(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("model")
-    calmed_model().save_pretrained(folder)
-    return folder
+def model():
+    """The calmed tiny model, which conftest's `model_dir` saves for the CLI."""
+    return calmed_model()
 
 
-def test_cli_exports_a_checked_static_bfloat16_torch_export_program(saved_model, tmp_path, capsys):
+def test_cli_exports_a_checked_static_bfloat16_torch_export_program(model_dir, tmp_path, capsys):
     output = tmp_path / "tiny.pt2"
-    argv = ["export", "--model", str(saved_model), "--format", "torch-export", "--output", str(output)]
+    argv = ["export", "--model", str(model_dir), "--format", "torch-export", "--output", str(output)]
     argv += ["--height", "64", "--width", "128", "--num-iterations", str(NUM_ITERATIONS), "--static-shapes"]
     assert main([*argv, "--dtype", "bf16", "--check"]) == 0
     printed = capsys.readouterr().out
@@ -36,10 +35,10 @@ def test_cli_exports_a_checked_static_bfloat16_torch_export_program(saved_model,
     assert disparity.dtype == torch.float32 and disparity.shape == (1, 64, 128)  # float32 under bfloat16 weights
 
 
-def test_cli_refuses_to_overwrite(saved_model, tmp_path, capsys):
+def test_cli_refuses_to_overwrite(model_dir, tmp_path, capsys):
     output = tmp_path / "tiny.onnx"
     output.write_bytes(b"keep")
-    argv = ["export", "--model", str(saved_model), "--format", "onnx", "--output", str(output)]
+    argv = ["export", "--model", str(model_dir), "--format", "onnx", "--output", str(output)]
     assert main(argv) == 2
     assert "--overwrite" in capsys.readouterr().err
     assert output.read_bytes() == b"keep"
@@ -51,18 +50,18 @@ def test_cli_reports_an_unloadable_model(tmp_path, capsys):
     assert "cannot load a model" in capsys.readouterr().err
 
 
-def test_cli_names_the_export_extra_when_onnxscript_is_missing(saved_model, tmp_path, capsys, monkeypatch):
+def test_cli_names_the_export_extra_when_onnxscript_is_missing(model_dir, tmp_path, capsys, monkeypatch):
     find_spec = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name: None if name == "onnxscript" else find_spec(name))
     output = tmp_path / "tiny.onnx"
-    assert main(["export", "--model", str(saved_model), "--format", "onnx", "--output", str(output)]) == 2
+    assert main(["export", "--model", str(model_dir), "--format", "onnx", "--output", str(output)]) == 2
     assert "onnxscript: pip install 'vitas-hf[export]'" in capsys.readouterr().err
     assert not output.exists()
 
 
-def test_cli_refuses_to_check_bfloat16_onnx_on_the_cpu_provider(saved_model, tmp_path, capsys):
+def test_cli_refuses_to_check_bfloat16_onnx_on_the_cpu_provider(model_dir, tmp_path, capsys):
     output = tmp_path / "tiny.onnx"
-    argv = ["export", "--model", str(saved_model), "--format", "onnx", "--output", str(output), "--dtype", "bf16"]
+    argv = ["export", "--model", str(model_dir), "--format", "onnx", "--output", str(output), "--dtype", "bf16"]
     assert main([*argv, "--check"]) == 2
     assert "no bfloat16 Conv" in capsys.readouterr().err
     assert not output.exists()
