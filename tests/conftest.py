@@ -106,6 +106,16 @@ def onednn_bfloat16(request, monkeypatch) -> bool:
     return request.param
 
 
+@pytest.fixture(params=[torch.float32, torch.bfloat16], ids=["auto-float32", "auto-bfloat16"])
+def auto_dtype(request, monkeypatch) -> torch.dtype:
+    """
+    Runs a test with `dtype="auto"` resolving to float32 (a CPU without native bfloat16) and to bfloat16 (AMX,
+    AVX-512 BF16, CUDA), whatever this machine has: the defaults users get on either kind of machine.
+    """
+    monkeypatch.setattr(hardware, "auto_dtype", lambda device: (request.param, "as the test sets it"))
+    return request.param
+
+
 @pytest.fixture
 def one_thread():
     """One torch thread, as the multi-process tests run: on a busy machine more threads are many times slower."""

@@ -47,11 +47,13 @@ def pair_files(tmp_path_factory):
     return write_image(folder / "left.png", left), write_image(folder / "right.png", right), left, right
 
 
-def expected_disparity(model, lefts, rights, **options) -> list[torch.Tensor]:
-    """The model + processor path, written out by hand."""
+def expected_disparity(model, lefts, rights, dtype=torch.float32, **options) -> list[torch.Tensor]:
+    """The model + processor path, written out by hand, computing in `dtype` as the pipeline does (autocast and the
+    weight layout it picks for that dtype)."""
     processor = ViTAStereoImageProcessor()
     inputs = processor(lefts, rights, **options)
-    with torch.no_grad():
+    model.to_fastest_layout(dtype)
+    with torch.no_grad(), torch.autocast("cpu", dtype=dtype, enabled=dtype != torch.float32):
         outputs = model(inputs["pixel_values_left"], inputs["pixel_values_right"])
     results = processor.post_process_disparity(outputs, inputs["original_sizes"], inputs["resized_sizes"])
     return [result["predicted_disparity"] for result in results]
@@ -67,38 +69,39 @@ def test_pipeline_factory_loads_the_task_from_a_folder(model_dir, pair_files):
     assert result["disparity"].mode == "RGB" and result["disparity"].size == SIZE[::-1]
 
 
-def test_pipeline_matches_model_and_processor(stereo, model, pair_files):
+def test_pipeline_matches_model_and_processor(stereo, model, pair_files, auto_dtype):
     left_path, right_path, left, right = pair_files
-    (expected,) = expected_disparity(model, left, right)
+    (expected,) = expected_disparity(model, left, right, auto_dtype)
     assert torch.equal(stereo((left_path, right_path))["predicted_disparity"], expected)
     assert torch.equal(stereo(left, right)["predicted_disparity"], expected)
     assert torch.equal(stereo((PIL.Image.fromarray(left), str(right_path)))["predicted_disparity"], expected)
 
 
-def test_batches_of_pairs_of_different_sizes_keep_order_and_sizes(stereo, model):
+def test_batches_of_pairs_of_different_sizes_keep_order_and_sizes(stereo, model, auto_dtype):
     sizes = [(40, 90), (20, 30), (64, 64)]
     lefts = [random_view(*size, seed=index) for index, size in enumerate(sizes)]
     rights = [random_view(*size, seed=10 + index) for index, size in enumerate(sizes)]
     results = stereo(list(zip(lefts, rights, strict=True)), batch_size=2)
     assert [tuple(result["predicted_disparity"].shape) for result in results] == sizes
-    expected = expected_disparity(model, lefts[:2], rights[:2]) + expected_disparity(model, lefts[2:], rights[2:])
+    expected = expected_disparity(model, lefts[:2], rights[:2], auto_dtype)
+    expected += expected_disparity(model, lefts[2:], rights[2:], auto_dtype)
     for result, disparity in zip(results, expected, strict=True):
         assert torch.equal(result["predicted_disparity"], disparity)
     assert len(stereo(lefts, rights)) == 3
 
 
-def test_stacked_views_are_a_batch_of_pairs(stereo, model):
+def test_stacked_views_are_a_batch_of_pairs(stereo, model, auto_dtype):
     lefts, rights = torch.rand(2, 3, 20, 30), torch.rand(2, 3, 20, 30)
     results = stereo(lefts, rights)
     assert len(results) == 2
     for result, left, right in zip(results, lefts, rights, strict=True):
-        assert torch.equal(result["predicted_disparity"], expected_disparity(model, left, right)[0])
+        assert torch.equal(result["predicted_disparity"], expected_disparity(model, left, right, auto_dtype)[0])
 
 
-def test_resize_returns_the_original_size(stereo, model, pair_files):
+def test_resize_returns_the_original_size(stereo, model, pair_files, auto_dtype):
     _, _, left, right = pair_files
     result = stereo((left, right), max_size=64)
-    (expected,) = expected_disparity(model, left, right, max_size=64)
+    (expected,) = expected_disparity(model, left, right, auto_dtype, max_size=64)
     assert result["predicted_disparity"].shape == SIZE
     assert torch.equal(result["predicted_disparity"], expected)
 
@@ -233,7 +236,8 @@ def test_auto_classes_from_one_folder_in_the_transformers_idiom(model_dir, stere
     (result,) = processor.post_process_disparity(
         outputs, target_sizes=inputs["original_sizes"], resized_sizes=inputs["resized_sizes"]
     )
-    assert torch.equal(result["predicted_disparity"], stereo((left, right))["predicted_disparity"])
+    # the idiom computes in the model's float32; the pipeline's default "auto" is bfloat16 on some machines
+    assert torch.equal(result["predicted_disparity"], stereo((left, right), dtype="float32")["predicted_disparity"])
     with torch.no_grad():
         as_tuple = model(**inputs, return_dict=False)
     assert isinstance(as_tuple, tuple) and torch.equal(as_tuple[0], outputs.predicted_disparity)

@@ -37,7 +37,9 @@ def test_dataset_evaluation_and_pipeline_feed_and_crop_the_model_alike(tmp_path,
     ]
     try:
         evaluate_stereo(model, loader, accelerator, metrics)
-        result = StereoMatchingPipeline(model=model, device="cpu")((records[0]["left_path"], records[0]["right_path"]))
+        # in float32 as evaluation computes, where "auto" would pick bfloat16 on a CPU with native bfloat16
+        stereo = StereoMatchingPipeline(model=model, device="cpu", dtype="float32")
+        result = stereo((records[0]["left_path"], records[0]["right_path"]))
     finally:
         for hook in hooks:
             hook.remove()
