@@ -37,6 +37,20 @@ SLOW = {
 subprocesses or export the model."""
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    """
+    Under pytest-xdist, each worker computes with its share of the CPU cores (and hands that to the subprocesses it
+    starts, through `OMP_NUM_THREADS`): PyTorch's default of one thread per core in every worker oversubscribes the
+    cores, and its OpenMP threads then wait on each other. On a 2-core CPU two workers of 2 threads each took 2.4x as
+    long as two workers of 1 thread (the tiny model, 256 x 512, both at once).
+    """
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers > 1:
+        threads = max(1, torch.get_num_threads() // workers)  # PyTorch starts with one thread per core
+        torch.set_num_threads(threads)
+        os.environ["OMP_NUM_THREADS"] = str(threads)
+
+
 def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption(
         "--device",
