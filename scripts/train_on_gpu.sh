@@ -7,9 +7,10 @@
 # Installs nothing from the network: when a wheels/ folder sits next to the repository's pyproject.toml, its wheels
 # are installed with `pip install --no-index --find-links wheels`; otherwise the Python in $PYTHON (default
 # python) must already have torch, transformers, accelerate and vitas-hf's other requirements. Trains from
-# models/vitastereo-small-synthetic on the synthetic 'kinds' mix with bf16 autocast (float32 on CPU, where bf16 is
-# emulated), a batch that fills the card (free memory / --gib_per_pair, unless --batch_size), a fresh one-cycle
-# schedule sized to the budget, and prints the validation table (EPE, bad-1, bad-2 by scene kind) before and after.
+# models/vitastereo-small-synthetic on the synthetic 'kinds' mix with bf16 autocast (on a CPU only where it computes
+# bf16 natively, AMX or AVX-512 BF16; float32 on the others, where bf16 is emulated), a batch that fills the card
+# (free memory / --gib_per_pair, unless --batch_size), a fresh one-cycle schedule sized to the budget, and prints the
+# validation table (EPE, bad-1, bad-2 by scene kind) before and after.
 # final/ is in --output_dir (a save_pretrained folder: package it with scripts/package_model.py).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -38,7 +39,8 @@ if [[ -z $DEVICE ]]; then
   DEVICE=$("$PYTHON" -c "import torch; print('cuda:0' if torch.cuda.is_available() else 'cpu')")
 fi
 if [[ $DEVICE == cpu ]]; then
-  PRECISION=no; LAUNCH=(--cpu); BATCH=${BATCH:-1}; SECONDS_PER_STEP=${SECONDS_PER_STEP:-30}
+  PRECISION=$("$PYTHON" -c "from vitas_hf import hardware; print('bf16' if hardware.native_bfloat16('cpu') else 'no')")
+  LAUNCH=(--cpu); BATCH=${BATCH:-1}; SECONDS_PER_STEP=${SECONDS_PER_STEP:-30}
 else
   PRECISION=bf16; LAUNCH=(); SECONDS_PER_STEP=${SECONDS_PER_STEP:-1.5}
   if [[ -z $BATCH ]]; then
