@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from vitas_hf import ViTAStereoImageProcessor
 from vitas_hf.data.augmentation import ColorJitter, StereoAugmentation, StereoSample, resize_sample
 
 NO_CHANGE = dict(color_jitter=None, erase_prob=0.0, scale_prob=0.0)
@@ -102,6 +103,19 @@ def test_erasing_touches_only_the_right_image():
         out.right[changed], np.broadcast_to(sample.right.reshape(-1, 3).mean(0), (changed.sum(), 3))
     )
     assert sample.right.dtype == np.uint8  # the input sample is not modified
+
+
+def test_erasing_a_white_view_keeps_it_white_and_in_the_processors_range():
+    """A float32 mean of 224 x 512 white pixels is 255.43: the erased boxes must still be 255."""
+    sample = make_sample(224, 512)
+    sample = StereoSample(
+        sample.left, np.full_like(sample.left, 255), sample.disparity, sample.valid, sample.noc_valid
+    )
+    out = StereoAugmentation(crop_size=None, color_jitter=None, scale_prob=0, erase_prob=1.0)(
+        sample, np.random.default_rng(0)
+    )
+    assert out.right.max() == 255.0 and out.right.min() == 255.0
+    ViTAStereoImageProcessor()(out.left, out.right, rescale_factor=1 / 255, do_pad=False)  # refuses values over 1
 
 
 @pytest.mark.parametrize("sparse", [False, True])

@@ -152,7 +152,8 @@ class StereoAugmentation:
         if rng.random() >= self.erase_prob:
             return sample
         right = sample.right.astype(np.float32)  # a copy: the caller's array is left alone
-        mean_color = right.reshape(-1, 3).mean(0)
+        # in float64: a float32 mean of a white 224 x 512 view is 255.43, which the image processor refuses
+        mean_color = right.reshape(-1, 3).mean(0, dtype=np.float64).astype(np.float32)
         height, width = sample.size
         for _ in range(rng.integers(1, self.max_erased_boxes + 1)):
             x, y = rng.integers(0, width), rng.integers(0, height)
