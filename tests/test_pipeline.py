@@ -47,7 +47,7 @@ def pair_files(tmp_path_factory):
     return write_image(folder / "left.png", left), write_image(folder / "right.png", right), left, right
 
 
-def expected_disparity(model, lefts, rights, dtype=torch.float32, **options) -> list[torch.Tensor]:
+def expected_disparity(model, lefts, rights, dtype: torch.dtype, **options) -> list[torch.Tensor]:
     """The model + processor path, written out by hand, computing in `dtype` as the pipeline does (autocast and the
     weight layout it picks for that dtype)."""
     processor = ViTAStereoImageProcessor()
