@@ -24,11 +24,11 @@ import cv2
 import numpy as np
 import PIL.Image
 import torch
-from evaluate_synthetic_kinds import depth_edges
 from transformers import pipeline
 
 import vitas_hf  # noqa: F401  (registers the stereo-matching pipeline)
 from vitas_hf.data.synthetic import SCENE_KINDS, render_synthetic_record, synthetic_records
+from vitas_hf.disparity import depth_edge_mask
 from vitas_hf.metrics import StereoMetrics
 from vitas_hf.visualization import colorize_disparity, colorize_error
 
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> None:
         masks = {
             "all": torch.ones_like(target, dtype=torch.bool),
             "thin": torch.from_numpy(scene.thin_structure),
-            "edge": torch.from_numpy(depth_edges(scene.disparity, args.edge_jump, args.edge_radius)),
+            "edge": depth_edge_mask(target, args.edge_jump, args.edge_radius),
         }
         if index == 0:
             scale_max = float(np.percentile(scene.disparity, 99))

@@ -17,29 +17,16 @@ from __future__ import annotations
 import argparse
 import json
 
-import cv2
 import numpy as np
 import torch
 from transformers import pipeline
 
 import vitas_hf  # noqa: F401  (registers the stereo-matching pipeline)
 from vitas_hf.data.synthetic import SCENE_KINDS, render_synthetic_record, synthetic_records
+from vitas_hf.disparity import depth_edge_mask
 from vitas_hf.metrics import StereoMetrics
 
 REGIONS = ("all", "thin", "edge")
-
-
-def depth_edges(disparity: np.ndarray, jump: float, radius: int) -> np.ndarray:
-    """(H, W) bool: pixels within `radius` px of a 4-neighbour pair whose disparities differ by more than `jump`."""
-    edges = np.zeros(disparity.shape, bool)
-    horizontal = np.abs(np.diff(disparity, axis=1)) > jump
-    vertical = np.abs(np.diff(disparity, axis=0)) > jump
-    edges[:, 1:] |= horizontal
-    edges[:, :-1] |= horizontal
-    edges[1:] |= vertical
-    edges[:-1] |= vertical
-    kernel = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
-    return cv2.dilate(edges.astype(np.uint8), kernel).astype(bool)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -72,7 +59,7 @@ def main(argv: list[str] | None = None) -> None:
             masks = {
                 "all": torch.ones_like(target, dtype=torch.bool),
                 "thin": torch.from_numpy(scene.thin_structure),
-                "edge": torch.from_numpy(depth_edges(scene.disparity, args.edge_jump, args.edge_radius)),
+                "edge": depth_edge_mask(target, args.edge_jump, args.edge_radius),
             }
             for region, mask in masks.items():
                 if mask.any():

@@ -85,6 +85,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         type=int,
         help="backbone blocks left trainable (default: config.num_trainable_backbone_layers; -1: all)",
     )
+    for region, what in (("edge", "within 2 px of a depth edge"), ("thin", "of thin near structures (up to 5 px)")):
+        model.add_argument(
+            f"--loss_{region}_weight",
+            type=float,
+            help=f"loss weight of the ground-truth pixels {what}, against 1 (default: the config's, 1.0 as released)",
+        )
     model.add_argument(
         "--channels_last", action="store_true", help="channels-last memory format (faster convolutions on CPU)"
     )
@@ -271,13 +277,19 @@ def training_augmentation(args: argparse.Namespace) -> StereoAugmentation:
     return StereoAugmentation(crop_size=crop_size, color_jitter=ColorJitter())
 
 
+def config_overrides(args: argparse.Namespace) -> dict:
+    """The config fields the command line sets (the loss weights), over the model's or the config file's."""
+    weights = {"loss_edge_weight": args.loss_edge_weight, "loss_thin_weight": args.loss_thin_weight}
+    return {name: value for name, value in weights.items() if value is not None}
+
+
 def load_config(args: argparse.Namespace) -> ViTAStereoConfig:
-    return ViTAStereoConfig.from_pretrained(args.model_name_or_path or args.config_name)
+    return ViTAStereoConfig.from_pretrained(args.model_name_or_path or args.config_name, **config_overrides(args))
 
 
 def load_model(args: argparse.Namespace) -> ViTAStereoModel:
     if args.model_name_or_path:
-        return ViTAStereoModel.from_pretrained(args.model_name_or_path)
+        return ViTAStereoModel.from_pretrained(args.model_name_or_path, **config_overrides(args))
     return ViTAStereoModel(load_config(args))
 
 

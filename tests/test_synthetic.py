@@ -21,6 +21,7 @@ from vitas_hf.data.synthetic import (
     synthetic_iterable_dataset,
     synthetic_records,
 )
+from vitas_hf.disparity import thin_structure_mask
 
 CONFIG = SyntheticSceneConfig(height=96, width=192, max_disparity=48.0, min_disparity_range=16.0)
 SEEDS = range(4)
@@ -180,6 +181,16 @@ def test_thin_structures_are_one_to_a_few_pixels_wide_and_nearer_than_the_backgr
     # ... but they are there in both views, in front of a far background.
     assert (scene.disparity[thin].mean()) > 2 * scene.disparity[scene.left_layers == 0].mean()
     assert np.isin(scene.right_layers, np.unique(scene.left_layers[thin])).sum() > 0.5 * thin.sum()
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_loss_finds_the_thin_structures_from_the_disparity_alone(seed):
+    """`thin_structure_mask`, which the loss weights, recovers the generator's own thin-structure pixels (it misses
+    some where strokes cross or meet a nearer layer, and takes in a few narrow corners of other layers)."""
+    scene = kind_generator("thin").render(seed, photometric=False)
+    found, truth = thin_structure_mask(scene.disparity), scene.thin_structure
+    assert (found & truth).sum() >= 0.9 * truth.sum()
+    assert (found & truth).sum() >= 0.85 * found.sum()
 
 
 def test_camera_effects_change_each_view_on_its_own_and_never_the_geometry():

@@ -296,3 +296,15 @@ def test_resume_latest_without_a_checkpoint_starts_afresh(tmp_path, tiny_model_d
     (output_dir / "checkpoint-1" / "training_state.json").unlink()  # now incomplete, beside a model in final/
     with pytest.raises(FileExistsError, match="no complete checkpoint to continue from; pass --overwrite_output_dir"):
         script.main([*arguments, "--resume_from_checkpoint", "latest"])
+
+
+def test_loss_weight_flags_reach_the_model_and_the_config_it_saves(tmp_path, tiny_model_dir):
+    script = load_finetune_script()
+    arguments = finetune_args(tmp_path, tiny_model_dir, tmp_path / "out")
+    model = script.load_model(script.parse_args(arguments))
+    assert (model.config.loss_edge_weight, model.config.loss_thin_weight) == (1.0, 1.0)  # the released loss
+    weighted = script.load_model(script.parse_args([*arguments, "--loss_thin_weight", "5", "--loss_edge_weight", "2"]))
+    assert weighted.backend.loss_weights == {"edge_weight": 2.0, "thin_weight": 5.0}
+    weighted.save_pretrained(tmp_path / "saved")
+    config = json.loads((tmp_path / "saved" / "config.json").read_text())
+    assert (config["loss_edge_weight"], config["loss_thin_weight"]) == (2.0, 5.0)

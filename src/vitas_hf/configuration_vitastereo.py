@@ -99,6 +99,12 @@ class ViTAStereoConfig(PreTrainedConfig):
         loss_gamma (`float`, *optional*):
             Decay of the sequence loss: `gamma ** (15 / (n - 1))` per iteration for IGEV (as released), `gamma` per
             prediction for GMStereo and CREStereo. Defaults to 0.9 (0.8 for CREStereo).
+        loss_edge_weight (`float`, *optional*, defaults to 1.0):
+            Weight in the loss of the pixels within 2 px of a ground-truth depth edge (a jump above 1 px between
+            neighbours), against 1 for the others ([`~vitas_hf.losses.structure_weights`]). 1 is the released loss.
+        loss_thin_weight (`float`, *optional*, defaults to 1.0):
+            Weight in the loss of the pixels of thin near structures in the ground truth (up to 5 px wide: rods,
+            wires, spokes), over `loss_edge_weight`. 1 is the released loss.
         num_trainable_backbone_layers (`int`, *optional*, defaults to 5):
             How many final backbone blocks (with the final norm) stay trainable under
             [`ViTAStereoModel.freeze_backbone`], the paper's training freeze (all of them if larger than the depth).
@@ -160,6 +166,8 @@ class ViTAStereoConfig(PreTrainedConfig):
     train_iterations: int | None = None
     eval_iterations: int | None = None
     loss_gamma: float | None = None
+    loss_edge_weight: float = 1.0
+    loss_thin_weight: float = 1.0
     num_trainable_backbone_layers: int = 5
     padding_multiple: int = 64
 
@@ -251,6 +259,11 @@ class ViTAStereoConfig(PreTrainedConfig):
             problems.append(f"num_trainable_backbone_layers must be >= 0, got {self.num_trainable_backbone_layers}")
         if self.train_iterations < 1 or self.eval_iterations < 1:
             problems.append("train_iterations and eval_iterations must be at least 1")
+        if self.loss_edge_weight <= 0 or self.loss_thin_weight <= 0:
+            problems.append(
+                f"loss_edge_weight and loss_thin_weight must be positive, got {self.loss_edge_weight} and "
+                f"{self.loss_thin_weight}"
+            )
         if problems:
             raise ValueError("Inconsistent ViTAStereoConfig: " + "; ".join(problems))
 

@@ -1,7 +1,8 @@
 """
 Disparity geometry, in one place: which disparity values count ([`valid_disparity_mask`]), depth from disparity
 and back ([`disparity_to_depth`], [`depth_to_disparity`]) and the rule for the camera a user gives
-([`check_depth_camera`]). Losses, metrics, visualisation, the data transforms, the pipeline and `vitas-hf predict`
+([`check_depth_camera`]), and the ground truth's fine structure that the loss can weight ([`depth_edge_mask`],
+[`thin_structure_mask`]). Losses, metrics, visualisation, the data transforms, the pipeline and `vitas-hf predict`
 all call these; each works on torch tensors and numpy arrays alike and returns the same kind it was given.
 """
 
@@ -11,6 +12,7 @@ from typing import TypeVar
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 DisparityMap = TypeVar("DisparityMap", torch.Tensor, np.ndarray)
 
@@ -91,4 +93,117 @@ def check_depth_camera(
         raise ValueError(f"{names[0]} and {names[1]} must be positive, got {focal_length} and {baseline}")
 
 
-__all__ = ["check_depth_camera", "depth_to_disparity", "disparity_to_depth", "valid_disparity_mask"]
+def _as_tensor_function(function):
+    """Runs a function of (..., H, W) tensors on numpy arrays too, returning the kind it was given."""
+
+    def wrapped(disparity: DisparityMap, *args, **kwargs) -> DisparityMap:
+        if isinstance(disparity, torch.Tensor):
+            return function(disparity, *args, **kwargs)
+        return function(torch.from_numpy(np.asarray(disparity, np.float32)), *args, **kwargs).numpy()
+
+    wrapped.__doc__, wrapped.__name__, wrapped.__qualname__ = (
+        function.__doc__,
+        function.__name__,
+        function.__qualname__,
+    )
+    return wrapped
+
+
+def _dilate(mask: torch.Tensor, radius: int) -> torch.Tensor:
+    """(..., H, W) bool: `mask` grown by a (2 radius + 1)-px square."""
+    if radius == 0:
+        return mask
+    shape = mask.shape
+    grown = F.max_pool2d(mask.reshape(-1, 1, *shape[-2:]).float(), 2 * radius + 1, stride=1, padding=radius)
+    return grown.reshape(shape) > 0
+
+
+@_as_tensor_function
+def depth_edge_mask(disparity: DisparityMap, jump: float = 1.0, radius: int = 2) -> DisparityMap:
+    """
+    The pixels near a depth edge: within `radius` px (a square) of a pair of 4-neighbours, both valid
+    ([`valid_disparity_mask`]), whose disparities differ by more than `jump` px.
+
+    Args:
+        disparity: (..., H, W) ground-truth disparity (0, NaN or inf where unknown), a tensor or an array.
+        jump: the smallest disparity difference between neighbours that makes an edge.
+        radius: how far from the edge a pixel may lie.
+
+    Returns:
+        A boolean (..., H, W) tensor or array; unknown pixels near an edge are in it too.
+    """
+    valid = valid_disparity_mask(disparity)
+    known = torch.where(valid, disparity, torch.zeros_like(disparity))
+    horizontal = ((known[..., 1:] - known[..., :-1]).abs() > jump) & valid[..., 1:] & valid[..., :-1]
+    vertical = ((known[..., 1:, :] - known[..., :-1, :]).abs() > jump) & valid[..., 1:, :] & valid[..., :-1, :]
+    edges = torch.zeros_like(valid)
+    edges[..., 1:] |= horizontal
+    edges[..., :-1] |= horizontal
+    edges[..., 1:, :] |= vertical
+    edges[..., :-1, :] |= vertical
+    return _dilate(edges, radius)
+
+
+def _steps_up(known: torch.Tensor, valid: torch.Tensor, jump: float, dim: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(N, 1, H, W) bool pair along `dim` (-1: columns, -2: rows): where a pixel stands more than `jump` px of
+    disparity in front of its valid predecessor, and where it stands so in front of its valid successor."""
+    step = known.diff(dim=dim)
+    both = valid.narrow(dim, 1, valid.shape[dim] - 1) & valid.narrow(dim, 0, valid.shape[dim] - 1)
+    pad = (1, 0) if dim == -1 else (0, 0, 1, 0)
+    rising = F.pad((step > jump) & both, pad)  # at the pixel after the step
+    falling = F.pad((-step > jump) & both, pad[::-1] if dim == -1 else (0, 0, 0, 1))  # at the pixel before it
+    return rising, falling
+
+
+def _any_in_window(mask: torch.Tensor, before: int, after: int, dim: int) -> torch.Tensor:
+    """(N, 1, H, W) bool: whether `mask` holds anywhere from `before` px before each pixel to `after` px after it
+    along `dim`."""
+    pad = (before, after) if dim == -1 else (0, 0, before, after)
+    kernel = (1, before + after + 1) if dim == -1 else (before + after + 1, 1)
+    return F.max_pool2d(F.pad(mask.float(), pad), kernel, stride=1) > 0
+
+
+@_as_tensor_function
+def thin_structure_mask(disparity: DisparityMap, max_width: int = 5, jump: float = 1.0) -> DisparityMap:
+    """
+    The pixels of thin near structures (rods, wires, spokes, fences): valid pixels that
+    - stand more than `jump` px of disparity in front of the grey-level opening of the disparity by a square wider
+      than `max_width` (odd), which removes every near structure narrower than the square (a white top-hat), and
+    - lie between a step up and a step down of more than `jump` px, both within that width, along the rows or the
+      columns (so that the uphill border of a wide slanted surface, which the opening lowers too, is not thin).
+    Unknown pixels take part in neither the opening nor the steps, so sparse ground truth does not make its isolated
+    pixels thin.
+
+    Args:
+        disparity: (..., H, W) ground-truth disparity (0, NaN or inf where unknown), a tensor or an array.
+        max_width: the widest structure, in px, that counts as thin.
+        jump: how far in front of its surroundings (in px of disparity) a structure must stand.
+
+    Returns:
+        A boolean (..., H, W) tensor or array.
+    """
+    shape = disparity.shape
+    flat = disparity.reshape(-1, 1, *shape[-2:]).float()
+    valid = valid_disparity_mask(flat)
+    size = max_width + 2 if max_width % 2 else max_width + 3  # an odd square wider than `max_width`
+    # The square may reach past the image, whose edge values continue there (else every border would look thin).
+    padded = F.pad(torch.where(valid, flat, torch.inf), (size - 1,) * 4, mode="replicate")
+    eroded = -F.max_pool2d(-padded, size, stride=1)
+    opened = F.max_pool2d(torch.where(torch.isfinite(eroded), eroded, -torch.inf), size, stride=1)
+    in_front = torch.isfinite(opened) & (flat - opened > jump)
+    known = torch.where(valid, flat, 0.0)
+    between_steps = torch.zeros_like(valid)
+    for dim in (-1, -2):
+        rising, falling = _steps_up(known, valid, jump, dim)
+        between_steps |= _any_in_window(rising, size - 1, 0, dim) & _any_in_window(falling, 0, size - 1, dim)
+    return (valid & in_front & between_steps).reshape(shape)
+
+
+__all__ = [
+    "check_depth_camera",
+    "depth_edge_mask",
+    "depth_to_disparity",
+    "disparity_to_depth",
+    "thin_structure_mask",
+    "valid_disparity_mask",
+]

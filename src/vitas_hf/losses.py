@@ -1,4 +1,8 @@
-"""The training losses of the back ends: the released ViTAStereo (IGEV-Stereo) one, GMStereo's and CREStereo's."""
+"""
+The training losses of the back ends: the released ViTAStereo (IGEV-Stereo) one, GMStereo's and CREStereo's. Each
+can weight the ground truth's fine structure, its depth edges and thin near structures, above the other pixels
+(`edge_weight`, `thin_weight`; 1 and 1 give the released losses exactly).
+"""
 
 from __future__ import annotations
 
@@ -7,7 +11,7 @@ from collections.abc import Callable, Sequence
 import torch
 import torch.nn.functional as F
 
-from .disparity import valid_disparity_mask
+from .disparity import depth_edge_mask, thin_structure_mask, valid_disparity_mask
 
 
 def _check_label_shape(prediction: torch.Tensor, target: torch.Tensor) -> None:
@@ -27,16 +31,40 @@ def _valid_pixels(
     return valid, torch.where(valid, target, torch.zeros_like(target))
 
 
-def _masked_target_and_mean(
-    target: torch.Tensor, max_disparity: float, valid_mask: torch.Tensor | None
-) -> tuple[torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]:
-    """The target with 0 at the pixels that do not count, and the mean of an error map over the pixels that do (NaN
-    when there is none)."""
-    valid, target = _valid_pixels(target, max_disparity, valid_mask)
-    num_valid = valid.sum()  # 0: every mean is 0 / 0 = NaN
+def structure_weights(target: torch.Tensor, edge_weight: float = 1.0, thin_weight: float = 1.0) -> torch.Tensor | None:
+    """
+    (B, H, W) loss weights from the ground truth's structure: `thin_weight` on thin near structures
+    ([`~vitas_hf.disparity.thin_structure_mask`], up to 5 px wide), `edge_weight` on the other pixels within 2 px of
+    a depth edge ([`~vitas_hf.disparity.depth_edge_mask`], a jump above 1 px), 1 elsewhere. None when both weights
+    are 1 (every pixel alike).
+    """
+    if edge_weight <= 0 or thin_weight <= 0:
+        raise ValueError(f"loss weights must be positive, got edge_weight={edge_weight}, thin_weight={thin_weight}")
+    if edge_weight == 1 and thin_weight == 1:
+        return None
+    target = target.detach().float()
+    weights = torch.where(depth_edge_mask(target), edge_weight, 1.0)
+    return torch.where(thin_structure_mask(target), thin_weight, weights)
 
-    def masked_mean(error: torch.Tensor) -> torch.Tensor:
-        return torch.where(valid, error, torch.zeros_like(error)).sum() / num_valid
+
+def _masked_target_and_mean(
+    target: torch.Tensor, max_disparity: float, valid_mask: torch.Tensor | None, weights: torch.Tensor | None
+) -> tuple[torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]:
+    """The target with 0 at the pixels that do not count, and the mean of an error map over the pixels that do,
+    weighted by `weights` if given (NaN when no pixel counts)."""
+    valid, target = _valid_pixels(target, max_disparity, valid_mask)
+    if weights is None:
+        total = valid.sum()  # 0: every mean is 0 / 0 = NaN
+
+        def masked_mean(error: torch.Tensor) -> torch.Tensor:
+            return torch.where(valid, error, torch.zeros_like(error)).sum() / total
+
+    else:
+        weights = torch.where(valid, weights, torch.zeros_like(weights))
+        total = weights.sum()
+
+        def masked_mean(error: torch.Tensor) -> torch.Tensor:
+            return (torch.where(valid, error, torch.zeros_like(error)) * weights).sum() / total
 
     return target, masked_mean
 
@@ -48,6 +76,8 @@ def sequence_loss(
     max_disparity: float = 192,
     gamma: float = 0.9,
     valid_mask: torch.Tensor | None = None,
+    edge_weight: float = 1.0,
+    thin_weight: float = 1.0,
 ) -> torch.Tensor:
     """
     The released sequence loss: smooth-L1 on the (upsampled) initial disparity, plus the L1 error of every GRU
@@ -60,6 +90,8 @@ def sequence_loss(
         max_disparity: ground truth at or above this value is ignored.
         gamma: decay of the iteration weights.
         valid_mask: optional (B, H, W) boolean mask, combined with the ground-truth validity.
+        edge_weight, thin_weight: the weights of depth-edge and thin-structure pixels in every mean
+            ([`structure_weights`]); 1 and 1 are the released loss.
 
     Returns:
         A scalar loss. With no valid pixel at all it is NaN, a mean over nothing: such labels hold nothing to learn
@@ -69,7 +101,8 @@ def sequence_loss(
     _check_label_shape(initial_disparity, target)
     if len(disparity_predictions) == 0:
         raise ValueError("sequence_loss needs at least one disparity prediction")
-    target, masked_mean = _masked_target_and_mean(target, max_disparity, valid_mask)
+    weights = structure_weights(target, edge_weight, thin_weight)
+    target, masked_mean = _masked_target_and_mean(target, max_disparity, valid_mask, weights)
     loss = masked_mean(F.smooth_l1_loss(initial_disparity, target, reduction="none"))
     n = len(disparity_predictions)
     decay = gamma ** (15 / (n - 1)) if n > 1 else 1.0
@@ -84,6 +117,8 @@ def smooth_l1_sequence_loss(
     max_disparity: float = 192,
     gamma: float = 0.9,
     valid_mask: torch.Tensor | None = None,
+    edge_weight: float = 1.0,
+    thin_weight: float = 1.0,
 ) -> torch.Tensor:
     """
     GMStereo's sequence loss: the smooth-L1 error of every prediction `i` of `n`, averaged over valid pixels,
@@ -95,6 +130,7 @@ def smooth_l1_sequence_loss(
         max_disparity: ground truth at or above this value is ignored.
         gamma: decay of the weights.
         valid_mask: optional (B, H, W) boolean mask, combined with the ground-truth validity.
+        edge_weight, thin_weight: as [`sequence_loss`]'s.
 
     Returns:
         A scalar loss; NaN with no valid pixel, as [`sequence_loss`].
@@ -102,7 +138,8 @@ def smooth_l1_sequence_loss(
     if len(disparity_predictions) == 0:
         raise ValueError("smooth_l1_sequence_loss needs at least one disparity prediction")
     _check_label_shape(disparity_predictions[0], target)
-    target, masked_mean = _masked_target_and_mean(target, max_disparity, valid_mask)
+    weights = structure_weights(target, edge_weight, thin_weight)
+    target, masked_mean = _masked_target_and_mean(target, max_disparity, valid_mask, weights)
     n = len(disparity_predictions)
     return sum(
         gamma ** (n - i - 1) * masked_mean(F.smooth_l1_loss(prediction, target, reduction="none"))
@@ -117,6 +154,8 @@ def flow_sequence_loss(
     max_disparity: float = 192,
     gamma: float = 0.8,
     valid_mask: torch.Tensor | None = None,
+    edge_weight: float = 1.0,
+    thin_weight: float = 1.0,
 ) -> torch.Tensor:
     """
     CREStereo's sequence loss on 2D flow predictions: for every step `i` of `n`, the L1 error of the flow against
@@ -130,6 +169,7 @@ def flow_sequence_loss(
         max_disparity: ground truth at or above this value is ignored.
         gamma: decay of the weights.
         valid_mask: optional (B, H, W) boolean mask, combined with the ground-truth validity.
+        edge_weight, thin_weight: as [`sequence_loss`]'s; the mean then runs over the weights of all pixels.
 
     Returns:
         A scalar loss. NaN with no valid pixel, as [`sequence_loss`] (CREStereo's would be 0 there).
@@ -137,12 +177,15 @@ def flow_sequence_loss(
     if len(disparity_predictions) == 0 or len(disparity_predictions) != len(vertical_flow_predictions):
         raise ValueError("flow_sequence_loss needs as many (at least one) horizontal and vertical predictions")
     _check_label_shape(disparity_predictions[0], target)
+    weights = structure_weights(target, edge_weight, thin_weight)
     valid, target = _valid_pixels(target, max_disparity, valid_mask)
 
     def mean_error(horizontal: torch.Tensor, vertical: torch.Tensor) -> torch.Tensor:
         # CREStereo's mean runs over both flow components of every pixel, not over the valid ones
         error = torch.where(valid, (horizontal - target).abs() + vertical.abs(), torch.zeros_like(target))
-        return error.sum() / (2 * target.numel())
+        if weights is None:
+            return error.sum() / (2 * target.numel())
+        return (error * weights).sum() / (2 * weights.sum())
 
     n = len(disparity_predictions)
     loss = sum(
@@ -152,4 +195,4 @@ def flow_sequence_loss(
     return torch.where(valid.any(), loss, torch.full_like(loss, float("nan")))
 
 
-__all__ = ["flow_sequence_loss", "sequence_loss", "smooth_l1_sequence_loss"]
+__all__ = ["flow_sequence_loss", "sequence_loss", "smooth_l1_sequence_loss", "structure_weights"]

@@ -57,6 +57,7 @@ class GMStereoBackend(StereoBackend):
         self.regression_refinement = config.gmstereo_regression_refinement
         self.max_disparity = config.max_disparity
         self.loss_gamma = config.loss_gamma
+        self.loss_weights = {"edge_weight": config.loss_edge_weight, "thin_weight": config.loss_thin_weight}
         # fine to coarse, as the pyramid
         self.feature_projections = nn.ModuleList(
             [nn.Conv2d(width, channels, 1) for width in config.sdm_channels[: self.num_scales]]
@@ -143,7 +144,11 @@ class GMStereoBackend(StereoBackend):
     def loss(self, output: StereoBackendOutput, target: torch.Tensor) -> torch.Tensor:
         """GMStereo's loss: smooth-L1 of every prediction `i` of `n`, weighted by `gamma ** (n - i - 1)`."""
         return smooth_l1_sequence_loss(
-            output.disparity_predictions, target, max_disparity=self.max_disparity, gamma=self.loss_gamma
+            output.disparity_predictions,
+            target,
+            max_disparity=self.max_disparity,
+            gamma=self.loss_gamma,
+            **self.loss_weights,
         )
 
     @staticmethod
