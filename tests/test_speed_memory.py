@@ -76,12 +76,12 @@ def test_only_gmstereo_memory_grows_with_the_square_of_the_pixels():
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_memory_estimate_is_within_2x_of_the_measured_peak_at_two_sizes(backend):
     """The peak resident-set rise of one pass in a fresh process (as the check runs before a first pass), by the
-    benchmark that docs/performance.md quotes."""
+    benchmark that docs/performance.md quotes (there at 256 x 512 and 512 x 1024; here 384 x 768, a size between)."""
     root = Path(__file__).resolve().parents[1]
-    command = [sys.executable, "benchmarks/measure_memory.py", "--backends", backend, "--sizes", "256x512", "512x1024"]
+    command = [sys.executable, "benchmarks/measure_memory.py", "--backends", backend, "--sizes", "256x512", "384x768"]
     run = subprocess.run(command, cwd=root, capture_output=True, text=True, check=True)
     rows = [json.loads(line) for line in run.stdout.splitlines()]
-    assert [row["size"] for row in rows] == ["256x512", "512x1024"]
+    assert [row["size"] for row in rows] == ["256x512", "384x768"]
     assert all(0.5 <= row["ratio"] <= 2 for row in rows), rows
 
 

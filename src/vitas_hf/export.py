@@ -218,10 +218,19 @@ def export_program(
     module = ViTAStereoForExport(model.eval(), num_iterations)
     shapes = f"{batch_size}x3x{height}x{width}" + ("" if static_shapes else " (dynamic batch, height and width)")
     logger.info("torch.export: tracing %s, %d iterations, %s", shapes, module.num_iterations, model.dtype)
-    with torch.no_grad():
+    with torch.no_grad(), without_fake_tensor_cache():
         return torch.export.export(
             module, example_inputs(model, batch_size, height, width), dynamic_shapes=dynamic_shapes, strict=False
         )
+
+
+def without_fake_tensor_cache():
+    """
+    A context in which torch's tracers do not cache fake-tensor results. With dynamic shapes a cache hit rebuilds its
+    output's symbolic sizes, which costs more than computing them: the tiny test model's dynamic trace took 71 s
+    without the cache against 93 s with it (AMD EPYC, AVX2, 1 thread).
+    """
+    return torch._dynamo.config.patch(fake_tensor_cache_enabled=False)
 
 
 def export_torch_program(model: ViTAStereoModel, output: str | Path, **options) -> ExportedProgram:
@@ -245,14 +254,15 @@ def program_to_onnx(program: ExportedProgram, output: str | Path, opset_version:
     if missing:
         raise ImportError(f"ONNX export needs {', '.join(missing)}: pip install 'vitas-hf[export]'")
     logger.info("torch.onnx: translating the program to ONNX")
-    onnx_program = torch.onnx.export(
-        program,
-        input_names=list(INPUT_NAMES),
-        output_names=list(OUTPUT_NAMES),
-        opset_version=opset_version,
-        dynamo=True,
-        optimize=False,
-    )
+    with without_fake_tensor_cache():  # its decompositions trace the program again
+        onnx_program = torch.onnx.export(
+            program,
+            input_names=list(INPUT_NAMES),
+            output_names=list(OUTPUT_NAMES),
+            opset_version=opset_version,
+            dynamo=True,
+            optimize=False,
+        )
     simplify_onnx(onnx_program.model)
     onnx_program.save(output)
     return Path(output)
