@@ -53,18 +53,11 @@ def _masked_target_and_mean(
     """The target with 0 at the pixels that do not count, and the mean of an error map over the pixels that do,
     weighted by `weights` if given (NaN when no pixel counts)."""
     valid, target = _valid_pixels(target, max_disparity, valid_mask)
-    if weights is None:
-        total = valid.sum()  # 0: every mean is 0 / 0 = NaN
+    weights = valid if weights is None else torch.where(valid, weights, torch.zeros_like(weights))
+    total = weights.sum()  # 0: every mean is 0 / 0 = NaN
 
-        def masked_mean(error: torch.Tensor) -> torch.Tensor:
-            return torch.where(valid, error, torch.zeros_like(error)).sum() / total
-
-    else:
-        weights = torch.where(valid, weights, torch.zeros_like(weights))
-        total = weights.sum()
-
-        def masked_mean(error: torch.Tensor) -> torch.Tensor:
-            return (torch.where(valid, error, torch.zeros_like(error)) * weights).sum() / total
+    def masked_mean(error: torch.Tensor) -> torch.Tensor:
+        return (torch.where(valid, error, torch.zeros_like(error)) * weights).sum() / total
 
     return target, masked_mean
 
