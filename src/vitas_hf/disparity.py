@@ -8,6 +8,7 @@ all call these; each works on torch tensors and numpy arrays alike and returns t
 
 from __future__ import annotations
 
+import functools
 from typing import TypeVar
 
 import numpy as np
@@ -96,17 +97,26 @@ def check_depth_camera(
 def _as_tensor_function(function):
     """Runs a function of (..., H, W) tensors on numpy arrays too, returning the kind it was given."""
 
+    @functools.wraps(function)
     def wrapped(disparity: DisparityMap, *args, **kwargs) -> DisparityMap:
         if isinstance(disparity, torch.Tensor):
             return function(disparity, *args, **kwargs)
         return function(torch.from_numpy(np.asarray(disparity, np.float32)), *args, **kwargs).numpy()
 
-    wrapped.__doc__, wrapped.__name__, wrapped.__qualname__ = (
-        function.__doc__,
-        function.__name__,
-        function.__qualname__,
-    )
     return wrapped
+
+
+def _pad_along(mask: torch.Tensor, dim: int, before: int, after: int) -> torch.Tensor:
+    """`mask` with `before` and `after` False (0) entries added along `dim` (-1: columns, -2: rows)."""
+    return F.pad(mask, (before, after) if dim == -1 else (0, 0, before, after))
+
+
+def _steps(disparity: torch.Tensor, valid: torch.Tensor, dim: int) -> torch.Tensor:
+    """(..., H, W - 1) or (..., H - 1, W): each pixel's disparity minus its predecessor's along `dim`, 0 where
+    either is unknown."""
+    both = valid.narrow(dim, 1, valid.shape[dim] - 1) & valid.narrow(dim, 0, valid.shape[dim] - 1)
+    step = torch.where(valid, disparity, torch.zeros_like(disparity)).diff(dim=dim)
+    return torch.where(both, step, torch.zeros_like(step))
 
 
 def _dilate(mask: torch.Tensor, radius: int) -> torch.Tensor:
@@ -133,34 +143,18 @@ def depth_edge_mask(disparity: DisparityMap, jump: float = 1.0, radius: int = 2)
         A boolean (..., H, W) tensor or array; unknown pixels near an edge are in it too.
     """
     valid = valid_disparity_mask(disparity)
-    known = torch.where(valid, disparity, torch.zeros_like(disparity))
-    horizontal = ((known[..., 1:] - known[..., :-1]).abs() > jump) & valid[..., 1:] & valid[..., :-1]
-    vertical = ((known[..., 1:, :] - known[..., :-1, :]).abs() > jump) & valid[..., 1:, :] & valid[..., :-1, :]
     edges = torch.zeros_like(valid)
-    edges[..., 1:] |= horizontal
-    edges[..., :-1] |= horizontal
-    edges[..., 1:, :] |= vertical
-    edges[..., :-1, :] |= vertical
+    for dim in (-1, -2):
+        jumps = _steps(disparity, valid, dim).abs() > jump  # both pixels of the pair are at the edge
+        edges |= _pad_along(jumps, dim, 1, 0) | _pad_along(jumps, dim, 0, 1)
     return _dilate(edges, radius)
-
-
-def _steps_up(known: torch.Tensor, valid: torch.Tensor, jump: float, dim: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """(N, 1, H, W) bool pair along `dim` (-1: columns, -2: rows): where a pixel stands more than `jump` px of
-    disparity in front of its valid predecessor, and where it stands so in front of its valid successor."""
-    step = known.diff(dim=dim)
-    both = valid.narrow(dim, 1, valid.shape[dim] - 1) & valid.narrow(dim, 0, valid.shape[dim] - 1)
-    pad = (1, 0) if dim == -1 else (0, 0, 1, 0)
-    rising = F.pad((step > jump) & both, pad)  # at the pixel after the step
-    falling = F.pad((-step > jump) & both, pad[::-1] if dim == -1 else (0, 0, 0, 1))  # at the pixel before it
-    return rising, falling
 
 
 def _any_in_window(mask: torch.Tensor, before: int, after: int, dim: int) -> torch.Tensor:
     """(N, 1, H, W) bool: whether `mask` holds anywhere from `before` px before each pixel to `after` px after it
     along `dim`."""
-    pad = (before, after) if dim == -1 else (0, 0, before, after)
     kernel = (1, before + after + 1) if dim == -1 else (before + after + 1, 1)
-    return F.max_pool2d(F.pad(mask.float(), pad), kernel, stride=1) > 0
+    return F.max_pool2d(_pad_along(mask.float(), dim, before, after), kernel, stride=1) > 0
 
 
 @_as_tensor_function
@@ -191,10 +185,11 @@ def thin_structure_mask(disparity: DisparityMap, max_width: int = 5, jump: float
     eroded = -F.max_pool2d(-padded, size, stride=1)
     opened = F.max_pool2d(torch.where(torch.isfinite(eroded), eroded, -torch.inf), size, stride=1)
     in_front = torch.isfinite(opened) & (flat - opened > jump)
-    known = torch.where(valid, flat, 0.0)
     between_steps = torch.zeros_like(valid)
     for dim in (-1, -2):
-        rising, falling = _steps_up(known, valid, jump, dim)
+        step = _steps(flat, valid, dim)
+        rising = _pad_along(step > jump, dim, 1, 0)  # at the pixel after a step up
+        falling = _pad_along(-step > jump, dim, 0, 1)  # at the pixel before a step down
         between_steps |= _any_in_window(rising, size - 1, 0, dim) & _any_in_window(falling, 0, size - 1, dim)
     return (valid & in_front & between_steps).reshape(shape)
 

@@ -172,13 +172,12 @@ def flow_sequence_loss(
     _check_label_shape(disparity_predictions[0], target)
     weights = structure_weights(target, edge_weight, thin_weight)
     valid, target = _valid_pixels(target, max_disparity, valid_mask)
+    # CREStereo's mean runs over both flow components of every pixel, not over the valid ones
+    total = 2 * (target.numel() if weights is None else weights.sum())
 
     def mean_error(horizontal: torch.Tensor, vertical: torch.Tensor) -> torch.Tensor:
-        # CREStereo's mean runs over both flow components of every pixel, not over the valid ones
         error = torch.where(valid, (horizontal - target).abs() + vertical.abs(), torch.zeros_like(target))
-        if weights is None:
-            return error.sum() / (2 * target.numel())
-        return (error * weights).sum() / (2 * weights.sum())
+        return (error if weights is None else error * weights).sum() / total
 
     n = len(disparity_predictions)
     loss = sum(
