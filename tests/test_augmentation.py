@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -30,6 +31,31 @@ def test_dense_rescaling_scales_disparity_and_never_blends_with_unknown_pixels()
     assert (resized.disparity[~resized.valid] == 0).all()
     assert resized.valid[:, 25:].all() and not resized.valid[:, :19].any()
     assert not (resized.noc_valid & ~resized.valid).any()
+
+
+@pytest.mark.parametrize("size", [(52, 77), (37, 50), (80, 150)])  # enlarged, shrunk, stretched
+def test_dense_rescaling_never_blends_a_thin_structure_with_its_background(size):
+    """A 2-px rod at 40 px in front of a slanted background: every resized label is the rod's or the background's
+    (bilinear across the edge would give values between them), and the slanted background is interpolated as cv2."""
+    ys, xs = np.mgrid[0:40, 0:60].astype(np.float32)
+    background = 5 + 0.2 * xs + 0.1 * ys
+    disparity = background.copy()
+    disparity[:, 30:32] = 40.0
+    disparity[12:14, :] = 40.0
+    sample = StereoSample(
+        np.zeros((40, 60, 3), np.uint8), np.zeros((40, 60, 3), np.uint8), disparity, np.ones((40, 60), bool)
+    )
+    resized = resize_sample(sample, size)
+    scale_x = size[1] / 60
+    expected_background = cv2.resize(background, size[::-1], interpolation=cv2.INTER_LINEAR) * scale_x
+    is_rod = np.abs(resized.disparity - 40 * scale_x) < 1e-3
+    is_background = np.abs(resized.disparity - expected_background) < 0.2 * scale_x + 1e-3  # a contributor's value
+    assert resized.valid.all() and (is_rod | is_background).all()
+    # the rod keeps its width, about 2 px scaled, along each row away from the horizontal bar
+    row = resized.disparity[size[0] // 2 + 6]
+    assert abs((np.abs(row - 40 * scale_x) < 1e-3).sum() - 2 * scale_x) <= 1
+    smooth = ~(is_rod | cv2.dilate(is_rod.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool))
+    np.testing.assert_allclose(resized.disparity[smooth], expected_background[smooth], rtol=1e-4)
 
 
 def test_sparse_rescaling_moves_points_without_inventing_values():
