@@ -13,8 +13,8 @@ contributing pixel is valid, and never across a depth edge: where the contributi
 `DEPTH_JUMP` px, the pixel takes its nearest contributor's value (IGEV-Stereo's augmentation interpolates across edges,
 which gives 43% of the pixels of thin structures in rescaled synthetic scenes a disparity between the structure's and
 the background's, belonging to neither). Sparse ground truth (KITTI's LiDAR) is never interpolated: each valid point
-moves to its new position. No horizontal flip is offered: flipping a pair needs the *right* view's disparity, which the records
-do not carry.
+moves to its new position. No horizontal flip is offered: flipping a pair needs the *right* view's disparity, which
+the records do not carry.
 
 All randomness comes from the `numpy.random.Generator` the caller passes, so a seed reproduces a sample exactly.
 """
