@@ -1,0 +1,56 @@
+#!/usr/bin/env python
+"""
+Averages the weights of ViTAStereo checkpoints of one architecture and lineage ([`vitas_hf.averaging.average_weights`]):
+a model soup of fine-tuned runs, or the interpolation between a model and its fine-tuned successor. Writes a
+`save_pretrained` folder with the first model's config, ready for `scripts/package_model.py`.
+
+    python scripts/average_weights.py --model models/vitastereo-small-synthetic outputs/run/final --weights 0.5 0.5 \
+        --output outputs/soup
+
+Files already in `--output` are replaced only with `--overwrite`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from vitas_hf.averaging import average_weights
+
+WRITTEN_FILES = ("config.json", "model.safetensors")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", nargs="+", required=True, help="model folders (save_pretrained output)")
+    parser.add_argument("--weights", nargs="+", type=float, help="one weight per model, summing to 1 (default: equal)")
+    parser.add_argument("--output", required=True, help="the averaged model's folder")
+    parser.add_argument("--overwrite", action="store_true", help="replace a model already in --output")
+    args = parser.parse_args()
+
+    output = Path(args.output)
+    existing = [name for name in WRITTEN_FILES if (output / name).exists()]
+    if existing and not args.overwrite:
+        print(
+            f"error: {output} already holds {', '.join(existing)}; pass --overwrite to replace them", file=sys.stderr
+        )
+        return 2
+    missing = [model for model in args.model if not (Path(model) / "config.json").is_file()]
+    if missing:
+        print(f"error: not a model folder (no config.json): {', '.join(missing)}", file=sys.stderr)
+        return 2
+    try:
+        averaged = average_weights(args.model, args.weights)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    averaged.save_pretrained(output)
+    weights = args.weights or [1 / len(args.model)] * len(args.model)
+    terms = " + ".join(f"{weight:g} x {model}" for weight, model in zip(weights, args.model, strict=True))
+    print(f"wrote {output}: {terms}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

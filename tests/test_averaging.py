@@ -1,0 +1,86 @@
+"""Weight averaging (`vitas_hf.averaging`, `scripts/average_weights.py`): the weighted sum of every floating-point
+tensor, the ends of an interpolation reproduce their models, and checkpoints that cannot be averaged are refused."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from tests.helpers import tiny_model
+from vitas_hf import ViTAStereoModel
+from vitas_hf.averaging import average_weights
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "average_weights.py"
+
+
+def test_the_average_is_the_weighted_sum_of_every_floating_point_tensor():
+    models = [tiny_model(seed) for seed in (0, 1, 2)]
+    weights = [0.2, 0.3, 0.5]
+    averaged = average_weights(models, weights).state_dict()
+    states = [model.state_dict() for model in models]
+    for name, tensor in averaged.items():
+        if tensor.is_floating_point():
+            expected = sum(weight * state[name] for weight, state in zip(weights, states, strict=True))
+            torch.testing.assert_close(tensor, expected, msg=name)
+        else:
+            assert torch.equal(tensor, states[0][name]), name
+    assert any(not torch.equal(averaged[name], states[0][name]) for name in averaged)
+
+
+def test_the_ends_of_an_interpolation_are_their_models():
+    first, second = tiny_model(0), tiny_model(1)
+    for weights, model in (([1.0, 0.0], first), ([0.0, 1.0], second)):
+        averaged = average_weights([first, second], weights).state_dict()
+        expected = model.state_dict()
+        assert averaged.keys() == expected.keys()
+        assert all(
+            torch.equal(averaged[name], expected[name]) for name in expected if expected[name].is_floating_point()
+        )
+
+
+def test_the_default_is_the_uniform_average_and_the_inputs_are_untouched():
+    first, second = tiny_model(0), tiny_model(1)
+    before = {name: tensor.clone() for name, tensor in first.state_dict().items()}
+    averaged = average_weights([first, second])
+    torch.testing.assert_close(averaged.state_dict(), average_weights([first, second], [0.5, 0.5]).state_dict())
+    torch.testing.assert_close(first.state_dict(), before)
+
+
+@pytest.mark.parametrize(
+    "weights, message",
+    [([0.5], "1 weights for 2 models"), ([1.5, -0.5], "non-negative"), ([0.5, 0.6], "sum to 1")],
+)
+def test_bad_weights_are_refused(weights, message):
+    with pytest.raises(ValueError, match=message):
+        average_weights([tiny_model(0), tiny_model(1)], weights)
+
+
+def test_models_of_another_architecture_are_refused_with_the_tensor_named():
+    with pytest.raises(ValueError, match=r"model 1 has another architecture .* tensor '.*'"):
+        average_weights([tiny_model(0), tiny_model(1, sdm_channels=[16, 16, 32, 48])])
+
+
+def test_the_script_writes_a_loadable_average_and_keeps_an_existing_one(tmp_path):
+    folders = []
+    for seed in (0, 1):
+        folders.append(tmp_path / f"model{seed}")
+        tiny_model(seed).save_pretrained(folders[-1])
+    output = tmp_path / "soup"
+    command = [sys.executable, SCRIPT, "--model", *folders, "--weights", "0.25", "0.75", "--output", output]
+    run = subprocess.run(command, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr[-2000:]
+    loaded = ViTAStereoModel.from_pretrained(output).state_dict()
+    torch.testing.assert_close(loaded, average_weights(folders, [0.25, 0.75]).state_dict())
+
+    stored = (output / "model.safetensors").read_bytes()
+    again = subprocess.run(command, capture_output=True, text=True)
+    assert again.returncode == 2 and "--overwrite" in again.stderr
+    assert (output / "model.safetensors").read_bytes() == stored
+
+    elsewhere = [sys.executable, SCRIPT, "--model", folders[0], tmp_path, "--output", tmp_path / "other"]
+    refused = subprocess.run(elsewhere, capture_output=True, text=True)
+    assert refused.returncode == 2 and f"not a model folder (no config.json): {tmp_path}" in refused.stderr
