@@ -33,6 +33,12 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", nargs="+", required=True, help="model folders (save_pretrained)")
     parser.add_argument("--scenes-per-kind", type=int, default=4)
+    parser.add_argument(
+        "--skip-scenes-per-kind",
+        type=int,
+        default=0,
+        help="leave out the first K scenes of each kind: a second held-out set, disjoint from the first K",
+    )
     parser.add_argument("--height", type=int, default=224)
     parser.add_argument("--width", type=int, default=512)
     parser.add_argument("--max-disparity", type=float, default=112.0)
@@ -44,8 +50,12 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
 
-    count = args.scenes_per_kind * len(SCENE_KINDS)
+    if args.scenes_per_kind < 1 or args.skip_scenes_per_kind < 0:
+        parser.error("--scenes-per-kind must be at least 1 and --skip-scenes-per-kind at least 0")
+    skipped = args.skip_scenes_per_kind * len(SCENE_KINDS)  # the split interleaves the kinds: 5 n records = n each
+    count = skipped + args.scenes_per_kind * len(SCENE_KINDS)
     records = synthetic_records(None, "eval", count, args.height, args.width, args.max_disparity, scene_mix="kinds")
+    records = records[skipped:]
     scenes = [render_synthetic_record(record["synthetic_scene"]) for record in records]
     results = {}
     for folder in args.model:
