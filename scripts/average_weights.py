@@ -7,7 +7,7 @@ a model soup of fine-tuned runs, or the interpolation between a model and its fi
     python scripts/average_weights.py --model models/vitastereo-small-synthetic outputs/run/final --weights 0.5 0.5 \
         --output outputs/soup
 
-Files already in `--output` are replaced only with `--overwrite`.
+`--output` must not exist or be empty, unless `--overwrite` (as for `vitas-hf convert`).
 """
 
 from __future__ import annotations
@@ -18,23 +18,18 @@ from pathlib import Path
 
 from vitas_hf.averaging import average_weights
 
-WRITTEN_FILES = ("config.json", "model.safetensors")
-
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", nargs="+", required=True, help="model folders (save_pretrained output)")
     parser.add_argument("--weights", nargs="+", type=float, help="one weight per model, summing to 1 (default: equal)")
     parser.add_argument("--output", required=True, help="the averaged model's folder")
-    parser.add_argument("--overwrite", action="store_true", help="replace a model already in --output")
+    parser.add_argument("--overwrite", action="store_true", help="write into a non-empty --output")
     args = parser.parse_args()
 
     output = Path(args.output)
-    existing = [name for name in WRITTEN_FILES if (output / name).exists()]
-    if existing and not args.overwrite:
-        print(
-            f"error: {output} already holds {', '.join(existing)}; pass --overwrite to replace them", file=sys.stderr
-        )
+    if output.exists() and any(output.iterdir()) and not args.overwrite:
+        print(f"error: {output} exists and is not empty; pass --overwrite to write into it", file=sys.stderr)
         return 2
     missing = [model for model in args.model if not (Path(model) / "config.json").is_file()]
     if missing:
