@@ -16,7 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from vitas_hf.averaging import average_weights
+from vitas_hf.averaging import average_weights, check_weights
 
 
 def main() -> int:
@@ -28,6 +28,9 @@ def main() -> int:
     args = parser.parse_args()
 
     output = Path(args.output)
+    if output.exists() and not output.is_dir():
+        print(f"error: --output {output} is a file, not a folder", file=sys.stderr)
+        return 2
     if output.exists() and any(output.iterdir()) and not args.overwrite:
         print(f"error: {output} exists and is not empty; pass --overwrite to write into it", file=sys.stderr)
         return 2
@@ -36,12 +39,12 @@ def main() -> int:
         print(f"error: not a model folder (no config.json): {', '.join(missing)}", file=sys.stderr)
         return 2
     try:
-        averaged = average_weights(args.model, args.weights)
+        weights = check_weights(args.weights, len(args.model))
+        averaged = average_weights(args.model, weights)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     averaged.save_pretrained(output)
-    weights = args.weights or [1 / len(args.model)] * len(args.model)
     terms = " + ".join(f"{weight:g} x {model}" for weight, model in zip(weights, args.model, strict=True))
     print(f"wrote {output}: {terms}")
     return 0

@@ -33,7 +33,7 @@ SLOW = {
     "test_hf_dataset.py::test_the_training_script_trains_from_a_saved_dataset": "a training step and an evaluation "
     "of the script (its folder-dataset twin stays in the fast loop): about 11 s, one thread, under load",
     "test_averaging.py::test_the_script_writes_a_loadable_average_and_keeps_an_existing_one": "runs "
-    "scripts/average_weights.py 3 times (about 22 s); the averaging itself is tested in the fast loop",
+    "scripts/average_weights.py 4 times (about 30 s); the averaging itself is tested in the fast loop",
 }
 """The tests `pytest -m "not slow"` (the fast loop) leaves out, by file or by `file::test`, with the reason: they start
 subprocesses or export the model."""

@@ -84,3 +84,7 @@ def test_the_script_writes_a_loadable_average_and_keeps_an_existing_one(tmp_path
     elsewhere = [sys.executable, SCRIPT, "--model", folders[0], tmp_path, "--output", tmp_path / "other"]
     refused = subprocess.run(elsewhere, capture_output=True, text=True)
     assert refused.returncode == 2 and f"not a model folder (no config.json): {tmp_path}" in refused.stderr
+
+    onto_a_file = [*command[:-1], folders[0] / "config.json"]
+    refused = subprocess.run(onto_a_file, capture_output=True, text=True)
+    assert refused.returncode == 2 and "is a file, not a folder" in refused.stderr

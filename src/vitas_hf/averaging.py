@@ -32,7 +32,9 @@ def _load(model: ModelOrPath) -> ViTAStereoModel:
     return ViTAStereoModel.from_pretrained(model, dtype=torch.float32)
 
 
-def _check_weights(weights: Sequence[float] | None, count: int) -> list[float]:
+def check_weights(weights: Sequence[float] | None, count: int) -> list[float]:
+    """The averaging weights for `count` models: `weights` checked (one per model, non-negative, summing to 1), or
+    the uniform weights when None. Raises `ValueError` naming what is wrong."""
     if weights is None:
         return [1.0 / count] * count
     weights = [float(weight) for weight in weights]
@@ -61,7 +63,7 @@ def average_weights(models: Sequence[ModelOrPath], weights: Sequence[float] | No
     """
     if not models:
         raise ValueError("average_weights needs at least one model")
-    weights = _check_weights(weights, len(models))
+    weights = check_weights(weights, len(models))
     loaded = [_load(model) for model in models]
     states = [model.state_dict() for model in loaded]
     reference = states[0]
