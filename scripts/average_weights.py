@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from vitas_hf.averaging import average_weights, check_weights
+from vitas_hf.conversion import check_output_folder
 
 
 def main() -> int:
@@ -27,12 +28,10 @@ def main() -> int:
     parser.add_argument("--overwrite", action="store_true", help="write into a non-empty --output")
     args = parser.parse_args()
 
-    output = Path(args.output)
-    if output.exists() and not output.is_dir():
-        print(f"error: --output {output} is a file, not a folder", file=sys.stderr)
-        return 2
-    if output.exists() and any(output.iterdir()) and not args.overwrite:
-        print(f"error: {output} exists and is not empty; pass --overwrite to write into it", file=sys.stderr)
+    try:
+        output = check_output_folder(args.output, args.overwrite)
+    except OSError as error:
+        print(f"error: --output {error}", file=sys.stderr)
         return 2
     missing = [model for model in args.model if not (Path(model) / "config.json").is_file()]
     if missing:

@@ -176,6 +176,17 @@ def test_cli_convert_writes_a_loadable_folder_and_never_overwrites(official, ref
     assert (keep / "notes.txt").read_text() == "mine" and len(list(keep.iterdir())) == 1
 
 
+def test_cli_convert_refuses_an_output_that_is_a_file_in_one_line(official, tmp_path, capsys):
+    checkpoint = tmp_path / "vitas.pth"
+    torch.save(official[1], checkpoint)
+    mine = tmp_path / "notes.txt"
+    mine.write_text("mine")
+    assert cli_main(["convert", "--checkpoint", str(checkpoint), "--output", str(mine)]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error == f"vitas-hf convert: error: {mine} is a file, not a folder; give a folder to write the model into"
+    assert mine.read_text() == "mine"
+
+
 def test_convert_checkpoint_accepts_a_config_object(official, reference_state, tmp_path):
     config, state_dict = official
     checkpoint = tmp_path / "vitas.pth"

@@ -317,6 +317,25 @@ def load_converted_model(source: dict[str, torch.Tensor], config: ViTAStereoConf
     return model.eval()
 
 
+def check_output_folder(output_dir: str | Path, overwrite: bool = False) -> Path:
+    """
+    The rule for a folder that a command writes a model into: it does not exist, or it is an empty folder, or
+    `overwrite` allows writing into a non-empty one. Nothing is written.
+
+    Raises:
+        NotADirectoryError: `output_dir` is a file.
+        FileExistsError: `output_dir` is a non-empty folder and `overwrite` is False.
+    """
+    output_dir = Path(output_dir)
+    if output_dir.exists() and not output_dir.is_dir():
+        raise NotADirectoryError(f"{output_dir} is a file, not a folder; give a folder to write the model into")
+    if output_dir.exists() and any(output_dir.iterdir()) and not overwrite:
+        raise FileExistsError(
+            f"{output_dir} exists and is not empty; pass overwrite=True (--overwrite) to write into it"
+        )
+    return output_dir
+
+
 def convert_checkpoint(
     checkpoint_path: str | Path,
     output_dir: str | Path,
@@ -337,11 +356,7 @@ def convert_checkpoint(
     Returns:
         The converted model (eval mode).
     """
-    output_dir = Path(output_dir)
-    if output_dir.exists() and any(output_dir.iterdir()) and not overwrite:
-        raise FileExistsError(
-            f"{output_dir} exists and is not empty; pass overwrite=True (--overwrite) to write into it"
-        )
+    output_dir = check_output_folder(output_dir, overwrite)
     if isinstance(config, (str, Path)):
         config = ViTAStereoConfig.from_pretrained(config)
     model = load_converted_model(load_source_state_dict(checkpoint_path, allow_pickle), config)
