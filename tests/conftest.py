@@ -113,12 +113,13 @@ def model_dir(tmp_path_factory, model) -> Path:
 @pytest.fixture(params=[False, True], ids=["emulated-bf16", "onednn-bf16"])
 def onednn_bfloat16(request, monkeypatch) -> bool:
     """
-    Runs a test with oneDNN's bfloat16 kernels taken as absent (the fallback routes, on any CPU) and as present (the
-    fast routes, skipped where this CPU's oneDNN has no bfloat16).
+    Runs a test with native bfloat16 taken as absent (the float32 fallback routes, on any CPU) and as present (oneDNN's
+    bfloat16 kernels, skipped where this CPU's oneDNN has no bfloat16; on AVX-512 without BF16 they run converted).
     """
     if request.param and not hardware.onednn_bfloat16():
         pytest.skip(f"this CPU ({torch.backends.cpu.get_cpu_capability()}) has no oneDNN bfloat16 kernels")
     monkeypatch.setattr(hardware, "onednn_bfloat16", lambda: request.param)
+    monkeypatch.setattr(hardware, "cpu_native_bfloat16", lambda: request.param)
     return request.param
 
 

@@ -39,12 +39,15 @@ def test_auto_dtype_is_bfloat16_only_where_the_cpu_computes_it_natively(cpu_bflo
     assert hardware.resolve_dtype(torch.bfloat16, "cpu") == torch.bfloat16
 
 
-def test_avx512_without_bf16_instructions_stays_float32(monkeypatch):
-    """oneDNN computes bfloat16 on AVX-512 BW/VL/DQ by conversion: not measured faster, so auto keeps float32."""
+def test_avx512_without_bf16_instructions_stays_float32_and_convolves_bfloat16_in_float32(monkeypatch):
+    """oneDNN computes bfloat16 on AVX-512 BW/VL/DQ by conversion, 2.4x slower than float32 on an Ice Lake Xeon (the
+    float32 fallback 1.05x): auto keeps float32, and an asked-for bfloat16 convolves in float32, contiguous."""
     monkeypatch.setattr(hardware, "onednn_bfloat16", lambda: True)
     monkeypatch.setattr(hardware, "cpu_native_bfloat16", lambda: False)
     assert hardware.auto_dtype("cpu")[0] == torch.float32
-    assert hardware.prefers_channels_last("cpu", torch.bfloat16)  # but oneDNN's bfloat16 layout is used if asked
+    assert not hardware.prefers_channels_last("cpu", torch.bfloat16)
+    with hardware.bfloat16_fallbacks("cpu", torch.bfloat16) as mode:
+        assert isinstance(mode, hardware.Float32Convolutions)
 
 
 @pytest.mark.parametrize("native", [False, True])
@@ -55,14 +58,14 @@ def test_auto_dtype_on_cuda_follows_the_device(monkeypatch, native):
     assert not hardware.prefers_channels_last("cuda", torch.bfloat16)
 
 
-@pytest.mark.parametrize("onednn", [False, True])
-def test_channels_last_only_for_bfloat16_on_a_cpu_with_onednn_bfloat16(monkeypatch, onednn):
-    monkeypatch.setattr(hardware, "onednn_bfloat16", lambda: onednn)
-    assert hardware.prefers_channels_last("cpu", torch.bfloat16) == onednn
+@pytest.mark.parametrize("native", [False, True])
+def test_channels_last_only_for_bfloat16_on_a_cpu_with_native_bfloat16(cpu_bfloat16, native):
+    cpu_bfloat16(native)
+    assert hardware.prefers_channels_last("cpu", torch.bfloat16) == native
     assert not hardware.prefers_channels_last("cpu", torch.float32)
     model = tiny_model().to_fastest_layout(torch.bfloat16)
     weight = next(m.weight for m in model.modules() if isinstance(m, torch.nn.Conv2d) and m.kernel_size == (3, 3))
-    assert weight.is_contiguous(memory_format=torch.channels_last) == onednn
+    assert weight.is_contiguous(memory_format=torch.channels_last) == native
     assert model.to_fastest_layout(torch.float32) and weight.is_contiguous()
 
 
@@ -110,13 +113,13 @@ def test_float32_convolutions_round_float32_sums_to_bfloat16(autocast):
     torch.testing.assert_close(output.double(), expected, rtol=0.02, atol=0.05)
 
 
-@pytest.mark.parametrize("onednn", [False, True])
-def test_bfloat16_fallbacks_only_where_onednn_has_no_bfloat16(monkeypatch, onednn):
-    monkeypatch.setattr(hardware, "onednn_bfloat16", lambda: onednn)
+@pytest.mark.parametrize("native", [False, True])
+def test_bfloat16_fallbacks_only_where_bfloat16_is_not_native(cpu_bfloat16, native):
+    cpu_bfloat16(native)
     with hardware.bfloat16_fallbacks("cpu", torch.bfloat16) as mode:
-        assert isinstance(mode, hardware.Float32Convolutions) != onednn
+        assert isinstance(mode, hardware.Float32Convolutions) != native
     with torch.autocast("cpu", dtype=torch.bfloat16), hardware.bfloat16_fallbacks("cpu", torch.float32) as mode:
-        assert isinstance(mode, hardware.Float32Convolutions) != onednn
+        assert isinstance(mode, hardware.Float32Convolutions) != native
     with hardware.bfloat16_fallbacks("cpu", torch.float32) as mode:  # float32 passes run untouched
         assert mode is None
     with hardware.bfloat16_fallbacks("cuda", torch.bfloat16) as mode:

@@ -163,15 +163,20 @@ def test_conv3d_runs_small_cpu_volumes_on_onednn_with_the_same_sums(stride, oned
     assert "aten::mkldnn_convolution" not in {event.key for event in profile.key_averages()}
 
 
-def test_conv3d_trains_in_bfloat16_where_onednn_has_no_bfloat16(monkeypatch):
-    """The fallback computes in float32 with PyTorch's kernel and gradients, rounded to bfloat16."""
-    monkeypatch.setattr("vitas_hf.hardware.onednn_bfloat16", lambda: False)
+@pytest.mark.parametrize("onednn", [False, True], ids=["no-onednn-bf16", "onednn-bf16-by-conversion"])
+def test_conv3d_trains_in_bfloat16_where_bfloat16_is_not_native(monkeypatch, onednn):
+    """The fallback computes in float32 with PyTorch's kernel and gradients, rounded to bfloat16: where oneDNN has no
+    bfloat16, and where it has it only by conversion (AVX-512 without BF16 instructions)."""
+    monkeypatch.setattr("vitas_hf.hardware.onednn_bfloat16", lambda: onednn)
+    monkeypatch.setattr("vitas_hf.hardware.cpu_native_bfloat16", lambda: False)
     torch.manual_seed(0)
     conv = Conv3d(4, 4, 3, padding=1)
     volume = torch.randn(2, 4, 4, 6, 8, requires_grad=True)
     with torch.autocast("cpu", dtype=torch.bfloat16):
         output = conv(volume)
     assert output.dtype == torch.bfloat16
+    in_float32 = F.conv3d(volume.detach(), conv.weight.detach(), conv.bias.detach(), padding=1)
+    assert torch.equal(output, in_float32.bfloat16())
     output.float().square().sum().backward()
     expected = F.conv3d(volume.double(), conv.weight.double(), conv.bias.double(), padding=1)
     torch.testing.assert_close(output.double(), expected, rtol=0.02, atol=0.05)

@@ -233,7 +233,6 @@ def test_a_model_of_another_type_or_a_truncated_one_is_named(model_dir, pair, tm
 
 def test_bfloat16_run_writes_float32_disparity(model_dir, pair, tmp_path, onednn_bfloat16, monkeypatch):
     monkeypatch.setattr("vitas_hf.hardware._warn_emulated_bfloat16", hardware._warn_emulated_bfloat16.__wrapped__)
-    monkeypatch.setattr("vitas_hf.hardware.cpu_native_bfloat16", lambda: onednn_bfloat16)
     output = tmp_path / "out"
     flags = ("--left", pair[0], "--right", pair[1], "--output", output, "--dtype", "bfloat16", "--num-iterations", "1")
     with warnings.catch_warnings(record=True) as caught:

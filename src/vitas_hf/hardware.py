@@ -11,9 +11,11 @@ Three questions, each with PyTorch's own kernels as the answer where the hardwar
   bfloat16, CPUs with AMX or AVX-512 BF16)? `dtype="auto"` picks bfloat16 only there.
 - [`prefers_channels_last`]: which weight layout runs a dtype's convolutions fastest.
 
-Where oneDNN has no bfloat16, [`bfloat16_fallbacks`] runs every bfloat16 convolution of a forward pass in float32
+Where bfloat16 is not native, [`bfloat16_fallbacks`] runs every bfloat16 convolution of a forward pass in float32
 and rounds its output to bfloat16 ([`Float32Convolutions`]): the sums oneDNN's bfloat16 kernels accumulate in float32,
-without the emulation (a tiny model's bfloat16 pass on an AVX2 EPYC: 77 s emulated, 1.1 s so).
+without the emulation. That holds where oneDNN has no bfloat16 (a tiny model's bfloat16 pass on an AVX2 EPYC: 77 s
+emulated, 1.1 s so) and where it has bfloat16 only by conversion, on AVX-512 without BF16 instructions (the shipped
+model at 256 x 512 on an Ice Lake Xeon: 7.3 s on oneDNN's bfloat16 kernels, 3.1 s so, float32 3.0 s).
 
 Tests patch these functions (module attributes, looked up at each call) to run both sides of every choice on any
 machine.
@@ -33,7 +35,8 @@ from torch.overrides import TorchFunctionMode
 
 EMULATED_BFLOAT16_SLOWDOWN = 1.25
 """Whole-pass time in bfloat16 over float32 on a CPU without native bfloat16, with the float32 convolution fallback
-(docs/performance.md: the shipped model at 256 x 512 on an AMD EPYC with AVX2 only, minima of alternating runs)."""
+(docs/performance.md: the shipped model at 256 x 512, minima of alternating runs: 1.25x on an AMD EPYC with AVX2 only,
+1.05x on an Intel Ice Lake Xeon with AVX-512 and no BF16 instructions)."""
 
 DTYPE_NAMES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
@@ -71,10 +74,11 @@ def onednn_enabled() -> bool:
 
 def prefers_channels_last(device: torch.device | str, dtype: torch.dtype) -> bool:
     """
-    Channels-last convolution weights run faster: bfloat16 on a CPU whose oneDNN computes it (a whole 256 x 512 pass
-    about 1.2x on AMX). float32 on CPU is about 4% slower channels-last, and an emulating CPU gains nothing.
+    Channels-last convolution weights run faster: bfloat16 on a CPU that computes it natively (a whole 256 x 512 pass
+    about 1.2x on AMX). float32 on CPU is about 4% slower channels-last, and elsewhere bfloat16 convolutions run in
+    float32 ([`bfloat16_fallbacks`]).
     """
-    return torch.device(device).type == "cpu" and dtype == torch.bfloat16 and onednn_bfloat16()
+    return torch.device(device).type == "cpu" and dtype == torch.bfloat16 and native_bfloat16(device)
 
 
 def is_tracing() -> bool:
@@ -124,11 +128,13 @@ class Float32Convolutions(TorchFunctionMode):
 
 def bfloat16_fallbacks(device: torch.device | str, weight_dtype: torch.dtype) -> contextlib.AbstractContextManager:
     """
-    [`Float32Convolutions`] for a forward pass that would run bfloat16 convolutions on a CPU without oneDNN
-    bfloat16 (bfloat16 weights, or autocast to bfloat16); a no-op elsewhere and while tracing.
+    [`Float32Convolutions`] for a forward pass that would run bfloat16 convolutions (bfloat16 weights, or autocast
+    to bfloat16) on a CPU without native bfloat16: without oneDNN bfloat16 PyTorch emulates it, and oneDNN's
+    bfloat16 kernels on AVX-512 without BF16 instructions convert it, 2.4x slower than float32 for a whole pass. A
+    no-op on CPUs with native bfloat16, on other devices and while tracing.
     """
     device = torch.device(device)
-    if device.type != "cpu" or onednn_bfloat16() or is_tracing():
+    if device.type != "cpu" or native_bfloat16(device) or is_tracing():
         return contextlib.nullcontext()
     autocast = torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
     return Float32Convolutions() if autocast or weight_dtype == torch.bfloat16 else contextlib.nullcontext()

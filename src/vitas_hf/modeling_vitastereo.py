@@ -183,8 +183,8 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
     def to_fastest_layout(self, dtype: torch.dtype) -> "ViTAStereoModel":
         """
         Stores the convolution weights in the layout that runs inference fastest in `dtype` on the model's device, as
-        [`vitas_hf.hardware.prefers_channels_last`] decides: channels-last for bfloat16 on a CPU whose oneDNN computes
-        bfloat16, contiguous otherwise. Values are unchanged; the stereo-matching pipeline calls it before each pass.
+        [`vitas_hf.hardware.prefers_channels_last`] decides: channels-last for bfloat16 on a CPU that computes
+        bfloat16 natively, contiguous otherwise. Values are unchanged; the stereo-matching pipeline calls it before each pass.
         """
         with torch.inference_mode(False), torch.no_grad():  # new weights stay normal tensors under inference_mode
             return self.to_channels_last(hardware.prefers_channels_last(self.device, dtype))
@@ -324,7 +324,7 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         # whole tokens per 16 pixels (padded sizes are multiples of 32): a product keeps exported shapes simple
         tokens = (height // BACKBONE_STRIDE, width // BACKBONE_STRIDE)
         images = resize_bilinear(images, (tokens[0] * patch_size, tokens[1] * patch_size))
-        with hardware.bfloat16_fallbacks(images.device, self.dtype):  # CPUs whose oneDNN has no bfloat16
+        with hardware.bfloat16_fallbacks(images.device, self.dtype):  # CPUs without native bfloat16
             backbone_maps = hooked_feature_maps(self.backbone, images)
             pyramid = self.adapter(list(backbone_maps))
             if not output_hidden_states:
