@@ -110,7 +110,7 @@ def model_dir(tmp_path_factory, model) -> Path:
     return path
 
 
-@pytest.fixture(params=[False, True], ids=["emulated-bf16", "onednn-bf16"])
+@pytest.fixture(params=[False, True], ids=["float32-convs", "native-bf16"])
 def onednn_bfloat16(request, monkeypatch) -> bool:
     """
     Runs a test with native bfloat16 taken as absent (the float32 fallback routes, on any CPU) and as present (oneDNN's

@@ -24,8 +24,9 @@ def test_cli_exports_a_checked_static_bfloat16_torch_export_program(model_dir, t
     argv += ["--height", "64", "--width", "128", "--num-iterations", str(NUM_ITERATIONS), "--static-shapes"]
     assert main([*argv, "--dtype", "bf16", "--check"]) == 0
     printed = capsys.readouterr().out
-    # --check ran the program against eager (within 1e-3 px or twice eager's noise floor: on a CPU without oneDNN
-    # bfloat16, eager's convolutions run the float32 fallback and the graph PyTorch's bfloat16 kernels)
+    # --check ran the program against eager (within 1e-3 px or twice eager's noise floor: on a CPU without native
+    # bfloat16, eager's convolutions run the float32 fallback and the graph bfloat16 kernels, PyTorch's or oneDNN's
+    # converted ones)
     assert "max |export - eager|" in printed and "noise floor" in printed and printed.rstrip().endswith("PASSED")
     program = torch.export.load(output)
     views = [node.meta["val"] for node in program.graph.nodes if node.name in program.graph_signature.user_inputs]

@@ -150,7 +150,7 @@ def test_conv3d_runs_small_cpu_volumes_on_onednn_with_the_same_sums(stride, oned
         output = conv(volume)
     assert "aten::mkldnn_convolution" in {event.key for event in profile.key_averages()}
     torch.testing.assert_close(output.double(), expected, rtol=1e-5, atol=1e-5)
-    # bfloat16: oneDNN's bfloat16 kernel where it exists, else float32 oneDNN rounded to bfloat16 (never the
+    # bfloat16: oneDNN's bfloat16 kernel where bfloat16 is native, else float32 oneDNN rounded to bfloat16 (never the
     # emulated bfloat16 kernel, which raises on oneDNN and is 90x slower in PyTorch's own)
     with torch.profiler.profile() as profile, torch.autocast("cpu", dtype=torch.bfloat16), torch.no_grad():
         output = conv(volume)

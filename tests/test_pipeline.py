@@ -135,7 +135,7 @@ def test_num_iterations_dtype_and_layout_reach_the_model(stereo, onednn_bfloat16
         result = stereo((view, view), num_iterations=1, dtype="bfloat16")
         assert seen == {"num_iterations": 1, "dtype": torch.bfloat16}
         assert result["predicted_disparity"].dtype == torch.float32
-        # oneDNN's fast bfloat16 layout on a CPU with oneDNN bfloat16, contiguous where it is emulated
+        # channels-last (oneDNN's bfloat16 layout) where bfloat16 is native, contiguous where it convolves in float32
         assert not convolution.weight.is_inference()
         assert convolution.weight.is_contiguous() != onednn_bfloat16
         assert convolution.weight.is_contiguous(memory_format=torch.channels_last) == onednn_bfloat16

@@ -6,7 +6,9 @@ Three questions, each with PyTorch's own kernels as the answer where the hardwar
 
 - [`onednn_bfloat16`]: does oneDNN run bfloat16 convolutions on this CPU (AVX-512 BW/VL/DQ, AVX-NE-CONVERT or
   AMX)? Where it does not, `torch.mkldnn_convolution` raises for bfloat16, and PyTorch emulates bfloat16 in its own
-  kernels (on an AVX2 EPYC: a 3x3 2D convolution 7.5x slower than in float32, a small 3D one 90x).
+  kernels (on an AVX2 EPYC: a 3x3 2D convolution 7.5x slower than in float32, a small 3D one 90x). It is one half
+  of [`native_bfloat16`]: where oneDNN has bfloat16 only by conversion, bfloat16 convolutions take the float32
+  route below too.
 - [`native_bfloat16`]: does the device compute bfloat16 natively, so that it is faster than float32 (CUDA with
   bfloat16, CPUs with AMX or AVX-512 BF16)? `dtype="auto"` picks bfloat16 only there.
 - [`prefers_channels_last`]: which weight layout runs a dtype's convolutions fastest.

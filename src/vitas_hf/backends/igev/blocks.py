@@ -19,8 +19,8 @@ class Conv3d(nn.Conv3d):
     bfloat16 runs on oneDNN's bfloat16 kernels where this CPU computes bfloat16 natively
     ([`vitas_hf.hardware.native_bfloat16`]); elsewhere it is computed in float32 and rounded to bfloat16, the sums
     oneDNN's bfloat16 kernel accumulates in float32 (PyTorch's emulated bfloat16 kernel takes 12.4 s for that volume
-    on an AVX2 CPU, float32 oneDNN 22 ms; oneDNN converts bfloat16 on AVX-512 without BF16), in training too. Training in float32 and other devices and dtypes keep `F.conv3d`; compiled, exported and traced
-    graphs hold `aten.convolution`, the same sums: onnxscript 0.7 translates a bias-free `aten.conv3d` with a zero
+    on an AVX2 CPU, float32 oneDNN 22 ms; oneDNN converts bfloat16 on AVX-512 without BF16), in training too.
+    Training in float32 and other devices and dtypes keep `F.conv3d`; compiled, exported and traced graphs hold `aten.convolution`, the same sums: onnxscript 0.7 translates a bias-free `aten.conv3d` with a zero
     bias of shape (out_channels, 2), which ONNX Runtime refuses unless onnxscript's slow rewrite pass removes it.
     """
 
