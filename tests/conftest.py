@@ -111,7 +111,7 @@ def model_dir(tmp_path_factory, model) -> Path:
 
 
 @pytest.fixture(params=[False, True], ids=["float32-convs", "native-bf16"])
-def onednn_bfloat16(request, monkeypatch) -> bool:
+def native_bfloat16(request, monkeypatch) -> bool:
     """
     Runs a test with native bfloat16 taken as absent (the float32 fallback routes, on any CPU) and as present (oneDNN's
     bfloat16 kernels, skipped where this CPU's oneDNN has no bfloat16; on AVX-512 without BF16 they run converted).

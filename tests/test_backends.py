@@ -78,7 +78,7 @@ def test_save_load_round_trip_is_exact(backend, tmp_path):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_bfloat16_weights_give_float32_disparities(backend, onednn_bfloat16):
+def test_bfloat16_weights_give_float32_disparities(backend, native_bfloat16):
     model = tiny_backend_model(backend).to(torch.bfloat16)
     left, right = random_pair()
     with torch.no_grad():

@@ -199,7 +199,7 @@ def test_labels_without_a_valid_pixel_give_a_nan_loss_not_0():
         assert torch.isnan(sequence_loss(prediction, [prediction, prediction], labels, max_disparity=192))
 
 
-def test_float32_inputs_run_on_bfloat16_weights(onednn_bfloat16):
+def test_float32_inputs_run_on_bfloat16_weights(native_bfloat16):
     left, right = random_pair()
     with torch.no_grad():
         output = tiny_model().to(torch.bfloat16)(left, right, num_iterations=1)
@@ -215,7 +215,7 @@ def test_a_truncated_weights_file_is_named(model, tmp_path):
             model_class.from_pretrained(tmp_path)
 
 
-def test_bfloat16_weights_and_autocast_run_with_float32_disparities(onednn_bfloat16):
+def test_bfloat16_weights_and_autocast_run_with_float32_disparities(native_bfloat16):
     left, right = random_pair()
     with torch.no_grad():
         reference = tiny_model()(left, right, num_iterations=2).predicted_disparity

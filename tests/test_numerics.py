@@ -141,7 +141,7 @@ def test_sequence_loss_weights(num_predictions):
 
 
 @pytest.mark.parametrize("stride", [1, 2])
-def test_conv3d_runs_small_cpu_volumes_on_onednn_with_the_same_sums(stride, onednn_bfloat16):
+def test_conv3d_runs_small_cpu_volumes_on_onednn_with_the_same_sums(stride, native_bfloat16):
     torch.manual_seed(0)
     conv = Conv3d(16, 8, 3, stride=stride, padding=1, bias=False)
     volume = torch.randn(1, 16, 6, 8, 16)  # B * C * D * H = 768: PyTorch's own rule picks its slow native kernel

@@ -115,7 +115,7 @@ def test_depth_from_focal_length_and_baseline(stereo, pair_files):
     assert (depth[~positive] == 0).all()
 
 
-def test_num_iterations_dtype_and_layout_reach_the_model(stereo, onednn_bfloat16):
+def test_num_iterations_dtype_and_layout_reach_the_model(stereo, native_bfloat16):
     seen = {}
     convolution = next(m for m in stereo.model.modules() if isinstance(m, torch.nn.Conv2d) and m.kernel_size == (3, 3))
 
@@ -137,8 +137,8 @@ def test_num_iterations_dtype_and_layout_reach_the_model(stereo, onednn_bfloat16
         assert result["predicted_disparity"].dtype == torch.float32
         # channels-last (oneDNN's bfloat16 layout) where bfloat16 is native, contiguous where it convolves in float32
         assert not convolution.weight.is_inference()
-        assert convolution.weight.is_contiguous() != onednn_bfloat16
-        assert convolution.weight.is_contiguous(memory_format=torch.channels_last) == onednn_bfloat16
+        assert convolution.weight.is_contiguous() != native_bfloat16
+        assert convolution.weight.is_contiguous(memory_format=torch.channels_last) == native_bfloat16
         stereo((view, view))  # dtype "auto": bfloat16 where the CPU computes it natively, else float32
         auto = torch.bfloat16 if hardware.native_bfloat16("cpu") else torch.float32
         assert seen == {"num_iterations": None, "dtype": auto}

@@ -231,7 +231,7 @@ def test_a_model_of_another_type_or_a_truncated_one_is_named(model_dir, pair, tm
     assert not (tmp_path / "out").exists()
 
 
-def test_bfloat16_run_writes_float32_disparity(model_dir, pair, tmp_path, onednn_bfloat16, monkeypatch):
+def test_bfloat16_run_writes_float32_disparity(model_dir, pair, tmp_path, native_bfloat16, monkeypatch):
     monkeypatch.setattr("vitas_hf.hardware._warn_emulated_bfloat16", hardware._warn_emulated_bfloat16.__wrapped__)
     output = tmp_path / "out"
     flags = ("--left", pair[0], "--right", pair[1], "--output", output, "--dtype", "bfloat16", "--num-iterations", "1")
@@ -239,7 +239,7 @@ def test_bfloat16_run_writes_float32_disparity(model_dir, pair, tmp_path, onednn
         warnings.simplefilter("always")
         assert predict(model_dir, *flags) == 0
     slower = [str(warning.message) for warning in caught if "slower than float32" in str(warning.message)]
-    assert len(slower) == (0 if onednn_bfloat16 else 1)  # once, and only where bfloat16 is emulated
+    assert len(slower) == (0 if native_bfloat16 else 1)  # once, and only where bfloat16 is emulated
     disparity = read_pfm(output / "scene_L_disp.pfm")
     assert disparity.dtype == np.float32 and np.isfinite(disparity).all()
     assert torch.from_numpy(disparity).shape == (HEIGHT, WIDTH)

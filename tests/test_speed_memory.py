@@ -121,7 +121,7 @@ def test_predict_cli_reports_a_pair_over_the_memory_limit(tmp_path, capsys):
     assert not (tmp_path / "out" / "left_disp.pfm").exists()
 
 
-def test_bfloat16_weights_give_float32_disparity(tmp_path, onednn_bfloat16):
+def test_bfloat16_weights_give_float32_disparity(tmp_path, native_bfloat16):
     tiny_model().save_pretrained(tmp_path)
     model = ViTAStereoModel.from_pretrained(tmp_path, dtype=torch.bfloat16).eval()
     assert model.dtype == torch.bfloat16

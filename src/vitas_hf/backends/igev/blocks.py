@@ -20,8 +20,9 @@ class Conv3d(nn.Conv3d):
     ([`vitas_hf.hardware.native_bfloat16`]); elsewhere it is computed in float32 and rounded to bfloat16, the sums
     oneDNN's bfloat16 kernel accumulates in float32 (PyTorch's emulated bfloat16 kernel takes 12.4 s for that volume
     on an AVX2 CPU, float32 oneDNN 22 ms; oneDNN converts bfloat16 on AVX-512 without BF16), in training too.
-    Training in float32 and other devices and dtypes keep `F.conv3d`; compiled, exported and traced graphs hold `aten.convolution`, the same sums: onnxscript 0.7 translates a bias-free `aten.conv3d` with a zero
-    bias of shape (out_channels, 2), which ONNX Runtime refuses unless onnxscript's slow rewrite pass removes it.
+    Training in float32 and other devices and dtypes keep `F.conv3d`; compiled, exported and traced graphs hold
+    `aten.convolution`, the same sums: onnxscript 0.7 translates a bias-free `aten.conv3d` with a zero bias of shape
+    (out_channels, 2), which ONNX Runtime refuses unless onnxscript's slow rewrite pass removes it.
     """
 
     def _conv_forward(self, input: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None) -> torch.Tensor:
@@ -33,7 +34,7 @@ class Conv3d(nn.Conv3d):
         if input.device.type != "cpu" or hardware.is_tracing():
             return super()._conv_forward(input, weight, bias)
         dtype = hardware.compute_dtype(input)
-        if dtype == torch.bfloat16 and not hardware.native_bfloat16("cpu"):
+        if dtype == torch.bfloat16 and not hardware.native_bfloat16(input.device):
             return hardware.run_in_float32(self._cpu_forward, input, weight, bias)
         return self._cpu_forward(input.to(dtype), weight.to(dtype), None if bias is None else bias.to(dtype))
 
