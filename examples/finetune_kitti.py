@@ -92,6 +92,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
             help=f"loss weight of the ground-truth pixels {what}, against 1 (default: the config's, 1.0 as released)",
         )
     model.add_argument(
+        "--loss_robust_scale",
+        type=float,
+        help="count each pixel's error e as S * log(1 + e / S), S in px, so that gross errors pull less than near "
+        "misses (default: the config's, none: the released L1)",
+    )
+    model.add_argument(
         "--channels_last", action="store_true", help="channels-last memory format (faster convolutions on CPU)"
     )
 
@@ -278,9 +284,13 @@ def training_augmentation(args: argparse.Namespace) -> StereoAugmentation:
 
 
 def config_overrides(args: argparse.Namespace) -> dict:
-    """The config fields the command line sets (the loss weights), over the model's or the config file's."""
-    weights = {"loss_edge_weight": args.loss_edge_weight, "loss_thin_weight": args.loss_thin_weight}
-    return {name: value for name, value in weights.items() if value is not None}
+    """The config fields the command line sets (the loss's options), over the model's or the config file's."""
+    options = {
+        "loss_edge_weight": args.loss_edge_weight,
+        "loss_thin_weight": args.loss_thin_weight,
+        "loss_robust_scale": args.loss_robust_scale,
+    }
+    return {name: value for name, value in options.items() if value is not None}
 
 
 def load_config(args: argparse.Namespace) -> ViTAStereoConfig:

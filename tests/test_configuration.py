@@ -30,7 +30,7 @@ def test_sdm_hidden_width_follows_the_backbone_unless_set():
 
 
 def test_round_trip(tmp_path):
-    config = tiny_config(cam_num_layers=1)
+    config = tiny_config(cam_num_layers=1, loss_robust_scale=3.0)
     config.save_pretrained(tmp_path)
     reloaded = ViTAStereoConfig.from_pretrained(tmp_path)
     assert reloaded.to_dict() == config.to_dict()
@@ -51,6 +51,7 @@ def test_round_trip(tmp_path):
         ({"position_embedding_interpolation": "nearest"}, "position_embedding_interpolation must be one of"),
         ({"igev_correlation_groups": 5}, "igev_correlation_groups=5 must divide"),
         ({"backbone": {"num_attention_heads": 3}}, "num_attention_heads=3 must divide backbone_config.hidden_size=32"),
+        ({"loss_robust_scale": 0.0}, "loss_robust_scale must be positive \\(pixels\\) or None, got 0.0"),
     ],
 )
 def test_inconsistent_sizes_fail_at_construction(overrides, message):

@@ -1,12 +1,14 @@
-"""The structure weights of the training losses: depth-edge and thin-structure pixels weighted above the others, the
-released losses unchanged at weights 1."""
+"""The options of the training losses: depth-edge and thin-structure pixels weighted above the others, a robust error
+that lets gross errors pull less, and the released losses unchanged at weights 1 without it."""
 
 from __future__ import annotations
+
+import math
 
 import pytest
 import torch
 
-from vitas_hf.losses import flow_sequence_loss, sequence_loss, smooth_l1_sequence_loss, structure_weights
+from vitas_hf.losses import flow_sequence_loss, robust_error, sequence_loss, smooth_l1_sequence_loss, structure_weights
 
 from .helpers import tiny_backend_model
 
@@ -91,3 +93,54 @@ def test_each_back_end_trains_with_the_weights_of_its_config(backend):
         torch.manual_seed(1)
         losses.append(model(left, right, labels=labels).loss)
     assert torch.isfinite(losses[1]) and not torch.allclose(losses[0], losses[1])
+
+
+def test_robust_error_is_about_the_error_below_its_scale_and_pulls_less_above():
+    error = torch.tensor([0.0, 0.01, 1.0, 3.0, 30.0, 300.0], dtype=torch.float64, requires_grad=True)
+    robust = robust_error(error, 3.0)
+    assert torch.allclose(robust, 3.0 * torch.log1p(error / 3.0))
+    assert robust[0] == 0 and robust[1].item() == pytest.approx(0.01, rel=2e-3)
+    assert torch.all(robust[1:] < error[1:])
+    robust.sum().backward()
+    assert torch.allclose(error.grad, 3.0 / (3.0 + error.detach()))  # the share of L1's gradient: 1 at 0, 1/101 at 300
+    assert robust_error(error, None) is error
+    with pytest.raises(ValueError, match="the robust scale must be positive \\(pixels\\), got -1.0"):
+        robust_error(error, -1.0)
+
+
+def test_every_loss_counts_each_pixels_error_through_the_robust_scale():
+    """A uniform error of 6 px on every prediction: each loss is the released one with 6 replaced by 3 log(1 + 6 / 3),
+    and the weights still apply, to a mean of equal errors."""
+    target = rod_scene()
+    predictions = [target + 6.0] * 3
+    robust_six, smooth_six = 3.0 * math.log1p(6.0 / 3.0), 3.0 * math.log1p(5.5 / 3.0)  # smooth-L1(6) = 5.5
+    decay = 0.9 ** (15 / 2)
+    options = {"edge_weight": 2.0, "thin_weight": 5.0, "robust_scale": 3.0}
+    expected = {
+        "igev": (
+            sequence_loss(predictions[0], predictions, target, **options),
+            smooth_six + robust_six * (decay**2 + decay + 1),
+        ),
+        "gmstereo": (smooth_l1_sequence_loss(predictions, target, **options), smooth_six * (0.81 + 0.9 + 1)),
+        # CREStereo's mean also counts the vertical component, 0 here, as half the values
+        "crestereo": (
+            flow_sequence_loss(predictions, [torch.zeros_like(target)] * 3, target, **options),
+            robust_six / 2 * (0.64 + 0.8 + 1),
+        ),
+    }
+    for name, (loss, value) in expected.items():
+        assert loss.item() == pytest.approx(value, rel=1e-9), name
+    released = sequence_loss(predictions[0], predictions, target, edge_weight=2.0, thin_weight=5.0)
+    assert released.item() == pytest.approx(5.5 + 6.0 * (decay**2 + decay + 1), rel=1e-9)
+
+
+def test_the_robust_scale_shifts_the_pull_from_gross_errors_to_near_misses():
+    """Half the pixels off by 1 px, half by 40 px: under L1 both halves pull alike; under the robust error at
+    3 px the near misses pull 43 / 4 times harder than the gross errors."""
+    target = rod_scene()
+    prediction = (target + torch.where(torch.arange(40) < 20, 1.0, 40.0)).requires_grad_()
+    for scale, ratio in ((None, 1.0), (3.0, 43.0 / 4.0)):
+        prediction.grad = None
+        sequence_loss(target, [prediction], target, robust_scale=scale).backward()
+        near, gross = prediction.grad[0, :, :20].mean(), prediction.grad[0, :, 20:].mean()
+        assert (near / gross).item() == pytest.approx(ratio, rel=1e-9), scale

@@ -298,13 +298,17 @@ def test_resume_latest_without_a_checkpoint_starts_afresh(tmp_path, tiny_model_d
         script.main([*arguments, "--resume_from_checkpoint", "latest"])
 
 
-def test_loss_weight_flags_reach_the_model_and_the_config_it_saves(tmp_path, tiny_model_dir):
+def test_loss_flags_reach_the_model_and_the_config_it_saves(tmp_path, tiny_model_dir):
     script = load_finetune_script()
     arguments = finetune_args(tmp_path, tiny_model_dir, tmp_path / "out")
     model = script.load_model(script.parse_args(arguments))
-    assert (model.config.loss_edge_weight, model.config.loss_thin_weight) == (1.0, 1.0)  # the released loss
-    weighted = script.load_model(script.parse_args([*arguments, "--loss_thin_weight", "5", "--loss_edge_weight", "2"]))
-    assert weighted.backend.loss_weights == {"edge_weight": 2.0, "thin_weight": 5.0}
+    assert model.backend.loss_options == {"edge_weight": 1.0, "thin_weight": 1.0, "robust_scale": None}  # released
+    flags = ["--loss_thin_weight", "5", "--loss_edge_weight", "2", "--loss_robust_scale", "3"]
+    weighted = script.load_model(script.parse_args([*arguments, *flags]))
+    assert weighted.backend.loss_options == {"edge_weight": 2.0, "thin_weight": 5.0, "robust_scale": 3.0}
     weighted.save_pretrained(tmp_path / "saved")
     config = json.loads((tmp_path / "saved" / "config.json").read_text())
-    assert (config["loss_edge_weight"], config["loss_thin_weight"]) == (2.0, 5.0)
+    assert (config["loss_edge_weight"], config["loss_thin_weight"], config["loss_robust_scale"]) == (2.0, 5.0, 3.0)
+    # a model saved with them keeps them when training continues from it without the flags
+    continued = script.load_model(script.parse_args(finetune_args(tmp_path, tmp_path / "saved", tmp_path / "again")))
+    assert continued.backend.loss_options == weighted.backend.loss_options

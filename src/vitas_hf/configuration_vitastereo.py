@@ -105,6 +105,10 @@ class ViTAStereoConfig(PreTrainedConfig):
         loss_thin_weight (`float`, *optional*, defaults to 1.0):
             Weight in the loss of the pixels of thin near structures in the ground truth (up to 5 px wide: rods,
             wires, spokes), over `loss_edge_weight`. 1 is the released loss.
+        loss_robust_scale (`float`, *optional*):
+            If given, every pixel's error `e` in the loss counts as `scale * log(1 + e / scale)`
+            ([`~vitas_hf.losses.robust_error`]): about `e` below `scale` px, so that gross errors pull less than
+            near misses. None (the default) is the released loss.
         num_trainable_backbone_layers (`int`, *optional*, defaults to 5):
             How many final backbone blocks (with the final norm) stay trainable under
             [`ViTAStereoModel.freeze_backbone`], the paper's training freeze (all of them if larger than the depth).
@@ -168,6 +172,7 @@ class ViTAStereoConfig(PreTrainedConfig):
     loss_gamma: float | None = None
     loss_edge_weight: float = 1.0
     loss_thin_weight: float = 1.0
+    loss_robust_scale: float | None = None
     num_trainable_backbone_layers: int = 5
     padding_multiple: int = 64
 
@@ -264,6 +269,8 @@ class ViTAStereoConfig(PreTrainedConfig):
                 f"loss_edge_weight and loss_thin_weight must be positive, got {self.loss_edge_weight} and "
                 f"{self.loss_thin_weight}"
             )
+        if self.loss_robust_scale is not None and self.loss_robust_scale <= 0:
+            problems.append(f"loss_robust_scale must be positive (pixels) or None, got {self.loss_robust_scale}")
         if problems:
             raise ValueError("Inconsistent ViTAStereoConfig: " + "; ".join(problems))
 

@@ -1,7 +1,8 @@
 """
 The training losses of the back ends: the released ViTAStereo (IGEV-Stereo) one, GMStereo's and CREStereo's. Each
 can weight the ground truth's fine structure, its depth edges and thin near structures, above the other pixels
-(`edge_weight`, `thin_weight`; 1 and 1 give the released losses exactly).
+(`edge_weight`, `thin_weight`), and can make the per-pixel error robust to gross errors (`robust_scale`); weights 1
+and no robust scale give the released losses exactly.
 """
 
 from __future__ import annotations
@@ -47,17 +48,36 @@ def structure_weights(target: torch.Tensor, edge_weight: float = 1.0, thin_weigh
     return torch.where(thin_structure_mask(target), thin_weight, weights)
 
 
+def robust_error(error: torch.Tensor, scale: float | None = None) -> torch.Tensor:
+    """
+    A per-pixel error map `e >= 0` made robust to gross errors: `scale * log(1 + e / scale)`. It is about `e` for
+    errors well below `scale` px and grows only logarithmically above, so an error of `e` px pulls with
+    `scale / (scale + e)` of the L1 gradient: the mean counts more how many pixels are nearly right (bad-1, bad-2)
+    and less how far off the gross errors are. `scale=None` returns `error` unchanged (the released losses).
+    """
+    if scale is None:
+        return error
+    if scale <= 0:
+        raise ValueError(f"the robust scale must be positive (pixels), got {scale}")
+    return scale * torch.log1p(error / scale)
+
+
 def _masked_target_and_mean(
-    target: torch.Tensor, max_disparity: float, valid_mask: torch.Tensor | None, weights: torch.Tensor | None
+    target: torch.Tensor,
+    max_disparity: float,
+    valid_mask: torch.Tensor | None,
+    weights: torch.Tensor | None,
+    robust_scale: float | None,
 ) -> tuple[torch.Tensor, Callable[[torch.Tensor], torch.Tensor]]:
     """The target with 0 at the pixels that do not count, and the mean of an error map over the pixels that do,
-    weighted by `weights` if given (NaN when no pixel counts)."""
+    made robust by [`robust_error`] and weighted by `weights` if given (NaN when no pixel counts)."""
     valid, target = _valid_pixels(target, max_disparity, valid_mask)
     weights = valid if weights is None else torch.where(valid, weights, torch.zeros_like(weights))
     total = weights.sum()  # 0: every mean is 0 / 0 = NaN
 
     def masked_mean(error: torch.Tensor) -> torch.Tensor:
-        return (torch.where(valid, error, torch.zeros_like(error)) * weights).sum() / total
+        error = robust_error(torch.where(valid, error, torch.zeros_like(error)), robust_scale)
+        return (error * weights).sum() / total
 
     return target, masked_mean
 
@@ -71,6 +91,7 @@ def sequence_loss(
     valid_mask: torch.Tensor | None = None,
     edge_weight: float = 1.0,
     thin_weight: float = 1.0,
+    robust_scale: float | None = None,
 ) -> torch.Tensor:
     """
     The released sequence loss: smooth-L1 on the (upsampled) initial disparity, plus the L1 error of every GRU
@@ -85,6 +106,8 @@ def sequence_loss(
         valid_mask: optional (B, H, W) boolean mask, combined with the ground-truth validity.
         edge_weight, thin_weight: the weights of depth-edge and thin-structure pixels in every mean
             ([`structure_weights`]); 1 and 1 are the released loss.
+        robust_scale: if given, every per-pixel error `e` counts as `robust_scale * log(1 + e / robust_scale)`
+            ([`robust_error`]); None is the released loss.
 
     Returns:
         A scalar loss. With no valid pixel at all it is NaN, a mean over nothing: such labels hold nothing to learn
@@ -95,7 +118,7 @@ def sequence_loss(
     if len(disparity_predictions) == 0:
         raise ValueError("sequence_loss needs at least one disparity prediction")
     weights = structure_weights(target, edge_weight, thin_weight)
-    target, masked_mean = _masked_target_and_mean(target, max_disparity, valid_mask, weights)
+    target, masked_mean = _masked_target_and_mean(target, max_disparity, valid_mask, weights, robust_scale)
     loss = masked_mean(F.smooth_l1_loss(initial_disparity, target, reduction="none"))
     n = len(disparity_predictions)
     decay = gamma ** (15 / (n - 1)) if n > 1 else 1.0
@@ -112,6 +135,7 @@ def smooth_l1_sequence_loss(
     valid_mask: torch.Tensor | None = None,
     edge_weight: float = 1.0,
     thin_weight: float = 1.0,
+    robust_scale: float | None = None,
 ) -> torch.Tensor:
     """
     GMStereo's sequence loss: the smooth-L1 error of every prediction `i` of `n`, averaged over valid pixels,
@@ -123,7 +147,7 @@ def smooth_l1_sequence_loss(
         max_disparity: ground truth at or above this value is ignored.
         gamma: decay of the weights.
         valid_mask: optional (B, H, W) boolean mask, combined with the ground-truth validity.
-        edge_weight, thin_weight: as [`sequence_loss`]'s.
+        edge_weight, thin_weight, robust_scale: as [`sequence_loss`]'s.
 
     Returns:
         A scalar loss; NaN with no valid pixel, as [`sequence_loss`].
@@ -132,7 +156,7 @@ def smooth_l1_sequence_loss(
         raise ValueError("smooth_l1_sequence_loss needs at least one disparity prediction")
     _check_label_shape(disparity_predictions[0], target)
     weights = structure_weights(target, edge_weight, thin_weight)
-    target, masked_mean = _masked_target_and_mean(target, max_disparity, valid_mask, weights)
+    target, masked_mean = _masked_target_and_mean(target, max_disparity, valid_mask, weights, robust_scale)
     n = len(disparity_predictions)
     return sum(
         gamma ** (n - i - 1) * masked_mean(F.smooth_l1_loss(prediction, target, reduction="none"))
@@ -149,6 +173,7 @@ def flow_sequence_loss(
     valid_mask: torch.Tensor | None = None,
     edge_weight: float = 1.0,
     thin_weight: float = 1.0,
+    robust_scale: float | None = None,
 ) -> torch.Tensor:
     """
     CREStereo's sequence loss on 2D flow predictions: for every step `i` of `n`, the L1 error of the flow against
@@ -163,6 +188,7 @@ def flow_sequence_loss(
         gamma: decay of the weights.
         valid_mask: optional (B, H, W) boolean mask, combined with the ground-truth validity.
         edge_weight, thin_weight: as [`sequence_loss`]'s; the mean then runs over the weights of all pixels.
+        robust_scale: as [`sequence_loss`]'s, on each pixel's error of both components together.
 
     Returns:
         A scalar loss. NaN with no valid pixel, as [`sequence_loss`] (CREStereo's would be 0 there).
@@ -177,6 +203,7 @@ def flow_sequence_loss(
 
     def mean_error(horizontal: torch.Tensor, vertical: torch.Tensor) -> torch.Tensor:
         error = torch.where(valid, (horizontal - target).abs() + vertical.abs(), torch.zeros_like(target))
+        error = robust_error(error, robust_scale)
         return (error if weights is None else error * weights).sum() / total
 
     n = len(disparity_predictions)
@@ -187,4 +214,4 @@ def flow_sequence_loss(
     return torch.where(valid.any(), loss, torch.full_like(loss, float("nan")))
 
 
-__all__ = ["flow_sequence_loss", "sequence_loss", "smooth_l1_sequence_loss", "structure_weights"]
+__all__ = ["flow_sequence_loss", "robust_error", "sequence_loss", "smooth_l1_sequence_loss", "structure_weights"]

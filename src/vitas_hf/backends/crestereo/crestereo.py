@@ -45,7 +45,11 @@ class CREStereoBackend(StereoBackend):
         super().__init__()
         self.max_disparity = config.max_disparity
         self.loss_gamma = config.loss_gamma
-        self.loss_weights = {"edge_weight": config.loss_edge_weight, "thin_weight": config.loss_thin_weight}
+        self.loss_options = {
+            "edge_weight": config.loss_edge_weight,
+            "thin_weight": config.loss_thin_weight,
+            "robust_scale": config.loss_robust_scale,
+        }
         # 1/4, 1/8, 1/16
         self.feature_projections = nn.ModuleList(
             [nn.Conv2d(width, FEATURE_CHANNELS, 1) for width in config.sdm_channels[:3]]
@@ -142,7 +146,7 @@ class CREStereoBackend(StereoBackend):
             target,
             max_disparity=self.max_disparity,
             gamma=self.loss_gamma,
-            **self.loss_weights,
+            **self.loss_options,
         )
 
     @staticmethod

@@ -57,7 +57,11 @@ class GMStereoBackend(StereoBackend):
         self.regression_refinement = config.gmstereo_regression_refinement
         self.max_disparity = config.max_disparity
         self.loss_gamma = config.loss_gamma
-        self.loss_weights = {"edge_weight": config.loss_edge_weight, "thin_weight": config.loss_thin_weight}
+        self.loss_options = {
+            "edge_weight": config.loss_edge_weight,
+            "thin_weight": config.loss_thin_weight,
+            "robust_scale": config.loss_robust_scale,
+        }
         # fine to coarse, as the pyramid
         self.feature_projections = nn.ModuleList(
             [nn.Conv2d(width, channels, 1) for width in config.sdm_channels[: self.num_scales]]
@@ -148,7 +152,7 @@ class GMStereoBackend(StereoBackend):
             target,
             max_disparity=self.max_disparity,
             gamma=self.loss_gamma,
-            **self.loss_weights,
+            **self.loss_options,
         )
 
     @staticmethod

@@ -54,7 +54,11 @@ class IGEVBackend(StereoBackend):
         super().__init__()
         self.max_disparity = config.max_disparity
         self.loss_gamma = config.loss_gamma
-        self.loss_weights = {"edge_weight": config.loss_edge_weight, "thin_weight": config.loss_thin_weight}
+        self.loss_options = {
+            "edge_weight": config.loss_edge_weight,
+            "thin_weight": config.loss_thin_weight,
+            "robust_scale": config.loss_robust_scale,
+        }
         self.num_groups = config.igev_correlation_groups
         self.num_levels = config.igev_correlation_levels
         self.radius = config.igev_correlation_radius
@@ -170,7 +174,7 @@ class IGEVBackend(StereoBackend):
             target,
             max_disparity=self.max_disparity,
             gamma=self.loss_gamma,
-            **self.loss_weights,
+            **self.loss_options,
         )
 
     @staticmethod
