@@ -46,6 +46,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--edge-radius", type=int, default=2)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--device", default="cpu", help="the pipeline's device (e.g. cuda:0)")
+    parser.add_argument(
+        "--gross-thresholds",
+        nargs="+",
+        type=float,
+        default=(),
+        metavar="T",
+        help="also print, for each T, the share of all pixels more than T px off and their share of the L1 error sum",
+    )
     parser.add_argument("--output", help="write the table as JSON here")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -62,10 +70,11 @@ def main(argv: list[str] | None = None) -> None:
         stereo = pipeline("stereo-matching", model=folder, device=args.device)
         kinds = (*SCENE_KINDS, "all")
         metrics = {(kind, region): StereoMetrics(max_disparity=None) for kind in kinds for region in REGIONS}
-        measured = set()
+        measured, errors = set(), []
         for scene in scenes:
             prediction = torch.as_tensor(np.asarray(stereo((scene.left, scene.right))["predicted_disparity"]))
             target = torch.from_numpy(scene.disparity)
+            errors.append((prediction - target).abs()[target > 0])
             masks = {
                 "all": torch.ones_like(target, dtype=torch.bool),
                 "thin": torch.from_numpy(scene.thin_structure),
@@ -81,17 +90,36 @@ def main(argv: list[str] | None = None) -> None:
             if (kind, region) in measured:
                 values = metric.compute()
                 table[f"{kind}/{region}"] = {name: values[f"{name}_all"] for name in ("epe", "bad_1", "bad_2")}
+        errors = torch.cat(errors).double()
+        for threshold in args.gross_thresholds:
+            gross = errors > threshold
+            table[f"gross/{threshold:g}"] = {
+                "pixels": 100 * gross.double().mean().item(),
+                "l1_sum": 100 * (errors[gross].sum() / errors.sum()).item(),
+            }
         results[folder] = table
 
     names = list(results)
     print("| kind / pixels | " + " | ".join(f"{n}: EPE, bad-1, bad-2" for n in names) + " |")
     print("|---|" + "---|" * len(names))
-    for key in results[names[0]]:
+    for key in (key for key in results[names[0]] if not key.startswith("gross/")):
         cells = []
         for name in names:
             row = results[name].get(key)
             cells.append("-" if row is None else f"{row['epe']:.2f}, {row['bad_1']:.1f}, {row['bad_2']:.1f}")
         print(f"| {key} | " + " | ".join(cells) + " |")
+    if args.gross_thresholds:
+        print(
+            "\n| pixels more than T px off | " + " | ".join(f"{n}: % of pixels, % of the L1 sum" for n in names) + " |"
+        )
+        print("|---|" + "---|" * len(names))
+        for threshold in args.gross_thresholds:
+            rows = [results[name][f"gross/{threshold:g}"] for name in names]
+            print(
+                f"| {threshold:g} px | "
+                + " | ".join(f"{row['pixels']:.1f}, {row['l1_sum']:.1f}" for row in rows)
+                + " |"
+            )
     if args.output:
         with open(args.output, "w") as file:
             json.dump(results, file, indent=2)

@@ -69,7 +69,25 @@ TRAIN_LOG_NAME = "train_log.jsonl"
 TRAINING_ARGS_NAME = "training_args.json"
 TRACKER_PROJECT = "vitastereo"  # the trackers' run folder in --output_dir
 RUN_LOGS = (TRAIN_LOG_NAME, TRAINING_ARGS_NAME, TRACKER_PROJECT)
+NO_ROBUST_SCALE = "none"  # --loss_robust_scale none: the released L1, whatever the model's config says
+LOSS_FLAGS = ("loss_edge_weight", "loss_thin_weight", "loss_robust_scale")
 RUN_MODELS = ("best", "final")
+
+
+def positive_number(text: str) -> float:
+    """An argument that must be a finite number above 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return value
+
+
+def robust_scale_argument(text: str) -> float | str:
+    """--loss_robust_scale's value: a positive number of px, or 'none' for the released L1 (over the config's)."""
+    return NO_ROBUST_SCALE if text.lower() == NO_ROBUST_SCALE else positive_number(text)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -88,14 +106,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     for region, what in (("edge", "within 2 px of a depth edge"), ("thin", "of thin near structures (up to 5 px)")):
         model.add_argument(
             f"--loss_{region}_weight",
-            type=float,
+            type=positive_number,
+            metavar="W",
             help=f"loss weight of the ground-truth pixels {what}, against 1 (default: the config's, 1.0 as released)",
         )
     model.add_argument(
         "--loss_robust_scale",
-        type=float,
-        help="count each pixel's error e as S * log(1 + e / S), S in px, so that gross errors pull less than near "
-        "misses (default: the config's, none: the released L1)",
+        type=robust_scale_argument,
+        metavar="S",
+        help="count each pixel's loss term l as S * log(1 + l / S), S in px, so that gross errors pull less than near "
+        "misses; 'none': the released L1 (default: the config's, none as released)",
     )
     model.add_argument(
         "--channels_last", action="store_true", help="channels-last memory format (faster convolutions on CPU)"
@@ -285,12 +305,22 @@ def training_augmentation(args: argparse.Namespace) -> StereoAugmentation:
 
 def config_overrides(args: argparse.Namespace) -> dict:
     """The config fields the command line sets (the loss's options), over the model's or the config file's."""
-    options = {
-        "loss_edge_weight": args.loss_edge_weight,
-        "loss_thin_weight": args.loss_thin_weight,
-        "loss_robust_scale": args.loss_robust_scale,
-    }
-    return {name: value for name, value in options.items() if value is not None}
+    options = {name: getattr(args, name) for name in LOSS_FLAGS if getattr(args, name) is not None}
+    if options.get("loss_robust_scale") == NO_ROBUST_SCALE:
+        options["loss_robust_scale"] = None
+    return options
+
+
+def check_resumed_loss(checkpoint: Path, args: argparse.Namespace) -> None:
+    """A resumed run must train the loss it started with: its loss flags must be those in its training_args.json."""
+    saved_args = checkpoint.parent / TRAINING_ARGS_NAME
+    if not saved_args.is_file():
+        return
+    saved = json.loads(saved_args.read_text())
+    changed = [name for name in LOSS_FLAGS if saved.get(name) != getattr(args, name)]
+    if changed:
+        given = ", ".join(f"--{name} {saved.get(name)} (now {getattr(args, name)})" for name in changed)
+        raise ValueError(f"{checkpoint} was trained with {given}; resume with the loss flags of that run")
 
 
 def load_config(args: argparse.Namespace) -> ViTAStereoConfig:
@@ -573,6 +603,8 @@ def main(argv: list[str] | None = None) -> None:
     checkpoint = resolve_checkpoint(output_dir, args.resume_from_checkpoint)
     if checkpoint is None:
         prepare_fresh_start(output_dir, args, accelerator)
+    else:
+        check_resumed_loss(checkpoint, args)
 
     config = load_config(args)
     if args.streaming:  # one endless pass over the stream, resumed by counting samples

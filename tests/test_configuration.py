@@ -51,7 +51,11 @@ def test_round_trip(tmp_path):
         ({"position_embedding_interpolation": "nearest"}, "position_embedding_interpolation must be one of"),
         ({"igev_correlation_groups": 5}, "igev_correlation_groups=5 must divide"),
         ({"backbone": {"num_attention_heads": 3}}, "num_attention_heads=3 must divide backbone_config.hidden_size=32"),
-        ({"loss_robust_scale": 0.0}, "loss_robust_scale must be positive \\(pixels\\) or None, got 0.0"),
+        ({"loss_robust_scale": 0.0}, "loss_robust_scale must be a positive number of pixels or None, got 0.0"),
+        (
+            {"loss_robust_scale": float("inf")},
+            "loss_robust_scale must be a positive number of pixels or None, got inf",
+        ),
     ],
 )
 def test_inconsistent_sizes_fail_at_construction(overrides, message):

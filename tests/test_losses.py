@@ -82,14 +82,15 @@ def test_every_loss_is_the_released_one_at_weights_1_and_changes_with_them():
 
 
 @pytest.mark.parametrize("backend", ["igev", "gmstereo", "crestereo"])
-def test_each_back_end_trains_with_the_weights_of_its_config(backend):
-    """The config's loss weights reach the back end's loss: the same weights and forward pass, another loss."""
+@pytest.mark.parametrize("option", [{"loss_thin_weight": 20.0}, {"loss_robust_scale": 1.0}])
+def test_each_back_end_trains_with_the_loss_options_of_its_config(backend, option):
+    """The config's loss options reach the back end's loss: the same weights and forward pass, another loss."""
     left, right = torch.rand(1, 3, 64, 128), torch.rand(1, 3, 64, 128)
     labels = torch.full((1, 64, 128), 8.0)
     labels[..., 60:63] = 20.0
     losses = []
-    for thin_weight in (1.0, 20.0):
-        model = tiny_backend_model(backend, loss_thin_weight=thin_weight).train()
+    for overrides in ({}, option):
+        model = tiny_backend_model(backend, **overrides).train()
         torch.manual_seed(1)
         losses.append(model(left, right, labels=labels).loss)
     assert torch.isfinite(losses[1]) and not torch.allclose(losses[0], losses[1])
@@ -104,13 +105,14 @@ def test_robust_error_is_about_the_error_below_its_scale_and_pulls_less_above():
     robust.sum().backward()
     assert torch.allclose(error.grad, 3.0 / (3.0 + error.detach()))  # the share of L1's gradient: 1 at 0, 1/101 at 300
     assert robust_error(error, None) is error
-    with pytest.raises(ValueError, match="the robust scale must be positive \\(pixels\\), got -1.0"):
-        robust_error(error, -1.0)
+    for scale in (-1.0, 0.0, math.inf, math.nan):
+        with pytest.raises(ValueError, match=f"the robust scale must be a positive number of pixels, got {scale}"):
+            robust_error(error, scale)
 
 
 def test_every_loss_counts_each_pixels_error_through_the_robust_scale():
-    """A uniform error of 6 px on every prediction: each loss is the released one with 6 replaced by 3 log(1 + 6 / 3),
-    and the weights still apply, to a mean of equal errors."""
+    """A uniform error of 6 px on every prediction: each loss is the released one with every pixel's term l (6, or
+    smooth-L1's 5.5) replaced by 3 log(1 + l / 3); with weights, as a weighted mean of those equal terms."""
     target = rod_scene()
     predictions = [target + 6.0] * 3
     robust_six, smooth_six = 3.0 * math.log1p(6.0 / 3.0), 3.0 * math.log1p(5.5 / 3.0)  # smooth-L1(6) = 5.5

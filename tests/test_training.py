@@ -293,6 +293,12 @@ def test_resume_latest_without_a_checkpoint_starts_afresh(tmp_path, tiny_model_d
     assert "--resume_from_checkpoint latest found no checkpoint: starting afresh" in caplog.text
     assert [entry["frames"] for entry in training_log(output_dir)] == [["000001_10"]]
 
+    # a resume must train the loss the run started with
+    with pytest.raises(
+        ValueError, match=r"trained with --loss_robust_scale None \(now 3.0\); resume with the loss flags"
+    ):
+        script.main([*arguments, "--resume_from_checkpoint", "latest", "--loss_robust_scale", "3"])
+
     (output_dir / "checkpoint-1" / "training_state.json").unlink()  # now incomplete, beside a model in final/
     with pytest.raises(FileExistsError, match="no complete checkpoint to continue from; pass --overwrite_output_dir"):
         script.main([*arguments, "--resume_from_checkpoint", "latest"])
@@ -309,6 +315,25 @@ def test_loss_flags_reach_the_model_and_the_config_it_saves(tmp_path, tiny_model
     weighted.save_pretrained(tmp_path / "saved")
     config = json.loads((tmp_path / "saved" / "config.json").read_text())
     assert (config["loss_edge_weight"], config["loss_thin_weight"], config["loss_robust_scale"]) == (2.0, 5.0, 3.0)
-    # a model saved with them keeps them when training continues from it without the flags
-    continued = script.load_model(script.parse_args(finetune_args(tmp_path, tmp_path / "saved", tmp_path / "again")))
-    assert continued.backend.loss_options == weighted.backend.loss_options
+    # a model saved with them keeps them when training continues from it without the flags; 'none' is the released L1
+    continued = finetune_args(tmp_path, tmp_path / "saved", tmp_path / "again")
+    assert script.load_model(script.parse_args(continued)).backend.loss_options == weighted.backend.loss_options
+    released = script.load_model(script.parse_args([*continued, "--loss_robust_scale", "none"]))
+    assert released.backend.loss_options == {"edge_weight": 2.0, "thin_weight": 5.0, "robust_scale": None}
+
+
+@pytest.mark.parametrize(
+    ("flag", "value"),
+    [("--loss_robust_scale", "0"), ("--loss_robust_scale", "inf"), ("--loss_robust_scale", "px"),
+     ("--loss_edge_weight", "-1"), ("--loss_thin_weight", "nan")],
+)  # fmt: skip
+def test_a_bad_loss_flag_is_one_line_before_anything_runs(tmp_path, tiny_model_dir, capsys, flag, value):
+    script = load_finetune_script()
+    with pytest.raises(SystemExit) as stopped:
+        script.parse_args([*finetune_args(tmp_path, tiny_model_dir, tmp_path / "out"), flag, value])
+    assert stopped.value.code == 2
+    assert (
+        capsys.readouterr()
+        .err.splitlines()[-1]
+        .endswith(f"error: argument {flag}: must be a positive number, got {value!r}")
+    )

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from huggingface_hub.dataclasses import strict
 from transformers import AutoConfig, PreTrainedConfig
 from transformers.configuration_utils import SubConfigSpec
@@ -106,9 +108,9 @@ class ViTAStereoConfig(PreTrainedConfig):
             Weight in the loss of the pixels of thin near structures in the ground truth (up to 5 px wide: rods,
             wires, spokes), over `loss_edge_weight`. 1 is the released loss.
         loss_robust_scale (`float`, *optional*):
-            If given, every pixel's error `e` in the loss counts as `scale * log(1 + e / scale)`
-            ([`~vitas_hf.losses.robust_error`]): about `e` below `scale` px, so that gross errors pull less than
-            near misses. None (the default) is the released loss.
+            If given, every pixel's term `l` of the loss (its L1 or smooth-L1 error) counts as `scale * log(1 + l /
+            scale)` before the weights ([`~vitas_hf.losses.robust_error`]): about `l` well below `scale` px, so
+            that gross errors pull less than near misses. None (the default) is the released loss.
         num_trainable_backbone_layers (`int`, *optional*, defaults to 5):
             How many final backbone blocks (with the final norm) stay trainable under
             [`ViTAStereoModel.freeze_backbone`], the paper's training freeze (all of them if larger than the depth).
@@ -269,8 +271,12 @@ class ViTAStereoConfig(PreTrainedConfig):
                 f"loss_edge_weight and loss_thin_weight must be positive, got {self.loss_edge_weight} and "
                 f"{self.loss_thin_weight}"
             )
-        if self.loss_robust_scale is not None and self.loss_robust_scale <= 0:
-            problems.append(f"loss_robust_scale must be positive (pixels) or None, got {self.loss_robust_scale}")
+        if self.loss_robust_scale is not None and not (
+            math.isfinite(self.loss_robust_scale) and self.loss_robust_scale > 0
+        ):
+            problems.append(
+                f"loss_robust_scale must be a positive number of pixels or None, got {self.loss_robust_scale}"
+            )
         if problems:
             raise ValueError("Inconsistent ViTAStereoConfig: " + "; ".join(problems))
 

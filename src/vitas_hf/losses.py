@@ -7,6 +7,7 @@ and no robust scale give the released losses exactly.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 import torch
@@ -48,17 +49,18 @@ def structure_weights(target: torch.Tensor, edge_weight: float = 1.0, thin_weigh
     return torch.where(thin_structure_mask(target), thin_weight, weights)
 
 
-def robust_error(error: torch.Tensor, scale: float | None = None) -> torch.Tensor:
+def robust_error(error: torch.Tensor, scale: float | None) -> torch.Tensor:
     """
-    A per-pixel error map `e >= 0` made robust to gross errors: `scale * log(1 + e / scale)`. It is about `e` for
-    errors well below `scale` px and grows only logarithmically above, so an error of `e` px pulls with
-    `scale / (scale + e)` of the L1 gradient: the mean counts more how many pixels are nearly right (bad-1, bad-2)
-    and less how far off the gross errors are. `scale=None` returns `error` unchanged (the released losses).
+    A per-pixel error map `e >= 0` (an L1 or smooth-L1 term) made robust to gross errors: `scale * log(1 + e /
+    scale)`, of the same shape. It is about `e` for errors well below `scale` px and grows only logarithmically
+    above, so an error of `e` px pulls with `scale / (scale + e)` of its gradient: a mean of it counts more how many
+    pixels are nearly right and less how far off the gross errors are. `scale=None` returns `error` itself (the
+    released losses).
     """
     if scale is None:
         return error
-    if scale <= 0:
-        raise ValueError(f"the robust scale must be positive (pixels), got {scale}")
+    if not (math.isfinite(scale) and scale > 0):
+        raise ValueError(f"the robust scale must be a positive number of pixels, got {scale}")
     return scale * torch.log1p(error / scale)
 
 
@@ -106,8 +108,9 @@ def sequence_loss(
         valid_mask: optional (B, H, W) boolean mask, combined with the ground-truth validity.
         edge_weight, thin_weight: the weights of depth-edge and thin-structure pixels in every mean
             ([`structure_weights`]); 1 and 1 are the released loss.
-        robust_scale: if given, every per-pixel error `e` counts as `robust_scale * log(1 + e / robust_scale)`
-            ([`robust_error`]); None is the released loss.
+        robust_scale: if given, every pixel's term `l` (L1, or smooth-L1 for the initial disparity) counts as
+            `robust_scale * log(1 + l / robust_scale)` ([`robust_error`]) before the weights; None is the released
+            loss.
 
     Returns:
         A scalar loss. With no valid pixel at all it is NaN, a mean over nothing: such labels hold nothing to learn
