@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""
+r"""
 Does the model's resolution lose thin structures? The same held-out synthetic scenes (`synthetic_records(scene_mix=
 "kinds")`'s evaluation split, never a training seed) are predicted as rendered (1x) and enlarged `s` times (bicubic
 views; the prediction is shrunk back by area averaging and divided by `s`), then scored against the same 1x ground

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""
+r"""
 The synthetic validation split by scene kind: EPE, bad-1 and bad-2 over every pixel, on thin-structure pixels and on
 depth-edge pixels, for each model given, on the same held-out scenes (`synthetic_records(scene_mix="kinds")`'s
 evaluation split: the first model's `layers` validation scenes and each new kind's own seeds; never a training seed,

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""
+r"""
 Scores a predicted disparity map against dense ground truth and draws the picture to judge it at a glance: left
 view, ground truth, prediction and error map side by side.
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""
+r"""
 Evaluate a ViTAStereo checkpoint (a folder saved with `save_pretrained`, e.g. `runs/kitti/best`) on a dataset split
 and report the paper's columns: EPE, D1-all, bad-2/3/4/5 over non-occluded and all pixels, and time per pair.
 

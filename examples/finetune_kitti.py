@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""
+r"""
 Fine-tune (or pre-train) ViTAStereo with Accelerate, following the paper: AdamW (weight decay 1e-5) with a one-cycle
 schedule (IGEV-Stereo's: 1% warm-up, linear decay, lr 2e-4), the backbone frozen except its last blocks, BatchNorm
 frozen, 22 GRU iterations, random 320 x 720 crops with colour, rescaling and erasing augmentation.

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""
+r"""
 Averages the weights of ViTAStereo checkpoints of one architecture and lineage ([`vitas_hf.averaging.average_weights`]):
 a model soup of fine-tuned runs, or the interpolation between a model and its fine-tuned successor. Writes a
 `save_pretrained` folder with the first model's config, ready for `scripts/package_model.py`.
