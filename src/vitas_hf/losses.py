@@ -9,11 +9,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import torch
 import torch.nn.functional as F
 
 from .disparity import depth_edge_mask, thin_structure_mask, valid_disparity_mask
+
+if TYPE_CHECKING:
+    from .configuration_vitastereo import ViTAStereoConfig
 
 
 def _check_label_shape(prediction: torch.Tensor, target: torch.Tensor) -> None:
@@ -47,6 +51,16 @@ def structure_weights(target: torch.Tensor, edge_weight: float = 1.0, thin_weigh
     target = target.detach().float()
     weights = torch.where(depth_edge_mask(target), edge_weight, 1.0)
     return torch.where(thin_structure_mask(target), thin_weight, weights)
+
+
+def config_loss_options(config: ViTAStereoConfig) -> dict[str, float | None]:
+    """A `ViTAStereoConfig`'s loss options (`loss_edge_weight`, `loss_thin_weight`, `loss_robust_scale`), as the
+    keyword arguments of the losses here."""
+    return {
+        "edge_weight": config.loss_edge_weight,
+        "thin_weight": config.loss_thin_weight,
+        "robust_scale": config.loss_robust_scale,
+    }
 
 
 def robust_error(error: torch.Tensor, scale: float | None) -> torch.Tensor:
@@ -217,4 +231,11 @@ def flow_sequence_loss(
     return torch.where(valid.any(), loss, torch.full_like(loss, float("nan")))
 
 
-__all__ = ["flow_sequence_loss", "robust_error", "sequence_loss", "smooth_l1_sequence_loss", "structure_weights"]
+__all__ = [
+    "config_loss_options",
+    "flow_sequence_loss",
+    "robust_error",
+    "sequence_loss",
+    "smooth_l1_sequence_loss",
+    "structure_weights",
+]
