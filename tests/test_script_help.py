@@ -14,9 +14,10 @@ SCRIPTS = sorted(path for folder in ("examples", "scripts", "benchmarks") for pa
 
 @pytest.mark.parametrize("path", SCRIPTS, ids=lambda path: str(path.relative_to(ROOT)))
 def test_usage_examples_keep_their_line_continuations(path):
-    module = ast.parse(path.read_text())
+    text = path.read_text()
+    module = ast.parse(text)
     docstring = ast.get_docstring(module, clean=False)
     if docstring is None:
         pytest.skip("no module docstring")
-    source = ast.get_source_segment(path.read_text(), module.body[0])
+    source = ast.get_source_segment(text, module.body[0])
     assert source.count("\\\n") == docstring.count("\\\n"), 'make the docstring raw (r"""): a \'\\\' ends its lines'
