@@ -13,11 +13,13 @@ See docs/training.md for the data layouts, the flags and multi-GPU / multi-node 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import json
 import logging
 import math
 import shutil
+import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -30,6 +32,7 @@ from accelerate.utils import send_to_device, set_seed
 from tqdm.auto import tqdm
 
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel
+from vitas_hf.cli import UsageError, check_model_source
 from vitas_hf.data.augmentation import ColorJitter, StereoAugmentation
 from vitas_hf.data.datasets import (
     DATASET_READERS,
@@ -239,6 +242,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
     if (args.model_name_or_path is None) == (args.config_name is None):
         parser.error("give exactly one of --model_name_or_path and --config_name")
+    if args.model_name_or_path is not None:
+        try:
+            check_model_source(args.model_name_or_path, "--model_name_or_path")
+        except ValueError as error:
+            parser.error(str(error))
     if args.data_root is None:
         if set(args.dataset) != {"synthetic"}:
             parser.error("--data_root is required for datasets other than 'synthetic'")
@@ -277,8 +285,8 @@ def without_bad_samples(records: datasets.Dataset, use: str, args: argparse.Name
     records, mismatched = split_mismatched_files(records)
     bad = missing + mismatched
     if bad and not args.skip_bad_samples:
-        listed = "\n  ".join(bad[:10]) + (f"\n  ... and {len(bad) - 10} more" if len(bad) > 10 else "")
-        raise FileNotFoundError(f"{len(bad)} bad {use} sample(s):\n  {listed}\n(--skip_bad_samples skips them)")
+        listed = "; ".join(bad[:10]) + (f"; ... and {len(bad) - 10} more" if len(bad) > 10 else "")
+        raise UsageError(f"{len(bad)} bad {use} sample(s): {listed} (--skip_bad_samples skips them)")
     if bad:
         logger.warning(f"skipping {len(bad)} bad {use} sample(s), e.g. {bad[0]}")
     return records, len(bad)
@@ -288,11 +296,14 @@ def load_records(
     names: list[str], roots: list[str], split: str, args: argparse.Namespace
 ) -> tuple[datasets.Dataset, int]:
     """The records of each dataset's split, mixed, without bad samples (see `without_bad_samples`), and their count."""
-    parts = [load_stereo_records(n, r, split, **dataset_options(n, args)) for n, r in zip(names, roots, strict=True)]
+    with refused_input():  # an unknown dataset, a missing folder, no frames: the message says which
+        parts = [
+            load_stereo_records(n, r, split, **dataset_options(n, args)) for n, r in zip(names, roots, strict=True)
+        ]
     records = parts[0] if len(parts) == 1 else mix_datasets(parts, args.dataset_weights, seed=args.seed)
     records, bad = without_bad_samples(records, "training", args)
     if len(records) == 0:
-        raise ValueError(f"no usable samples in {names} ({split}) after dropping {bad} bad sample(s)")
+        raise UsageError(f"no usable samples in {names} ({split}) after dropping {bad} bad sample(s)")
     return records, bad
 
 
@@ -320,16 +331,28 @@ def check_resumed_loss(checkpoint: Path, args: argparse.Namespace) -> None:
     changed = [name for name in LOSS_FLAGS if saved.get(name) != getattr(args, name)]
     if changed:
         given = ", ".join(f"--{name} {saved.get(name)} (now {getattr(args, name)})" for name in changed)
-        raise ValueError(f"{checkpoint} was trained with {given}; resume with the loss flags of that run")
+        raise UsageError(f"{checkpoint} was trained with {given}; resume with the loss flags of that run")
+
+
+@contextlib.contextmanager
+def refused_input(what: str = "") -> Iterator[None]:
+    """Turns the OSError or ValueError of loading a user's input (`what`: which) into a one-line [`UsageError`]."""
+    try:
+        yield
+    except (OSError, ValueError) as error:
+        raise UsageError(what + " ".join(str(error).split())) from None
 
 
 def load_config(args: argparse.Namespace) -> ViTAStereoConfig:
-    return ViTAStereoConfig.from_pretrained(args.model_name_or_path or args.config_name, **config_overrides(args))
+    source = args.model_name_or_path or args.config_name
+    with refused_input(f"cannot load a config from {source}: "):
+        return ViTAStereoConfig.from_pretrained(source, **config_overrides(args))
 
 
 def load_model(args: argparse.Namespace) -> ViTAStereoModel:
     if args.model_name_or_path:
-        return ViTAStereoModel.from_pretrained(args.model_name_or_path, **config_overrides(args))
+        with refused_input(f"cannot load a model from {args.model_name_or_path}: "):
+            return ViTAStereoModel.from_pretrained(args.model_name_or_path, **config_overrides(args))
     return ViTAStereoModel(load_config(args))
 
 
@@ -379,7 +402,7 @@ def prepare_fresh_start(output_dir: Path, args: argparse.Namespace, accelerator:
             advice = "pass --resume_from_checkpoint latest to continue it, or --overwrite_output_dir to start afresh"
         else:
             advice = "it has no complete checkpoint to continue from; pass --overwrite_output_dir to start afresh"
-        raise FileExistsError(
+        raise UsageError(
             f"{output_dir} holds an earlier run ({listed}); {advice} (removes them), or choose another --output_dir"
         )
     accelerator.wait_for_everyone()  # every process has looked before anything is removed
@@ -410,7 +433,7 @@ def build_train_loader(
     records, missing = load_records(args.dataset, args.data_root, args.train_split, args)
     records, no_ground_truth = records_with_ground_truth(records, config.max_disparity, "training", accelerator)
     if len(records) == 0:
-        raise ValueError(f"no training sample of {args.dataset} has a valid ground-truth pixel")
+        raise UsageError(f"no training sample of {args.dataset} has a valid ground-truth pixel")
     transform = StereoTransform(training_augmentation(args), seed=args.seed, skip_bad_samples=args.skip_bad_samples)
     dataset = with_stereo_transform(records, transform)
     loader = torch.utils.data.DataLoader(
@@ -600,7 +623,8 @@ def main(argv: list[str] | None = None) -> None:
         **({} if args.mixed_precision is None else {"mixed_precision": args.mixed_precision}),
     )
     set_seed(args.seed)
-    checkpoint = resolve_checkpoint(output_dir, args.resume_from_checkpoint)
+    with refused_input("--resume_from_checkpoint: "):
+        checkpoint = resolve_checkpoint(output_dir, args.resume_from_checkpoint)
     if checkpoint is None:
         prepare_fresh_start(output_dir, args, accelerator)
     else:
@@ -616,7 +640,7 @@ def main(argv: list[str] | None = None) -> None:
         steps_per_epoch, train_size = len(train_loader) // args.gradient_accumulation_steps, len(train_loader.dataset)
     eval_loader = build_eval_loader(args, config, accelerator)
     if steps_per_epoch == 0:
-        raise ValueError(
+        raise UsageError(
             f"{train_size} training samples do not fill one step of "
             f"{args.per_device_train_batch_size} x {accelerator.num_processes} processes x "
             f"{args.gradient_accumulation_steps} accumulation steps"
@@ -631,7 +655,7 @@ def main(argv: list[str] | None = None) -> None:
         accelerator.load_state(str(checkpoint))
         state = TrainingState.load(checkpoint / TRAINING_STATE_NAME)
         if scheduler.scheduler.total_steps != max_steps:
-            raise ValueError(
+            raise UsageError(
                 f"{checkpoint} was trained for {scheduler.scheduler.total_steps} steps; resume with the flags of that "
                 f"run (--max_steps / --num_train_epochs, batch size, processes), not {max_steps} steps"
             )
@@ -718,4 +742,8 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except UsageError as error:  # refused before training changed anything: one line, exit 2 as argparse's refusals
+        print(f"{Path(sys.argv[0]).name}: error: {error}", file=sys.stderr)
+        sys.exit(2)

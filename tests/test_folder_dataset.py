@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from tests.helpers.dataset_writers import write_folder, write_image
+from vitas_hf.cli import UsageError
 from vitas_hf.data.datasets import (
     decode_record,
     load_stereo_records,
@@ -111,7 +112,7 @@ def test_training_two_steps_and_evaluating_a_folder_dataset(tmp_path, model, fre
         "--num_iterations", "1", "--eval_steps", "0", "--report_to", "none",
     ]  # fmt: skip
     write_image(tmp_path / "data/right/b.png", np.zeros((32, 128, 3), np.uint8))
-    with pytest.raises(FileNotFoundError, match=r"1 bad training sample\(s\):\n  folder b: sizes differ"):
+    with pytest.raises(UsageError, match=r"1 bad training sample\(s\): folder b: sizes differ"):
         load_example("finetune_kitti").main([*arguments, "--output_dir", str(tmp_path / "refused")])
     assert not (tmp_path / "refused").exists()  # stopped before anything was written
 

@@ -1,6 +1,7 @@
 """
 Training pieces in one process: checkpoint discovery and atomic saves, the NaN guard, sampling, bad data, ground
-truth without a valid pixel, and how the script starts afresh over an earlier run.
+truth without a valid pixel, how the script starts afresh over an earlier run, and how it refuses bad input (one
+line, exit code 2, also when run as a script).
 """
 
 from __future__ import annotations
@@ -8,6 +9,8 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import re
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +19,8 @@ import torch
 
 from tests.helpers import tiny_model
 from tests.helpers.dataset_writers import write_kitti
-from tests.helpers.training import guarded_step, make_batch, stack_batches
+from tests.helpers.training import command, environment, guarded_step, make_batch, stack_batches
+from vitas_hf.cli import UsageError
 from vitas_hf.data.io import write_kitti_disparity
 from vitas_hf.evaluation import evaluate_stereo
 from vitas_hf.image_processing_vitastereo import pad_to_multiple
@@ -139,12 +143,64 @@ def tiny_model_dir(tmp_path_factory):
 def test_script_fails_at_start_on_an_empty_dataset_or_a_missing_file(tmp_path, tiny_model_dir, fresh_accelerate_state):
     script = load_finetune_script()
     (tmp_path / "empty").mkdir()
-    with pytest.raises(ValueError, match="no frames of split 'train' found"):
+    with pytest.raises(UsageError, match="no frames of split 'train' found"):
         script.main(finetune_args(tmp_path / "empty", tiny_model_dir, tmp_path / "out"))
     write_kitti(tmp_path / "kitti", num_frames=3)
     (tmp_path / "kitti/training/disp_occ_0/000002_10.png").unlink()
-    with pytest.raises(FileNotFoundError, match=r"kitti2015 000002_10: missing file .*disp_occ_0/000002_10.png"):
+    with pytest.raises(
+        UsageError, match=r"1 bad training sample\(s\): kitti2015 000002_10: missing file .*disp_occ_0"
+    ):
         script.main(finetune_args(tmp_path / "kitti", tiny_model_dir, tmp_path / "out"))
+
+
+def test_a_refused_run_is_one_line_with_exit_code_2_and_leaves_the_output_dir_as_it_was(tmp_path, tiny_model_dir):
+    write_kitti(tmp_path / "kitti", num_frames=3)
+    earlier = tmp_path / "out" / "final"
+    earlier.mkdir(parents=True)
+    (earlier / "config.json").write_text("{}\n")
+    arguments = finetune_args(tmp_path / "kitti", tiny_model_dir, tmp_path / "out", "--max_steps", "1")
+    done = subprocess.run(
+        command(EXAMPLES / "finetune_kitti.py", *arguments),
+        env=environment(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert "Traceback" not in done.stderr
+    message = done.stderr.splitlines()[-1]
+    assert message.startswith(f"finetune_kitti.py: error: {tmp_path / 'out'} holds an earlier run (final); ")
+    assert "pass --overwrite_output_dir to start afresh" in message
+    assert [path.name for path in (tmp_path / "out").iterdir()] == ["final"]
+    assert (earlier / "config.json").read_text() == "{}\n"
+
+
+def test_a_missing_model_or_checkpoint_is_refused_in_one_line(
+    tmp_path, tiny_model_dir, fresh_accelerate_state, capsys
+):
+    write_kitti(tmp_path / "kitti", num_frames=3)
+    script = load_finetune_script()
+    with pytest.raises(SystemExit) as stopped:
+        script.main(finetune_args(tmp_path / "kitti", tmp_path / "no_model", tmp_path / "out"))
+    assert stopped.value.code == 2
+    assert (
+        capsys.readouterr()
+        .err.splitlines()[-1]
+        .endswith(
+            f"error: --model_name_or_path {tmp_path / 'no_model'}: no such local folder (and not a Hub id, 'name' or "
+            "'namespace/name')"
+        )
+    )
+    with pytest.raises(UsageError, match=re.escape(f"cannot load a model from {tmp_path / 'kitti'}: ")) as refused:
+        script.main(finetune_args(tmp_path / "kitti", tmp_path / "kitti", tmp_path / "out"))  # a folder, no model
+    assert "\n" not in str(refused.value)
+    (tmp_path / "half").mkdir()
+    arguments = finetune_args(tmp_path / "kitti", tiny_model_dir, tmp_path / "out", "--resume_from_checkpoint")
+    with pytest.raises(
+        UsageError, match=re.escape(f"--resume_from_checkpoint: {tmp_path / 'half'} is not a complete checkpoint")
+    ):
+        script.main([*arguments, str(tmp_path / "half")])
+    assert not (tmp_path / "out").exists()
 
 
 def test_script_skips_and_counts_bad_samples(tmp_path, tiny_model_dir, fresh_accelerate_state, caplog):
@@ -161,7 +217,7 @@ def test_script_skips_and_counts_bad_samples(tmp_path, tiny_model_dir, fresh_acc
     assert state["global_step"] == 2 and state["bad_samples"] == 2 and state["skipped_steps"] == 1
     assert "missing file" in caplog.text and "disp_occ_0/000002_10.png" in caplog.text
     assert (tmp_path / "out/final/config.json").is_file()
-    with pytest.raises(FileExistsError, match="holds an earlier run"):  # a second run never overwrites the first
+    with pytest.raises(UsageError, match="holds an earlier run"):  # a second run never overwrites the first
         script.main(arguments)
 
 
@@ -228,7 +284,7 @@ def test_script_warns_about_and_leaves_out_samples_without_valid_ground_truth(
 
     for frame in ("000001_10", "000004_10"):
         write_ground_truth(kitti, frame, 0.0)
-    with pytest.raises(ValueError, match="no training sample of \\['kitti2015'\\] has a valid ground-truth pixel"):
+    with pytest.raises(UsageError, match="no training sample of \\['kitti2015'\\] has a valid ground-truth pixel"):
         load_finetune_script().main([*arguments, "--overwrite_output_dir"])
 
 
@@ -283,7 +339,7 @@ def test_resume_latest_without_a_checkpoint_starts_afresh(tmp_path, tiny_model_d
     (output_dir / "training_args.json").write_text("{}\n")
     script = load_finetune_script()
     arguments = finetune_args(kitti, tiny_model_dir, output_dir, "--max_steps", "1", "--num_iterations", "1")
-    with pytest.raises(FileExistsError) as refused:  # without the flag: says what to pass
+    with pytest.raises(UsageError) as refused:  # without the flag: says what to pass
         script.main(arguments)
     assert "no complete checkpoint to continue from; pass --overwrite_output_dir" in str(refused.value)
     assert "--resume_from_checkpoint latest" not in str(refused.value)
@@ -295,12 +351,12 @@ def test_resume_latest_without_a_checkpoint_starts_afresh(tmp_path, tiny_model_d
 
     # a resume must train the loss the run started with
     with pytest.raises(
-        ValueError, match=r"trained with --loss_robust_scale None \(now 3.0\); resume with the loss flags"
+        UsageError, match=r"trained with --loss_robust_scale None \(now 3.0\); resume with the loss flags"
     ):
         script.main([*arguments, "--resume_from_checkpoint", "latest", "--loss_robust_scale", "3"])
 
     (output_dir / "checkpoint-1" / "training_state.json").unlink()  # now incomplete, beside a model in final/
-    with pytest.raises(FileExistsError, match="no complete checkpoint to continue from; pass --overwrite_output_dir"):
+    with pytest.raises(UsageError, match="no complete checkpoint to continue from; pass --overwrite_output_dir"):
         script.main([*arguments, "--resume_from_checkpoint", "latest"])
 
 

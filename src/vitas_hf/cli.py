@@ -9,8 +9,12 @@ running (argparse's own refusals and every [`UsageError`], printed as one line `
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from collections.abc import Sequence
+from pathlib import Path
+
+HUB_ID = re.compile(r"[\w.-]+(/[\w.-]+)?")
 
 
 class UsageError(ValueError):
@@ -22,6 +26,17 @@ class UsageError(ValueError):
     def __init__(self, message: str, prog: str | None = None):
         super().__init__(message)
         self.prog = prog
+
+
+def check_model_source(model: str, flag: str) -> None:
+    """Refuses a model (given by `flag`) that is neither a local folder nor shaped like a Hub id, saying which."""
+    path = Path(model)
+    if path.is_file():
+        raise ValueError(
+            f"{flag} {model} is a file; give the folder saved with save_pretrained (config.json, weights)"
+        )
+    if not path.exists() and not HUB_ID.fullmatch(model):
+        raise ValueError(f"{flag} {model}: no such local folder (and not a Hub id, 'name' or 'namespace/name')")
 
 
 class ArgumentParser(argparse.ArgumentParser):

@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import glob
 import os
-import re
 import sys
 import time
 from dataclasses import dataclass
@@ -33,7 +32,7 @@ import numpy as np
 from tqdm import tqdm
 
 from . import predict_camera, video
-from .cli import UsageError
+from .cli import UsageError, check_model_source
 from .data.io import ImageFileError, read_image, write_atomically, write_kitti_disparity, write_pfm
 from .disparity import check_depth_camera
 from .memory import InsufficientMemoryError
@@ -44,7 +43,6 @@ from .visualization import COLORMAPS, DEFAULT_COLORMAP
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp")
 GLOB_CHARACTERS = frozenset("*?[")
 MAX_LISTED = 10
-HUB_ID = re.compile(r"[\w.-]+(/[\w.-]+)?")
 """A Hugging Face Hub repository id: `name` or `namespace/name`."""
 
 
@@ -306,17 +304,6 @@ def _check_device(device: str | None) -> None:
         raise ValueError(f"--device {device}: this machine has {count} {requested.type} device(s)")
 
 
-def _check_model(model: str) -> None:
-    """Refuses a `--model` that is neither a local folder nor shaped like a Hub id, with what was wrong."""
-    path = Path(model)
-    if path.is_file():
-        raise ValueError(
-            f"--model {model} is a file; give the folder saved with save_pretrained (config.json, weights)"
-        )
-    if not path.exists() and not HUB_ID.fullmatch(model):
-        raise ValueError(f"--model {model}: no such local folder (and not a Hub id, 'name' or 'namespace/name')")
-
-
 def _check_options(args: argparse.Namespace) -> None:
     check_depth_camera(args.focal_length, args.baseline, names=("--focal-length", "--baseline"))
     for flag in ("batch_size", "num_iterations", "max_size", "resize_scale", "memory_limit"):
@@ -501,7 +488,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         _check_options(args)
         _check_device(args.device)
-        _check_model(args.model)
+        check_model_source(args.model, "--model")
         camera = PredictCamera(args)
         if video.requested(args):
             plan = video.plan_video(args, camera)
