@@ -20,6 +20,7 @@ import torch
 from accelerate import Accelerator
 
 from vitas_hf import ViTAStereoModel
+from vitas_hf.cli import UsageError, check_model_source, refused_input, run_script
 from vitas_hf.data.datasets import (
     DATASET_READERS,
     SPLITS,
@@ -65,7 +66,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--skip_bad_samples", action="store_true", help="skip and count missing or corrupt pairs")
     parser.add_argument("--mixed_precision", choices=("no", "fp16", "bf16"))
     parser.add_argument("--output_dir", required=True)
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    try:
+        check_model_source(args.model_name_or_path, "--model_name_or_path")
+    except ValueError as error:
+        parser.error(str(error))
+    return args
 
 
 def markdown_table(name: str, results: dict) -> str:
@@ -81,25 +87,22 @@ def markdown_table(name: str, results: dict) -> str:
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     accelerator = Accelerator(**({} if args.mixed_precision is None else {"mixed_precision": args.mixed_precision}))
-    records = load_stereo_records(
+    options = reader_options(
         args.dataset,
-        args.data_root,
-        args.split,
-        **reader_options(
-            args.dataset,
-            args.sceneflow_pass,
-            args.middlebury_resolution,
-            val_fraction=args.val_fraction,
-            disparity_scale=args.disparity_scale,
-        ),
+        args.sceneflow_pass,
+        args.middlebury_resolution,
+        val_fraction=args.val_fraction,
+        disparity_scale=args.disparity_scale,
     )
+    with refused_input():  # an unknown dataset, a missing folder, no frames: the message says which
+        records = load_stereo_records(args.dataset, args.data_root, args.split, **options)
     records, missing = split_missing_files(records)
     records, mismatched = split_mismatched_files(records)
     missing += mismatched
     if missing and not args.skip_bad_samples:
-        raise FileNotFoundError(f"{len(missing)} bad pair(s), e.g. {missing[0]} (--skip_bad_samples skips them)")
+        raise UsageError(f"{len(missing)} bad pair(s), e.g. {missing[0]} (--skip_bad_samples skips them)")
     if len(records) == 0:
-        raise ValueError(f"no usable pairs left in {args.dataset} ({args.split})")
+        raise UsageError(f"no usable pairs left in {args.dataset} ({args.split})")
     if args.max_samples:
         records = records.select(range(min(args.max_samples, len(records))))
     loader = torch.utils.data.DataLoader(
@@ -107,7 +110,8 @@ def main(argv: list[str] | None = None) -> dict:
         batch_size=1,
         collate_fn=collate_stereo_batch,
     )
-    model = ViTAStereoModel.from_pretrained(args.model_name_or_path).eval()
+    with refused_input(f"cannot load a model from {args.model_name_or_path}: "):
+        model = ViTAStereoModel.from_pretrained(args.model_name_or_path).eval()
     model, loader = accelerator.prepare(model, loader)
     config = accelerator.unwrap_model(model).config
 
@@ -151,4 +155,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    run_script(main)  # a refusal, before anything was evaluated or written: one line, exit code 2

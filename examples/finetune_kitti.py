@@ -13,13 +13,11 @@ See docs/training.md for the data layouts, the flags and multi-GPU / multi-node 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import importlib.util
 import json
 import logging
 import math
 import shutil
-import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -32,7 +30,7 @@ from accelerate.utils import send_to_device, set_seed
 from tqdm.auto import tqdm
 
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel
-from vitas_hf.cli import UsageError, check_model_source
+from vitas_hf.cli import UsageError, check_model_source, refused_input, run_script
 from vitas_hf.data.augmentation import ColorJitter, StereoAugmentation
 from vitas_hf.data.datasets import (
     DATASET_READERS,
@@ -332,15 +330,6 @@ def check_resumed_loss(checkpoint: Path, args: argparse.Namespace) -> None:
     if changed:
         given = ", ".join(f"--{name} {saved.get(name)} (now {getattr(args, name)})" for name in changed)
         raise UsageError(f"{checkpoint} was trained with {given}; resume with the loss flags of that run")
-
-
-@contextlib.contextmanager
-def refused_input(what: str = "") -> Iterator[None]:
-    """Turns the OSError or ValueError of loading a user's input (`what`: which) into a one-line [`UsageError`]."""
-    try:
-        yield
-    except (OSError, ValueError) as error:
-        raise UsageError(what + " ".join(str(error).split())) from None
 
 
 def load_config(args: argparse.Namespace) -> ViTAStereoConfig:
@@ -742,8 +731,4 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    try:
-        main()
-    except UsageError as error:  # refused before training changed anything: one line, exit 2 as argparse's refusals
-        print(f"{Path(sys.argv[0]).name}: error: {error}", file=sys.stderr)
-        sys.exit(2)
+    run_script(main)  # a refusal, before training changed anything: one line, exit code 2

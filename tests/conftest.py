@@ -28,6 +28,8 @@ SLOW = {
     "per back end and size",
     "test_predict_processes.py": "starts vitas-hf predict under accelerate launch on 2 CPU processes, twice",
     "test_evaluate_processes.py": "starts examples/evaluate.py under accelerate launch on 2 CPU processes",
+    "test_script_refusals.py": "runs the training and evaluation scripts in 3 subprocesses (their refusals are "
+    "tested in the fast loop in-process, test_training.py)",
     "test_hf_dataset.py::test_a_streamed_training_run_resumes_at_the_same_sample": "a streamed training run and its "
     "resumed run, with checkpoints: about 30 s, one thread, under load",
     "test_hf_dataset.py::test_the_training_script_trains_from_a_saved_dataset": "a training step and an evaluation "

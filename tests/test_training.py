@@ -1,7 +1,7 @@
 """
 Training pieces in one process: checkpoint discovery and atomic saves, the NaN guard, sampling, bad data, ground
-truth without a valid pixel, how the script starts afresh over an earlier run, and how it refuses bad input (one
-line, exit code 2, also when run as a script).
+truth without a valid pixel, how the script starts afresh over an earlier run, and how it refuses bad input
+(tests/test_script_refusals.py runs it as a script).
 """
 
 from __future__ import annotations
@@ -10,7 +10,6 @@ import importlib.util
 import json
 import math
 import re
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +18,7 @@ import torch
 
 from tests.helpers import tiny_model
 from tests.helpers.dataset_writers import write_kitti
-from tests.helpers.training import command, environment, guarded_step, make_batch, stack_batches
+from tests.helpers.training import guarded_step, make_batch, stack_batches
 from vitas_hf.cli import UsageError
 from vitas_hf.data.io import write_kitti_disparity
 from vitas_hf.evaluation import evaluate_stereo
@@ -151,28 +150,6 @@ def test_script_fails_at_start_on_an_empty_dataset_or_a_missing_file(tmp_path, t
         UsageError, match=r"1 bad training sample\(s\): kitti2015 000002_10: missing file .*disp_occ_0"
     ):
         script.main(finetune_args(tmp_path / "kitti", tiny_model_dir, tmp_path / "out"))
-
-
-def test_a_refused_run_is_one_line_with_exit_code_2_and_leaves_the_output_dir_as_it_was(tmp_path, tiny_model_dir):
-    write_kitti(tmp_path / "kitti", num_frames=3)
-    earlier = tmp_path / "out" / "final"
-    earlier.mkdir(parents=True)
-    (earlier / "config.json").write_text("{}\n")
-    arguments = finetune_args(tmp_path / "kitti", tiny_model_dir, tmp_path / "out", "--max_steps", "1")
-    done = subprocess.run(
-        command(EXAMPLES / "finetune_kitti.py", *arguments),
-        env=environment(),
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert done.returncode == 2, done.stderr[-2000:]
-    assert "Traceback" not in done.stderr
-    message = done.stderr.splitlines()[-1]
-    assert message.startswith(f"finetune_kitti.py: error: {tmp_path / 'out'} holds an earlier run (final); ")
-    assert "pass --overwrite_output_dir to start afresh" in message
-    assert [path.name for path in (tmp_path / "out").iterdir()] == ["final"]
-    assert (earlier / "config.json").read_text() == "{}\n"
 
 
 def test_a_missing_model_or_checkpoint_is_refused_in_one_line(

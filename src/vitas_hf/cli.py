@@ -9,9 +9,10 @@ running (argparse's own refusals and every [`UsageError`], printed as one line `
 from __future__ import annotations
 
 import argparse
+import contextlib
 import re
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 HUB_ID = re.compile(r"[\w.-]+(/[\w.-]+)?")
@@ -37,6 +38,27 @@ def check_model_source(model: str, flag: str) -> None:
         )
     if not path.exists() and not HUB_ID.fullmatch(model):
         raise ValueError(f"{flag} {model}: no such local folder (and not a Hub id, 'name' or 'namespace/name')")
+
+
+@contextlib.contextmanager
+def refused_input(prefix: str = "") -> Iterator[None]:
+    """Turns the OSError or ValueError of loading a user's input into a one-line [`UsageError`], after `prefix`."""
+    try:
+        yield
+    except (OSError, ValueError) as error:
+        raise UsageError(prefix + " ".join(str(error).split())) from None
+
+
+def run_script(main: Callable[[], object]) -> None:
+    """
+    Runs a script's `main`; a [`UsageError`] (an argument or input refused before anything changed) is printed as one
+    line `<script>: error: ...` and exits with 2, as argparse's refusals do.
+    """
+    try:
+        main()
+    except UsageError as error:
+        print(f"{Path(sys.argv[0]).name}: error: {error}", file=sys.stderr)
+        sys.exit(2)
 
 
 class ArgumentParser(argparse.ArgumentParser):
