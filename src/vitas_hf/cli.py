@@ -16,6 +16,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 HUB_ID = re.compile(r"[\w.-]+(/[\w.-]+)?")
+"""A Hugging Face Hub repository id: `name` or `namespace/name`."""
 
 
 class UsageError(ValueError):

@@ -43,7 +43,6 @@ from .visualization import COLORMAPS, DEFAULT_COLORMAP
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp")
 GLOB_CHARACTERS = frozenset("*?[")
 MAX_LISTED = 10
-"""A Hugging Face Hub repository id: `name` or `namespace/name`."""
 
 
 @dataclass(frozen=True)
