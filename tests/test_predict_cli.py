@@ -245,14 +245,12 @@ def test_bfloat16_run_writes_float32_disparity(model_dir, pair, tmp_path, native
     assert torch.from_numpy(disparity).shape == (HEIGHT, WIDTH)
 
 
-@pytest.mark.parametrize("native", [False, True])
-def test_auto_dtype_is_printed_once(model_dir, pair, tmp_path, capsys, monkeypatch, native):
-    monkeypatch.setattr("vitas_hf.hardware.native_bfloat16", lambda device: native)
+def test_auto_dtype_is_printed_once(model_dir, pair, tmp_path, capsys, native_bfloat16):
     flags = ("--left", pair[0], "--right", pair[1], "--output", tmp_path / "out", "--num-iterations", "1")
     assert predict(model_dir, *flags) == 0
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("dtype:")]
-    reason = "this CPU computes bfloat16 natively" if native else "this CPU has no native bfloat16"
-    assert lines == [f"dtype: {'bfloat16' if native else 'float32'} ({reason})"]
+    reason = "this CPU computes bfloat16 natively" if native_bfloat16 else "this CPU has no native bfloat16"
+    assert lines == [f"dtype: {'bfloat16' if native_bfloat16 else 'float32'} ({reason})"]
 
 
 def test_compile_compiles_the_repeated_blocks(model_dir, pair, tmp_path, monkeypatch):
