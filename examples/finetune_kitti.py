@@ -204,7 +204,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     optimization.add_argument("--num_train_epochs", type=float, default=200, help="paper: 200 for KITTI fine-tuning")
     optimization.add_argument(
         "--max_train_minutes",
-        type=float,
+        type=positive_number,
         help="wall-clock budget of this process's training: at the first step past it, stop as at the last step "
         "(evaluate, checkpoint, save final/); the schedule stays that of --max_steps",
     )
@@ -255,8 +255,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         parser.error("--dataset_weights needs one weight per --dataset")
     if args.streaming and (args.dataset != ["hf"] or args.max_steps is None or args.dataloader_num_workers):
         parser.error("--streaming streams one --dataset hf and needs --max_steps (and --dataloader_num_workers 0)")
-    if args.max_train_minutes is not None and not args.max_train_minutes > 0:
-        parser.error(f"--max_train_minutes must be positive, got {args.max_train_minutes}")
     return args
 
 

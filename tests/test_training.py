@@ -358,9 +358,9 @@ def test_loss_flags_reach_the_model_and_the_config_it_saves(tmp_path, tiny_model
 @pytest.mark.parametrize(
     ("flag", "value"),
     [("--loss_robust_scale", "0"), ("--loss_robust_scale", "inf"), ("--loss_robust_scale", "px"),
-     ("--loss_edge_weight", "-1"), ("--loss_thin_weight", "nan")],
+     ("--loss_edge_weight", "-1"), ("--loss_thin_weight", "nan"), ("--max_train_minutes", "0")],
 )  # fmt: skip
-def test_a_bad_loss_flag_is_one_line_before_anything_runs(tmp_path, tiny_model_dir, capsys, flag, value):
+def test_a_bad_positive_flag_is_one_line_before_anything_runs(tmp_path, tiny_model_dir, capsys, flag, value):
     script = load_finetune_script()
     with pytest.raises(SystemExit) as stopped:
         script.parse_args([*finetune_args(tmp_path, tiny_model_dir, tmp_path / "out"), flag, value])
