@@ -38,6 +38,7 @@ from typing import Any
 
 import datasets
 
+from ..camera.entries import read_key_values
 from .io import KITTI_DISPARITY_SCALE, DisparityFileError, ImageFileError, file_size
 from .synthetic import synthetic_records
 
@@ -84,19 +85,6 @@ def _first_existing(*candidates: Path) -> Path:
     return next((path for path in candidates if path.exists()), candidates[0])
 
 
-def read_calibration(path: str | os.PathLike) -> dict[str, str]:
-    """
-    Reads a Middlebury / ETH3D `calib.txt` (`key=value` lines: `cam0`, `cam1`, `doffs`, `baseline`, `width`,
-    `height`, `ndisp`, `isint`, `vmin`, `vmax`, ...) into a dict of strings.
-    """
-    calibration = {}
-    for line in Path(path).read_text().splitlines():
-        key, separator, value = line.partition("=")
-        if separator:
-            calibration[key.strip()] = value.strip()
-    return calibration
-
-
 @dataclass(frozen=True)
 class StereoLayout:
     """
@@ -132,7 +120,7 @@ class StereoLayout:
         records = []
         for left in sorted(root.glob(self.left_pattern)):
             calibration = None if self.calibration is None else self.calibration(left)
-            ndisp = read_calibration(calibration).get("ndisp") if calibration and calibration.is_file() else None
+            ndisp = read_key_values(calibration).get("ndisp") if calibration and calibration.is_file() else None
             records.append(
                 {
                     "left_path": str(left),
@@ -544,7 +532,6 @@ __all__ = [
     "held_out_every",
     "load_stereo_records",
     "mix_datasets",
-    "read_calibration",
     "reader_options",
     "split_mismatched_files",
     "split_missing_files",

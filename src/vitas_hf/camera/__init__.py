@@ -1,0 +1,39 @@
+"""
+Stereo cameras: calibration files, rectification, pair checks and point clouds.
+
+- `calibration`: [`StereoCalibration`] (a rig: K1, D1, K2, D2, R, T) and [`RectifiedCalibration`] (the rectified
+  pair: focal length, principal point, baseline, `doffs`, `Q`; depth from disparity).
+- `formats`: [`read_calibration`], which reads OpenCV, KITTI, Middlebury and `rectified_calibration.json` files
+  through `opencv_format` and `text_formats`; `entries`: the one `calib.txt` parser, [`read_key_values`].
+- `rectification`: [`StereoRectifier`] (OpenCV's `stereoRectify` + `remap`, maps computed once per image size).
+- `pair_check`: [`check_rectified`] (does a pair look rectified and in the right order? ORB matches).
+- `pointcloud`: [`disparity_to_points`], [`write_ply`], [`read_ply`].
+"""
+
+from .calibration import BASELINE_UNITS, RECTIFIED_TOLERANCE, CalibrationError, RectifiedCalibration, StereoCalibration
+from .entries import read_key_values
+from .formats import OPENCV_SUFFIXES, read_calibration
+from .pair_check import MAX_CHECK_SIZE, MIN_MATCHES, ORB_FEATURES, PairCheck, check_rectified
+from .pointcloud import PlyFileError, disparity_to_points, read_ply, write_ply
+from .rectification import StereoRectifier
+
+__all__ = [
+    "BASELINE_UNITS",
+    "MAX_CHECK_SIZE",
+    "MIN_MATCHES",
+    "OPENCV_SUFFIXES",
+    "ORB_FEATURES",
+    "RECTIFIED_TOLERANCE",
+    "CalibrationError",
+    "PairCheck",
+    "PlyFileError",
+    "RectifiedCalibration",
+    "StereoCalibration",
+    "StereoRectifier",
+    "check_rectified",
+    "disparity_to_points",
+    "read_calibration",
+    "read_key_values",
+    "read_ply",
+    "write_ply",
+]
