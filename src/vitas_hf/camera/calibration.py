@@ -5,6 +5,11 @@ A calibrated stereo rig and the rectified camera pair that turns disparity into 
 files describe, see [`~vitas_hf.camera.formats.read_calibration`]); [`RectifiedCalibration`] the rectified pair in
 which disparity is measured: focal length, principal point, baseline, `doffs` and `Q`, in the rectified left camera's
 frame (x right, y down, z forward, metres).
+
+Plausibility: a baseline outside [`PLAUSIBLE_BASELINE`] (1 mm to 10 m) and a principal point outside the image are
+not refused (microscopes, aerial rigs and cropped images have them) but warned about with a [`CalibrationWarning`]
+through Python's `warnings` ([`warn_about_baseline`], [`warn_about_principal_points`]); a baseline unit that
+contradicts the one a format defines is refused ([`check_defined_unit`]).
 """
 
 from __future__ import annotations
@@ -12,6 +17,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,8 +31,17 @@ RECTIFIED_TOLERANCE = 1e-6
 """Relative tolerance under which a rig counts as rectified already (no distortion, R = I, T along x, same f, cy)."""
 
 
+PLAUSIBLE_BASELINE = (1e-3, 10.0)
+"""The baselines, in metres, of the stereo rigs one meets (a phone's 1 cm to a long-range rig's few metres): outside
+them a calibration is warned about (a translation in mm read as m, or in m read as mm, lands there)."""
+
+
 class CalibrationError(ValueError):
     """A calibration file that cannot be read or describes no usable stereo rig; the message names file and key."""
+
+
+class CalibrationWarning(UserWarning):
+    """A calibration that can be used but looks wrong: an implausible baseline, a principal point off the image."""
 
 
 @dataclass(frozen=True)
@@ -91,6 +106,14 @@ class StereoCalibration:
             object.__setattr__(self, "image_size", (width, height))
 
     @property
+    def principal_points(self) -> dict[str, tuple[float, float]]:
+        """The (cx, cy) of each camera, by name (`"left"`, `"right"`), in pixels of its unrectified image."""
+        return {
+            name: (float(matrix[0, 2]), float(matrix[1, 2]))
+            for name, matrix in (("left", self.left_matrix), ("right", self.right_matrix))
+        }
+
+    @property
     def is_rectified(self) -> bool:
         """Whether images of this rig are rectified already: no distortion, R = I, T along x, same f and cy."""
         left, right = self.left_matrix, self.right_matrix
@@ -140,6 +163,11 @@ class RectifiedCalibration:
             raise CalibrationError(f"{self.source}: the baseline must be positive, got {self.baseline}")
 
     @property
+    def principal_points(self) -> dict[str, tuple[float, float]]:
+        """The (cx, cy) of each rectified camera, by name (`"left"`, `"right"`: cx + doffs), in pixels."""
+        return {"left": (self.cx, self.cy), "right": (self.cx + self.doffs, self.cy)}
+
+    @property
     def Q(self) -> np.ndarray:  # noqa: N802 (OpenCV's name)
         """(4, 4) float64 reprojection matrix (`cv2.stereoRectify`'s): `Q @ [x, y, d, 1]` is the homogeneous point."""
         return np.array(
@@ -180,10 +208,63 @@ class RectifiedCalibration:
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
 
 
+def check_defined_unit(baseline_unit: str | None, defined: str, what: str, source: str) -> None:
+    """
+    Refuses a `baseline_unit` other than the one a format defines (`defined`, for `what`, e.g. "a Middlebury
+    calib.txt's baseline"), since a file in that format is in it; None or the same unit passes.
+
+    Raises:
+        CalibrationError: `"calib.txt: a Middlebury calib.txt's baseline is in mm by its format's definition;
+            baseline_unit 'm' contradicts it (convert the file to mm, or leave the unit out)"`.
+    """
+    if baseline_unit is not None and baseline_unit != defined:
+        raise CalibrationError(
+            f"{source}: {what} is in {defined} by its format's definition; baseline_unit {baseline_unit!r} "
+            f"contradicts it (convert the file to {defined}, or leave the unit out)"
+        )
+
+
+def warn_about_baseline(calibration: StereoCalibration | RectifiedCalibration) -> None:
+    """A [`CalibrationWarning`] when the rig's baseline is outside [`PLAUSIBLE_BASELINE`]."""
+    if isinstance(calibration, StereoCalibration):
+        baseline = float(np.linalg.norm(calibration.translation))
+    else:
+        baseline = calibration.baseline
+    low, high = PLAUSIBLE_BASELINE
+    if not low <= baseline <= high:
+        warnings.warn(
+            f"{calibration.source}: the baseline is {baseline:.6g} m, outside the {low * 1000:g} mm to {high:g} m "
+            "of stereo rigs; check the unit of the file's baseline or translation",
+            CalibrationWarning,
+            stacklevel=2,
+        )
+
+
+def warn_about_principal_points(calibration: StereoCalibration | RectifiedCalibration, size: tuple[int, int]) -> None:
+    """
+    A [`CalibrationWarning`] for each camera whose principal point lies outside images of `size` (width, height):
+    the sign of a calibration made for another image size, when the file does not say which size it is for.
+    """
+    width, height = size
+    for name, (cx, cy) in calibration.principal_points.items():
+        if not (0 <= cx <= width and 0 <= cy <= height):
+            warnings.warn(
+                f"{calibration.source}: the {name} camera's principal point ({cx:.1f}, {cy:.1f}) lies outside the "
+                f"{width}x{height} image; is the calibration for images of this size?",
+                CalibrationWarning,
+                stacklevel=2,
+            )
+
+
 __all__ = [
     "BASELINE_UNITS",
+    "PLAUSIBLE_BASELINE",
     "RECTIFIED_TOLERANCE",
     "CalibrationError",
+    "CalibrationWarning",
     "RectifiedCalibration",
     "StereoCalibration",
+    "check_defined_unit",
+    "warn_about_baseline",
+    "warn_about_principal_points",
 ]

@@ -1,6 +1,7 @@
 """
 The entries of calibration files: the one parser of `key=value` and `key: value` text files (Middlebury and ETH3D
-`calib.txt`, KITTI's `calib*.txt`), and numbers read from entries with one-line errors naming the file and the key.
+`calib.txt`, KITTI's `calib*.txt`), and numbers read from text entries or from the trees of YAML / XML / JSON files
+([`~vitas_hf.camera.documents.read_document`]) with one-line errors naming the file and the key.
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ import os
 import re
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -54,4 +56,46 @@ def number_entry(entries: Mapping[str, str], key: str, source: str, count: int |
     return parse_numbers(entries[key], source, key, count)
 
 
-__all__ = ["number_entry", "parse_numbers", "read_key_values"]
+def _tree_numbers(value: Any) -> np.ndarray:
+    """A tree value as float64: a number, a (nested) list of numbers, or a matrix dict (`data`, `rows`, `cols`)."""
+    if isinstance(value, dict):
+        if "data" not in value:
+            raise ValueError("a mapping without data")
+        data = _tree_numbers(value["data"]).reshape(-1)
+        if "rows" in value and "cols" in value:
+            data = data.reshape(int(value["rows"]), int(value["cols"]))
+        return data
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        raise ValueError(f"{value!r} is not a number")
+    return np.atleast_1d(np.array(value, dtype=np.float64))
+
+
+def array_entry(
+    tree: Mapping[str, Any], keys: str | tuple[str, ...], source: str, count: int | None = None, optional: bool = False
+) -> np.ndarray | None:
+    """
+    The first of `keys` found in a file's tree as a float64 array ([`_tree_numbers`]'s forms), with `count` values
+    when given; None for a missing `optional` entry.
+
+    Raises:
+        CalibrationError: `"<source>: no K1, M1 or cameraMatrix1 entry"`, `"<source>: K1 is malformed (...)"` or
+            `"<source>: K1 needs 9 numbers, got 6"`.
+    """
+    keys = (keys,) if isinstance(keys, str) else keys
+    for key in keys:
+        if tree.get(key) is not None:
+            try:
+                values = _tree_numbers(tree[key])
+            except (TypeError, ValueError) as error:
+                message = " ".join(str(error).split())[:80]
+                raise CalibrationError(f"{source}: {key} is malformed ({message})") from None
+            if count is not None and values.size != count:
+                raise CalibrationError(f"{source}: {key} needs {count} numbers, got {values.size}")
+            return values
+    if optional:
+        return None
+    names = ", ".join(keys[:-1]) + f" or {keys[-1]}" if len(keys) > 1 else keys[0]
+    raise CalibrationError(f"{source}: no {names} entry")
+
+
+__all__ = ["array_entry", "number_entry", "parse_numbers", "read_key_values"]

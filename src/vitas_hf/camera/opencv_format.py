@@ -1,66 +1,49 @@
 """
-OpenCV's `stereoCalibrate` results saved with `cv2.FileStorage` (`.yaml`, `.yml`, `.xml`, `.json`): `K1` (or `M1`),
-`D1`, `K2` (or `M2`), `D2`, `R`, `T`, optionally `image_size` (width, height) and `baseline_unit` (`m` or `mm`, the
-unit of `T`; or give `baseline_unit=`).
+OpenCV's `stereoCalibrate` results as `cv2.FileStorage` (or PyYAML) writes them (`.yaml`, `.yml`, `.xml`, `.json`):
+the camera matrices `K1`, `K2` (or `M1`, `M2`, or `cameraMatrix1`, `cameraMatrix2`), the distortions `D1`, `D2` (or
+`distCoeffs1`, `distCoeffs2`), `R` (3x3, or a Rodrigues vector) and `T`, optionally `image_size` / `imageSize`
+(width, height; enforced) and `baseline_unit` (`m` or `mm`, the unit of `T`; `baseline_unit=` overrides it, and one
+of them is required: `T` is in whatever unit the calibration pattern was measured in).
+
+In one file, or in two: OpenCV's `stereo_calib` sample writes `intrinsics.yml` (`M1`, `D1`, `M2`, `D2`) and
+`extrinsics.yml` (`R`, `T`, `R1`, `R2`, `P1`, `P2`, `Q`; the rectification is redone here from `R` and `T`).
 """
 
 from __future__ import annotations
 
-from pathlib import Path
+from collections.abc import Mapping
+from typing import Any
 
 import cv2
-import numpy as np
 
 from .calibration import BASELINE_UNITS, CalibrationError, StereoCalibration
+from .entries import array_entry
+
+OPENCV_KEYS = {
+    "K1": ("K1", "M1", "cameraMatrix1"),
+    "D1": ("D1", "distCoeffs1"),
+    "K2": ("K2", "M2", "cameraMatrix2"),
+    "D2": ("D2", "distCoeffs2"),
+    "R": ("R",),
+    "T": ("T",),
+}
+"""The entries of a rig, by the name used in messages: the names OpenCV's samples and tutorials save them under."""
 
 
-def _file_storage_matrix(node: cv2.FileNode) -> np.ndarray:
-    """A FileStorage node as an array: an `opencv-matrix`, a number, or a (nested) sequence of numbers."""
-    if node.isSeq():
-        return np.array([_file_storage_matrix(node.at(index)) for index in range(node.size())], dtype=np.float64)
-    if node.isReal() or node.isInt():
-        return np.array(node.real(), dtype=np.float64)
-    matrix = node.mat()
-    if matrix is None:
-        raise ValueError("not a matrix or a list of numbers")
-    return np.asarray(matrix, dtype=np.float64)
+def is_opencv_tree(tree: Mapping[str, Any]) -> bool:
+    """Whether a file's entries name a camera matrix the OpenCV way (`K1`, `M1`, `cameraMatrix1`, ...)."""
+    return any(key in tree for aliases in (OPENCV_KEYS["K1"], OPENCV_KEYS["K2"]) for key in aliases)
 
 
-def read_opencv(path: Path, baseline_unit: str | None) -> StereoCalibration:
-    """An OpenCV FileStorage file; `baseline_unit` overrides the file's `baseline_unit` entry."""
-    source = str(path)
-    try:
-        storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error:
-        storage = None
-    if storage is None or not storage.isOpened():
-        raise CalibrationError(f"{source}: not a readable OpenCV FileStorage file (YAML, XML or JSON)")
-    try:
-
-        def read(*keys: str, optional: bool = False) -> np.ndarray | None:
-            for key in keys:
-                node = storage.getNode(key)
-                if not node.empty() and not node.isNone():
-                    try:
-                        return _file_storage_matrix(node)
-                    except (ValueError, cv2.error) as error:
-                        raise CalibrationError(f"{source}: {key} is malformed ({error})") from None
-            if optional:
-                return None
-            raise CalibrationError(f"{source}: no {' or '.join(keys)} entry")
-
-        matrices = {key: read(*aliases) for key, aliases in (("K1", ("K1", "M1")), ("K2", ("K2", "M2")))}
-        distortions = {key: read(key) for key in ("D1", "D2")}
-        rotation, translation = read("R"), read("T")
-        size = read("image_size", "imageSize", optional=True)
-        unit_node = storage.getNode("baseline_unit")
-        file_unit = None if unit_node.empty() or unit_node.isNone() else unit_node.string()
-    finally:
-        storage.release()
-
+def rig_from_opencv_tree(tree: Mapping[str, Any], source: str, baseline_unit: str | None) -> StereoCalibration:
+    """The rig of a file's entries ([`OPENCV_KEYS`]); `baseline_unit` overrides the file's `baseline_unit`."""
+    entries = {name: array_entry(tree, aliases, source) for name, aliases in OPENCV_KEYS.items()}
+    size = array_entry(tree, ("image_size", "imageSize"), source, optional=True)
+    rotation, translation = entries["R"], entries["T"]
     if rotation.size == 3:  # a Rodrigues vector
         rotation = cv2.Rodrigues(rotation.reshape(3, 1))[0]
-    unit = baseline_unit or file_unit
+    file_unit = tree.get("baseline_unit")
+    unit = baseline_unit or (None if file_unit is None else str(file_unit))
     if unit is None:
         raise CalibrationError(
             f"{source}: the unit of T is not stated; pass --baseline-unit m or mm (or add baseline_unit to the file)"
@@ -69,16 +52,16 @@ def read_opencv(path: Path, baseline_unit: str | None) -> StereoCalibration:
         raise CalibrationError(f"{source}: baseline_unit must be one of {', '.join(BASELINE_UNITS)}, got {unit!r}")
     if size is not None and size.size != 2:
         raise CalibrationError(f"{source}: image_size must be (width, height), got {size.tolist()}")
-    for key, matrix in (*matrices.items(), ("R", rotation)):
+    for key, matrix in (("K1", entries["K1"]), ("K2", entries["K2"]), ("R", rotation)):
         if matrix.size != 9:
             raise CalibrationError(f"{source}: {key} must be a 3x3 matrix, got {matrix.size} values")
     if translation.size != 3:
         raise CalibrationError(f"{source}: T must have 3 values, got {translation.size}")
     return StereoCalibration(
-        matrices["K1"].reshape(3, 3),
-        distortions["D1"],
-        matrices["K2"].reshape(3, 3),
-        distortions["D2"],
+        entries["K1"].reshape(3, 3),
+        entries["D1"],
+        entries["K2"].reshape(3, 3),
+        entries["D2"],
         rotation.reshape(3, 3),
         translation.reshape(3) * BASELINE_UNITS[unit],
         None if size is None else tuple(int(value) for value in size.reshape(2)),
@@ -86,4 +69,17 @@ def read_opencv(path: Path, baseline_unit: str | None) -> StereoCalibration:
     )
 
 
-__all__ = ["read_opencv"]
+def merge_trees(first: Mapping[str, Any], second: Mapping[str, Any], sources: tuple[str, str]) -> dict[str, Any]:
+    """
+    The entries of a calibration saved in two files (`intrinsics.yml` and `extrinsics.yml`), in either order.
+
+    Raises:
+        CalibrationError: an entry in both files (`"intrinsics.yml and extrinsics.yml both have R"`).
+    """
+    shared = sorted(set(first) & set(second))
+    if shared:
+        raise CalibrationError(f"{sources[0]} and {sources[1]} both have {', '.join(shared)}; give each entry once")
+    return {**first, **second}
+
+
+__all__ = ["OPENCV_KEYS", "is_opencv_tree", "merge_trees", "rig_from_opencv_tree"]

@@ -1,6 +1,8 @@
 """
 [`StereoRectifier`] rectifies pairs of an unrectified rig with OpenCV (`stereoRectify`, `initUndistortRectifyMap`,
-`remap`; the maps are computed once per image size) and gives the [`RectifiedCalibration`] of its output.
+`remap`; the maps are computed once per image size) and gives the [`RectifiedCalibration`] of its output. A
+calibration's image size, where it has one, is enforced; where it has none, a principal point outside the images
+warns ([`~vitas_hf.camera.calibration.warn_about_principal_points`]), once per image size.
 """
 
 from __future__ import annotations
@@ -8,7 +10,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .calibration import CalibrationError, RectifiedCalibration, StereoCalibration
+from .calibration import CalibrationError, RectifiedCalibration, StereoCalibration, warn_about_principal_points
 
 
 class StereoRectifier:
@@ -53,6 +55,7 @@ class StereoRectifier:
         if size in self._rectified:
             return self._rectified[size]
         self._check_size(size, what)
+        warn_about_principal_points(self.calibration, size)
         calibration = self.calibration
         if isinstance(calibration, RectifiedCalibration):
             prepared = (calibration, None)

@@ -1,10 +1,12 @@
 """
 Calibrations of rigs rectified already, in `key: value` / `key=value` text files: KITTI's and Middlebury's.
 
-- KITTI: the raw recordings' `calib_cam_to_cam.txt` (and KITTI 2015's `calib_cam_to_cam/*.txt`), from `P_rect_02`,
-  `P_rect_03` and `S_rect_02`, and the stereo benchmarks' `calib/*.txt`, from `P2` and `P3` (both describe the
-  rectified colour cameras);
-- Middlebury `calib.txt`: `cam0`, `cam1`, `doffs`, `baseline` (millimetres), `width`, `height`.
+- KITTI: the raw recordings' `calib_cam_to_cam.txt` (and KITTI 2015's `calib_cam_to_cam/*.txt`), from
+  `P_rect_0<i>` and `S_rect_0<i>` (the image size, enforced), and the stereo, object and odometry benchmarks'
+  `calib/*.txt`, from `P<i>` (no image size): the rectified colour cameras 2 and 3 by default, the grey cameras 0
+  and 1 with `kitti_cameras="grey"` ([`KITTI_CAMERA_PAIRS`]). `P[0, 3] = -f * (camera x)` in metres.
+- Middlebury `calib.txt`: `cam0`, `cam1`, `doffs`, `baseline` (millimetres by the format's definition), `width`,
+  `height` (enforced when given).
 """
 
 from __future__ import annotations
@@ -14,8 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .calibration import BASELINE_UNITS, CalibrationError, StereoCalibration
+from .calibration import BASELINE_UNITS, CalibrationError, StereoCalibration, check_defined_unit
 from .entries import number_entry, read_key_values
+
+KITTI_CAMERA_PAIRS = {"colour": (2, 3), "grey": (0, 1)}
+"""KITTI's rectified camera pairs by name: (left, right) camera numbers (0, 1 grey; 2, 3 colour)."""
+KITTI_DEFAULT_CAMERAS = "colour"
 
 
 def rig_from_rectified_projections(
@@ -34,26 +40,39 @@ def rig_from_rectified_projections(
     )
 
 
-def read_kitti(path: Path) -> StereoCalibration:
-    """A KITTI raw (`P_rect_02`, `P_rect_03`, `S_rect_02`) or benchmark (`P2`, `P3`) calibration file."""
+def read_kitti(path: Path, baseline_unit: str | None = None, kitti_cameras: str | None = None) -> StereoCalibration:
+    """
+    A KITTI raw (`P_rect_0<i>`, `S_rect_0<i>`) or benchmark (`P<i>`) calibration file, the camera pair
+    `kitti_cameras` (`"colour"`, the default, or `"grey"`); `baseline_unit` may only be `"m"`, KITTI's.
+    """
     source = str(path)
-    entries = read_key_values(path, ":")
-    if "P_rect_02" in entries:
-        size = (
-            tuple(int(value) for value in number_entry(entries, "S_rect_02", source, 2))
-            if "S_rect_02" in entries
-            else None
+    check_defined_unit(baseline_unit, "m", "a KITTI calibration's translation", source)
+    cameras = kitti_cameras or KITTI_DEFAULT_CAMERAS
+    if cameras not in KITTI_CAMERA_PAIRS:
+        raise CalibrationError(
+            f"{source}: kitti_cameras must be one of {', '.join(KITTI_CAMERA_PAIRS)}, got {kitti_cameras!r}"
         )
-        keys = ("P_rect_02", "P_rect_03")
+    left_camera, right_camera = KITTI_CAMERA_PAIRS[cameras]
+    entries = read_key_values(path, ":")
+    size = None
+    if any(key.startswith("P_rect_") for key in entries):
+        keys = (f"P_rect_0{left_camera}", f"P_rect_0{right_camera}")
+        size_key = f"S_rect_0{left_camera}"
+        if size_key in entries:
+            size = tuple(int(value) for value in number_entry(entries, size_key, source, 2))
     else:
-        size, keys = None, ("P2", "P3")
+        keys = (f"P{left_camera}", f"P{right_camera}")
     left, right = (number_entry(entries, key, source, 12) for key in keys)
     return rig_from_rectified_projections(left, right, keys, size, source)
 
 
-def read_middlebury(path: Path) -> StereoCalibration:
-    """A Middlebury 2014 / 2021 `calib.txt`: `cam0`, `cam1`, `doffs`, `baseline` (mm), `width`, `height`."""
+def read_middlebury(path: Path, baseline_unit: str | None = None) -> StereoCalibration:
+    """
+    A Middlebury 2014 / 2021 `calib.txt`: `cam0`, `cam1`, `doffs`, `baseline` (mm), `width`, `height`;
+    `baseline_unit` may only be `"mm"`, the format's.
+    """
     source = str(path)
+    check_defined_unit(baseline_unit, "mm", "a Middlebury calib.txt's baseline", source)
     entries = read_key_values(path, "=")
     left, right = (number_entry(entries, key, source, 9).reshape(3, 3) for key in ("cam0", "cam1"))
     baseline = number_entry(entries, "baseline", source, 1)[0] * BASELINE_UNITS["mm"]
@@ -74,4 +93,10 @@ def read_middlebury(path: Path) -> StereoCalibration:
     )
 
 
-__all__ = ["read_kitti", "read_middlebury", "rig_from_rectified_projections"]
+__all__ = [
+    "KITTI_CAMERA_PAIRS",
+    "KITTI_DEFAULT_CAMERAS",
+    "read_kitti",
+    "read_middlebury",
+    "rig_from_rectified_projections",
+]
