@@ -119,10 +119,13 @@ SIZE = (640, 480)
 
 @pytest.fixture(scope="module")
 def raw_rig():
-    """An unrectified rig (12 cm, turned by about 1 degree, lens distortion with k3 = 0 so Kalibr's radtan holds it)."""
+    """
+    An unrectified rig (12 cm, turned by about 1 degree, lens distortion with k3 = 0 so Kalibr's radtan holds it;
+    1e-05 is written so by yaml-cpp and Python, and read as a string by PyYAML).
+    """
     k1 = np.array([[612.5, 0, 318.25], [0, 611.75, 242.5], [0, 0, 1]])
     k2 = np.array([[608.0, 0, 324.5], [0, 607.25, 236.75], [0, 0, 1]])
-    d1, d2 = np.array([-0.081, 0.052, 0.0011, -0.0007, 0.0]), np.array([-0.074, 0.047, -0.0004, 0.0009, 0.0])
+    d1, d2 = np.array([-0.081, 0.052, 0.0011, -0.0007, 0.0]), np.array([-0.074, 0.047, 1e-05, 0.0009, 0.0])
     rotation = cv2.Rodrigues(np.array([0.004, -0.017, 0.006]))[0]
     translation = np.array([-0.1198, 0.0021, -0.0013])
     return k1, d1, k2, d2, rotation, translation

@@ -65,8 +65,9 @@ def _tree_numbers(value: Any) -> np.ndarray:
         if "rows" in value and "cols" in value:
             data = data.reshape(int(value["rows"]), int(value["cols"]))
         return data
-    if isinstance(value, bool) or value is None or isinstance(value, str):
+    if isinstance(value, bool) or value is None:
         raise ValueError(f"{value!r} is not a number")
+    # Numbers as strings too: PyYAML (YAML 1.1) reads yaml-cpp's "1e-05" as one.
     return np.atleast_1d(np.array(value, dtype=np.float64))
 
 
