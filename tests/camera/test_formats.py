@@ -75,6 +75,7 @@ def test_the_motorcycle_calibration_is_middlebury_scaled_to_the_example():
         (("K1", None), r"stereo.yaml: no K1, M1 or cameraMatrix1 entry"),
         (("T", np.zeros((2, 1)) + 1), r"stereo.yaml: T must have 3 values, got 2"),
         (("T", np.array([[100.0], [0], [0]])), r"stereo.yaml: T\[0\] > 0 puts the right camera to the left"),
+        (("D1", np.zeros(3)), r"stereo.yaml: D1 has 3 coefficients; OpenCV's distortion models have 4, 5, 8, 12"),
     ],
 )
 def test_bad_opencv_files_are_one_line_errors_naming_file_and_key(tmp_path, replace, message):

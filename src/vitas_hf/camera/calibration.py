@@ -27,6 +27,8 @@ from ..disparity import disparity_to_depth
 
 BASELINE_UNITS = {"m": 1.0, "mm": 1e-3}
 """Units of a calibration's translation, in metres."""
+DISTORTION_SIZES = (0, 4, 5, 8, 12, 14)
+"""The numbers of distortion coefficients OpenCV's models have (k1, k2, p1, p2[, k3[, k4, k5, k6[, s1..s4[, tx, ty]]]])."""
 RECTIFIED_TOLERANCE = 1e-6
 """Relative tolerance under which a rig counts as rectified already (no distortion, R = I, T along x, same f, cy)."""
 
@@ -77,6 +79,11 @@ class StereoCalibration:
             value = np.asarray(getattr(self, name), dtype=np.float64).reshape(-1)
             if not np.isfinite(value).all() or (key == "T" and value.size != 3):
                 raise CalibrationError(f"{self.source}: {key} must be finite{' with 3 values' if key == 'T' else ''}")
+            if key != "T" and value.size not in DISTORTION_SIZES:
+                raise CalibrationError(
+                    f"{self.source}: {key} has {value.size} coefficients; OpenCV's distortion models have 4, 5, 8, "
+                    "12 or 14 (or none)"
+                )
             object.__setattr__(self, name, value)
         for key, matrix in (("K1", self.left_matrix), ("K2", self.right_matrix)):
             if not (matrix[0, 0] > 0 and matrix[1, 1] > 0):
@@ -258,6 +265,7 @@ def warn_about_principal_points(calibration: StereoCalibration | RectifiedCalibr
 
 __all__ = [
     "BASELINE_UNITS",
+    "DISTORTION_SIZES",
     "PLAUSIBLE_BASELINE",
     "RECTIFIED_TOLERANCE",
     "CalibrationError",
