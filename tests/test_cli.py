@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 from pathlib import Path
 
+import PIL.Image
 import pytest
+import torch
 
 from vitas_hf.cli import UsageError, main
 
@@ -69,3 +72,30 @@ def test_python_dash_m_gives_the_same_one_line(tmp_path):
     assert run.returncode == 2, run.stderr
     assert "Traceback" not in run.stderr, run.stderr
     assert run.stderr.splitlines()[-1] == "vitas-hf export: error: --batch-size must be positive, got 0"
+
+
+def a_bug(*args, **kwargs):
+    raise ValueError("a bug inside the command")
+
+
+@pytest.mark.parametrize(
+    ("module", "name", "argv"),
+    [
+        ("vitas_hf.predict", "output_paths", ["predict", "--left", "{image}", "--right", "{image}", "--output", "o"]),
+        ("vitas_hf.rectify", "StereoRectifier", ["rectify", "--calibration", "{calibration}", "--left", "{image}",
+                                                  "--right", "{image}", "--output", "o"]),
+        ("vitas_hf.conversion", "load_converted_model", ["convert", "--checkpoint", "{checkpoint}", "--output", "o"]),
+    ],
+)  # fmt: skip
+def test_a_value_error_that_is_no_refusal_keeps_its_traceback(module, name, argv, tmp_path, monkeypatch, capsys):
+    """Only the error family is one line and exit 2: a bug's plain ValueError propagates (the console exits 1)."""
+    monkeypatch.chdir(tmp_path)
+    PIL.Image.new("RGB", (8, 8)).save(tmp_path / "a.png")
+    calibration = tmp_path / "calib.json"
+    calibration.write_text(json.dumps({"focal_length": 10.0, "cx": 4.0, "cy": 4.0, "baseline": 0.1}))
+    torch.save({"x": torch.zeros(1)}, tmp_path / "c.pt")
+    monkeypatch.setattr(f"{module}.{name}", a_bug)
+    paths = {"image": "a.png", "calibration": str(calibration), "checkpoint": "c.pt"}
+    with pytest.raises(ValueError, match="a bug inside the command"):
+        main([argument.format(**paths) for argument in argv])
+    assert "error:" not in capsys.readouterr().err

@@ -15,30 +15,21 @@ import sys
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
+from .errors import REFUSALS, UsageError, one_line, refusal_exit_code
+
 HUB_ID = re.compile(r"[\w.-]+(/[\w.-]+)?")
 """A Hugging Face Hub repository id: `name` or `namespace/name`."""
-
-
-class UsageError(ValueError):
-    """
-    A bad argument or input, found before a command changes anything. Raise it where the problem is found;
-    [`main`] prints its message as one line and exits with 2. `prog` names the command (by default the one run).
-    """
-
-    def __init__(self, message: str, prog: str | None = None):
-        super().__init__(message)
-        self.prog = prog
 
 
 def check_model_source(model: str, flag: str) -> None:
     """Refuses a model (given by `flag`) that is neither a local folder nor shaped like a Hub id, saying which."""
     path = Path(model)
     if path.is_file():
-        raise ValueError(
+        raise UsageError(
             f"{flag} {model} is a file; give the folder saved with save_pretrained (config.json, weights)"
         )
     if not path.exists() and not HUB_ID.fullmatch(model):
-        raise ValueError(f"{flag} {model}: no such local folder (and not a Hub id, 'name' or 'namespace/name')")
+        raise UsageError(f"{flag} {model}: no such local folder (and not a Hub id, 'name' or 'namespace/name')")
 
 
 @contextlib.contextmanager
@@ -47,7 +38,7 @@ def refused_input(prefix: str = "") -> Iterator[None]:
     try:
         yield
     except (OSError, ValueError) as error:
-        raise UsageError(prefix + " ".join(str(error).split())) from None
+        raise UsageError(prefix + one_line(error)) from None
 
 
 def run_script(main: Callable[[], object]) -> None:
@@ -57,9 +48,9 @@ def run_script(main: Callable[[], object]) -> None:
     """
     try:
         main()
-    except UsageError as error:
-        print(f"{Path(sys.argv[0]).name}: error: {error}", file=sys.stderr)
-        sys.exit(2)
+    except tuple(REFUSALS) as error:
+        print(f"{Path(sys.argv[0]).name}: error: {one_line(error)}", file=sys.stderr)
+        sys.exit(refusal_exit_code(error))
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -89,9 +80,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         prog = args.prog
         return args.run(args)
-    except UsageError as error:
-        print(f"{error.prog or prog}: error: {error}", file=sys.stderr)
-        return 2
+    except tuple(REFUSALS) as error:  # a refusal: one line; any other exception is a bug and keeps its traceback
+        print(f"{getattr(error, 'prog', None) or prog}: error: {one_line(error)}", file=sys.stderr)
+        return refusal_exit_code(error)
 
 
 if __name__ == "__main__":

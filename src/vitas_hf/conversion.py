@@ -21,10 +21,10 @@ import zipfile
 from pathlib import Path
 
 import torch
-from huggingface_hub.errors import StrictDataclassClassValidationError
 
-from .cli import UsageError
+from .cli import refused_input
 from .configuration_vitastereo import ViTAStereoConfig
+from .errors import CheckpointConversionError
 from .modeling_vitastereo import ViTAStereoModel
 
 logger = logging.getLogger(__name__)
@@ -82,10 +82,6 @@ _RENAMES: list[tuple[str, str]] = [
     (r"^igev\.", "backend."),
 ]
 _QKV = re.compile(_BLOCK + r"attn\.qkv\.(weight|bias)$")
-
-
-class CheckpointConversionError(ValueError):
-    """The checkpoint does not fit the ViTAStereo layout (the message lists what does not)."""
 
 
 ZIP_MAGIC = b"PK\x03\x04"
@@ -337,7 +333,7 @@ def check_output_folder(output_dir: str | Path, overwrite: bool = False) -> Path
 
 
 def convert_checkpoint(
-    checkpoint_path: str | Path,
+    checkpoint_path: str | Path | dict[str, torch.Tensor],
     output_dir: str | Path,
     config: ViTAStereoConfig | str | Path | None = None,
     allow_pickle: bool = False,
@@ -347,7 +343,7 @@ def convert_checkpoint(
     Converts a released checkpoint and saves it (safetensors) with its config and image-processor config.
 
     Args:
-        checkpoint_path: the released checkpoint.
+        checkpoint_path: the released checkpoint, or its tensors as [`load_source_state_dict`] returns them.
         output_dir: folder to write; must not exist or be empty unless `overwrite`.
         config: a `ViTAStereoConfig` or a path to a saved one, for the sizes shapes do not tell.
         allow_pickle: see [`load_source_state_dict`].
@@ -359,7 +355,10 @@ def convert_checkpoint(
     output_dir = check_output_folder(output_dir, overwrite)
     if isinstance(config, (str, Path)):
         config = ViTAStereoConfig.from_pretrained(config)
-    model = load_converted_model(load_source_state_dict(checkpoint_path, allow_pickle), config)
+    source = (
+        checkpoint_path if isinstance(checkpoint_path, dict) else load_source_state_dict(checkpoint_path, allow_pickle)
+    )
+    model = load_converted_model(source, config)
     model.save_pretrained(output_dir)
     _save_image_processor(model.config, output_dir)
     reloaded = ViTAStereoModel.from_pretrained(output_dir)
@@ -367,7 +366,7 @@ def convert_checkpoint(
     for key, tensor in model.state_dict().items():
         if not torch.equal(tensor, reloaded_state[key]):
             raise RuntimeError(f"{key} changed in the save / load round trip of {output_dir}")
-    logger.info("converted %s into %s", checkpoint_path, output_dir)
+    logger.info("converted the checkpoint into %s", output_dir)
     return model
 
 
@@ -455,10 +454,12 @@ def main(args: argparse.Namespace) -> int:
             exits 2).
     """
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    try:
-        model = convert_checkpoint(args.checkpoint, args.output, args.config, args.allow_pickle, args.overwrite)
-    except (ValueError, OSError, StrictDataclassClassValidationError) as error:  # bad inputs, said in one line
-        raise UsageError(str(error)) from None
+    with refused_input():  # the user's files: the output folder, the config, the checkpoint
+        check_output_folder(args.output, args.overwrite)
+        config = None if args.config is None else ViTAStereoConfig.from_pretrained(args.config)
+        source = load_source_state_dict(args.checkpoint, args.allow_pickle)
+    logger.info("converting %s", args.checkpoint)
+    model = convert_checkpoint(source, args.output, config, args.allow_pickle, args.overwrite)
     count = sum(p.numel() for p in model.parameters())
     print(f"wrote {args.output}: ViTAStereoModel with {count:,} parameters")
     return 0

@@ -36,8 +36,9 @@ import torch
 from torch import nn
 from torch.export import Dim, ExportedProgram
 
-from .cli import UsageError
+from .cli import refused_input
 from .data.synthetic import SyntheticSceneConfig, SyntheticStereoGenerator
+from .errors import UsageError
 from .image_processing_vitastereo import ViTAStereoImageProcessor
 from .modeling_vitastereo import ViTAStereoModel
 
@@ -174,6 +175,28 @@ def check_against_eager(
     )
 
 
+def check_export_options(
+    multiple: int, height: int, width: int, num_iterations: int | None = None, static_shapes: bool = False
+) -> None:
+    """
+    The rule for the traced size and iterations of [`export_program`], for a model padding to `multiple`.
+
+    Raises:
+        ValueError: a size that is not a positive multiple of `multiple` (for a dynamic graph: from
+            [`MIN_DYNAMIC_BLOCKS`] of them), or fewer than one iteration.
+    """
+    if height <= 0 or width <= 0 or height % multiple or width % multiple:
+        raise ValueError(f"height and width must be positive multiples of {multiple}, got {height}x{width}")
+    if num_iterations is not None and num_iterations < 1:
+        raise ValueError(f"num_iterations must be at least 1, got {num_iterations}")
+    minimum = MIN_DYNAMIC_BLOCKS * multiple
+    if not static_shapes and min(height, width) < minimum:
+        raise ValueError(
+            f"a dynamic graph serves heights and widths that are multiples of {multiple} from {minimum}; trace it "
+            f"at such a size, not {height}x{width} (or pass --static-shapes for a graph of that size only)"
+        )
+
+
 def export_program(
     model: ViTAStereoModel,
     height: int = 256,
@@ -197,19 +220,10 @@ def export_program(
     Returns:
         The `ExportedProgram`; `program.module()(left, right)` runs it.
     """
+    check_export_options(model.config.padding_multiple, height, width, num_iterations, static_shapes)
     multiple = model.config.padding_multiple
-    if height <= 0 or width <= 0 or height % multiple or width % multiple:
-        raise ValueError(f"height and width must be positive multiples of {multiple}, got {height}x{width}")
-    if num_iterations is not None and num_iterations < 1:
-        raise ValueError(f"num_iterations must be at least 1, got {num_iterations}")
     dynamic_shapes = None
     if not static_shapes:
-        minimum = MIN_DYNAMIC_BLOCKS * multiple
-        if min(height, width) < minimum:
-            raise ValueError(
-                f"a dynamic graph serves heights and widths that are multiples of {multiple} from {minimum}; trace it "
-                f"at such a size, not {height}x{width} (or pass --static-shapes for a graph of that size only)"
-            )
         batch_size = DYNAMIC_EXAMPLE_BATCH_SIZE
         batch = Dim("batch")
         blocks = {axis: Dim(f"{axis}_blocks", min=MIN_DYNAMIC_BLOCKS) for axis in ("height", "width")}
@@ -416,10 +430,12 @@ def main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     _check_arguments(args)
     logger.info("loading %s (%s)", args.model, args.dtype)
-    try:
+    with refused_input(f"cannot load a model from {args.model}: "):
         model = ViTAStereoModel.from_pretrained(args.model, dtype=DTYPES[args.dtype]).eval()
-    except (OSError, ValueError) as error:
-        raise UsageError(f"cannot load a model from {args.model}: {error}") from None
+    with refused_input():
+        check_export_options(
+            model.config.padding_multiple, args.height, args.width, args.num_iterations, args.static_shapes
+        )
     options = dict(
         height=args.height,
         width=args.width,
@@ -429,13 +445,10 @@ def main(args: argparse.Namespace) -> int:
     )
     args.output.parent.mkdir(parents=True, exist_ok=True)
     program = None
-    try:
-        if args.format == "onnx":
-            export_onnx(model, args.output, opset_version=args.opset, **options)
-        else:
-            program = export_torch_program(model, args.output, **options)
-    except (ImportError, ValueError) as error:
-        raise UsageError(str(error)) from None
+    if args.format == "onnx":
+        export_onnx(model, args.output, opset_version=args.opset, **options)
+    else:
+        program = export_torch_program(model, args.output, **options)
     shapes = (
         f"{args.batch_size}x3x{args.height}x{args.width}" if args.static_shapes else "dynamic batch, height, width"
     )

@@ -32,9 +32,11 @@ import numpy as np
 from tqdm import tqdm
 
 from . import predict_camera, video
-from .cli import UsageError, check_model_source
-from .data.io import ImageFileError, read_image, write_atomically, write_kitti_disparity, write_pfm
+from .camera import CalibrationError
+from .cli import check_model_source, refused_input
+from .data.io import read_image, write_atomically, write_kitti_disparity, write_pfm
 from .disparity import check_depth_camera
+from .errors import ImageFileError, ImagePairingError, InputError, OutputFileError, UsageError
 from .memory import InsufficientMemoryError
 from .predict_camera import PredictCamera
 from .processes import PredictSummary, gather_summary, launched_state, share_of
@@ -76,10 +78,10 @@ def pair_folders(left_folder: Path, right_folder: Path) -> list[StereoPairFiles]
     """Pairs the images of two folders by file name; every left image needs its right image."""
     lefts = _images_in(left_folder)
     if not lefts:
-        raise ValueError(f"No images ({', '.join(IMAGE_SUFFIXES)}) in {left_folder}")
+        raise ImagePairingError(f"No images ({', '.join(IMAGE_SUFFIXES)}) in {left_folder}")
     unmatched = [path.name for path in lefts if not (right_folder / path.name).is_file()]
     if unmatched:
-        raise ValueError(f"No right image in {right_folder} for {_listing(unmatched)}")
+        raise ImagePairingError(f"No right image in {right_folder} for {_listing(unmatched)}")
     return [StereoPairFiles(left.stem, left, right_folder / left.name) for left in lefts]
 
 
@@ -90,9 +92,9 @@ def pair_globs(left_pattern: str, right_pattern: str) -> list[StereoPairFiles]:
         for pattern in (left_pattern, right_pattern)
     )
     if not lefts:
-        raise ValueError(f"No files match {left_pattern}")
+        raise ImagePairingError(f"No files match {left_pattern}")
     if len(lefts) != len(rights):
-        raise ValueError(f"{left_pattern} matches {len(lefts)} files but {right_pattern} matches {len(rights)}")
+        raise ImagePairingError(f"{left_pattern} matches {len(lefts)} files but {right_pattern} matches {len(rights)}")
     names = _output_names(lefts)
     return [StereoPairFiles(name, left, right) for name, left, right in zip(names, lefts, rights, strict=True)]
 
@@ -104,12 +106,12 @@ def pair_arguments(left: str, right: str) -> list[StereoPairFiles]:
     left_path, right_path = Path(left), Path(right)
     for path in (left_path, right_path):
         if not path.exists():
-            raise ValueError(f"{path} does not exist")
+            raise ImagePairingError(f"{path} does not exist")
     if left_path.is_dir() and right_path.is_dir():
         return pair_folders(left_path, right_path)
     if left_path.is_file() and right_path.is_file():
         return [StereoPairFiles(left_path.stem, left_path, right_path)]
-    raise ValueError(f"--left and --right must both be files, both folders or both globs ({left}, {right})")
+    raise ImagePairingError(f"--left and --right must both be files, both folders or both globs ({left}, {right})")
 
 
 def pair_dataset(folder: Path) -> list[StereoPairFiles]:
@@ -117,7 +119,7 @@ def pair_dataset(folder: Path) -> list[StereoPairFiles]:
     from .data.layouts import KITTI_FOLDERS, SCENE_VIEWS  # only here: importing `datasets` delays every command
 
     if not folder.is_dir():
-        raise ValueError(f"{folder} is not a folder")
+        raise ImagePairingError(f"{folder} is not a folder")
     folder_layouts = [KITTI_FOLDERS[year][:2] for year in (2015, 2012)]  # one folder per view, paired by file name
     for left_name, right_name in folder_layouts:
         if (folder / left_name).is_dir() and (folder / right_name).is_dir():
@@ -129,10 +131,12 @@ def pair_dataset(folder: Path) -> list[StereoPairFiles]:
     )
     if not scenes:
         layouts = ", ".join(f"{left}/ + {right}/" for left, right in folder_layouts)
-        raise ValueError(f"No known stereo layout in {folder} (looked for {layouts}, */{' + */'.join(SCENE_VIEWS)})")
+        raise ImagePairingError(
+            f"No known stereo layout in {folder} (looked for {layouts}, */{' + */'.join(SCENE_VIEWS)})"
+        )
     unmatched = [scene / SCENE_VIEWS[1] for scene in scenes if not (scene / SCENE_VIEWS[1]).is_file()]
     if unmatched:
-        raise ValueError(f"Missing right views: {_listing(unmatched)}")
+        raise ImagePairingError(f"Missing right views: {_listing(unmatched)}")
     return [StereoPairFiles(scene.resolve().name, scene / SCENE_VIEWS[0], scene / SCENE_VIEWS[1]) for scene in scenes]
 
 
@@ -264,21 +268,21 @@ def _find_pairs(args: argparse.Namespace) -> list[StereoPairFiles]:
         from .submission import check_method_name, find_test_pairs
 
         if args.input is None or args.left is not None or args.right is not None:
-            raise ValueError("--submission needs --input (the benchmark's test folder), not --left / --right")
+            raise UsageError("--submission needs --input (the benchmark's test folder), not --left / --right")
         check_method_name(args.method_name)
         return find_test_pairs(args.submission, args.input, args.allow_partial)
     if args.input is not None:
         if args.left is not None or args.right is not None:
-            raise ValueError("Give --input, or --left and --right, not both")
+            raise UsageError("Give --input, or --left and --right, not both")
         pairs = pair_dataset(args.input)
     elif args.left is not None and args.right is not None:
         pairs = pair_arguments(args.left, args.right)
     else:
-        raise ValueError("Give --left and --right, or --input")
+        raise UsageError("Give --left and --right, or --input")
     names = [pair.name for pair in pairs]
     repeated = sorted({name for name in names if names.count(name) > 1})
     if repeated:
-        raise ValueError(f"Pairs would write to the same output names: {_listing(repeated)}")
+        raise OutputFileError(f"Pairs would write to the same output names: {_listing(repeated)}")
     return pairs
 
 
@@ -291,26 +295,27 @@ def _check_device(device: str | None) -> None:
     try:
         requested = torch.device(device)
     except RuntimeError:
-        raise ValueError(f"--device {device!r} is not a torch device (e.g. cpu, cuda, cuda:1, mps)") from None
+        raise UsageError(f"--device {device!r} is not a torch device (e.g. cpu, cuda, cuda:1, mps)") from None
     if requested.type == "cpu":
         return
     accelerator = torch.accelerator.current_accelerator()
     if accelerator is None or accelerator.type != requested.type:
         available = "only the CPU" if accelerator is None else f"cpu and {accelerator.type}"
-        raise ValueError(f"--device {device}: this machine has no {requested.type} device ({available})")
+        raise UsageError(f"--device {device}: this machine has no {requested.type} device ({available})")
     count = torch.accelerator.device_count()
     if requested.index is not None and requested.index >= count:
-        raise ValueError(f"--device {device}: this machine has {count} {requested.type} device(s)")
+        raise UsageError(f"--device {device}: this machine has {count} {requested.type} device(s)")
 
 
 def _check_options(args: argparse.Namespace) -> None:
-    check_depth_camera(args.focal_length, args.baseline, names=("--focal-length", "--baseline"))
+    with refused_input():
+        check_depth_camera(args.focal_length, args.baseline, names=("--focal-length", "--baseline"))
     for flag in ("batch_size", "num_iterations", "max_size", "resize_scale", "memory_limit"):
         value = getattr(args, flag)
         if value is not None and not value > 0:
-            raise ValueError(f"--{flag.replace('_', '-')} must be positive, got {value}")
+            raise UsageError(f"--{flag.replace('_', '-')} must be positive, got {value}")
     if args.output.exists() and not args.output.is_dir():
-        raise ValueError(f"--output {args.output} exists and is not a folder")
+        raise UsageError(f"--output {args.output} exists and is not a folder")
 
 
 def plan_outputs(args: argparse.Namespace, camera: PredictCamera) -> dict[StereoPairFiles, dict[str, Path]]:
@@ -362,10 +367,10 @@ def check_outputs(paths: list[Path], inputs: set[Path], overwrite: bool) -> None
     """Refuses outputs that would replace an input, or existing files without `--overwrite`."""
     clobbered = [path for path in paths if path.resolve() in inputs]
     if clobbered:
-        raise ValueError(f"outputs would replace input images: {_listing(clobbered)}")
+        raise OutputFileError(f"outputs would replace input images: {_listing(clobbered)}")
     existing = [path for path in paths if path.exists()]
     if existing and not overwrite:
-        raise ValueError(f"refusing to overwrite {_listing(existing)} (pass --overwrite)")
+        raise OutputFileError(f"refusing to overwrite {_listing(existing)} (pass --overwrite)")
 
 
 def load_pipeline(args: argparse.Namespace, state=None):
@@ -388,8 +393,9 @@ def load_pipeline(args: argparse.Namespace, state=None):
         stereo = pipeline("stereo-matching", model=model, image_processor=args.model, device=device)
     except (OSError, ValueError) as error:
         where = "" if Path(args.model).exists() else " (no such local folder; Hub ids need a network connection)"
-        raise ValueError(f"cannot load a model from {args.model}{where}: {error}") from None
-    stereo.image_processor.check_resize_options(args.resize_scale, args.max_size)
+        raise UsageError(f"cannot load a model from {args.model}{where}: {error}") from None
+    with refused_input():
+        stereo.image_processor.check_resize_options(args.resize_scale, args.max_size)
     if args.dtype == "auto" and (state is None or state.is_main_process):
         print(hardware.describe_auto_dtype(stereo.device))
     if args.compile:
@@ -427,7 +433,7 @@ def run_pairs(
                 try:
                     views.append(camera.prepare(pair.name, *_load_pair(pair)))
                     batch.append(pair)
-                except ValueError as error:  # unreadable images, or not of the calibration's size
+                except (InputError, CalibrationError) as error:  # unreadable images, or not the calibration's size
                     failed.append(pair.name)
                     tqdm.write(f"failed {pair.name}: {error}", file=sys.stderr)
                     progress.update()
@@ -484,20 +490,17 @@ def main(args: argparse.Namespace) -> int:
     Raises:
         UsageError: the arguments, inputs or model were refused before anything was written (`vitas-hf` exits 2).
     """
-    try:
-        _check_options(args)
-        _check_device(args.device)
-        check_model_source(args.model, "--model")
-        camera = PredictCamera(args)
-        if video.requested(args):
-            plan = video.plan_video(args, camera)
-            return video.run_video(plan, load_pipeline(args), camera, args)
-        outputs = plan_outputs(args, camera)
-        state = launched_state()  # several processes: each runs its share of the pairs
-        mine, skipped = share_pairs(outputs, args, state)
-        stereo = load_pipeline(args, state)
-    except ValueError as error:  # every refusal of the steps above, each raised where it is found
-        raise UsageError(str(error)) from None
+    _check_options(args)
+    _check_device(args.device)
+    check_model_source(args.model, "--model")
+    camera = PredictCamera(args)
+    if video.requested(args):
+        plan = video.plan_video(args, camera)
+        return video.run_video(plan, load_pipeline(args), camera, args)
+    outputs = plan_outputs(args, camera)
+    state = launched_state()  # several processes: each runs its share of the pairs
+    mine, skipped = share_pairs(outputs, args, state)
+    stereo = load_pipeline(args, state)
     started = time.perf_counter()
     failed = run_pairs(stereo, mine, camera, args, show_progress=state is None or state.is_local_main_process)
     summary = PredictSummary(len(mine) - len(failed), failed, skipped, time.perf_counter() - started)

@@ -20,8 +20,10 @@ import torch
 from tqdm import tqdm
 
 from .camera import BASELINE_UNITS, RectifiedCalibration, StereoRectifier, check_rectified, read_calibration
+from .cli import refused_input
 from .consistency import DEFAULT_LR_THRESHOLD
 from .data.io import write_atomically
+from .errors import UsageError
 from .pointcloud import disparity_to_points, write_ply
 
 MIN_KEPT_SHARE = 0.5
@@ -67,20 +69,21 @@ class PredictCamera:
 
     def __init__(self, args: argparse.Namespace):
         if args.calibration is not None and args.focal_length is not None:
-            raise ValueError("Give --calibration or --focal-length and --baseline, not both")
+            raise UsageError("Give --calibration or --focal-length and --baseline, not both")
         if args.save_ply and args.calibration is None:
-            raise ValueError("--save-ply needs --calibration (the principal point, focal length and baseline)")
+            raise UsageError("--save-ply needs --calibration (the principal point, focal length and baseline)")
         if args.max_depth is not None and not (args.save_ply and args.max_depth > 0):
-            raise ValueError(f"--max-depth must be positive and goes with --save-ply, got {args.max_depth}")
+            raise UsageError(f"--max-depth must be positive and goes with --save-ply, got {args.max_depth}")
         if args.lr_check is not None and not args.lr_check >= 0:
-            raise ValueError(f"--lr-check must be a non-negative number of pixels, got {args.lr_check}")
+            raise UsageError(f"--lr-check must be a non-negative number of pixels, got {args.lr_check}")
         self.lr_check = args.lr_check
         self.save_ply = args.save_ply
         self.max_depth = args.max_depth
         self.check_pairs = not args.no_pair_check
         self.rectifier = None
         if args.calibration is not None:
-            self.rectifier = StereoRectifier(read_calibration(args.calibration, args.baseline_unit))
+            with refused_input():  # the user's calibration file
+                self.rectifier = StereoRectifier(read_calibration(args.calibration, args.baseline_unit))
         self._rectified: RectifiedCalibration | None = None
 
     @property

@@ -18,9 +18,10 @@ from pathlib import Path
 
 import cv2
 
-from .camera import BASELINE_UNITS, StereoRectifier, read_calibration
-from .cli import UsageError
+from .camera import BASELINE_UNITS, CalibrationError, StereoRectifier, read_calibration
+from .cli import refused_input
 from .data.io import read_image
+from .errors import InputError, OutputFileError, UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,26 +49,25 @@ def main(args: argparse.Namespace) -> int:
     """
     from .predict import _listing, check_outputs, pair_arguments
 
-    try:
-        if not 0 <= args.alpha <= 1:
-            raise ValueError(f"--alpha must be between 0 and 1, got {args.alpha}")
-        rectifier = StereoRectifier(read_calibration(args.calibration, args.baseline_unit), alpha=args.alpha)
-        pairs = pair_arguments(args.left, args.right)
-        names = [pair.name for pair in pairs]
-        if len(set(names)) < len(names):
-            raise ValueError(f"Pairs would write to the same output names: {_listing(names)}")
-        outputs = [(args.output / "left" / f"{name}.png", args.output / "right" / f"{name}.png") for name in names]
-        calibration_path = args.output / "rectified_calibration.json"
-        inputs = {path.resolve() for pair in pairs for path in (pair.left, pair.right)}
-        check_outputs([calibration_path, *(path for paths in outputs for path in paths)], inputs, args.overwrite)
-    except ValueError as error:  # every refusal of the checks above
-        raise UsageError(str(error)) from None
+    if not 0 <= args.alpha <= 1:
+        raise UsageError(f"--alpha must be between 0 and 1, got {args.alpha}")
+    with refused_input():  # the user's calibration file
+        calibration = read_calibration(args.calibration, args.baseline_unit)
+    rectifier = StereoRectifier(calibration, alpha=args.alpha)
+    pairs = pair_arguments(args.left, args.right)
+    names = [pair.name for pair in pairs]
+    if len(set(names)) < len(names):
+        raise OutputFileError(f"Pairs would write to the same output names: {_listing(names)}")
+    outputs = [(args.output / "left" / f"{name}.png", args.output / "right" / f"{name}.png") for name in names]
+    calibration_path = args.output / "rectified_calibration.json"
+    inputs = {path.resolve() for pair in pairs for path in (pair.left, pair.right)}
+    check_outputs([calibration_path, *(path for paths in outputs for path in paths)], inputs, args.overwrite)
 
     failed, cameras = [], {}
     for pair, (left_path, right_path) in zip(pairs, outputs, strict=True):
         try:
             left, right = rectifier.rectify(read_image(pair.left), read_image(pair.right), str(pair.left))
-        except ValueError as error:
+        except (InputError, CalibrationError) as error:  # unreadable images, or not the calibration's size
             failed.append(pair.name)
             print(f"failed {pair.name}: {error}", file=sys.stderr)
             continue

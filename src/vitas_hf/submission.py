@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .data.io import write_atomically, write_kitti_disparity, write_pfm
+from .errors import ImagePairingError, IncompleteTestSetError, UsageError
 from .predict import StereoPairFiles, pair_folders
 
 KITTI_TEST_FRAMES = {2015: 200, 2012: 195}
@@ -50,10 +51,6 @@ TEST_LAYOUTS = {
 """Where each benchmark's test pairs are looked for, for the message when none is found."""
 METHOD_NAME = re.compile(r"[A-Za-z0-9_-]+")
 MAX_LISTED = 10
-
-
-class IncompleteTestSetError(ValueError):
-    """The input folder lacks test frames of the benchmark (and `--allow-partial` was not given); names them."""
 
 
 def _scene_pairs(folder: Path, prefix: str = "") -> dict[str, StereoPairFiles]:
@@ -152,7 +149,7 @@ def find_test_pairs(benchmark: str, folder: Path, allow_partial: bool = False) -
         ValueError: `folder` is not a folder, or an image lacks its other view.
     """
     if not folder.is_dir():
-        raise ValueError(f"--input {folder} is not a folder")
+        raise ImagePairingError(f"--input {folder} is not a folder")
     found = BENCHMARKS[benchmark].find(folder)
     frames = BENCHMARKS[benchmark].frames(found)
     missing = [frame for frame in frames if frame not in found]
@@ -170,7 +167,7 @@ def find_test_pairs(benchmark: str, folder: Path, allow_partial: bool = False) -
 
 def check_method_name(method: str) -> None:
     if not METHOD_NAME.fullmatch(method):
-        raise ValueError(f"--method-name {method!r}: use letters, digits, '_' and '-' only (it is part of file names)")
+        raise UsageError(f"--method-name {method!r}: use letters, digits, '_' and '-' only (it is part of file names)")
 
 
 def submission_files(benchmark: str, name: str, output: Path, method: str) -> dict[str, Path]:

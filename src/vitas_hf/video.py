@@ -22,6 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .disparity import valid_disparity_mask
+from .errors import OutputFileError, UsageError, VideoFileError
 from .memory import InsufficientMemoryError
 from .visualization import MAX_DISPARITY_PERCENTILE, colorize_disparity
 
@@ -43,15 +44,15 @@ def requested(args: argparse.Namespace) -> bool:
 def _open(path: Path) -> tuple[cv2.VideoCapture, int, float, tuple[int, int]]:
     """A video capture and the video's frame count, frame rate and (width, height)."""
     if not path.is_file():
-        raise ValueError(f"{path}: no such video file")
+        raise VideoFileError(f"{path}: no such video file")
     capture = cv2.VideoCapture(str(path))
     if not capture.isOpened():
-        raise ValueError(f"{path}: not a readable video")
+        raise VideoFileError(f"{path}: not a readable video")
     count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
     size = (int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)), int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT)))
     if count <= 0 or min(size) <= 0:
         capture.release()
-        raise ValueError(f"{path}: not a readable video (no frames)")
+        raise VideoFileError(f"{path}: not a readable video (no frames)")
     return capture, count, capture.get(cv2.CAP_PROP_FPS) or 25.0, size
 
 
@@ -71,7 +72,7 @@ class StereoVideo:
         try:
             for path in self.sources:
                 opened.append(_open(path))
-        except ValueError:
+        except VideoFileError:
             for capture, *_ in opened:
                 capture.release()
             raise
@@ -86,7 +87,7 @@ class StereoVideo:
             problem = f"{left}: a side-by-side video needs an even width, got {size[0]}"
         if problem is not None:
             self.close()
-            raise ValueError(problem)
+            raise VideoFileError(problem)
         self.size = size if rest else (size[0] // 2, size[1])
 
     def close(self) -> None:
@@ -98,7 +99,7 @@ class StereoVideo:
         for path, capture in zip(self.sources, self._captures, strict=True):
             ok, frame = capture.read()
             if not ok:
-                raise ValueError(f"{path} ended at frame {index} of the {self.frame_count} it announced")
+                raise VideoFileError(f"{path} ended at frame {index} of the {self.frame_count} it announced")
             frames.append(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
         return frames
 
@@ -133,14 +134,14 @@ def plan_video(args: argparse.Namespace, camera) -> VideoPlan:
 
     if args.side_by_side is not None:
         if args.left_video is not None or args.right_video is not None:
-            raise ValueError("Give --side-by-side, or --left-video and --right-video, not both")
+            raise UsageError("Give --side-by-side, or --left-video and --right-video, not both")
         sources = (args.side_by_side, None)
     elif args.left_video is None or args.right_video is None:
-        raise ValueError("--left-video and --right-video go together")
+        raise UsageError("--left-video and --right-video go together")
     else:
         sources = (args.left_video, args.right_video)
     if args.left is not None or args.right is not None or args.input is not None:
-        raise ValueError("Give video flags or image flags (--left/--right/--input), not both")
+        raise UsageError("Give video flags or image flags (--left/--right/--input), not both")
     video = StereoVideo(*sources)
     with_depth = args.focal_length is not None or camera.with_depth
     names = [f"{video.name}_{index:06d}" for index in range(video.frame_count)]
@@ -152,7 +153,7 @@ def plan_video(args: argparse.Namespace, camera) -> VideoPlan:
     inputs = {path.resolve() for path in video.sources}
     try:
         check_outputs([movie, *(path for paths in frame_outputs for path in paths.values())], inputs, args.overwrite)
-    except ValueError:
+    except OutputFileError:
         video.close()
         raise
     return VideoPlan(video, names, frame_outputs, movie)
@@ -193,7 +194,7 @@ def run_video(plan: VideoPlan, stereo, camera, args: argparse.Namespace) -> int:
                     writer.write(cv2.cvtColor(np.asarray(result["disparity"]), cv2.COLOR_RGB2BGR))
                     written += 1
                 progress.update(len(views))
-    except (ValueError, InsufficientMemoryError) as error:
+    except (VideoFileError, InsufficientMemoryError) as error:
         print(f"vitas-hf predict: {error}", file=sys.stderr)
     finally:
         writer.release()

@@ -18,6 +18,7 @@ import numpy as np
 from PIL import Image
 
 from ..disparity import valid_disparity_mask
+from ..errors import DisparityFileError, ImageFileError
 
 logger = logging.getLogger(__name__)
 
@@ -25,14 +26,6 @@ KITTI_DISPARITY_SCALE = 256.0
 KITTI_MAX_DISPARITY = 65535 / KITTI_DISPARITY_SCALE
 """The largest disparity a KITTI 16-bit PNG holds (255.996 px); larger values are clipped to it."""
 _PFM_DIMENSIONS = re.compile(rb"^\s*(\d+)\s+(\d+)\s*$")
-
-
-class ImageFileError(ValueError):
-    """An image file is missing, unreadable or not a decodable image."""
-
-
-class DisparityFileError(ValueError):
-    """A disparity file is missing, unreadable or malformed (bad PFM header, truncated data, PNG not 16-bit)."""
 
 
 def _read_bytes(path: str | os.PathLike, error: type[ValueError]) -> bytes:

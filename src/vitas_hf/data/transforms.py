@@ -14,6 +14,7 @@ import torch
 from PIL import Image
 
 from ..disparity import depth_to_disparity, valid_disparity_mask
+from ..errors import StereoSampleError
 from ..image_processing_vitastereo import ViTAStereoImageProcessor
 from .augmentation import StereoAugmentation, StereoSample
 from .io import (
@@ -31,10 +32,6 @@ VKITTI2_FOCAL_LENGTH = 725.0087  # pixels
 VKITTI2_BASELINE = 0.532725  # metres
 SPARSE_DENSITY = 0.5
 """A record whose `sparse` is None (a folder of one's own) is sparse where fewer pixels than this are known."""
-
-
-class StereoSampleError(ValueError):
-    """A record whose files are missing, corrupt or inconsistent; the message names the frame and the file."""
 
 
 def _read_disparity(path: str, file_format: str, scale: float | None = None) -> tuple[np.ndarray, np.ndarray]:
