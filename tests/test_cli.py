@@ -71,7 +71,7 @@ def test_python_dash_m_gives_the_same_one_line(tmp_path):
     )
     assert run.returncode == 2, run.stderr
     assert "Traceback" not in run.stderr, run.stderr
-    assert run.stderr.splitlines()[-1] == "vitas-hf export: error: --batch-size must be positive, got 0"
+    assert run.stderr.splitlines()[-1] == "vitas-hf export: error: argument --batch-size: must be positive, got 0"
 
 
 def a_bug(*args, **kwargs):
@@ -81,8 +81,8 @@ def a_bug(*args, **kwargs):
 @pytest.mark.parametrize(
     ("module", "name", "argv"),
     [
-        ("vitas_hf.predict", "output_paths", ["predict", "--left", "{image}", "--right", "{image}", "--output", "o"]),
-        ("vitas_hf.rectify", "StereoRectifier", ["rectify", "--calibration", "{calibration}", "--left", "{image}",
+        ("vitas_hf.commands.predict", "prediction_files", ["predict", "--left", "{image}", "--right", "{image}", "--output", "o"]),
+        ("vitas_hf.commands.rectify", "StereoRectifier", ["rectify", "--calibration", "{calibration}", "--left", "{image}",
                                                   "--right", "{image}", "--output", "o"]),
         ("vitas_hf.conversion", "load_converted_model", ["convert", "--checkpoint", "{checkpoint}", "--output", "o"]),
     ],

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import cv2
@@ -14,9 +13,11 @@ import torch
 from tests.helpers.dataset_writers import write_image
 from vitas_hf.camera import read_calibration
 from vitas_hf.cli import main
+from vitas_hf.commands import build_parser
+from vitas_hf.commands.predict import camera_from_arguments
 from vitas_hf.data import read_image, read_pfm
 from vitas_hf.pointcloud import read_ply
-from vitas_hf.predict_camera import PredictCamera, add_arguments
+from vitas_hf.predict_camera import PredictCamera
 from vitas_hf.video import StereoVideo
 from vitas_hf.visualization import colorize_disparity
 
@@ -112,10 +113,7 @@ def test_an_unrectified_rig_is_rectified_on_the_fly(model_dir, pair, tmp_path):
 
 
 def camera_of(*flags: str) -> PredictCamera:
-    parser = argparse.ArgumentParser()
-    add_arguments(parser)
-    parser.add_argument("--focal-length", type=float)
-    return PredictCamera(parser.parse_args(list(flags)))
+    return camera_from_arguments(build_parser().parse_args(["predict", "--output", "o", *flags]))
 
 
 def test_swapped_and_unrectified_pairs_are_warned_about_and_the_example_is_not(capsys):

@@ -176,7 +176,7 @@ def test_globs_with_repeated_file_names_get_distinct_names(model_dir, tmp_path):
             ("--left", "{left}", "--right", "{right}", "--focal-length", "100"),
             "needs both --focal-length and --baseline",
         ),
-        (("--left", "{left}", "--right", "{right}", "--batch-size", "0"), "--batch-size must be positive"),
+        (("--left", "{left}", "--right", "{right}", "--batch-size", "0"), "--batch-size: must be positive, got 0"),
         (("--left", "{left}", "--right", "{right}", "--device", "foo"), "--device 'foo' is not a torch device"),
         (("--left", "{left}", "--right", "{right}", "--device", "cuda:99"), "no cuda device|has \\d+ cuda device"),
         (("--left", "{left}", "--right", "{right}", "--max-size", "10"), "max_size=10 is below pad_multiple=64"),

@@ -13,7 +13,6 @@ default, from the released model (with hooks at the quarter points of the depth 
 
 from __future__ import annotations
 
-import argparse
 import logging
 import pickle
 import re
@@ -22,7 +21,6 @@ from pathlib import Path
 
 import torch
 
-from .cli import refused_input
 from .configuration_vitastereo import ViTAStereoConfig
 from .errors import CheckpointConversionError
 from .modeling_vitastereo import ViTAStereoModel
@@ -428,38 +426,3 @@ def _save_image_processor(config: ViTAStereoConfig, output_dir: Path) -> None:
     from .image_processing_vitastereo import ViTAStereoImageProcessor
 
     ViTAStereoImageProcessor(pad_multiple=config.padding_multiple).save_pretrained(output_dir)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The `vitas-hf convert` flags."""
-    parser.add_argument("--checkpoint", required=True, help="released checkpoint (.ckpt, .pth or .safetensors)")
-    parser.add_argument("--output", required=True, help="folder to write the converted model into")
-    parser.add_argument(
-        "--config", help="a saved ViTAStereoConfig (folder or config.json) for sizes shapes do not tell"
-    )
-    parser.add_argument(
-        "--allow-pickle",
-        action="store_true",
-        help="unpickle Python objects in the checkpoint (Lightning hyper-parameters); only for files you trust",
-    )
-    parser.add_argument("--overwrite", action="store_true", help="write into a non-empty output folder")
-
-
-def main(args: argparse.Namespace) -> int:
-    """
-    Runs `vitas-hf convert`; returns 0 when the model was written.
-
-    Raises:
-        UsageError: the checkpoint, the config or the output folder was refused; nothing was written (`vitas-hf`
-            exits 2).
-    """
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    with refused_input():  # the user's files: the output folder, the config, the checkpoint
-        check_output_folder(args.output, args.overwrite)
-        config = None if args.config is None else ViTAStereoConfig.from_pretrained(args.config)
-        source = load_source_state_dict(args.checkpoint, args.allow_pickle)
-    logger.info("converting %s", args.checkpoint)
-    model = convert_checkpoint(source, args.output, config, args.allow_pickle, args.overwrite)
-    count = sum(p.numel() for p in model.parameters())
-    print(f"wrote {args.output}: ViTAStereoModel with {count:,} parameters")
-    return 0

@@ -50,6 +50,10 @@ class IncompleteTestSetError(InputError):
     """The input folder lacks test frames of the benchmark (and `--allow-partial` was not given); names them."""
 
 
+class ModelFileError(InputError):
+    """A model folder (or Hub id) that cannot be loaded; the message names it and says why."""
+
+
 class OutputFileError(InputError):
     """Outputs that would replace an input or an existing file (without `--overwrite`), or cannot be written there."""
 
@@ -92,6 +96,7 @@ __all__ = [
     "ImagePairingError",
     "IncompleteTestSetError",
     "InputError",
+    "ModelFileError",
     "OutputFileError",
     "PlyFileError",
     "StereoSampleError",

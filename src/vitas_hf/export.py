@@ -23,12 +23,10 @@ failed, 2 when nothing was written (one line `vitas-hf export: error: ...`).
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -36,9 +34,6 @@ import torch
 from torch import nn
 from torch.export import Dim, ExportedProgram
 
-from .cli import refused_input
-from .data.synthetic import SyntheticSceneConfig, SyntheticStereoGenerator
-from .errors import UsageError
 from .image_processing_vitastereo import ViTAStereoImageProcessor
 from .modeling_vitastereo import ViTAStereoModel
 
@@ -48,7 +43,6 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 FORMATS = ("onnx", "torch-export")
-DTYPES = {"fp32": torch.float32, "fp16": torch.float16, "bf16": torch.bfloat16}
 INPUT_NAMES = ("pixel_values_left", "pixel_values_right")
 OUTPUT_NAMES = ("predicted_disparity",)
 ONNX_PACKAGES = ("onnx", "onnxscript")
@@ -103,6 +97,8 @@ def scene_inputs(
     """Synthetic stereo scenes ([`SyntheticStereoGenerator`], seeds `seed`, `seed + 1`, ...) of `height` x `width`,
     prepared by [`ViTAStereoImageProcessor`] as a real pair is: `(batch_size, 3, height, width)` each, normalised, in
     the model's dtype and on its device."""
+    from .data.synthetic import SyntheticSceneConfig, SyntheticStereoGenerator  # only here: it imports `datasets`
+
     generator = SyntheticStereoGenerator(SyntheticSceneConfig(height=height, width=width))
     scenes = [generator.render(seed + index) for index in range(batch_size)]
     inputs = ViTAStereoImageProcessor(do_resize=False, pad_multiple=model.config.padding_multiple)(
@@ -328,38 +324,6 @@ def run_onnx(session, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
     return torch.from_numpy(session.run(list(OUTPUT_NAMES), feeds)[0])
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The `vitas-hf export` flags."""
-    parser.add_argument("--model", required=True, help="folder of a saved ViTAStereoModel (config.json, weights)")
-    parser.add_argument("--format", required=True, choices=FORMATS, help="ONNX graph or torch.export program (.pt2)")
-    parser.add_argument("--output", type=Path, required=True, help="file to write")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing output file")
-    parser.add_argument("--height", type=int, default=256, help="traced padded height (checked at, and around)")
-    parser.add_argument("--width", type=int, default=512, help="traced padded width (checked at, and around)")
-    parser.add_argument(
-        "--num-iterations",
-        type=int,
-        help="refinement iterations of the back end (default: the model's eval_iterations)",
-    )
-    parser.add_argument("--dtype", choices=sorted(DTYPES), default="fp32", help="dtype of the weights and inputs")
-    parser.add_argument("--static-shapes", action="store_true", help="fix batch, height and width")
-    parser.add_argument("--batch-size", type=int, default=1, help="batch of a --static-shapes graph and of --check")
-    parser.add_argument("--opset", type=int, help="ONNX opset (default: torch's recommended one)")
-    parser.add_argument(
-        "--check",
-        action="store_true",
-        help="compare the export with eager PyTorch on synthetic scenes at H x W and (dynamic graphs) at a smaller "
-        "and a larger size of another aspect ratio",
-    )
-    parser.add_argument("--tolerance", type=float, default=1e-3, help="--check difference always accepted, in pixels")
-    parser.add_argument(
-        "--noise-multiple",
-        type=float,
-        default=NOISE_MULTIPLE,
-        help="--check difference accepted as a multiple of eager's noise floor (0: the tolerance only)",
-    )
-
-
 def check_sizes(height: int, width: int, multiple: int, static_shapes: bool = False) -> list[tuple[int, int]]:
     """
     The sizes `--check` runs at: the traced `height` x `width`; for a dynamic graph also a smaller one (half of each
@@ -379,90 +343,52 @@ def check_sizes(height: int, width: int, multiple: int, static_shapes: bool = Fa
 
 
 def check_export(
-    args: argparse.Namespace, model: ViTAStereoModel, program: ExportedProgram | None
+    run_export: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+    model: ViTAStereoModel,
+    sizes: list[tuple[int, int]],
+    batch_size: int = 1,
+    num_iterations: int | None = None,
+    tolerance: float = 1e-3,
+    noise_multiple: float = NOISE_MULTIPLE,
 ) -> list[tuple[tuple[int, int], ExportCheck]]:
     """
-    The written export against eager PyTorch on a synthetic scene of `--batch-size` pairs at each size of
-    [`check_sizes`]; `(height, width)` and the check per size.
+    An export, `run_export(left, right)`, against eager PyTorch on synthetic scenes of `batch_size` pairs at each
+    of `sizes` (see [`check_sizes`]); `(height, width)` and the check per size.
     """
-    if args.format == "onnx":
-        run_export = partial(run_onnx, onnxruntime_session(args.output))
-    else:
-        run_export = program.module()
     checks = []
-    for height, width in check_sizes(args.height, args.width, model.config.padding_multiple, args.static_shapes):
-        logger.info("checking against eager PyTorch at %dx3x%dx%d", args.batch_size, height, width)
-        left, right = scene_inputs(model, args.batch_size, height, width)
-        check = check_against_eager(
-            run_export, model, left, right, args.num_iterations, args.tolerance, args.noise_multiple
-        )
+    for height, width in sizes:
+        logger.info("checking against eager PyTorch at %dx3x%dx%d", batch_size, height, width)
+        left, right = scene_inputs(model, batch_size, height, width)
+        check = check_against_eager(run_export, model, left, right, num_iterations, tolerance, noise_multiple)
         checks.append(((height, width), check))
     return checks
 
 
-def _check_arguments(args: argparse.Namespace) -> None:
-    """Refuses, with a [`UsageError`], what cannot give a checked export, before the model is loaded."""
-    if args.output.exists() and not args.overwrite:
-        raise UsageError(f"refusing to overwrite {args.output} (pass --overwrite)")
-    if args.output.exists() and not args.output.is_file():
-        raise UsageError(f"--output {args.output} is not a file")
-    if args.batch_size < 1:
-        raise UsageError(f"--batch-size must be positive, got {args.batch_size}")
-    if args.check and args.format == "onnx" and args.dtype == "bf16":
-        raise UsageError(
-            "--check runs ONNX Runtime's CPU provider, which has no bfloat16 Conv and refuses the graph; check an fp32 "
-            "or fp16 export, or run the bf16 file where bfloat16 kernels exist (TensorRT)"
-        )
-    needed = ONNX_PACKAGES + (CHECK_PACKAGES if args.check else ()) if args.format == "onnx" else ()
-    missing = missing_packages(needed)
-    if missing:
-        raise UsageError(f"--format onnx needs {', '.join(missing)}: pip install 'vitas-hf[export]'")
-
-
-def main(args: argparse.Namespace) -> int:
-    """
-    Runs `vitas-hf export`; returns the exit code (0: written and, with `--check`, passed; 1: the check failed).
-
-    Raises:
-        UsageError: the arguments or the model were refused, or the model cannot be exported; nothing was written
-            (`vitas-hf` exits 2).
-    """
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    _check_arguments(args)
-    logger.info("loading %s (%s)", args.model, args.dtype)
-    with refused_input(f"cannot load a model from {args.model}: "):
-        model = ViTAStereoModel.from_pretrained(args.model, dtype=DTYPES[args.dtype]).eval()
-    with refused_input():
-        check_export_options(
-            model.config.padding_multiple, args.height, args.width, args.num_iterations, args.static_shapes
-        )
-    options = dict(
-        height=args.height,
-        width=args.width,
-        num_iterations=args.num_iterations,
-        static_shapes=args.static_shapes,
-        batch_size=args.batch_size,
-    )
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    program = None
-    if args.format == "onnx":
-        export_onnx(model, args.output, opset_version=args.opset, **options)
-    else:
-        program = export_torch_program(model, args.output, **options)
-    shapes = (
-        f"{args.batch_size}x3x{args.height}x{args.width}" if args.static_shapes else "dynamic batch, height, width"
-    )
-    print(f"wrote {args.output}: {args.format}, {args.dtype}, {shapes}")
-    if not args.check:
-        return 0
-    checks = check_export(args, model, program)
-    for (height, width), check in checks:
-        print(
-            f"check on a synthetic scene at {args.batch_size}x3x{height}x{width}: "
-            f"max |export - eager| = {check.difference:.3g} px; eager's noise floor {check.noise_floor:.3g} px; "
-            f"accepted up to max({check.tolerance:g}, {check.noise_multiple:g} x floor) = {check.bound:.3g} px: "
-            + ("PASSED" if check.passed else "FAILED")
-        )
-    passed = all(check.passed for _, check in checks)
-    print(f"check at {len(checks)} size(s): " + ("PASSED" if passed else "FAILED"))
-    return 0 if passed else 1
+__all__ = [
+    "CHECK_PACKAGES",
+    "FORMATS",
+    "INPUT_NAMES",
+    "MIN_DYNAMIC_BLOCKS",
+    "NOISE_FLOOR_SCALE",
+    "NOISE_MULTIPLE",
+    "ONNX_PACKAGES",
+    "OUTPUT_NAMES",
+    "ExportCheck",
+    "ViTAStereoForExport",
+    "check_against_eager",
+    "check_export",
+    "check_export_options",
+    "check_sizes",
+    "eager_noise_floor",
+    "example_inputs",
+    "export_onnx",
+    "export_program",
+    "export_torch_program",
+    "missing_packages",
+    "onnxruntime_session",
+    "program_to_onnx",
+    "run_onnx",
+    "scene_inputs",
+    "simplify_onnx",
+    "without_fake_tensor_cache",
+]

@@ -10,7 +10,6 @@ pixels is warned about too (that check doubles the model's work, so it is not on
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -19,71 +18,42 @@ import PIL.Image
 import torch
 from tqdm import tqdm
 
-from .camera import BASELINE_UNITS, RectifiedCalibration, StereoRectifier, check_rectified, read_calibration
-from .cli import refused_input
-from .consistency import DEFAULT_LR_THRESHOLD
+from .camera import RectifiedCalibration, StereoRectifier, check_rectified
 from .data.io import write_atomically
-from .errors import UsageError
 from .pointcloud import disparity_to_points, write_ply
 
 MIN_KEPT_SHARE = 0.5
 """Under this share of pixels kept by the left-right check, a pair is warned about (swapped or unrectified views)."""
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The camera flags of `vitas-hf predict`."""
-    camera = parser.add_argument_group("camera (see docs/camera.md)")
-    camera.add_argument(
-        "--calibration",
-        type=Path,
-        help="stereo calibration: OpenCV .yaml/.xml/.json (K1, D1, K2, D2, R, T), KITTI calib (P2/P3, P_rect_02/03), "
-        "Middlebury calib.txt or a rectified_calibration.json; unrectified pairs are rectified on the fly, depth uses "
-        "its focal length, baseline and doffs (outputs are in the rectified left camera's frame)",
-    )
-    camera.add_argument("--baseline-unit", choices=sorted(BASELINE_UNITS), help="unit of T in an OpenCV file")
-    camera.add_argument(
-        "--lr-check",
-        type=float,
-        nargs="?",
-        const=DEFAULT_LR_THRESHOLD,
-        metavar="PX",
-        help=f"left-right check (default {DEFAULT_LR_THRESHOLD:g} px when given): writes <name>_valid.png; depth and "
-        "points keep only the pixels it passes (about twice the time: both views' disparity in one batch)",
-    )
-    camera.add_argument("--save-ply", action="store_true", help="write <name>.ply point clouds (needs --calibration)")
-    camera.add_argument("--max-depth", type=float, metavar="M", help="leave points farther than M metres out of PLYs")
-    camera.add_argument(
-        "--no-pair-check",
-        action="store_true",
-        help="skip the ORB check that warns about swapped or unrectified views",
-    )
-
-
 class PredictCamera:
     """
-    The camera side of one `vitas-hf predict` run, built from its arguments.
+    The camera side of one `vitas-hf predict` run.
 
-    Raises:
-        ValueError: conflicting or bad camera flags, or a calibration file that cannot be used (one line).
+    Args:
+        rectifier: rectifies each pair with a calibration, whose rectified camera gives depth and points (None: no
+            calibration).
+        lr_check: the left-right check's threshold in pixels (writes `<name>_valid.png`), or None.
+        save_ply: write `<name>.ply` point clouds (needs `rectifier`).
+        max_depth: leave points farther than this (metres) out of the point clouds.
+        check_pairs: warn about pairs that look swapped or unrectified (an ORB check).
     """
 
-    def __init__(self, args: argparse.Namespace):
-        if args.calibration is not None and args.focal_length is not None:
-            raise UsageError("Give --calibration or --focal-length and --baseline, not both")
-        if args.save_ply and args.calibration is None:
-            raise UsageError("--save-ply needs --calibration (the principal point, focal length and baseline)")
-        if args.max_depth is not None and not (args.save_ply and args.max_depth > 0):
-            raise UsageError(f"--max-depth must be positive and goes with --save-ply, got {args.max_depth}")
-        if args.lr_check is not None and not args.lr_check >= 0:
-            raise UsageError(f"--lr-check must be a non-negative number of pixels, got {args.lr_check}")
-        self.lr_check = args.lr_check
-        self.save_ply = args.save_ply
-        self.max_depth = args.max_depth
-        self.check_pairs = not args.no_pair_check
-        self.rectifier = None
-        if args.calibration is not None:
-            with refused_input():  # the user's calibration file
-                self.rectifier = StereoRectifier(read_calibration(args.calibration, args.baseline_unit))
+    def __init__(
+        self,
+        rectifier: StereoRectifier | None = None,
+        lr_check: float | None = None,
+        save_ply: bool = False,
+        max_depth: float | None = None,
+        check_pairs: bool = True,
+    ):
+        if save_ply and rectifier is None:
+            raise ValueError("point clouds need a calibration (the principal point, focal length and baseline)")
+        self.rectifier = rectifier
+        self.lr_check = lr_check
+        self.save_ply = save_ply
+        self.max_depth = max_depth
+        self.check_pairs = check_pairs
         self._rectified: RectifiedCalibration | None = None
 
     @property
@@ -166,3 +136,6 @@ class PredictCamera:
 
 def warn(message: str) -> None:
     tqdm.write(f"warning: {message}", file=sys.stderr)
+
+
+__all__ = ["MIN_KEPT_SHARE", "PredictCamera", "warn"]

@@ -1,86 +1,71 @@
 """
-Rectify stereo pairs with a calibration file: `vitas-hf rectify --calibration FILE --left L --right R --output DIR`.
+Rectify stereo pairs with a calibration and write them: the library side of `vitas-hf rectify`
+([`~vitas_hf.commands.rectify`]).
 
-`--left` and `--right` are two files, two folders (paired by file name) or two globs (paired in sorted order), as for
-`vitas-hf predict`. The output folder gets `left/<name>.png` and `right/<name>.png` (rectified with OpenCV, the remap
-tables computed once per image size) and `rectified_calibration.json` (focal length, principal point, baseline in
-metres, doffs, Q), so that `vitas-hf predict --left DIR/left --right DIR/right --calibration
-DIR/rectified_calibration.json` predicts them. Existing files are not replaced without `--overwrite`. Exit code: 0
-when every pair was written, 1 when some failed, 2 when the arguments were refused before writing (one line
-`vitas-hf rectify: error: ...`).
+Each pair `<name>` gets `left/<name>.png` and `right/<name>.png` (rectified with OpenCV, the remap tables computed once
+per image size), and the run `rectified_calibration.json` (focal length, principal point, baseline in metres, doffs,
+Q), so that `vitas-hf predict --left DIR/left --right DIR/right --calibration DIR/rectified_calibration.json`
+predicts them.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
 import cv2
 
-from .camera import BASELINE_UNITS, CalibrationError, StereoRectifier, read_calibration
-from .cli import refused_input
+from .camera import CalibrationError, StereoRectifier
 from .data.io import read_image
-from .errors import InputError, OutputFileError, UsageError
+from .errors import InputError
+from .pairs import StereoPairFiles, plan_pair_outputs
+
+CALIBRATION_NAME = "rectified_calibration.json"
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The `vitas-hf rectify` flags."""
-    parser.add_argument("--calibration", type=Path, required=True, help="calibration file (see docs/camera.md)")
-    parser.add_argument("--baseline-unit", choices=sorted(BASELINE_UNITS), help="unit of T in an OpenCV file")
-    parser.add_argument("--left", required=True, help="left image, folder of left images, or glob pattern (quote it)")
-    parser.add_argument("--right", required=True, help="right image, folder of right images, or glob pattern")
-    parser.add_argument("--output", type=Path, required=True, help="folder to write left/, right/ and the JSON into")
-    parser.add_argument(
-        "--alpha",
-        type=float,
-        default=0.0,
-        help="cv2.stereoRectify's alpha: 0 keeps only pixels both views see (default), 1 keeps every pixel",
-    )
-    parser.add_argument("--overwrite", action="store_true", help="replace existing output files")
-
-
-def main(args: argparse.Namespace) -> int:
+def plan_rectified_pairs(
+    pairs: list[StereoPairFiles], output: Path, overwrite: bool = False
+) -> dict[StereoPairFiles, dict[str, Path]]:
     """
-    Runs `vitas-hf rectify`; returns 0 when every pair was written, 1 when some failed.
+    Each pair's rectified views, `{"left": <output>/left/<name>.png, "right": <output>/right/<name>.png}`.
 
     Raises:
-        UsageError: the arguments or the calibration were refused before anything was written (`vitas-hf` exits 2).
+        OutputFileError: two pairs share a name, or a file would replace an input or (without `overwrite`) an
+            existing file, `<output>/rectified_calibration.json` included.
     """
-    from .predict import _listing, check_outputs, pair_arguments
 
-    if not 0 <= args.alpha <= 1:
-        raise UsageError(f"--alpha must be between 0 and 1, got {args.alpha}")
-    with refused_input():  # the user's calibration file
-        calibration = read_calibration(args.calibration, args.baseline_unit)
-    rectifier = StereoRectifier(calibration, alpha=args.alpha)
-    pairs = pair_arguments(args.left, args.right)
-    names = [pair.name for pair in pairs]
-    if len(set(names)) < len(names):
-        raise OutputFileError(f"Pairs would write to the same output names: {_listing(names)}")
-    outputs = [(args.output / "left" / f"{name}.png", args.output / "right" / f"{name}.png") for name in names]
-    calibration_path = args.output / "rectified_calibration.json"
-    inputs = {path.resolve() for pair in pairs for path in (pair.left, pair.right)}
-    check_outputs([calibration_path, *(path for paths in outputs for path in paths)], inputs, args.overwrite)
+    def files(name: str, index: int) -> dict[str, Path]:
+        return {view: output / view / f"{name}.png" for view in ("left", "right")}
 
+    return plan_pair_outputs(pairs, files, overwrite, extra=[output / CALIBRATION_NAME])
+
+
+def rectify_pairs(rectifier: StereoRectifier, outputs: dict[StereoPairFiles, dict[str, Path]], output: Path) -> int:
+    """
+    Rectifies and writes every pair of [`plan_rectified_pairs`], then the rectified calibration; prints what it did
+    and returns 0 when every pair was written, 1 when some failed (an unreadable image, or one not of the
+    calibration's size) or the pairs have several sizes (the calibration needs one).
+    """
     failed, cameras = [], {}
-    for pair, (left_path, right_path) in zip(pairs, outputs, strict=True):
+    for pair, paths in outputs.items():
         try:
             left, right = rectifier.rectify(read_image(pair.left), read_image(pair.right), str(pair.left))
         except (InputError, CalibrationError) as error:  # unreadable images, or not the calibration's size
             failed.append(pair.name)
             print(f"failed {pair.name}: {error}", file=sys.stderr)
             continue
-        left_path.parent.mkdir(parents=True, exist_ok=True)
-        right_path.parent.mkdir(parents=True, exist_ok=True)
-        for path, view in ((left_path, left), (right_path, right)):
+        for path, view in ((paths["left"], left), (paths["right"], right)):
+            path.parent.mkdir(parents=True, exist_ok=True)
             cv2.imwrite(str(path), cv2.cvtColor(view, cv2.COLOR_RGB2BGR) if view.ndim == 3 else view)
         size = (left.shape[1], left.shape[0])
         cameras.setdefault(size, rectifier.rectified_calibration(size))
     if len(cameras) > 1:
-        print(f"failed: the pairs have {len(cameras)} sizes; rectified_calibration.json needs one", file=sys.stderr)
+        print(f"failed: the pairs have {len(cameras)} sizes; {CALIBRATION_NAME} needs one", file=sys.stderr)
         return 1
     if cameras:
-        next(iter(cameras.values())).save(calibration_path)
-    print(f"{len(pairs) - len(failed)} rectified, {len(failed)} failed (outputs in {args.output})")
+        next(iter(cameras.values())).save(output / CALIBRATION_NAME)
+    print(f"{len(outputs) - len(failed)} rectified, {len(failed)} failed (outputs in {output})")
     return 1 if failed or not cameras else 0
+
+
+__all__ = ["CALIBRATION_NAME", "plan_rectified_pairs", "rectify_pairs"]

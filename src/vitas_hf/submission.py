@@ -23,12 +23,13 @@ from pathlib import Path
 import numpy as np
 
 from .data.io import write_atomically, write_kitti_disparity, write_pfm
+from .data.views import KITTI_FOLDERS
 from .errors import ImagePairingError, IncompleteTestSetError, UsageError
-from .predict import StereoPairFiles, pair_folders
+from .outputs import listing
+from .pairs import StereoPairFiles, pair_folders, scene_pairs
 
 KITTI_TEST_FRAMES = {2015: 200, 2012: 195}
 """Test frames of the KITTI stereo benchmarks, `000000_10` to `000199_10` (2015) or `000194_10` (2012)."""
-KITTI_VIEWS = {2015: ("image_2", "image_3"), 2012: ("colored_0", "colored_1")}
 MIDDLEBURY_TEST_SCENES = (
     "Australia", "AustraliaP", "Bicycle2", "Classroom2", "Classroom2E", "Computer", "Crusade", "CrusadeP", "Djembe",
     "DjembeL", "Hoops", "Livingroom", "Newkuba", "Plants", "Staircase",
@@ -50,19 +51,12 @@ TEST_LAYOUTS = {
 }
 """Where each benchmark's test pairs are looked for, for the message when none is found."""
 METHOD_NAME = re.compile(r"[A-Za-z0-9_-]+")
-MAX_LISTED = 10
-
-
-def _scene_pairs(folder: Path, prefix: str = "") -> dict[str, StereoPairFiles]:
-    """Scene folders `<folder>/<scene>/im0.png` (+ `im1.png`) by name (`<prefix><scene>`)."""
-    scenes = sorted(path.parent for path in folder.glob("*/im0.png"))
-    return {f"{prefix}{s.name}": StereoPairFiles(f"{prefix}{s.name}", s / "im0.png", s / "im1.png") for s in scenes}
 
 
 def _kitti_pairs(year: int) -> Callable[[Path], dict[str, StereoPairFiles]]:
     def find(folder: Path) -> dict[str, StereoPairFiles]:
         testing = folder / "testing" if (folder / "testing").is_dir() else folder
-        left, right = (testing / view for view in KITTI_VIEWS[year])
+        left, right = (testing / view for view in KITTI_FOLDERS[year][:2])
         if not left.is_dir():
             return {}
         pairs = pair_folders(left, right)  # every left view needs its right view
@@ -73,10 +67,10 @@ def _kitti_pairs(year: int) -> Callable[[Path], dict[str, StereoPairFiles]]:
 
 def _middlebury_pairs(folder: Path) -> dict[str, StereoPairFiles]:
     if re.fullmatch(r"test[FHQ]", folder.name):
-        return _scene_pairs(folder, f"{folder.name}/")
+        return scene_pairs(folder, f"{folder.name}/")
     pairs = {}
     for resolution in MIDDLEBURY_RESOLUTIONS:
-        pairs |= _scene_pairs(folder / f"test{resolution}", f"test{resolution}/")
+        pairs |= scene_pairs(folder / f"test{resolution}", f"test{resolution}/")
     return pairs
 
 
@@ -128,7 +122,7 @@ BENCHMARKS = {
     ),
     "eth3d": Benchmark(
         "eth3d",
-        lambda folder: _scene_pairs(folder),
+        scene_pairs,
         lambda found: list(ETH3D_TEST_SCENES),
         lambda name, output, method: {
             "disparity": output / "low_res_two_view" / f"{name}.pfm",
@@ -154,13 +148,10 @@ def find_test_pairs(benchmark: str, folder: Path, allow_partial: bool = False) -
     frames = BENCHMARKS[benchmark].frames(found)
     missing = [frame for frame in frames if frame not in found]
     if missing and (not allow_partial or len(missing) == len(frames)):
-        listed = ", ".join(missing[:MAX_LISTED]) + (
-            f" and {len(missing) - MAX_LISTED} more" if len(missing) > MAX_LISTED else ""
-        )
         hint = f" (expected {TEST_LAYOUTS[benchmark]})" if len(missing) == len(frames) else ""
         hint = hint or " (--allow-partial writes the others)"
         raise IncompleteTestSetError(
-            f"{benchmark}: {len(missing)} of the {len(frames)} test frames are missing in {folder}: {listed}{hint}"
+            f"{benchmark}: {len(missing)} of the {len(frames)} test frames are missing in {folder}: {listing(missing)}{hint}"
         )
     return [found[frame] for frame in frames if frame in found]
 

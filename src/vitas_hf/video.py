@@ -11,9 +11,8 @@ frames), which the per-frame `_color.png` files share.
 
 from __future__ import annotations
 
-import argparse
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,23 +21,14 @@ import numpy as np
 from tqdm import tqdm
 
 from .disparity import valid_disparity_mask
-from .errors import OutputFileError, UsageError, VideoFileError
+from .errors import OutputFileError, VideoFileError
 from .memory import InsufficientMemoryError
+from .outputs import plan_outputs
+from .predict import PredictOptions, write_outputs
+from .predict_camera import PredictCamera
 from .visualization import MAX_DISPARITY_PERCENTILE, colorize_disparity
 
 MOVIE_NAME = "disparity.mp4"
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The video flags of `vitas-hf predict`."""
-    video = parser.add_argument_group("video")
-    video.add_argument("--left-video", type=Path, help="left camera's video (with --right-video)")
-    video.add_argument("--right-video", type=Path, help="right camera's video (with --left-video)")
-    video.add_argument("--side-by-side", type=Path, help="one video, left view in the left half of each frame")
-
-
-def requested(args: argparse.Namespace) -> bool:
-    return any(getattr(args, name) is not None for name in ("left_video", "right_video", "side_by_side"))
 
 
 def _open(path: Path) -> tuple[cv2.VideoCapture, int, float, tuple[int, int]]:
@@ -118,58 +108,50 @@ class StereoVideo:
 
 @dataclass
 class VideoPlan:
-    """A video run: the stream, the frames' names and output files (by kind), and the colourised movie's path."""
+    """A video run: the stream, the frames' names and output files (by kind), the output folder and the movie's path."""
 
     video: StereoVideo
     names: list[str]
     frame_outputs: list[dict[str, Path]]
+    output: Path
     movie: Path
 
 
-def plan_video(args: argparse.Namespace, camera) -> VideoPlan:
+def plan_video(
+    left: Path,
+    right: Path | None,
+    output: Path,
+    files: Callable[[str, int], dict[str, Path]],
+    overwrite: bool = False,
+) -> VideoPlan:
     """
-    Opens the video(s) and names every output; refuses (ValueError) before anything is written.
-    """
-    from .predict import check_outputs, output_paths
+    Opens the videos `left` and `right` (or the side-by-side video `left`, `right` None) and names every output in
+    `output`: frame `index`, named `<video>_<index:06d>`, gets `files(name, index)`, the run `disparity.mp4`.
 
-    if args.side_by_side is not None:
-        if args.left_video is not None or args.right_video is not None:
-            raise UsageError("Give --side-by-side, or --left-video and --right-video, not both")
-        sources = (args.side_by_side, None)
-    elif args.left_video is None or args.right_video is None:
-        raise UsageError("--left-video and --right-video go together")
-    else:
-        sources = (args.left_video, args.right_video)
-    if args.left is not None or args.right is not None or args.input is not None:
-        raise UsageError("Give video flags or image flags (--left/--right/--input), not both")
-    video = StereoVideo(*sources)
-    with_depth = args.focal_length is not None or camera.with_depth
+    Raises:
+        VideoFileError: a video cannot be read, or the two do not make a pair.
+        OutputFileError: an output would replace an input or, without `overwrite`, an existing file.
+    """
+    video = StereoVideo(left, right)
     names = [f"{video.name}_{index:06d}" for index in range(video.frame_count)]
-    frame_outputs = [
-        output_paths(name, args.output, args.save_npy, with_depth) | camera.output_paths(name, args.output, index == 0)
-        for index, name in enumerate(names)
-    ]
-    movie = args.output / MOVIE_NAME
-    inputs = {path.resolve() for path in video.sources}
+    movie = output / MOVIE_NAME
     try:
-        check_outputs([movie, *(path for paths in frame_outputs for path in paths.values())], inputs, args.overwrite)
+        frame_outputs = plan_outputs(names, files, video.sources, overwrite, extra=[movie])
     except OutputFileError:
         video.close()
         raise
-    return VideoPlan(video, names, frame_outputs, movie)
+    return VideoPlan(video, names, frame_outputs, output, movie)
 
 
-def run_video(plan: VideoPlan, stereo, camera, args: argparse.Namespace) -> int:
+def run_video(plan: VideoPlan, stereo, camera: PredictCamera, options: PredictOptions) -> int:
     """
     Predicts every frame pair, writing its files and a frame of `disparity.mp4`; returns 0, or 1 when the stream
     broke off (the frames before stay written) or a batch did not fit in memory.
     """
-    from .predict import pipeline_options, write_prediction
-
-    options = pipeline_options(args, camera)
-    args.output.mkdir(parents=True, exist_ok=True)
+    kwargs = options.pipeline_kwargs(camera)
+    plan.output.mkdir(parents=True, exist_ok=True)
     writer = cv2.VideoWriter(str(plan.movie), cv2.VideoWriter_fourcc(*"mp4v"), plan.video.fps, plan.video.size)
-    scale = args.max_disparity
+    scale = options.max_disparity
     frames = iter(plan.video)
     written = 0
     try:
@@ -178,19 +160,17 @@ def run_video(plan: VideoPlan, stereo, camera, args: argparse.Namespace) -> int:
                 views = []
                 for left, right in frames:
                     views.append(camera.prepare(plan.names[written + len(views)], left, right))
-                    if len(views) == args.batch_size:
+                    if len(views) == options.batch_size:
                         break
-                results = stereo(views, batch_size=len(views), **options)
+                results = stereo(views, batch_size=len(views), **kwargs)
                 if scale is None:  # one colour scale for the whole video, from its first frames
                     disparities = np.concatenate([result["predicted_disparity"].numpy().ravel() for result in results])
                     valid = disparities[valid_disparity_mask(disparities)]
                     scale = float(np.percentile(valid, MAX_DISPARITY_PERCENTILE)) if valid.size else 1.0
                 for (left, _), result in zip(views, results, strict=True):
-                    paths = plan.frame_outputs[written]
-                    result["disparity"] = colorize_disparity(result["predicted_disparity"], scale, args.colormap)
+                    result["disparity"] = colorize_disparity(result["predicted_disparity"], scale, options.colormap)
                     camera.complete(plan.names[written], result, left)
-                    write_prediction(result, paths)
-                    camera.write(result, paths)
+                    write_outputs(result, plan.frame_outputs[written], camera)
                     writer.write(cv2.cvtColor(np.asarray(result["disparity"]), cv2.COLOR_RGB2BGR))
                     written += 1
                 progress.update(len(views))
@@ -199,5 +179,8 @@ def run_video(plan: VideoPlan, stereo, camera, args: argparse.Namespace) -> int:
     finally:
         writer.release()
         plan.video.close()
-    print(f"{written} of {plan.video.frame_count} frames written (outputs and {plan.movie.name} in {args.output})")
+    print(f"{written} of {plan.video.frame_count} frames written (outputs and {plan.movie.name} in {plan.output})")
     return 0 if written == plan.video.frame_count else 1
+
+
+__all__ = ["MOVIE_NAME", "StereoVideo", "VideoPlan", "plan_video", "run_video"]

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from datasets.distributed import split_dataset_by_node
 
-from .layouts import held_out_every
+from .splits import held_out_every
 from .transforms import StereoTransform, decode_record
 
 STEREO_FEATURES = datasets.Features(

@@ -6,6 +6,7 @@ Every reader returns arrays with the top row first and raises an error that name
 
 from __future__ import annotations
 
+import glob
 import io
 import logging
 import os
@@ -23,6 +24,8 @@ from ..errors import DisparityFileError, ImageFileError
 logger = logging.getLogger(__name__)
 
 KITTI_DISPARITY_SCALE = 256.0
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp")
+"""The suffixes (lower case) of the image files looked for in folders (stereo pairs, datasets, textures)."""
 KITTI_MAX_DISPARITY = 65535 / KITTI_DISPARITY_SCALE
 """The largest disparity a KITTI 16-bit PNG holds (255.996 px); larger values are clipped to it."""
 _PFM_DIMENSIONS = re.compile(rb"^\s*(\d+)\s+(\d+)\s*$")
@@ -250,15 +253,20 @@ def write_kitti_disparity(path: str | os.PathLike, disparity: np.ndarray) -> Non
         file.write(data.tobytes())
 
 
+def partial_path(path: str | os.PathLike, pid: int | None = None) -> Path:
+    """The hidden name [`write_atomically`] writes `path` at first: `.<stem>.partial-<pid><suffix>` beside it."""
+    path = Path(path)
+    return path.with_name(f".{path.stem}.partial-{os.getpid() if pid is None else pid}{path.suffix}")
+
+
 def write_atomically(path: str | os.PathLike, write: Callable[[Path], object]) -> None:
     """
-    Writes `path` by `write(temporary)` at a hidden name beside it with the same suffix
-    (`.<stem>.partial-<pid><suffix>`), then renames it into place: a run killed while writing leaves no half-written
-    file under the final name.
+    Writes `path` by `write(temporary)` at a hidden name beside it with the same suffix ([`partial_path`]), then
+    renames it into place: a run killed while writing leaves no half-written file under the final name.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.stem}.partial-{os.getpid()}{path.suffix}")
+    temporary = partial_path(path)
     try:
         write(temporary)
         os.replace(temporary, path)
@@ -266,7 +274,15 @@ def write_atomically(path: str | os.PathLike, write: Callable[[Path], object]) -
         temporary.unlink(missing_ok=True)
 
 
+def remove_partial_files(path: str | os.PathLike) -> None:
+    """Removes the temporary files of `path` that [`write_atomically`] left behind in a killed run."""
+    path = Path(path)
+    for stale in path.parent.glob(f".{glob.escape(path.stem)}.partial-*{glob.escape(path.suffix)}"):
+        stale.unlink(missing_ok=True)
+
+
 __all__ = [
+    "IMAGE_SUFFIXES",
     "KITTI_MAX_DISPARITY",
     "DisparityFileError",
     "ImageFileError",
@@ -275,6 +291,8 @@ __all__ = [
     "read_image",
     "read_kitti_disparity",
     "read_pfm",
+    "partial_path",
+    "remove_partial_files",
     "write_atomically",
     "write_kitti_disparity",
     "write_pfm",

@@ -38,18 +38,14 @@ from typing import Any
 
 import datasets
 
-from .io import KITTI_DISPARITY_SCALE, DisparityFileError, ImageFileError, file_size
+from .hf_datasets import hf_stereo_records
+from .io import IMAGE_SUFFIXES, KITTI_DISPARITY_SCALE, DisparityFileError, ImageFileError, file_size
+from .splits import held_out_every
 from .synthetic import synthetic_records
+from .views import KITTI_FOLDERS, SCENE_VIEWS
 
 SPLITS = ("train", "eval", "all")
 KITTI_EVAL_EVERY = 5
-KITTI_FOLDERS = {
-    2012: ("colored_0", "colored_1", "disp_occ", "disp_noc"),
-    2015: ("image_2", "image_3", "disp_occ_0", "disp_noc_0"),
-}
-"""KITTI's folders under `training/`, by year: left view, right view, disparity, non-occluded disparity."""
-SCENE_VIEWS = ("im0.png", "im1.png")
-"""Middlebury and ETH3D: the left and the right view in each scene's folder."""
 
 RECORD_FEATURES = datasets.Features(
     {
@@ -263,7 +259,6 @@ FOLDER_DISPARITY_FORMATS = {".pfm": "pfm", ".png": "png16", ".npy": "npy", ".exr
 """A folder dataset's disparity files by suffix: PFM, 16-bit PNG of `disparity * disparity_scale`, `.npy`, OpenEXR."""
 ANY_DISPARITY_SUFFIX = ".{" + ",".join(suffix[1:] for suffix in FOLDER_DISPARITY_FORMATS) + "}"
 """How a missing disparity file is named in messages: `<stem>.{pfm,png,npy,exr}`."""
-FOLDER_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff", ".webp")
 FOLDER_SPLIT_FILE = "split.json"
 
 
@@ -277,17 +272,6 @@ def _by_stem(folder: Path, suffixes: Iterable[str]) -> dict[str, Path]:
     if repeated:
         raise ValueError(f"{folder}: several files for one stem, keep one: {'; '.join(repeated[:5])}")
     return {stem: paths[0] for stem, paths in files.items()}
-
-
-def held_out_every(stems: Sequence[str], fraction: float) -> set[str]:
-    """
-    Every (1 / `fraction`)-th of the sorted `stems`, evenly spaced: `round(len(stems) * fraction)` of them, the same
-    ones for the same stems.
-    """
-    if not 0 < fraction < 1:
-        raise ValueError(f"val_fraction must be between 0 and 1, got {fraction}")
-    ordered = sorted(stems)
-    return {stem for index, stem in enumerate(ordered) if int((index + 1) * fraction) > int(index * fraction)}
 
 
 def _folder_split(root: Path, stems: list[str], split: str, val_fraction: float | None) -> list[str]:
@@ -328,7 +312,7 @@ def _folder_records(
     """
     if disparity_scale <= 0:
         raise ValueError(f"disparity_scale must be positive, got {disparity_scale}")
-    lefts, rights = (_by_stem(root / view, FOLDER_IMAGE_SUFFIXES) for view in FOLDER_VIEWS)
+    lefts, rights = (_by_stem(root / view, IMAGE_SUFFIXES) for view in FOLDER_VIEWS)
     disparities = _by_stem(root / "disparity", FOLDER_DISPARITY_FORMATS)
     masks = _by_stem(root / "valid", (".png",)) if (root / "valid").is_dir() else None
     records = []
@@ -357,7 +341,6 @@ def _folder_records(
 
 
 def _hf_records(root: Path, split: str, val_fraction: float | None = None) -> datasets.Dataset:
-    from .hf_datasets import hf_stereo_records  # it decodes with the transforms, which import this module
 
     return hf_stereo_records(root, split, val_fraction)
 

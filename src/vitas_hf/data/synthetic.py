@@ -39,7 +39,7 @@ import datasets
 import numpy as np
 from transformers.utils import logging
 
-from .io import ImageFileError, read_image
+from .io import IMAGE_SUFFIXES, ImageFileError, read_image
 
 logger = logging.get_logger(__name__)
 
@@ -78,7 +78,6 @@ CURVED_KINDS = ("sphere", "cylinder", "paraboloid")
 MAX_RELIEF_GRADIENT = 0.45
 """Largest horizontal disparity gradient of a curved surface's relief (px per px): with a slant up to 0.5 the
 right view's inverse mapping `x_left = x_right + d(x_left, y)` stays a contraction, solved by fixed-point steps."""
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 
 @dataclass(frozen=True)

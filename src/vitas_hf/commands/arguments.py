@@ -1,0 +1,125 @@
+"""
+What the commands share: the parser whose refusals are [`~vitas_hf.errors.UsageError`]s, the flags several commands
+take (defined once here), argument types, and the checks of what a user names (a model, a loaded input).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import re
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+from ..camera import BASELINE_UNITS
+from ..errors import UsageError, one_line
+from ..hardware import DTYPE_NAMES
+
+HUB_ID = re.compile(r"[\w.-]+(/[\w.-]+)?")
+"""A Hugging Face Hub repository id: `name` or `namespace/name`."""
+AUTO_DTYPE = "auto"
+DTYPE_ALIASES = {"fp32": "float32", "fp16": "float16", "bf16": "bfloat16"}
+"""Older spellings of `--dtype` (`vitas-hf export`'s first names), still accepted."""
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser, whose refusals (a missing or malformed flag) are [`UsageError`]s like the commands' own."""
+
+    def error(self, message: str):
+        raise UsageError(message, self.prog)
+
+
+def positive(kind: type[int] | type[float]) -> Callable[[str], int | float]:
+    """An argument type: a finite number of `kind` above 0 (argparse names a malformed one as `invalid int value`)."""
+
+    def parse(text: str) -> int | float:
+        value = kind(text)  # a ValueError: argparse's "invalid <kind> value: ..."
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+        return value
+
+    parse.__name__ = kind.__name__
+    return parse
+
+
+positive_int = positive(int)
+positive_float = positive(float)
+
+
+def dtype_name(text: str) -> str:
+    """`--dtype`'s value: a name of [`~vitas_hf.hardware.DTYPE_NAMES`] (or `auto`), older spellings mapped to it."""
+    return DTYPE_ALIASES.get(text, text)
+
+
+def add_pair_arguments(parser: argparse.ArgumentParser, required: bool = False) -> None:
+    """`--left` and `--right`: two image files, two folders (paired by file name) or two glob patterns."""
+    parser.add_argument(
+        "--left", required=required, help="left image, folder of left images, or glob pattern (quote it)"
+    )
+    parser.add_argument(
+        "--right", required=required, help="right image, folder of right images, or glob pattern (quote it)"
+    )
+
+
+def add_baseline_unit_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """`--baseline-unit`: the unit of T in an OpenCV calibration file."""
+    parser.add_argument("--baseline-unit", choices=sorted(BASELINE_UNITS), help="unit of T in an OpenCV file")
+
+
+def add_num_iterations_argument(parser: argparse.ArgumentParser) -> None:
+    """`--num-iterations`: the back end's refinement iterations."""
+    parser.add_argument(
+        "--num-iterations",
+        type=positive_int,
+        help="refinement iterations of the back end (default: the model's eval_iterations)",
+    )
+
+
+def add_dtype_argument(parser: argparse.ArgumentParser, default: str, help: str, auto: bool = False) -> None:
+    """`--dtype`: one of [`~vitas_hf.hardware.DTYPE_NAMES`] (and `auto` where `auto`), fp32 / fp16 / bf16 too."""
+    names = ([AUTO_DTYPE] if auto else []) + list(DTYPE_NAMES)
+    parser.add_argument("--dtype", type=dtype_name, choices=names, default=default, help=help)
+
+
+def check_model_source(model: str, flag: str) -> None:
+    """Refuses a model (given by `flag`) that is neither a local folder nor shaped like a Hub id, saying which."""
+    path = Path(model)
+    if path.is_file():
+        raise UsageError(
+            f"{flag} {model} is a file; give the folder saved with save_pretrained (config.json, weights)"
+        )
+    if not path.exists() and not HUB_ID.fullmatch(model):
+        raise UsageError(f"{flag} {model}: no such local folder (and not a Hub id, 'name' or 'namespace/name')")
+
+
+@contextlib.contextmanager
+def refused_input(prefix: str = "") -> Iterator[None]:
+    """
+    Turns the OSError or ValueError of loading a user's input into a one-line [`UsageError`], after `prefix`. Wrap
+    the one call that loads the input, not a block: a bug's ValueError elsewhere must keep its traceback.
+    """
+    try:
+        yield
+    except UsageError:  # said already, with its command
+        raise
+    except (OSError, ValueError) as error:
+        raise UsageError(prefix + one_line(error)) from None
+
+
+__all__ = [
+    "AUTO_DTYPE",
+    "DTYPE_ALIASES",
+    "HUB_ID",
+    "ArgumentParser",
+    "add_baseline_unit_argument",
+    "add_dtype_argument",
+    "add_num_iterations_argument",
+    "add_pair_arguments",
+    "check_model_source",
+    "dtype_name",
+    "positive",
+    "positive_float",
+    "positive_int",
+    "refused_input",
+]

@@ -1,0 +1,154 @@
+"""Export a ViTAStereo model for deployment: an ONNX graph or a `torch.export` program, checked against eager.
+
+Either holds the inference path with a fixed number of refinement iterations as one graph: the two padded, normalised views
+`pixel_values_left` and `pixel_values_right`, `(batch_size, 3, height, width)` in the model's dtype, in; the
+disparity `predicted_disparity`, `(batch_size, height, width)` float32 pixels, out. Batch, height and width are
+dynamic, height and width multiples of `config.padding_multiple` (64) from twice that (128; the range is declared
+in the program's dynamic-shape constraints, see [`MIN_DYNAMIC_BLOCKS`]); `--static-shapes` fixes them to
+`--batch-size` x `--height` x `--width` instead. `--height`/`--width` otherwise only set the example the graph is
+traced at.
+
+`--check` runs the written export and eager PyTorch on synthetic stereo scenes ([`scene_inputs`]) at the traced size
+and, for a dynamic graph, at a smaller size and at a larger one of another aspect ratio ([`check_sizes`]), and
+compares the two disparities with eager's own noise floor: how far eager PyTorch moves when the left view changes in its last
+digits ([`check_against_eager`]). The export passes when its difference is within `--tolerance` pixels or within
+`--noise-multiple` times that floor: the export computes the same operations in another order, which moves the
+output by rounding alone, and the refinement iterations amplify rounding as much for one as for the other; a real fault (a
+wrong operation or weight) moves it by far more.
+
+ONNX export needs `pip install vitas-hf[export]` (onnx, onnxscript; onnxruntime for `--check`). Existing files are
+never replaced without `--overwrite`. Exit code: 0 when written (and, with `--check`, passed), 1 when the check
+failed, 2 when nothing was written (one line `vitas-hf export: error: ...`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from functools import partial
+from pathlib import Path
+
+from ..errors import UsageError
+from ..export import (
+    CHECK_PACKAGES,
+    FORMATS,
+    NOISE_MULTIPLE,
+    ONNX_PACKAGES,
+    check_export,
+    check_export_options,
+    check_sizes,
+    export_onnx,
+    export_torch_program,
+    missing_packages,
+    onnxruntime_session,
+    run_onnx,
+)
+from ..hardware import DTYPE_NAMES
+from ..modeling_vitastereo import ViTAStereoModel
+from .arguments import add_dtype_argument, add_num_iterations_argument, positive_int, refused_input
+
+logger = logging.getLogger(__name__)
+
+
+def export_command_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Adds `vitas-hf export` and its flags to `subparsers`."""
+    parser = subparsers.add_parser("export", help=__doc__.splitlines()[0], description=__doc__)
+    parser.add_argument("--model", required=True, help="folder of a saved ViTAStereoModel (config.json, weights)")
+    parser.add_argument("--format", required=True, choices=FORMATS, help="ONNX graph or torch.export program (.pt2)")
+    parser.add_argument("--output", type=Path, required=True, help="file to write")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    parser.add_argument("--height", type=int, default=256, help="traced padded height (checked at, and around)")
+    parser.add_argument("--width", type=int, default=512, help="traced padded width (checked at, and around)")
+    add_num_iterations_argument(parser)
+    add_dtype_argument(parser, default="float32", help="dtype of the weights and inputs (fp32, fp16, bf16 too)")
+    parser.add_argument("--static-shapes", action="store_true", help="fix batch, height and width")
+    parser.add_argument(
+        "--batch-size", type=positive_int, default=1, help="batch of a --static-shapes graph and of --check"
+    )
+    parser.add_argument("--opset", type=int, help="ONNX opset (default: torch's recommended one)")
+    parser.add_argument(
+        "--check",
+        action="store_true",
+        help="compare the export with eager PyTorch on synthetic scenes at H x W and (dynamic graphs) at a smaller "
+        "and a larger size of another aspect ratio",
+    )
+    parser.add_argument("--tolerance", type=float, default=1e-3, help="--check difference always accepted, in pixels")
+    parser.add_argument(
+        "--noise-multiple",
+        type=float,
+        default=NOISE_MULTIPLE,
+        help="--check difference accepted as a multiple of eager's noise floor (0: the tolerance only)",
+    )
+    parser.set_defaults(run=export_command)
+    return parser
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    """Refuses, with a [`UsageError`], what cannot give a checked export, before the model is loaded."""
+    if args.output.exists() and not args.overwrite:
+        raise UsageError(f"refusing to overwrite {args.output} (pass --overwrite)")
+    if args.output.exists() and not args.output.is_file():
+        raise UsageError(f"--output {args.output} is not a file")
+    if args.check and args.format == "onnx" and args.dtype == "bfloat16":
+        raise UsageError(
+            "--check runs ONNX Runtime's CPU provider, which has no bfloat16 Conv and refuses the graph; check an fp32 "
+            "or fp16 export, or run the bf16 file where bfloat16 kernels exist (TensorRT)"
+        )
+    needed = ONNX_PACKAGES + (CHECK_PACKAGES if args.check else ()) if args.format == "onnx" else ()
+    missing = missing_packages(needed)
+    if missing:
+        raise UsageError(f"--format onnx needs {', '.join(missing)}: pip install 'vitas-hf[export]'")
+
+
+def export_command(args: argparse.Namespace) -> int:
+    """
+    Runs `vitas-hf export`; returns the exit code (0: written and, with `--check`, passed; 1: the check failed).
+
+    Raises:
+        UsageError: the arguments or the model were refused, or the model cannot be exported at that size; nothing
+            was written (`vitas-hf` exits 2).
+    """
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    check_arguments(args)
+    logger.info("loading %s (%s)", args.model, args.dtype)
+    with refused_input(f"cannot load a model from {args.model}: "):
+        model = ViTAStereoModel.from_pretrained(args.model, dtype=DTYPE_NAMES[args.dtype]).eval()
+    multiple = model.config.padding_multiple
+    with refused_input():  # the traced size must fit the model's padding
+        check_export_options(multiple, args.height, args.width, args.num_iterations, args.static_shapes)
+    options = dict(
+        height=args.height,
+        width=args.width,
+        num_iterations=args.num_iterations,
+        static_shapes=args.static_shapes,
+        batch_size=args.batch_size,
+    )
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    if args.format == "onnx":
+        export_onnx(model, args.output, opset_version=args.opset, **options)
+    else:
+        program = export_torch_program(model, args.output, **options)
+    shapes = (
+        f"{args.batch_size}x3x{args.height}x{args.width}" if args.static_shapes else "dynamic batch, height, width"
+    )
+    print(f"wrote {args.output}: {args.format}, {args.dtype}, {shapes}")
+    if not args.check:
+        return 0
+    run_export = partial(run_onnx, onnxruntime_session(args.output)) if args.format == "onnx" else program.module()
+    sizes = check_sizes(args.height, args.width, multiple, args.static_shapes)
+    checks = check_export(
+        run_export, model, sizes, args.batch_size, args.num_iterations, args.tolerance, args.noise_multiple
+    )
+    for (height, width), check in checks:
+        print(
+            f"check on a synthetic scene at {args.batch_size}x3x{height}x{width}: "
+            f"max |export - eager| = {check.difference:.3g} px; eager's noise floor {check.noise_floor:.3g} px; "
+            f"accepted up to max({check.tolerance:g}, {check.noise_multiple:g} x floor) = {check.bound:.3g} px: "
+            + ("PASSED" if check.passed else "FAILED")
+        )
+    passed = all(check.passed for _, check in checks)
+    print(f"check at {len(checks)} size(s): " + ("PASSED" if passed else "FAILED"))
+    return 0 if passed else 1
+
+
+__all__ = ["check_arguments", "export_command", "export_command_parser"]

@@ -1,0 +1,307 @@
+"""Predict disparity (and depth) for stereo pairs with a ViTAStereo model and write it to files.
+
+Pairs come from `--left L --right R` (two files; two folders, paired by file name; or two globs, paired in sorted
+order) or from `--input DIR`, a dataset folder in a known layout: KITTI 2015 (`image_2/`, `image_3/`), KITTI 2012
+(`colored_0/`, `colored_1/`), Middlebury or ETH3D (`<scene>/im0.png`, `<scene>/im1.png`, named by scene).
+
+Per pair `<name>`, the output folder gets `<name>_color.png` (colourised disparity), `<name>_disp.png` (KITTI 16-bit
+PNG, disparity x 256, 0 where not positive), `<name>_disp.pfm` (float32), with `--save-npy` also `<name>_disp.npy`,
+and with `--focal-length` and `--baseline` (or `--calibration`) also `<name>_depth.pfm` (metres; and `.npy`). The
+camera flags (`--calibration`, `--lr-check`, `--save-ply`) are in `predict_camera`, video input in `video`. Existing
+files are never replaced without `--overwrite` (`--skip-existing` keeps the pairs whose files are all there and
+redoes the others), and input files never; every file is written under a temporary name and renamed, so a killed run
+leaves none half-written. `--submission kitti2015|kitti2012|middlebury|eth3d` writes a benchmark's test set in its
+server's layout instead, and a zip of it ([`~vitas_hf.submission`]). Under `accelerate launch -m vitas_hf predict
+...` the pairs are shared between the processes ([`~vitas_hf.processes`]). An unreadable pair is reported and
+skipped. Exit code: 0 when every pair was written, 1 when some failed, 2 when the arguments were refused before
+running (one line `vitas-hf predict: error: ...`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from ..camera import StereoRectifier, read_calibration
+from ..consistency import DEFAULT_LR_THRESHOLD
+from ..disparity import check_depth_camera
+from ..errors import UsageError
+from ..pairs import StereoPairFiles, pair_arguments, pair_dataset, plan_pair_outputs
+from ..predict import PredictOptions, load_pipeline, prediction_files, report, run_pairs, share_pairs
+from ..predict_camera import PredictCamera
+from ..processes import PredictSummary, gather_summary, launched_state
+from ..shipped_model import SHIPPED_MODEL, SHIPPED_MODEL_NAME
+from ..submission import BENCHMARKS, check_method_name, find_test_pairs, submission_files
+from ..video import plan_video, run_video
+from ..visualization import COLORMAPS, DEFAULT_COLORMAP
+from .arguments import (
+    add_baseline_unit_argument,
+    add_dtype_argument,
+    add_num_iterations_argument,
+    add_pair_arguments,
+    check_model_source,
+    positive_float,
+    positive_int,
+    refused_input,
+)
+
+VIDEO_FLAGS = ("left_video", "right_video", "side_by_side")
+
+
+def predict_command_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Adds `vitas-hf predict` and its flags to `subparsers`."""
+    parser = subparsers.add_parser("predict", help=__doc__.splitlines()[0], description=__doc__)
+    parser.add_argument(
+        "--model",
+        default=str(SHIPPED_MODEL),
+        help="folder of a saved ViTAStereoModel (config.json, weights); default: the model shipped with vitas-hf "
+        f"({SHIPPED_MODEL_NAME}, trained on synthetic scenes, see its model card)",
+    )
+    add_pair_arguments(parser)
+    parser.add_argument("--input", type=Path, help="dataset folder: KITTI 2015/2012, Middlebury or ETH3D layout")
+    parser.add_argument("--output", type=Path, required=True, help="folder to write the predictions into")
+    existing = parser.add_mutually_exclusive_group()
+    existing.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    existing.add_argument(
+        "--skip-existing",
+        action="store_true",
+        help="resume: keep the pairs whose output files are all there, redo the others",
+    )
+    parser.add_argument(
+        "--submission",
+        choices=tuple(BENCHMARKS),
+        help="write the benchmark's test set (--input: its test folder) in its server's layout, and <output>.zip",
+    )
+    parser.add_argument(
+        "--method-name", default="ViTAStereo", help="--submission middlebury: the METHOD in file names"
+    )
+    parser.add_argument("--allow-partial", action="store_true", help="--submission: run with test frames missing")
+    parser.add_argument("--save-npy", action="store_true", help="also write float32 .npy files")
+    add_num_iterations_argument(parser)
+    resize = parser.add_mutually_exclusive_group()
+    resize.add_argument("--max-size", type=positive_int, help="shrink pairs whose longer side is larger than this")
+    resize.add_argument("--resize-scale", type=positive_float, help="resize pairs by this factor before the model")
+    parser.add_argument("--device", help="torch device, e.g. cpu or cuda:0 (default: the first GPU, else CPU)")
+    add_dtype_argument(
+        parser,
+        default="auto",
+        auto=True,
+        help="compute dtype; auto: bfloat16 where the device computes it natively (CUDA, CPUs with AMX or AVX-512 "
+        "BF16), float32 elsewhere",
+    )
+    parser.add_argument("--batch-size", type=positive_int, default=1, help="pairs per forward pass")
+    parser.add_argument(
+        "--memory-limit",
+        type=positive_float,
+        help="GiB a forward pass may need (estimated before it runs; larger pairs are refused with the estimate and "
+        "a --max-size that fits); default: the memory available at that time",
+    )
+    parser.add_argument(
+        "--compile",
+        action="store_true",
+        help="compile the model's repeated blocks (DINOv2 layers, the update step) with torch.compile: a slow first "
+        "pass per size, faster ones after",
+    )
+    parser.add_argument("--focal-length", type=float, help="focal length in pixels; with --baseline writes depth")
+    parser.add_argument("--baseline", type=float, help="camera baseline in metres; with --focal-length writes depth")
+    parser.add_argument("--colormap", choices=sorted(COLORMAPS), default=DEFAULT_COLORMAP, help="colour scale")
+    parser.add_argument("--max-disparity", type=float, help="top of the colour scale (default: 99th percentile)")
+    add_camera_arguments(parser)
+    add_video_arguments(parser)
+    parser.set_defaults(run=predict_command)
+    return parser
+
+
+def add_camera_arguments(parser: argparse.ArgumentParser) -> None:
+    """The camera flags of `vitas-hf predict` (see [`~vitas_hf.predict_camera.PredictCamera`])."""
+    camera = parser.add_argument_group("camera (see docs/camera.md)")
+    camera.add_argument(
+        "--calibration",
+        type=Path,
+        help="stereo calibration: OpenCV .yaml/.xml/.json (K1, D1, K2, D2, R, T), KITTI calib (P2/P3, P_rect_02/03), "
+        "Middlebury calib.txt or a rectified_calibration.json; unrectified pairs are rectified on the fly, depth uses "
+        "its focal length, baseline and doffs (outputs are in the rectified left camera's frame)",
+    )
+    add_baseline_unit_argument(camera)
+    camera.add_argument(
+        "--lr-check",
+        type=float,
+        nargs="?",
+        const=DEFAULT_LR_THRESHOLD,
+        metavar="PX",
+        help=f"left-right check (default {DEFAULT_LR_THRESHOLD:g} px when given): writes <name>_valid.png; depth and "
+        "points keep only the pixels it passes (about twice the time: both views' disparity in one batch)",
+    )
+    camera.add_argument("--save-ply", action="store_true", help="write <name>.ply point clouds (needs --calibration)")
+    camera.add_argument("--max-depth", type=float, metavar="M", help="leave points farther than M metres out of PLYs")
+    camera.add_argument(
+        "--no-pair-check",
+        action="store_true",
+        help="skip the ORB check that warns about swapped or unrectified views",
+    )
+
+
+def add_video_arguments(parser: argparse.ArgumentParser) -> None:
+    """The video flags of `vitas-hf predict` (see [`~vitas_hf.video`])."""
+    video = parser.add_argument_group("video")
+    video.add_argument("--left-video", type=Path, help="left camera's video (with --right-video)")
+    video.add_argument("--right-video", type=Path, help="right camera's video (with --left-video)")
+    video.add_argument("--side-by-side", type=Path, help="one video, left view in the left half of each frame")
+
+
+def check_device(device: str | None) -> None:
+    """Refuses a `--device` that is no torch device or that this machine does not have."""
+    if device is None:
+        return
+    try:
+        requested = torch.device(device)
+    except RuntimeError:
+        raise UsageError(f"--device {device!r} is not a torch device (e.g. cpu, cuda, cuda:1, mps)") from None
+    if requested.type == "cpu":
+        return
+    accelerator = torch.accelerator.current_accelerator()
+    if accelerator is None or accelerator.type != requested.type:
+        available = "only the CPU" if accelerator is None else f"cpu and {accelerator.type}"
+        raise UsageError(f"--device {device}: this machine has no {requested.type} device ({available})")
+    count = torch.accelerator.device_count()
+    if requested.index is not None and requested.index >= count:
+        raise UsageError(f"--device {device}: this machine has {count} {requested.type} device(s)")
+
+
+def camera_from_arguments(args: argparse.Namespace) -> PredictCamera:
+    """The run's [`PredictCamera`] from the camera flags, its calibration read; refuses flags that do not fit."""
+    if args.calibration is not None and args.focal_length is not None:
+        raise UsageError("Give --calibration or --focal-length and --baseline, not both")
+    if args.save_ply and args.calibration is None:
+        raise UsageError("--save-ply needs --calibration (the principal point, focal length and baseline)")
+    if args.max_depth is not None and not (args.save_ply and args.max_depth > 0):
+        raise UsageError(f"--max-depth must be positive and goes with --save-ply, got {args.max_depth}")
+    if args.lr_check is not None and not args.lr_check >= 0:
+        raise UsageError(f"--lr-check must be a non-negative number of pixels, got {args.lr_check}")
+    rectifier = None
+    if args.calibration is not None:
+        with refused_input():  # the user's calibration file
+            calibration = read_calibration(args.calibration, args.baseline_unit)
+        rectifier = StereoRectifier(calibration)
+    return PredictCamera(rectifier, args.lr_check, args.save_ply, args.max_depth, not args.no_pair_check)
+
+
+def predict_options(args: argparse.Namespace) -> PredictOptions:
+    """The options of every pass, from the flags."""
+    return PredictOptions(
+        num_iterations=args.num_iterations,
+        max_size=args.max_size,
+        resize_scale=args.resize_scale,
+        focal_length=args.focal_length,
+        baseline=args.baseline,
+        max_disparity=args.max_disparity,
+        memory_limit=args.memory_limit,
+        dtype=args.dtype,
+        colormap=args.colormap,
+        batch_size=args.batch_size,
+    )
+
+
+def find_pairs(args: argparse.Namespace) -> list[StereoPairFiles]:
+    """The pairs `--left`/`--right`, `--input` or `--submission` name."""
+    if args.submission is not None:
+        if args.input is None or args.left is not None or args.right is not None:
+            raise UsageError("--submission needs --input (the benchmark's test folder), not --left / --right")
+        check_method_name(args.method_name)
+        return find_test_pairs(args.submission, args.input, args.allow_partial)
+    if args.input is not None:
+        if args.left is not None or args.right is not None:
+            raise UsageError("Give --input, or --left and --right, not both")
+        return pair_dataset(args.input)
+    if args.left is not None and args.right is not None:
+        return pair_arguments(args.left, args.right)
+    raise UsageError("Give --left and --right, or --input")
+
+
+def video_sources(args: argparse.Namespace) -> tuple[Path, Path | None]:
+    """The videos the video flags name: `(left, right)`, or `(side_by_side, None)`."""
+    if args.side_by_side is not None:
+        if args.left_video is not None or args.right_video is not None:
+            raise UsageError("Give --side-by-side, or --left-video and --right-video, not both")
+        sources = (args.side_by_side, None)
+    elif args.left_video is None or args.right_video is None:
+        raise UsageError("--left-video and --right-video go together")
+    else:
+        sources = (args.left_video, args.right_video)
+    if args.left is not None or args.right is not None or args.input is not None:
+        raise UsageError("Give video flags or image flags (--left/--right/--input), not both")
+    return sources
+
+
+def output_files(args: argparse.Namespace, camera: PredictCamera) -> Callable[[str, int], dict[str, Path]]:
+    """The files of pair (or frame) number `index`, `name`, by kind: a benchmark's with `--submission`."""
+    if args.submission is None:
+        return prediction_files(args.output, args.save_npy, args.focal_length is not None or camera.with_depth, camera)
+
+    def files(name: str, index: int) -> dict[str, Path]:
+        return submission_files(args.submission, name, args.output, args.method_name)
+
+    return files
+
+
+def load_stereo(args: argparse.Namespace, state: Any | None = None):
+    """The pipeline of `--model`, with the processor's check of `--resize-scale` / `--max-size`."""
+    stereo = load_pipeline(args.model, args.device, args.dtype, args.compile, state)
+    with refused_input():  # the processor's rule for the resize flags
+        stereo.image_processor.check_resize_options(args.resize_scale, args.max_size)
+    return stereo
+
+
+def predict_command(args: argparse.Namespace) -> int:
+    """
+    Runs `vitas-hf predict`: checks the arguments, plans the outputs, loads the model, runs every pair, reports.
+
+    Returns:
+        0 when every pair was written, 1 when some failed.
+
+    Raises:
+        UsageError, InputError: the arguments, inputs or model were refused before anything was written (`vitas-hf`
+            exits 2).
+    """
+    with refused_input():
+        check_depth_camera(args.focal_length, args.baseline, names=("--focal-length", "--baseline"))
+    if args.output.exists() and not args.output.is_dir():
+        raise UsageError(f"--output {args.output} exists and is not a folder")
+    check_device(args.device)
+    check_model_source(args.model, "--model")
+    camera = camera_from_arguments(args)
+    options = predict_options(args)
+    if any(getattr(args, flag) is not None for flag in VIDEO_FLAGS):
+        plan = plan_video(*video_sources(args), args.output, output_files(args, camera), args.overwrite)
+        return run_video(plan, load_stereo(args), camera, options)
+    pairs = find_pairs(args)
+    outputs = plan_pair_outputs(pairs, output_files(args, camera), args.overwrite or args.skip_existing)
+    state = launched_state()  # several processes: each runs its share of the pairs
+    mine, skipped = share_pairs(outputs, args.skip_existing, state)
+    stereo = load_stereo(args, state)
+    args.output.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    show_progress = state is None or state.is_local_main_process
+    failed = run_pairs(stereo, mine, camera, options, args.submission, show_progress)
+    summary = PredictSummary(len(mine) - len(failed), failed, skipped, time.perf_counter() - started)
+    return report(gather_summary(state, summary), outputs, args.output, args.submission, state)
+
+
+__all__ = [
+    "add_camera_arguments",
+    "add_video_arguments",
+    "camera_from_arguments",
+    "check_device",
+    "find_pairs",
+    "load_stereo",
+    "output_files",
+    "predict_command",
+    "predict_command_parser",
+    "predict_options",
+    "video_sources",
+]
