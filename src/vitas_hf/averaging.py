@@ -85,3 +85,10 @@ def average_weights(models: Sequence[ModelOrPath], weights: Sequence[float] | No
     result = copy.deepcopy(loaded[0])
     result.load_state_dict(averaged)
     return result
+
+
+__all__ = [
+    "ModelOrPath",
+    "average_weights",
+    "check_weights",
+]

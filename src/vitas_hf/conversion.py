@@ -23,6 +23,7 @@ import torch
 
 from .configuration_vitastereo import ViTAStereoConfig
 from .errors import CheckpointConversionError
+from .image_processing_vitastereo import ViTAStereoImageProcessor
 from .modeling_vitastereo import ViTAStereoModel
 
 logger = logging.getLogger(__name__)
@@ -423,6 +424,22 @@ def load_backend_checkpoint(
 
 def _save_image_processor(config: ViTAStereoConfig, output_dir: Path) -> None:
     """Writes `preprocessor_config.json` beside the weights, padding to the model's multiple."""
-    from .image_processing_vitastereo import ViTAStereoImageProcessor
-
     ViTAStereoImageProcessor(pad_multiple=config.padding_multiple).save_pretrained(output_dir)
+
+
+__all__ = [
+    "ALIASED_SOURCE_KEYS",
+    "BACKEND_HEAD_KEYS",
+    "PREFIXES",
+    "UNUSED_SOURCE_KEYS",
+    "ZIP_MAGIC",
+    "CheckpointConversionError",
+    "check_output_folder",
+    "convert_checkpoint",
+    "convert_state_dict",
+    "infer_config",
+    "load_backend_checkpoint",
+    "load_converted_model",
+    "load_source_state_dict",
+    "rename_key",
+]

@@ -74,3 +74,10 @@ def bicubic_interpolation_matrix(
     taps = (index.long()[:, None] + torch.arange(-1, 3, device=device)).clamp(0, input_size - 1)  # (output_size, 4)
     one_hot = (taps[:, :, None] == torch.arange(input_size, device=device)).to(weights.dtype)
     return (weights[:, :, None] * one_hot).sum(1)  # (output_size, input_size)
+
+
+__all__ = [
+    "BICUBIC_A",
+    "bicubic_interpolation_matrix",
+    "resize_bilinear",
+]

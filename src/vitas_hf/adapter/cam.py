@@ -223,3 +223,15 @@ class CrossAttentionModule(nn.Module):
             shift = k > 1 and index % 2 == 1
             features = layer(features, swap_views(features), k, shift)
         return features.permute(0, 3, 1, 2).contiguous()
+
+
+__all__ = [
+    "SHIFTED_WINDOW_MASK_VALUE",
+    "CAMAttention",
+    "CAMBlock",
+    "CrossAttentionModule",
+    "cyclic_shift",
+    "shifted_window_mask",
+    "swap_views",
+    "window_attention",
+]

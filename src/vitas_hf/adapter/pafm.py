@@ -95,3 +95,9 @@ class PreservingAttentionFusionModule(nn.Module):
         fused = fused.reshape(batch, coarse_h, coarse_w, 2, 2, channels).permute(0, 5, 1, 3, 2, 4)
         fused = fused.reshape(batch, channels, height, width)
         return fine + self.drop_path(fused)
+
+
+__all__ = [
+    "DANE",
+    "PreservingAttentionFusionModule",
+]

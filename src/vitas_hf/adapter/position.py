@@ -57,3 +57,9 @@ def _embedding(
     row_features = encode(rows).t()[:, :, None].expand(num_features, height, width)
     col_features = encode(cols).t()[:, None, :].expand(num_features, height, width)
     return torch.cat((row_features, col_features), dim=0)
+
+
+__all__ = [
+    "CACHED_SIZES",
+    "sine_position_embedding",
+]

@@ -41,3 +41,9 @@ class FeaturePyramid:
         if self.stacked is not None:
             return self.stacked[index]
         return torch.cat((self.left[index], self.right[index]), dim=0)
+
+
+__all__ = [
+    "FeaturePyramid",
+    "split_views",
+]

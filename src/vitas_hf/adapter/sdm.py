@@ -44,3 +44,8 @@ class ScaleDiversityModule(nn.Module):
     def forward(self, vit_maps: list[torch.Tensor]) -> list[torch.Tensor]:
         """(N, C_vit, H/16, W/16) x 4, shallow to deep -> [(N, C_i, H / 2^(i+2), W / 2^(i+2)) for i in 0..3]."""
         return [branch(vit_map) for branch, vit_map in zip(self.branches, vit_maps, strict=True)]
+
+
+__all__ = [
+    "ScaleDiversityModule",
+]

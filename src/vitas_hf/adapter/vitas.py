@@ -59,3 +59,8 @@ class ViTASAdapter(nn.Module):
             features = self.cam[level](self.pafm[level](levels[level], features))
             outputs[level] = features
         return FeaturePyramid.from_stacked_views(outputs)
+
+
+__all__ = [
+    "ViTASAdapter",
+]
