@@ -253,7 +253,7 @@ def main() -> None:
         "--dtypes",
         nargs="+",
         default=["auto"],
-        choices=["auto", "float32", "bfloat16", "float16"],
+        choices=["auto", *hardware.DTYPE_NAMES],
         help="compute dtypes (auto: bfloat16 where the device computes it natively, else float32)",
     )
     parser.add_argument("--iterations", type=int, default=32)
