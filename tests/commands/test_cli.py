@@ -58,10 +58,11 @@ def test_usage_error_is_a_value_error_that_names_its_command():
     assert isinstance(error, ValueError) and str(error) == "bad" and error.prog == "vitas-hf predict"
 
 
-def test_python_dash_m_gives_the_same_one_line(tmp_path):
-    """As `python -m vitas_hf.cli`, the commands' UsageError is the one `main` catches (not a `__main__` copy)."""
-    source = Path(__file__).resolve().parents[1] / "src"
-    command = [sys.executable, "-m", "vitas_hf.cli", "export", "--model", "m", "--format", "onnx", "--output", "x"]
+@pytest.mark.parametrize("module", ["vitas_hf.cli", "vitas_hf"])
+def test_python_dash_m_gives_the_same_one_line(module, tmp_path):
+    """As `python -m vitas_hf.cli` and `python -m vitas_hf` (what `accelerate launch -m` runs): the same one line."""
+    source = Path(__file__).resolve().parents[2] / "src"
+    command = [sys.executable, "-m", module, "export", "--model", "m", "--format", "onnx", "--output", "x"]
     run = subprocess.run(
         [*command, "--batch-size", "0"],
         cwd=tmp_path,

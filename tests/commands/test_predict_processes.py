@@ -1,5 +1,5 @@
 """
-`accelerate launch -m vitas_hf.cli predict` on 2 CPU processes: every pair predicted exactly once, one summary, and a
+`accelerate launch -m vitas_hf predict` on 2 CPU processes: every pair predicted exactly once, one summary, and a
 run killed half-way resumed with `--skip-existing` without redoing the finished pairs or leaving half-written files.
 """
 
@@ -24,7 +24,7 @@ def launch(*arguments: str) -> list[str]:
     # As tests.helpers.training.command: `--multi_gpu` with ACCELERATE_USE_CPU (environment()) gives 2 gloo processes.
     launcher = ["-m", "accelerate.commands.launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1"]
     launcher += ["--mixed_precision", "no", "--dynamo_backend", "no", "--main_process_port", str(free_port())]
-    return [sys.executable, *launcher, "-m", "vitas_hf.cli", "predict", *arguments]
+    return [sys.executable, *launcher, "-m", "vitas_hf", "predict", *arguments]
 
 
 @pytest.fixture(scope="module")

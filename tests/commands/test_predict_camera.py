@@ -1,4 +1,4 @@
-"""`vitas-hf predict` with a camera (calibration, lr check, PLY, pair checks), video input, and `vitas-hf rectify`."""
+"""`vitas-hf predict` with a camera: calibration, lr check, PLY, pair checks."""
 
 from __future__ import annotations
 
@@ -18,11 +18,9 @@ from vitas_hf.commands.predict import camera_from_arguments
 from vitas_hf.data import read_image, read_pfm
 from vitas_hf.pointcloud import read_ply
 from vitas_hf.predict_camera import PredictCamera
-from vitas_hf.video import StereoVideo
-from vitas_hf.visualization import colorize_disparity
 
 HEIGHT, WIDTH = 32, 48
-MOTORCYCLE = Path(__file__).resolve().parents[1] / "examples" / "data" / "motorcycle"
+MOTORCYCLE = Path(__file__).resolve().parents[2] / "examples" / "data" / "motorcycle"
 FOCAL, CX, CY, DOFFS, BASELINE_MM = 60.0, 23.5, 15.5, 2.0, 100.0
 
 
@@ -147,77 +145,3 @@ def test_a_pair_the_lr_check_mostly_rejects_is_warned_about(capsys):
     result["valid_mask"][:] = True
     camera_of("--lr-check").complete("a", result, np.zeros((HEIGHT, WIDTH, 3), np.uint8))
     assert capsys.readouterr().err == ""
-
-
-def write_video(path: Path, frames: list[np.ndarray]) -> Path:
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 5, frames[0].shape[1::-1])
-    for frame in frames:
-        writer.write(frame[..., ::-1])
-    writer.release()
-    return path
-
-
-def test_video_pairs_stream_to_per_frame_outputs_and_one_movie(model_dir, tmp_path, capsys):
-    rng = np.random.default_rng(1)
-    lefts = [rng.integers(0, 256, (HEIGHT, WIDTH, 3), dtype=np.uint8) for _ in range(3)]
-    left = write_video(tmp_path / "left.mp4", lefts)
-    right = write_video(tmp_path / "right.mp4", [np.roll(frame, -2, 1) for frame in lefts])
-    output = tmp_path / "out"
-    flags = ("--left-video", left, "--right-video", right, "--output", output, "--batch-size", 2)
-    assert predict(model_dir, *flags, "--no-pair-check") == 0
-    assert sorted(path.name for path in output.glob("*_disp.pfm")) == [f"left_00000{i}_disp.pfm" for i in range(3)]
-    movie = cv2.VideoCapture(str(output / "disparity.mp4"))
-    assert movie.get(cv2.CAP_PROP_FRAME_COUNT) == 3 and movie.get(cv2.CAP_PROP_FRAME_WIDTH) == WIDTH
-    movie.release()
-    assert "3 of 3 frames written" in capsys.readouterr().out
-    first_batch = np.concatenate([read_pfm(output / f"left_00000{i}_disp.pfm").ravel() for i in range(2)])
-    scale = np.percentile(first_batch[first_batch > 0], 99)  # the whole video's colour scale, from its first batch
-    expected = colorize_disparity(read_pfm(output / "left_000002_disp.pfm"), scale)
-    np.testing.assert_array_equal(read_image(output / "left_000002_color.png"), np.asarray(expected))
-
-    side_by_side = write_video(tmp_path / "both.mp4", [np.concatenate([frame, frame], 1) for frame in lefts[:2]])
-    assert predict(model_dir, "--side-by-side", side_by_side, "--output", tmp_path / "sbs", "--no-pair-check") == 0
-    assert read_pfm(tmp_path / "sbs" / "both_000001_disp.pfm").shape == (HEIGHT, WIDTH)
-
-    short = write_video(tmp_path / "short.mp4", lefts[:2])
-    capsys.readouterr()
-    assert predict(model_dir, "--left-video", left, "--right-video", short, "--output", tmp_path / "bad") == 2
-    assert "left.mp4 has 3 frames but" in capsys.readouterr().err and not (tmp_path / "bad").exists()
-    assert predict(model_dir, *flags) == 2  # outputs exist
-    assert "refusing to overwrite" in capsys.readouterr().err
-
-
-def test_videos_of_other_sizes_or_unreadable_ones_are_refused(tmp_path):
-    frames = [np.zeros((HEIGHT, WIDTH, 3), np.uint8)] * 2
-    left = write_video(tmp_path / "left.mp4", frames)
-    small = write_video(tmp_path / "small.mp4", [frame[:16, :24] for frame in frames])
-    with pytest.raises(ValueError, match=r"left.mp4 is 48x32 but .*small.mp4 is 24x16$"):
-        StereoVideo(left, small)
-    side_by_side = write_video(tmp_path / "both.mp4", [np.zeros((HEIGHT, 50, 3), np.uint8)] * 2)
-    assert StereoVideo(side_by_side).size == (25, HEIGHT)
-    (tmp_path / "broken.mp4").write_bytes(b"not a video")
-    with pytest.raises(ValueError, match=r"broken.mp4: not a readable video"):
-        StereoVideo(tmp_path / "broken.mp4", left)
-
-
-def test_rectify_writes_rectified_pairs_and_their_calibration(tmp_path, capsys):
-    left, right = (read_image(MOTORCYCLE / name)[150:342, 200:456] for name in ("im0.png", "im1.png"))
-    write_image(tmp_path / "l.png", left)
-    write_image(tmp_path / "r.png", right)
-    storage = cv2.FileStorage(str(tmp_path / "rig.json"), cv2.FILE_STORAGE_WRITE)
-    matrix = np.array([[250.0, 0, 128], [0, 250.0, 96], [0, 0, 1]])
-    for key, value in (("M1", matrix), ("D1", np.zeros(5)), ("M2", matrix), ("D2", np.zeros(5))):
-        storage.write(key, value)
-    storage.write("R", cv2.Rodrigues(np.array([0.0, 0.0, 0.02]))[0])
-    storage.write("T", np.array([-193.0, 0.0, 0.0]))
-    storage.write("image_size", np.array([256.0, 192.0]))
-    storage.write("baseline_unit", "mm")
-    storage.release()
-    flags = ["rectify", "--calibration", str(tmp_path / "rig.json"), "--left", str(tmp_path / "l.png")]
-    flags += ["--right", str(tmp_path / "r.png"), "--output", str(tmp_path / "out")]
-    assert main(flags) == 0
-    assert read_image(tmp_path / "out" / "left" / "l.png").shape == (192, 256, 3)
-    assert read_image(tmp_path / "out" / "right" / "l.png").shape == (192, 256, 3)
-    assert read_calibration(tmp_path / "out" / "rectified_calibration.json").baseline == pytest.approx(0.193)
-    capsys.readouterr()
-    assert main(flags) == 2 and "refusing to overwrite" in capsys.readouterr().err
