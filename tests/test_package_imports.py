@@ -154,3 +154,17 @@ def test_help_imports_neither_datasets_nor_onnx():
         check=True,
     )
     assert run.stdout.splitlines()[-1] == "[]", run.stdout[-2000:]
+
+
+def test_the_readme_layout_lists_every_module():
+    """README.md's layout names each module of the package and of its subpackages (deeper folders by name)."""
+    readme = (PACKAGE.parents[1] / "README.md").read_text()
+    layout = readme[readme.index("## Layout") :].split("```")[1]
+    unlisted = [
+        str(path.relative_to(PACKAGE))
+        for path in PACKAGE.rglob("*.py")
+        if len(path.relative_to(PACKAGE).parts) <= 2 and path.name not in layout.split()
+    ]
+    folders = [path.name for path in PACKAGE.glob("*/*/") if path.is_dir() and path.name != "__pycache__"]
+    unlisted += [f"{folder}/" for folder in folders if f"{folder}/" not in layout.split()]
+    assert unlisted == []

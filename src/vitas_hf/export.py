@@ -1,24 +1,21 @@
 """Export a ViTAStereo model for deployment: an ONNX graph or a `torch.export` program, checked against eager.
 
-Either holds the inference path with a fixed number of refinement iterations as one graph: the two padded, normalised views
-`pixel_values_left` and `pixel_values_right`, `(batch_size, 3, height, width)` in the model's dtype, in; the
-disparity `predicted_disparity`, `(batch_size, height, width)` float32 pixels, out. Batch, height and width are
-dynamic, height and width multiples of `config.padding_multiple` (64) from twice that (128; the range is declared
-in the program's dynamic-shape constraints, see [`MIN_DYNAMIC_BLOCKS`]); `--static-shapes` fixes them to
-`--batch-size` x `--height` x `--width` instead. `--height`/`--width` otherwise only set the example the graph is
-traced at.
+Either holds the inference path with a fixed number of refinement iterations as one graph ([`ViTAStereoForExport`]):
+the two padded, normalised views `pixel_values_left` and `pixel_values_right`, `(batch_size, 3, height, width)` in the
+model's dtype, in; the disparity `predicted_disparity`, `(batch_size, height, width)` float32 pixels, out. Batch,
+height and width are dynamic, height and width multiples of `config.padding_multiple` (64) from twice that (128; the
+range is declared in the program's dynamic-shape constraints, see [`MIN_DYNAMIC_BLOCKS`]); `static_shapes=True`
+fixes them to the traced size instead.
 
-`--check` runs the written export and eager PyTorch on synthetic stereo scenes ([`scene_inputs`]) at the traced size
-and, for a dynamic graph, at a smaller size and at a larger one of another aspect ratio ([`check_sizes`]), and
-compares the two disparities with eager's own noise floor: how far eager PyTorch moves when the left view changes in its last
-digits ([`check_against_eager`]). The export passes when its difference is within `--tolerance` pixels or within
-`--noise-multiple` times that floor: the export computes the same operations in another order, which moves the
-output by rounding alone, and the refinement iterations amplify rounding as much for one as for the other; a real fault (a
-wrong operation or weight) moves it by far more.
+[`check_export`] runs an export and eager PyTorch on synthetic stereo scenes ([`scene_inputs`]) at the sizes of
+[`check_sizes`] and compares the two disparities with eager's own noise floor: how far eager PyTorch moves when the
+left view changes in its last digits ([`check_against_eager`]). An export passes when its difference is within a
+tolerance in pixels or within a multiple of that floor: the export computes the same operations in another order,
+which moves the output by rounding alone, and the refinement iterations amplify rounding as much for one as for the
+other; a real fault (a wrong operation or weight) moves it by far more.
 
-ONNX export needs `pip install vitas-hf[export]` (onnx, onnxscript; onnxruntime for `--check`). Existing files are
-never replaced without `--overwrite`. Exit code: 0 when written (and, with `--check`, passed), 1 when the check
-failed, 2 when nothing was written (one line `vitas-hf export: error: ...`).
+ONNX export needs `pip install vitas-hf[export]` (onnx, onnxscript; onnxruntime to run the graph). The command is
+`vitas-hf export` ([`~vitas_hf.commands.export`]).
 """
 
 from __future__ import annotations
@@ -237,8 +234,7 @@ def export_program(
 def without_fake_tensor_cache():
     """
     A context in which torch's tracers do not cache fake-tensor results. With dynamic shapes a cache hit rebuilds its
-    output's symbolic sizes, which costs more than computing them: the tiny test model's dynamic trace took 71 s
-    without the cache against 93 s with it (AMD EPYC, AVX2, 1 thread).
+    output's symbolic sizes, which costs more than computing them: a dynamic trace runs faster without the cache.
     """
     return torch._dynamo.config.patch(fake_tensor_cache_enabled=False)
 
@@ -281,9 +277,9 @@ def program_to_onnx(program: ExportedProgram, output: str | Path, opset_version:
 def simplify_onnx(model: onnx_ir.Model) -> None:
     """
     Folds the constants of a translated ONNX graph (in place), removes what is then unused and merges repeated
-    subexpressions: `torch.onnx.export`'s `optimize=True` without onnxscript's pattern rewriter, which took about
-    13 minutes on the tiny test model's dynamic graph on a 2-core AVX2 CPU, where these passes take 8 s (12,941
-    nodes to 4,166). ONNX Runtime fuses the operators itself when it loads the graph.
+    subexpressions: `torch.onnx.export`'s `optimize=True` without onnxscript's pattern rewriter, whose rewrites of a
+    dynamic graph take many times longer than these passes (docs/deployment.md). ONNX Runtime fuses the operators
+    itself when it loads the graph.
     """
     import onnx_ir as ir
     from onnx_ir.passes import common

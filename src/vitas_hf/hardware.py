@@ -6,7 +6,7 @@ Three questions, each with PyTorch's own kernels as the answer where the hardwar
 
 - [`onednn_bfloat16`]: does oneDNN run bfloat16 convolutions on this CPU (AVX-512 BW/VL/DQ, AVX-NE-CONVERT or
   AMX)? Where it does not, `torch.mkldnn_convolution` raises for bfloat16, and PyTorch emulates bfloat16 in its own
-  kernels (on an AVX2 EPYC: a 3x3 2D convolution 7.5x slower than in float32, a small 3D one 90x). It is one half
+  kernels, many times slower than float32 (docs/performance.md). It is one half
   of [`native_bfloat16`]: where oneDNN has bfloat16 only by conversion, bfloat16 convolutions take the float32
   route below too.
 - [`native_bfloat16`]: does the device compute bfloat16 natively, so that it is faster than float32 (CUDA with
@@ -15,9 +15,8 @@ Three questions, each with PyTorch's own kernels as the answer where the hardwar
 
 Where bfloat16 is not native, [`bfloat16_fallbacks`] runs every bfloat16 convolution of a forward pass in float32
 and rounds its output to bfloat16 ([`Float32Convolutions`]): the sums oneDNN's bfloat16 kernels accumulate in float32,
-without the emulation. That holds where oneDNN has no bfloat16 (a tiny model's bfloat16 pass on an AVX2 EPYC: 77 s
-emulated, 1.1 s so) and where it has bfloat16 only by conversion, on AVX-512 without BF16 instructions (the shipped
-model at 256 x 512 on an Ice Lake Xeon: 7.3 s on oneDNN's bfloat16 kernels, 3.1 s so, float32 3.0 s).
+without the emulation. That holds where oneDNN has no bfloat16 and where it has bfloat16 only by conversion, on
+AVX-512 without BF16 instructions (the times of either route, by processor, are in docs/performance.md).
 
 Tests patch these functions (module attributes, looked up at each call) to run both sides of every choice on any
 machine.
@@ -36,9 +35,8 @@ import torch.nn.functional as F
 from torch.overrides import TorchFunctionMode
 
 EMULATED_BFLOAT16_SLOWDOWN = 1.25
-"""Whole-pass time in bfloat16 over float32 on a CPU without native bfloat16, with the float32 convolution fallback
-(docs/performance.md: the shipped model at 256 x 512, minima of alternating runs: 1.25x on an AMD EPYC with AVX2 only,
-1.05x on an Intel Ice Lake Xeon with AVX-512 and no BF16 instructions)."""
+"""Whole-pass time in bfloat16 over float32 on a CPU without native bfloat16, with the float32 convolution fallback,
+as the warning of an explicit bfloat16 says it: the largest of the ratios measured in docs/performance.md."""
 
 DTYPE_NAMES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
@@ -76,9 +74,9 @@ def onednn_enabled() -> bool:
 
 def prefers_channels_last(device: torch.device | str, dtype: torch.dtype) -> bool:
     """
-    Channels-last convolution weights run faster: bfloat16 on a CPU that computes it natively (a whole 256 x 512 pass
-    about 1.2x on AMX). float32 on CPU is about 4% slower channels-last, and elsewhere bfloat16 convolutions run in
-    float32 ([`bfloat16_fallbacks`]).
+    Channels-last convolution weights run faster: bfloat16 on a CPU that computes it natively. float32 on CPU runs
+    slower channels-last, and elsewhere bfloat16 convolutions run in float32 ([`bfloat16_fallbacks`]); measured in
+    docs/performance.md.
     """
     return torch.device(device).type == "cpu" and dtype == torch.bfloat16 and native_bfloat16(device)
 
@@ -132,7 +130,7 @@ def bfloat16_fallbacks(device: torch.device | str, weight_dtype: torch.dtype) ->
     """
     [`Float32Convolutions`] for a forward pass that would run bfloat16 convolutions (bfloat16 weights, or autocast
     to bfloat16) on a CPU without native bfloat16: without oneDNN bfloat16 PyTorch emulates it, and oneDNN's
-    bfloat16 kernels on AVX-512 without BF16 instructions convert it, 2.4x slower than float32 for a whole pass. A
+    bfloat16 kernels on AVX-512 without BF16 instructions convert it, slower than float32 (docs/performance.md). A
     no-op on CPUs with native bfloat16, on other devices and while tracing.
     """
     device = torch.device(device)

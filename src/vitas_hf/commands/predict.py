@@ -6,8 +6,8 @@ order) or from `--input DIR`, a dataset folder in a known layout: KITTI 2015 (`i
 
 Per pair `<name>`, the output folder gets `<name>_color.png` (colourised disparity), `<name>_disp.png` (KITTI 16-bit
 PNG, disparity x 256, 0 where not positive), `<name>_disp.pfm` (float32), with `--save-npy` also `<name>_disp.npy`,
-and with `--focal-length` and `--baseline` (or `--calibration`) also `<name>_depth.pfm` (metres; and `.npy`). The
-camera flags (`--calibration`, `--lr-check`, `--save-ply`) are in `predict_camera`, video input in `video`. Existing
+and with `--focal-length` and `--baseline` (or `--calibration`) also `<name>_depth.pfm` (metres; and `.npy`). What the
+camera flags (`--calibration`, `--lr-check`, `--save-ply`) do is in `predict_camera`, video input in `video`. Existing
 files are never replaced without `--overwrite` (`--skip-existing` keeps the pairs whose files are all there and
 redoes the others), and input files never; every file is written under a temporary name and renamed, so a killed run
 leaves none half-written. `--submission kitti2015|kitti2012|middlebury|eth3d` writes a benchmark's test set in its
