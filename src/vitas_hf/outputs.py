@@ -9,6 +9,8 @@ replace an input, or (without `--overwrite`) an existing file. Every file is wri
 
 from __future__ import annotations
 
+import os
+import tempfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -89,28 +91,88 @@ def remove_partial_outputs(outputs: Mapping[Any, dict[str, Path]]) -> None:
             remove_partial_files(path)
 
 
-def write_prediction(result: dict, paths: dict[str, Path]) -> None:
-    """Writes one pipeline result to the files [`output_paths`] named, each one atomically."""
+Writer = Callable[[Path], object]
+"""Writes one file at the path it is given (a temporary name beside the final one)."""
+
+
+def write_files(writers: Mapping[Path, Writer]) -> None:
+    """
+    Writes each file of `writers` through [`~vitas_hf.data.io.write_atomically`]. When one cannot be written, those
+    written before it are removed, so that one result's files are there whole or not at all.
+
+    Raises:
+        OSError: `cannot write <path>: <reason>` (a full disk, a read-only folder, an encoder that failed).
+    """
+    written = []
+    try:
+        for path, write in writers.items():
+            try:
+                write_atomically(path, write)
+            except OSError as error:
+                raise OSError(f"cannot write {path}: {error.strerror or error}") from error
+            written.append(path)
+    except BaseException:
+        for path in written:
+            path.unlink(missing_ok=True)
+        raise
+
+
+def prediction_writers(result: dict, paths: dict[str, Path]) -> dict[Path, Writer]:
+    """The writers of one pipeline result's files that [`output_paths`] named, for [`write_files`]."""
     disparity = result["predicted_disparity"].numpy()
-    write_atomically(paths["color"], result["disparity"].save)
-    write_atomically(paths["kitti"], lambda path: write_kitti_disparity(path, disparity))
-    write_atomically(paths["pfm"], lambda path: write_pfm(path, disparity))
+    writers = {
+        paths["color"]: result["disparity"].save,
+        paths["kitti"]: lambda path: write_kitti_disparity(path, disparity),
+        paths["pfm"]: lambda path: write_pfm(path, disparity),
+    }
     if "npy" in paths:
-        write_atomically(paths["npy"], lambda path: np.save(path, disparity))
+        writers[paths["npy"]] = lambda path: np.save(path, disparity)
     if "depth_pfm" in paths:
         depth = result["depth"].numpy()
-        write_atomically(paths["depth_pfm"], lambda path: write_pfm(path, depth))
+        writers[paths["depth_pfm"]] = lambda path: write_pfm(path, depth)
         if "depth_npy" in paths:
-            write_atomically(paths["depth_npy"], lambda path: np.save(path, depth))
+            writers[paths["depth_npy"]] = lambda path: np.save(path, depth)
+    return writers
+
+
+def write_prediction(result: dict, paths: dict[str, Path]) -> None:
+    """Writes one pipeline result to the files [`output_paths`] named, whole or not at all ([`write_files`])."""
+    write_files(prediction_writers(result, paths))
+
+
+def check_writable(folder: Path) -> None:
+    """
+    Refuses an output folder that is a file, lies below a file, or cannot be written: a probe file is created and
+    removed in the nearest folder that exists (nothing else is written).
+
+    Raises:
+        OutputFileError: naming the folder and why.
+    """
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        where = "" if existing == folder else f" ({existing} is a file)"
+        raise OutputFileError(f"cannot write into {folder}: not a folder{where}")
+    try:
+        descriptor, probe = tempfile.mkstemp(prefix=".vitas-hf-probe-", dir=existing)
+    except OSError as error:
+        raise OutputFileError(f"cannot write into {existing}: {error.strerror or error}") from None
+    os.close(descriptor)
+    os.unlink(probe)
 
 
 __all__ = [
     "MAX_LISTED",
+    "Writer",
     "check_outputs",
+    "check_writable",
     "completed",
     "listing",
     "output_paths",
     "plan_outputs",
+    "prediction_writers",
     "remove_partial_outputs",
+    "write_files",
     "write_prediction",
 ]

@@ -28,7 +28,7 @@ from .camera import CalibrationError
 from .data.io import read_image
 from .errors import ImageFileError, InputError, ModelFileError
 from .memory import InsufficientMemoryError
-from .outputs import completed, listing, output_paths, remove_partial_outputs, write_prediction
+from .outputs import completed, listing, output_paths, prediction_writers, remove_partial_outputs, write_files
 from .pairs import StereoPairFiles
 from .predict_camera import PredictCamera
 from .processes import PredictSummary, share_of
@@ -89,9 +89,14 @@ def prediction_files(
 
 
 def write_outputs(result: dict, paths: dict[str, Path], camera: PredictCamera) -> None:
-    """Writes one completed pipeline result (see [`PredictCamera.complete`]): the prediction's and the camera's files."""
-    write_prediction(result, paths)
-    camera.write(result, paths)
+    """
+    Writes one completed pipeline result (see [`PredictCamera.complete`]), the prediction's and the camera's files,
+    whole or not at all.
+
+    Raises:
+        OSError: a file cannot be written (see [`~vitas_hf.outputs.write_files`]).
+    """
+    write_files(prediction_writers(result, paths) | camera.writers(result, paths))
 
 
 def load_pair(pair: StereoPairFiles) -> tuple[np.ndarray, np.ndarray]:
@@ -191,11 +196,19 @@ def run_pairs(
             seconds = (time.perf_counter() - batch_start) / len(batch)  # a submission's time per pair
             for pair, (left, _), result in zip(batch, views, results, strict=True):
                 camera.complete(pair.name, result, left)
-                if submission is not None:
-                    disparity = result["predicted_disparity"].numpy()
-                    write_submission_files(submission, disparity, seconds, outputs[pair])
-                else:
-                    write_outputs(result, outputs[pair], camera)
+                try:
+                    if submission is not None:
+                        disparity = result["predicted_disparity"].numpy()
+                        write_submission_files(submission, disparity, seconds, outputs[pair])
+                    else:
+                        write_outputs(result, outputs[pair], camera)
+                except OSError as error:  # a full disk, a folder made read-only: the pairs left would fail alike
+                    rest = [other.name for other in pairs[pairs.index(pair) :] if other.name not in failed]
+                    failed.extend(rest)
+                    tqdm.write(
+                        f"failed {pair.name}: {error}; stopped, {len(rest)} pair(s) not written", file=sys.stderr
+                    )
+                    return failed
             progress.update(len(batch))
     return failed
 

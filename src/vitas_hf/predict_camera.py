@@ -19,7 +19,7 @@ import torch
 from tqdm import tqdm
 
 from .camera import RectifiedCalibration, StereoRectifier, check_rectified
-from .data.io import write_atomically
+from .outputs import Writer
 from .pointcloud import disparity_to_points, write_ply
 
 MIN_KEPT_SHARE = 0.5
@@ -123,15 +123,17 @@ class PredictCamera:
             colours = left if left.dtype == np.uint8 else (left // 257).astype(np.uint8)
             result["points"] = disparity_to_points(disparity, self._rectified, valid, colours[..., :3], self.max_depth)
 
-    def write(self, result: dict, paths: dict[str, Path]) -> None:
-        """Writes the camera's files of one result (after [`complete`])."""
+    def writers(self, result: dict, paths: dict[str, Path]) -> dict[Path, Writer]:
+        """The writers of the camera's files of one result (after [`complete`]), for [`write_files`]."""
+        writers = {}
         if "valid" in paths:
             mask = PIL.Image.fromarray(result["valid_mask"].numpy().astype(np.uint8) * 255)
-            write_atomically(paths["valid"], mask.save)
+            writers[paths["valid"]] = mask.save
         if "ply" in paths:
-            write_atomically(paths["ply"], lambda path: write_ply(path, *result["points"]))
+            writers[paths["ply"]] = lambda path: write_ply(path, *result["points"])
         if "rectified_calibration" in paths:
-            write_atomically(paths["rectified_calibration"], self._rectified.save)
+            writers[paths["rectified_calibration"]] = self._rectified.save
+        return writers
 
 
 def warn(message: str) -> None:

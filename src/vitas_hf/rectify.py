@@ -11,16 +11,18 @@ predicts them.
 from __future__ import annotations
 
 import sys
+from functools import partial
 from pathlib import Path
 
-import cv2
-
 from .camera import CalibrationError, StereoRectifier
-from .data.io import read_image
+from .data.io import read_image, write_image
 from .errors import InputError
+from .outputs import remove_partial_outputs, write_files
 from .pairs import StereoPairFiles, plan_pair_outputs
 
 CALIBRATION_NAME = "rectified_calibration.json"
+VIEWS = ("left", "right")
+"""The output's folders of the rectified views."""
 
 
 def plan_rectified_pairs(
@@ -35,7 +37,7 @@ def plan_rectified_pairs(
     """
 
     def files(name: str, index: int) -> dict[str, Path]:
-        return {view: output / view / f"{name}.png" for view in ("left", "right")}
+        return {view: output / view / f"{name}.png" for view in VIEWS}
 
     return plan_pair_outputs(pairs, files, overwrite, extra=[output / CALIBRATION_NAME])
 
@@ -46,26 +48,30 @@ def rectify_pairs(rectifier: StereoRectifier, outputs: dict[StereoPairFiles, dic
     and returns 0 when every pair was written, 1 when some failed (an unreadable image, or one not of the
     calibration's size) or the pairs have several sizes (the calibration needs one).
     """
+    remove_partial_outputs(outputs)
     failed, cameras = [], {}
-    for pair, paths in outputs.items():
-        try:
-            left, right = rectifier.rectify(read_image(pair.left), read_image(pair.right), str(pair.left))
-        except (InputError, CalibrationError) as error:  # unreadable images, or not the calibration's size
-            failed.append(pair.name)
-            print(f"failed {pair.name}: {error}", file=sys.stderr)
-            continue
-        for path, view in ((paths["left"], left), (paths["right"], right)):
-            path.parent.mkdir(parents=True, exist_ok=True)
-            cv2.imwrite(str(path), cv2.cvtColor(view, cv2.COLOR_RGB2BGR) if view.ndim == 3 else view)
-        size = (left.shape[1], left.shape[0])
-        cameras.setdefault(size, rectifier.rectified_calibration(size))
-    if len(cameras) > 1:
-        print(f"failed: the pairs have {len(cameras)} sizes; {CALIBRATION_NAME} needs one", file=sys.stderr)
+    try:
+        for pair, paths in outputs.items():
+            try:
+                left, right = rectifier.rectify(read_image(pair.left), read_image(pair.right), str(pair.left))
+            except (InputError, CalibrationError) as error:  # unreadable images, or not the calibration's size
+                failed.append(pair.name)
+                print(f"failed {pair.name}: {error}", file=sys.stderr)
+                continue
+            views = dict(zip(VIEWS, (left, right), strict=True))
+            write_files({paths[view]: partial(write_image, image=image) for view, image in views.items()})
+            size = (left.shape[1], left.shape[0])
+            cameras.setdefault(size, rectifier.rectified_calibration(size))
+        if len(cameras) > 1:
+            print(f"failed: the pairs have {len(cameras)} sizes; {CALIBRATION_NAME} needs one", file=sys.stderr)
+            return 1
+        if cameras:
+            write_files({output / CALIBRATION_NAME: next(iter(cameras.values())).save})
+    except OSError as error:  # a full disk, a folder made read-only: the pairs left would fail alike
+        print(f"failed: {error}; stopped, the pairs written before are complete", file=sys.stderr)
         return 1
-    if cameras:
-        next(iter(cameras.values())).save(output / CALIBRATION_NAME)
     print(f"{len(outputs) - len(failed)} rectified, {len(failed)} failed (outputs in {output})")
     return 1 if failed or not cameras else 0
 
 
-__all__ = ["CALIBRATION_NAME", "plan_rectified_pairs", "rectify_pairs"]
+__all__ = ["CALIBRATION_NAME", "VIEWS", "plan_rectified_pairs", "rectify_pairs"]

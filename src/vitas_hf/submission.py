@@ -25,7 +25,7 @@ import numpy as np
 from .data.io import write_atomically, write_kitti_disparity, write_pfm
 from .data.views import KITTI_FOLDERS
 from .errors import ImagePairingError, IncompleteTestSetError, UsageError
-from .outputs import listing
+from .outputs import listing, write_files
 from .pairs import StereoPairFiles, pair_folders, scene_pairs
 
 KITTI_TEST_FRAMES = {2015: 200, 2012: 195}
@@ -170,10 +170,11 @@ def write_submission_files(benchmark: str, disparity: np.ndarray, seconds: float
     """Writes one frame's disparity (`.png`: KITTI 16-bit; `.pfm`) and, where the benchmark takes one, its time."""
     target = paths["disparity"]
     write = write_kitti_disparity if target.suffix == ".png" else write_pfm
-    write_atomically(target, lambda path: write(path, disparity))
+    writers = {target: lambda path: write(path, disparity)}
     time_text = BENCHMARKS[benchmark].time_text
     if time_text is not None:
-        write_atomically(paths["time"], lambda path: path.write_text(time_text(seconds)))
+        writers[paths["time"]] = lambda path: path.write_text(time_text(seconds))
+    write_files(writers)
 
 
 def write_submission_zip(output: Path, paths: list[Path]) -> Path:

@@ -11,6 +11,7 @@ frames), which the per-frame `_color.png` files share.
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -20,10 +21,11 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from .data.io import partial_path, read_image, read_pfm, remove_partial_files
 from .disparity import valid_disparity_mask
 from .errors import OutputFileError, VideoFileError
 from .memory import InsufficientMemoryError
-from .outputs import plan_outputs
+from .outputs import completed, plan_outputs, remove_partial_outputs
 from .predict import PredictOptions, write_outputs
 from .predict_camera import PredictCamera
 from .visualization import MAX_DISPARITY_PERCENTILE, colorize_disparity
@@ -108,13 +110,17 @@ class StereoVideo:
 
 @dataclass
 class VideoPlan:
-    """A video run: the stream, the frames' names and output files (by kind), the output folder and the movie's path."""
+    """
+    A video run: the stream, the frames' names and output files (by kind), the output folder, the movie's path, and
+    `done`, how many frames from the first on have all their files already (with `skip_existing`; else 0).
+    """
 
     video: StereoVideo
     names: list[str]
     frame_outputs: list[dict[str, Path]]
     output: Path
     movie: Path
+    done: int = 0
 
 
 def plan_video(
@@ -123,40 +129,78 @@ def plan_video(
     output: Path,
     files: Callable[[str, int], dict[str, Path]],
     overwrite: bool = False,
+    skip_existing: bool = False,
 ) -> VideoPlan:
     """
     Opens the videos `left` and `right` (or the side-by-side video `left`, `right` None) and names every output in
-    `output`: frame `index`, named `<video>_<index:06d>`, gets `files(name, index)`, the run `disparity.mp4`.
+    `output`: frame `index`, named `<video>_<index:06d>`, gets `files(name, index)`, the run `disparity.mp4`. With
+    `skip_existing` a killed run's frames are kept (see [`run_video`]); the temporary files it left are removed.
 
     Raises:
         VideoFileError: a video cannot be read, or the two do not make a pair.
-        OutputFileError: an output would replace an input or, without `overwrite`, an existing file.
+        OutputFileError: an output would replace an input or, without `overwrite` or `skip_existing`, an existing
+            file.
     """
     video = StereoVideo(left, right)
     names = [f"{video.name}_{index:06d}" for index in range(video.frame_count)]
     movie = output / MOVIE_NAME
     try:
-        frame_outputs = plan_outputs(names, files, video.sources, overwrite, extra=[movie])
+        frame_outputs = plan_outputs(names, files, video.sources, overwrite or skip_existing, extra=[movie])
     except OutputFileError:
         video.close()
         raise
-    return VideoPlan(video, names, frame_outputs, output, movie)
+    outputs = dict(enumerate(frame_outputs))
+    done = 0
+    if skip_existing:
+        kept = set(completed(outputs))
+        done = next((index for index in range(len(names)) if index not in kept), len(names))
+    remove_partial_outputs(outputs)
+    remove_partial_files(movie)
+    return VideoPlan(video, names, frame_outputs, output, movie, done)
+
+
+def first_batch_scale(plan: VideoPlan, batch_size: int) -> float:
+    """The whole video's colour scale: the 99th percentile of the first batch's valid disparities."""
+    disparities = np.concatenate(
+        [read_pfm(paths["pfm"]).ravel() for paths in plan.frame_outputs[: min(batch_size, len(plan.frame_outputs))]]
+    )
+    return movie_scale(disparities)
+
+
+def movie_scale(disparities: np.ndarray) -> float:
+    valid = disparities[valid_disparity_mask(disparities)]
+    return float(np.percentile(valid, MAX_DISPARITY_PERCENTILE)) if valid.size else 1.0
 
 
 def run_video(plan: VideoPlan, stereo, camera: PredictCamera, options: PredictOptions) -> int:
     """
     Predicts every frame pair, writing its files and a frame of `disparity.mp4`; returns 0, or 1 when the stream
-    broke off (the frames before stay written) or a batch did not fit in memory.
+    broke off (the frames before stay written), a batch did not fit in memory or a file could not be written.
+
+    The movie is written under a temporary name and renamed when it holds every frame. A resumed run (`plan.done`
+    frames there) starts at the first frame missing: the frames before go into the movie from their `_color.png`,
+    on the colour scale of the first batch (from its PFMs), so that the movie is the one an unbroken run writes; a
+    run killed inside the first batch (and without `--max-disparity`) starts afresh.
     """
     kwargs = options.pipeline_kwargs(camera)
     plan.output.mkdir(parents=True, exist_ok=True)
-    writer = cv2.VideoWriter(str(plan.movie), cv2.VideoWriter_fourcc(*"mp4v"), plan.video.fps, plan.video.size)
+    count = plan.video.frame_count
+    start = plan.done if options.max_disparity is not None or plan.done >= min(options.batch_size, count) else 0
+    temporary = partial_path(plan.movie)
+    writer = cv2.VideoWriter(str(temporary), cv2.VideoWriter_fourcc(*"mp4v"), plan.video.fps, plan.video.size)
     scale = options.max_disparity
     frames = iter(plan.video)
     written = 0
     try:
-        with tqdm(total=plan.video.frame_count, desc="predict", unit="frame") as progress:
-            while written < plan.video.frame_count:
+        if start:
+            print(f"resuming at frame {start} of {count} (the {start} before are there)")
+            if scale is None:
+                scale = first_batch_scale(plan, options.batch_size)
+            for paths, _ in zip(plan.frame_outputs[:start], frames, strict=False):
+                writer.write(cv2.cvtColor(read_image(paths["color"]), cv2.COLOR_RGB2BGR))
+                written += 1
+        with tqdm(total=count, initial=written, desc="predict", unit="frame") as progress:
+            while written < count:
                 views = []
                 for left, right in frames:
                     views.append(camera.prepare(plan.names[written + len(views)], left, right))
@@ -164,9 +208,7 @@ def run_video(plan: VideoPlan, stereo, camera: PredictCamera, options: PredictOp
                         break
                 results = stereo(views, batch_size=len(views), **kwargs)
                 if scale is None:  # one colour scale for the whole video, from its first frames
-                    disparities = np.concatenate([result["predicted_disparity"].numpy().ravel() for result in results])
-                    valid = disparities[valid_disparity_mask(disparities)]
-                    scale = float(np.percentile(valid, MAX_DISPARITY_PERCENTILE)) if valid.size else 1.0
+                    scale = movie_scale(np.concatenate([r["predicted_disparity"].numpy().ravel() for r in results]))
                 for (left, _), result in zip(views, results, strict=True):
                     result["disparity"] = colorize_disparity(result["predicted_disparity"], scale, options.colormap)
                     camera.complete(plan.names[written], result, left)
@@ -174,13 +216,16 @@ def run_video(plan: VideoPlan, stereo, camera: PredictCamera, options: PredictOp
                     writer.write(cv2.cvtColor(np.asarray(result["disparity"]), cv2.COLOR_RGB2BGR))
                     written += 1
                 progress.update(len(views))
-    except (VideoFileError, InsufficientMemoryError) as error:
+    except (VideoFileError, InsufficientMemoryError, OSError) as error:
         print(f"vitas-hf predict: {error}", file=sys.stderr)
     finally:
         writer.release()
         plan.video.close()
-    print(f"{written} of {plan.video.frame_count} frames written (outputs and {plan.movie.name} in {plan.output})")
-    return 0 if written == plan.video.frame_count else 1
+        if written == count:
+            os.replace(temporary, plan.movie)
+        temporary.unlink(missing_ok=True)
+    print(f"{written} of {count} frames written (outputs and {plan.movie.name} in {plan.output})")
+    return 0 if written == count else 1
 
 
-__all__ = ["MOVIE_NAME", "StereoVideo", "VideoPlan", "plan_video", "run_video"]
+__all__ = ["MOVIE_NAME", "StereoVideo", "VideoPlan", "first_batch_scale", "movie_scale", "plan_video", "run_video"]

@@ -45,6 +45,7 @@ from ..export import (
 )
 from ..hardware import DTYPE_NAMES
 from ..modeling_vitastereo import ViTAStereoModel
+from ..outputs import check_writable
 from .arguments import add_dtype_argument, add_num_iterations_argument, positive_int, refused_input
 
 logger = logging.getLogger(__name__)
@@ -94,6 +95,7 @@ def check_arguments(args: argparse.Namespace) -> None:
             "--check runs ONNX Runtime's CPU provider, which has no bfloat16 Conv and refuses the graph; check an fp32 "
             "or fp16 export, or run the bf16 file where bfloat16 kernels exist (TensorRT)"
         )
+    check_writable(args.output.parent)
     needed = ONNX_PACKAGES + (CHECK_PACKAGES if args.check else ()) if args.format == "onnx" else ()
     missing = missing_packages(needed)
     if missing:

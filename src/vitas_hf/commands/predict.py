@@ -9,7 +9,7 @@ PNG, disparity x 256, 0 where not positive), `<name>_disp.pfm` (float32), with `
 and with `--focal-length` and `--baseline` (or `--calibration`) also `<name>_depth.pfm` (metres; and `.npy`). What the
 camera flags (`--calibration`, `--lr-check`, `--save-ply`) do is in `predict_camera`, video input in `video`. Existing
 files are never replaced without `--overwrite` (`--skip-existing` keeps the pairs whose files are all there and
-redoes the others), and input files never; every file is written under a temporary name and renamed, so a killed run
+redoes the others; a video resumes at its first frame missing), and input files never; every file is written under a temporary name and renamed, so a killed run
 leaves none half-written. `--submission kitti2015|kitti2012|middlebury|eth3d` writes a benchmark's test set in its
 server's layout instead, and a zip of it ([`~vitas_hf.submission`]). Under `accelerate launch -m vitas_hf predict
 ...` the pairs are shared between the processes ([`~vitas_hf.processes`]). An unreadable pair is reported and
@@ -31,6 +31,7 @@ from ..camera import StereoRectifier, read_calibration
 from ..consistency import DEFAULT_LR_THRESHOLD
 from ..disparity import check_depth_camera
 from ..errors import UsageError
+from ..outputs import check_writable
 from ..pairs import StereoPairFiles, pair_arguments, pair_dataset, plan_pair_outputs
 from ..predict import PredictOptions, load_pipeline, prediction_files, report, run_pairs, share_pairs
 from ..predict_camera import PredictCamera
@@ -70,7 +71,8 @@ def predict_command_parser(subparsers: argparse._SubParsersAction) -> argparse.A
     existing.add_argument(
         "--skip-existing",
         action="store_true",
-        help="resume: keep the pairs whose output files are all there, redo the others",
+        help="resume: keep the pairs whose output files are all there, redo the others (video: resume at the first "
+        "frame missing)",
     )
     parser.add_argument(
         "--submission",
@@ -277,11 +279,14 @@ def predict_command(args: argparse.Namespace) -> int:
     camera = camera_from_arguments(args)
     options = predict_options(args)
     if any(getattr(args, flag) is not None for flag in VIDEO_FLAGS):
-        plan = plan_video(*video_sources(args), args.output, output_files(args, camera), args.overwrite)
+        files = output_files(args, camera)
+        plan = plan_video(*video_sources(args), args.output, files, args.overwrite, args.skip_existing)
+        check_writable(args.output)
         return run_video(plan, load_stereo(args), camera, options)
     pairs = find_pairs(args)
     outputs = plan_pair_outputs(pairs, output_files(args, camera), args.overwrite or args.skip_existing)
     state = launched_state()  # several processes: each runs its share of the pairs
+    check_writable(args.output)
     mine, skipped = share_pairs(outputs, args.skip_existing, state)
     stereo = load_stereo(args, state)
     args.output.mkdir(parents=True, exist_ok=True)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from ..camera import StereoRectifier, read_calibration
 from ..errors import UsageError
+from ..outputs import check_writable
 from ..pairs import pair_arguments
 from ..rectify import plan_rectified_pairs, rectify_pairs
 from .arguments import add_baseline_unit_argument, add_pair_arguments, refused_input
@@ -54,6 +55,7 @@ def rectify_command(args: argparse.Namespace) -> int:
         calibration = read_calibration(args.calibration, args.baseline_unit)
     rectifier = StereoRectifier(calibration, alpha=args.alpha)
     outputs = plan_rectified_pairs(pair_arguments(args.left, args.right), args.output, args.overwrite)
+    check_writable(args.output)
     return rectify_pairs(rectifier, outputs, args.output)
 
 

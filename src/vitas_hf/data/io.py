@@ -253,6 +253,22 @@ def write_kitti_disparity(path: str | os.PathLike, disparity: np.ndarray) -> Non
         file.write(data.tobytes())
 
 
+def write_image(path: str | os.PathLike, image: np.ndarray) -> None:
+    """
+    Writes an (H, W, 3) RGB or (H, W) grayscale image in the format of `path`'s suffix.
+
+    Raises:
+        OSError: the image cannot be encoded in that format, or the file cannot be written (the message names it).
+    """
+    image = np.asarray(image)
+    pixels = cv2.cvtColor(image, cv2.COLOR_RGB2BGR) if image.ndim == 3 else image
+    ok, data = cv2.imencode(Path(path).suffix, pixels)
+    if not ok:
+        raise OSError(f"{os.fspath(path)}: {Path(path).suffix} encoding failed")
+    with open(path, "wb") as file:
+        file.write(data.tobytes())
+
+
 def partial_path(path: str | os.PathLike, pid: int | None = None) -> Path:
     """The hidden name [`write_atomically`] writes `path` at first: `.<stem>.partial-<pid><suffix>` beside it."""
     path = Path(path)
@@ -274,11 +290,28 @@ def write_atomically(path: str | os.PathLike, write: Callable[[Path], object]) -
         temporary.unlink(missing_ok=True)
 
 
+def process_runs(pid: int) -> bool:
+    """Whether a process of this id runs on this machine (one of another user counts)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def remove_partial_files(path: str | os.PathLike) -> None:
-    """Removes the temporary files of `path` that [`write_atomically`] left behind in a killed run."""
+    """
+    Removes the temporary files of `path` that [`write_atomically`] left behind in a killed run: those of processes
+    that no longer run, so that a run beside this one, writing into the same folder, keeps its own.
+    """
     path = Path(path)
-    for stale in path.parent.glob(f".{glob.escape(path.stem)}.partial-*{glob.escape(path.suffix)}"):
-        stale.unlink(missing_ok=True)
+    prefix = f".{path.stem}.partial-"
+    for stale in path.parent.glob(f"{glob.escape(prefix)}*{glob.escape(path.suffix)}"):
+        pid = stale.name[len(prefix) : len(stale.name) - len(path.suffix)]
+        if not (pid.isdigit() and process_runs(int(pid))):
+            stale.unlink(missing_ok=True)
 
 
 __all__ = [
@@ -292,8 +325,10 @@ __all__ = [
     "read_kitti_disparity",
     "read_pfm",
     "partial_path",
+    "process_runs",
     "remove_partial_files",
     "write_atomically",
+    "write_image",
     "write_kitti_disparity",
     "write_pfm",
 ]
