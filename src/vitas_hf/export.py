@@ -31,6 +31,7 @@ import torch
 from torch import nn
 from torch.export import Dim, ExportedProgram
 
+from .data.io import write_atomically
 from .image_processing_vitastereo import ViTAStereoImageProcessor
 from .modeling_vitastereo import ViTAStereoModel
 
@@ -240,9 +241,12 @@ def without_fake_tensor_cache():
 
 
 def export_torch_program(model: ViTAStereoModel, output: str | Path, **options) -> ExportedProgram:
-    """[`export_program`], saved with `torch.export.save` (`torch.export.load(output)` reads it back)."""
+    """
+    [`export_program`], saved with `torch.export.save` under a temporary name and renamed ([`write_atomically`]):
+    `torch.export.load(output)` reads it back.
+    """
     program = export_program(model, **options)
-    torch.export.save(program, output)
+    write_atomically(output, lambda path: torch.export.save(program, path))
     return program
 
 

@@ -96,8 +96,9 @@ def check_model_source(model: str, flag: str) -> None:
 @contextlib.contextmanager
 def refused_input(prefix: str = "") -> Iterator[None]:
     """
-    Turns the OSError or ValueError of loading a user's input into a one-line [`UsageError`], after `prefix`. Wrap
-    the one call that loads the input, not a block: a bug's ValueError elsewhere must keep its traceback.
+    Turns the OSError or ValueError of loading a user's input into a one-line [`UsageError`], after `prefix` (a
+    [`UsageError`] passes as it is, keeping its command). Wrap the one call that loads the input, not a block: a
+    bug's ValueError elsewhere must keep its traceback.
     """
     try:
         yield
