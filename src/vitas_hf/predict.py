@@ -64,10 +64,6 @@ class PredictOptions:
     colormap: str = DEFAULT_COLORMAP
     batch_size: int = 1
 
-    @property
-    def with_depth(self) -> bool:
-        return self.focal_length is not None
-
     def pipeline_kwargs(self, camera: PredictCamera) -> dict[str, Any]:
         """The pipeline's keyword arguments for every pass of this run."""
         names = ("num_iterations", "max_size", "resize_scale", "focal_length", "baseline", "max_disparity")
