@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..errors import PlyFileError
 from .calibration import RectifiedCalibration
 
 PLY_TYPES = {
@@ -25,10 +26,6 @@ PLY_TYPES = {
 }  # fmt: skip
 """PLY scalar types (the specification's names and their sized aliases) as numpy type codes, without byte order."""
 PLY_FORMATS = {"binary_little_endian": "<", "binary_big_endian": ">"}
-
-
-class PlyFileError(ValueError):
-    """A PLY file that cannot be read; the message names it."""
 
 
 def disparity_to_points(

@@ -6,6 +6,7 @@ Every reader returns arrays with the top row first and raises an error that name
 
 from __future__ import annotations
 
+import glob
 import io
 import logging
 import os
@@ -18,21 +19,16 @@ import numpy as np
 from PIL import Image
 
 from ..disparity import valid_disparity_mask
+from ..errors import DisparityFileError, ImageFileError
 
 logger = logging.getLogger(__name__)
 
 KITTI_DISPARITY_SCALE = 256.0
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp")
+"""The suffixes (lower case) of the image files looked for in folders (stereo pairs, datasets, textures)."""
 KITTI_MAX_DISPARITY = 65535 / KITTI_DISPARITY_SCALE
 """The largest disparity a KITTI 16-bit PNG holds (255.996 px); larger values are clipped to it."""
 _PFM_DIMENSIONS = re.compile(rb"^\s*(\d+)\s+(\d+)\s*$")
-
-
-class ImageFileError(ValueError):
-    """An image file is missing, unreadable or not a decodable image."""
-
-
-class DisparityFileError(ValueError):
-    """A disparity file is missing, unreadable or malformed (bad PFM header, truncated data, PNG not 16-bit)."""
 
 
 def _read_bytes(path: str | os.PathLike, error: type[ValueError]) -> bytes:
@@ -257,15 +253,36 @@ def write_kitti_disparity(path: str | os.PathLike, disparity: np.ndarray) -> Non
         file.write(data.tobytes())
 
 
+def write_image(path: str | os.PathLike, image: np.ndarray) -> None:
+    """
+    Writes an (H, W, 3) RGB or (H, W) grayscale image in the format of `path`'s suffix.
+
+    Raises:
+        OSError: the image cannot be encoded in that format, or the file cannot be written (the message names it).
+    """
+    image = np.asarray(image)
+    pixels = cv2.cvtColor(image, cv2.COLOR_RGB2BGR) if image.ndim == 3 else image
+    ok, data = cv2.imencode(Path(path).suffix, pixels)
+    if not ok:
+        raise OSError(f"{os.fspath(path)}: {Path(path).suffix} encoding failed")
+    with open(path, "wb") as file:
+        file.write(data.tobytes())
+
+
+def partial_path(path: str | os.PathLike, pid: int | None = None) -> Path:
+    """The hidden name [`write_atomically`] writes `path` at first: `.<stem>.partial-<pid><suffix>` beside it."""
+    path = Path(path)
+    return path.with_name(f".{path.stem}.partial-{os.getpid() if pid is None else pid}{path.suffix}")
+
+
 def write_atomically(path: str | os.PathLike, write: Callable[[Path], object]) -> None:
     """
-    Writes `path` by `write(temporary)` at a hidden name beside it with the same suffix
-    (`.<stem>.partial-<pid><suffix>`), then renames it into place: a run killed while writing leaves no half-written
-    file under the final name.
+    Writes `path` by `write(temporary)` at a hidden name beside it with the same suffix ([`partial_path`]), then
+    renames it into place: a run killed while writing leaves no half-written file under the final name.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.stem}.partial-{os.getpid()}{path.suffix}")
+    temporary = partial_path(path)
     try:
         write(temporary)
         os.replace(temporary, path)
@@ -273,7 +290,32 @@ def write_atomically(path: str | os.PathLike, write: Callable[[Path], object]) -
         temporary.unlink(missing_ok=True)
 
 
+def process_runs(pid: int) -> bool:
+    """Whether a process of this id runs on this machine (one of another user counts)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_partial_files(path: str | os.PathLike) -> None:
+    """
+    Removes the temporary files of `path` that [`write_atomically`] left behind in a killed run: those of processes
+    that no longer run, so that a run beside this one, writing into the same folder, keeps its own.
+    """
+    path = Path(path)
+    prefix = f".{path.stem}.partial-"
+    for stale in path.parent.glob(f"{glob.escape(prefix)}*{glob.escape(path.suffix)}"):
+        pid = stale.name[len(prefix) : len(stale.name) - len(path.suffix)]
+        if not (pid.isdigit() and process_runs(int(pid))):
+            stale.unlink(missing_ok=True)
+
+
 __all__ = [
+    "IMAGE_SUFFIXES",
     "KITTI_MAX_DISPARITY",
     "DisparityFileError",
     "ImageFileError",
@@ -282,7 +324,11 @@ __all__ = [
     "read_image",
     "read_kitti_disparity",
     "read_pfm",
+    "partial_path",
+    "process_runs",
+    "remove_partial_files",
     "write_atomically",
+    "write_image",
     "write_kitti_disparity",
     "write_pfm",
 ]
