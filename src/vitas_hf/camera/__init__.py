@@ -9,7 +9,9 @@ Stereo cameras: calibration files, rectification, pair checks and point clouds.
   [`read_key_values`]. A baseline outside 1 mm to 10 m or a principal point outside the image warns
   ([`CalibrationWarning`]).
 - `rectification`: [`StereoRectifier`] (OpenCV's `stereoRectify` + `remap`, maps computed once per image size).
-- `pair_check`: [`check_rectified`] (does a pair look rectified and in the right order? ORB matches).
+- `pair_check`: [`check_rectified`] (does a pair look rectified, in the right order and of two different views? ORB
+  matches; a pair it cannot check is inconclusive with a reason, never an error) and its [`PairCheck`], whose
+  `warning(name)` is the line to print.
 - `pointcloud`: [`disparity_to_points`], [`write_ply`], [`read_ply`].
 """
 
@@ -24,16 +26,27 @@ from .calibration import (
 )
 from .entries import read_key_values
 from .formats import KNOWN_FORMATS, OPENCV_SUFFIXES, read_calibration
-from .pair_check import MAX_CHECK_SIZE, MIN_MATCHES, ORB_FEATURES, PairCheck, check_rectified
+from .pair_check import (
+    IDENTICAL_SHARE,
+    MAX_CHECK_SIZE,
+    MIN_CHECK_SIZE,
+    MIN_MATCHES,
+    ORB_FEATURES,
+    PairCheck,
+    PairOutcome,
+    check_rectified,
+)
 from .pointcloud import PlyFileError, disparity_to_points, read_ply, write_ply
 from .rectification import StereoRectifier
 from .text_formats import KITTI_CAMERA_PAIRS
 
 __all__ = [
     "BASELINE_UNITS",
+    "IDENTICAL_SHARE",
     "KITTI_CAMERA_PAIRS",
     "KNOWN_FORMATS",
     "MAX_CHECK_SIZE",
+    "MIN_CHECK_SIZE",
     "MIN_MATCHES",
     "OPENCV_SUFFIXES",
     "ORB_FEATURES",
@@ -42,6 +55,7 @@ __all__ = [
     "CalibrationError",
     "CalibrationWarning",
     "PairCheck",
+    "PairOutcome",
     "PlyFileError",
     "RectifiedCalibration",
     "StereoCalibration",
