@@ -1,10 +1,17 @@
-"""Image, PFM and KITTI disparity reading and writing: round trips and errors on malformed files."""
+"""Image, PFM and KITTI disparity reading and writing: round trips, EXIF orientation, bit depths, errors."""
 
 from __future__ import annotations
+
+import errno
+import os
+import warnings
+from functools import partial
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from PIL import Image, ImageOps
 
 from vitas_hf.data import (
     DisparityFileError,
@@ -15,6 +22,8 @@ from vitas_hf.data import (
     write_kitti_disparity,
     write_pfm,
 )
+from vitas_hf.data import io as io_module
+from vitas_hf.data.io import ImageWarning, file_size, write_atomically, write_image
 
 
 @pytest.fixture
@@ -153,3 +162,102 @@ def test_write_kitti_disparity_warns_how_many_pixels_it_clips(tmp_path, caplog):
     assert len(caplog.records) == 1
     message = caplog.records[0].getMessage()
     assert str(tmp_path / "clips.png") in message and "3 pixel(s) above 255.996 px clipped" in message
+
+
+@pytest.mark.parametrize("orientation", range(1, 9))
+def test_read_image_turns_a_jpeg_upright_by_its_exif_orientation_as_pil_does(tmp_path, orientation):
+    stored = np.zeros((40, 64, 3), np.uint8)
+    stored[:8, :16] = (255, 0, 0)  # a red top-left corner and a green strip down the left: every turn differs
+    stored[:, :4, 1] = 255
+    exif = Image.Exif()
+    exif[0x0112] = orientation
+    Image.fromarray(stored).save(tmp_path / "turned.jpg", exif=exif, quality=95)
+    with Image.open(tmp_path / "turned.jpg") as image:
+        upright = np.asarray(ImageOps.exif_transpose(image).convert("RGB"))
+    assert upright.shape[:2] == ((40, 64) if orientation < 5 else (64, 40))  # the reference does turn it
+    image = read_image(tmp_path / "turned.jpg")
+    assert image.shape == upright.shape and np.abs(image.astype(int) - upright).max() <= 2  # two JPEG decoders
+    assert read_image(tmp_path / "turned.jpg", keep_depth=True).shape == upright.shape
+    assert file_size(tmp_path / "turned.jpg") == upright.shape[:2]
+
+
+def test_read_image_turns_a_png_by_its_exif_chunk(tmp_path, rgb):
+    exif = Image.Exif()
+    exif[0x0112] = 8
+    Image.fromarray(rgb).save(tmp_path / "turned.png", exif=exif)
+    np.testing.assert_array_equal(read_image(tmp_path / "turned.png"), np.rot90(rgb))
+    assert file_size(tmp_path / "turned.png") == (7, 5)
+
+
+def test_read_image_keep_depth_keeps_16_bits_and_gray_and_drops_alpha_with_a_warning(tmp_path, rgb):
+    deep = np.random.default_rng(1).integers(0, 65536, (5, 7), dtype=np.uint16)
+    cv2.imwrite(str(tmp_path / "deep.png"), deep)
+    image = read_image(tmp_path / "deep.png", keep_depth=True)
+    assert image.dtype == np.uint16 and image.shape == (5, 7)
+    np.testing.assert_array_equal(image, deep)
+    alpha = np.full((5, 7, 1), 17, dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "rgba.png"), np.concatenate([cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), alpha], axis=2))
+    with pytest.warns(ImageWarning, match=r"rgba.png: its alpha channel is dropped$"):
+        np.testing.assert_array_equal(read_image(tmp_path / "rgba.png", keep_depth=True), rgb)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the model's reading drops alpha as documented, without a word
+        read_image(tmp_path / "rgba.png")
+
+
+@pytest.mark.parametrize("shape, dtype", [((5, 7), np.uint8), ((5, 7), np.uint16), ((5, 7, 3), np.uint16)])
+def test_write_image_keeps_bit_depth_and_channels(tmp_path, shape, dtype):
+    image = np.random.default_rng(2).integers(0, np.iinfo(dtype).max + 1, shape, dtype=dtype)
+    write_image(tmp_path / "image.png", image)
+    read = read_image(tmp_path / "image.png", keep_depth=True)
+    assert read.dtype == dtype and read.shape == shape
+    np.testing.assert_array_equal(read, image)
+    write_image(tmp_path / "image.tif", image)
+    np.testing.assert_array_equal(read_image(tmp_path / "image.tif", keep_depth=True), image)
+
+
+def test_write_image_refuses_what_it_would_write_wrong(tmp_path):
+    with pytest.raises(ValueError, match=r"deep.jpg: a .jpg file holds 8 bits; write 16-bit images as .png or .tif"):
+        write_image(tmp_path / "deep.jpg", np.zeros((2, 2), np.uint16))
+    with pytest.raises(ValueError, match=r"image.xyz: OpenCV writes no .xyz images"):
+        write_image(tmp_path / "image.xyz", np.zeros((2, 2), np.uint8))
+    with pytest.raises(ValueError, match=r"uint8 or uint16 array, got float32 \(2, 2\)"):
+        write_image(tmp_path / "image.png", np.zeros((2, 2), np.float32))
+    with pytest.raises(ValueError, match=r"got uint8 \(2, 2, 4\)"):
+        write_image(tmp_path / "image.png", np.zeros((2, 2, 4), np.uint8))
+    assert list(tmp_path.iterdir()) == []
+
+
+class FillingFile:
+    """A file on a disk that fills up: the first half of what is written reaches it, then ENOSPC."""
+
+    written: list[Path] = []
+
+    def __init__(self, path, mode):
+        self.file = open(path, mode)  # closed by __exit__
+        FillingFile.written.append(Path(path))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.file.close()
+
+    def write(self, data):
+        self.file.write(data[: len(data) // 2])
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs Linux's /dev/full")
+def test_write_image_on_a_full_disk_raises_and_leaves_no_file_under_the_final_name(tmp_path, monkeypatch):
+    (tmp_path / "full.png").symlink_to("/dev/full")  # every write to it fails as on a full disk
+    with pytest.raises(OSError, match="No space left on device"):
+        write_image(tmp_path / "full.png", np.zeros((2, 2), np.uint8))
+    monkeypatch.setattr(io_module, "open", FillingFile, raising=False)
+    with pytest.raises(OSError, match="No space left on device"):
+        write_atomically(tmp_path / "image.png", partial(write_image, image=np.zeros((2, 2), np.uint8)))
+    monkeypatch.undo()
+    assert FillingFile.written and FillingFile.written[0].name.startswith(".image.partial-")  # half a file was there
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["full.png"]
+    (tmp_path / "folder.png").mkdir()
+    with pytest.raises(IsADirectoryError):
+        write_image(tmp_path / "folder.png", np.zeros((2, 2), np.uint8))

@@ -1,4 +1,7 @@
-"""Rectification of a synthetic unrectified rig: rows aligned, depth kept, maps once per size, Q as OpenCV's."""
+"""
+Rectification of a synthetic unrectified rig: rows aligned, depth kept, maps once per size, Q as OpenCV's, bit depth
+and channels kept.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +16,7 @@ from vitas_hf.camera import (
     check_rectified,
     read_calibration,
 )
+from vitas_hf.data.io import ImageWarning, read_image, write_image
 from vitas_hf.data.synthetic import SyntheticSceneConfig, SyntheticStereoGenerator
 
 HEIGHT, WIDTH = 160, 256
@@ -128,3 +132,25 @@ def test_rectified_calibration_json_round_trips_and_q_matches_opencv(rig, tmp_pa
         flags=cv2.CALIB_ZERO_DISPARITY, alpha=0,
     )[4]  # fmt: skip
     np.testing.assert_allclose(rectified.Q, q, atol=1e-9)
+
+
+def test_16_bit_gray_and_rgba_views_keep_their_depth_through_the_rectifier_and_the_writer(scene, rig, tmp_path):
+    calibration, _ = rig
+    rectifier = StereoRectifier(calibration)
+    gray = cv2.cvtColor(scene.left, cv2.COLOR_RGB2GRAY).astype(np.uint16) * 257
+    cv2.imwrite(str(tmp_path / "gray16.png"), gray)
+    cv2.imwrite(str(tmp_path / "rgba.png"), cv2.cvtColor(scene.left, cv2.COLOR_RGB2BGRA))
+    with pytest.warns(ImageWarning, match="rgba.png: its alpha channel is dropped"):
+        views = {name: read_image(tmp_path / f"{name}.png", keep_depth=True) for name in ("gray16", "rgba")}
+    expected = {"gray16": (np.uint16, (HEIGHT, WIDTH)), "rgba": (np.uint8, (HEIGHT, WIDTH, 3))}
+    for name, view in views.items():
+        rectified, _ = rectifier.rectify(view, view)
+        assert (rectified.dtype, rectified.shape) == expected[name]
+        assert rectified.max() > 255 if name == "gray16" else rectified.max() > 0  # the data, not a blank frame
+        write_image(tmp_path / f"{name}_rectified.png", rectified)
+        read = read_image(tmp_path / f"{name}_rectified.png", keep_depth=True)
+        assert (read.dtype, read.shape) == expected[name]
+        np.testing.assert_array_equal(read, rectified)
+    single = rectifier.rectify(gray[..., None], gray[..., None])[0]
+    assert single.shape == (HEIGHT, WIDTH, 1)  # remap alone returns (H, W)
+    np.testing.assert_array_equal(single[..., 0], rectifier.rectify(gray, gray)[0])

@@ -19,7 +19,7 @@ class StereoRectifier:
 
     ```python
     >>> rectifier = StereoRectifier(read_calibration("stereo.yaml", baseline_unit="mm"))
-    >>> left, right = rectifier.rectify(left, right)  # (H, W, 3) uint8 each, rectified
+    >>> left, right = rectifier.rectify(left, right)  # each (H, W, 3) uint8 (or as given), rectified
     >>> rectifier.rectified_calibration((width, height)).save("rectified_calibration.json")
     ```
 
@@ -109,7 +109,8 @@ class StereoRectifier:
     def rectify(self, left: np.ndarray, right: np.ndarray, what: str = "the pair") -> tuple[np.ndarray, np.ndarray]:
         """
         Rectifies one pair of (H, W) or (H, W, C) images of the same size (bilinear; pixels that fall outside the
-        source are 0). `what` names the pair in errors.
+        source are 0), keeping each view's dtype (uint8, uint16, float32) and shape: a 16-bit grayscale pair stays
+        one. `what` names the pair in errors.
         """
         if left.shape[:2] != right.shape[:2]:
             raise CalibrationError(f"{what}: the views differ in size ({left.shape[:2]} and {right.shape[:2]})")
@@ -117,9 +118,9 @@ class StereoRectifier:
         if views is None:
             return left, right
         return tuple(
-            cv2.remap(image, *views[view][4:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+            cv2.remap(image, *views[view][4:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT).reshape(image.shape)
             for view, image in enumerate((left, right))
-        )
+        )  # remap returns (H, W) for (H, W, 1)
 
     def rectify_points(self, points: np.ndarray, size: tuple[int, int], view: int) -> np.ndarray:
         """

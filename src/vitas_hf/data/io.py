@@ -10,6 +10,7 @@ import io
 import logging
 import os
 import re
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
@@ -52,34 +53,73 @@ def _decode(path: str | os.PathLike, error: type[ValueError]) -> np.ndarray:
     return decoded
 
 
-def read_image(path: str | os.PathLike) -> np.ndarray:
-    """
-    Reads an image as RGB.
+class ImageWarning(UserWarning):
+    """An image was read with a change the caller should know of (an alpha channel dropped)."""
 
-    Grayscale images are repeated to 3 channels, an alpha channel is dropped and 16-bit images are scaled to 8 bits
-    (`round(value / 257)`, so 65535 maps to 255).
+
+_UPRIGHT: dict[int, Callable[[np.ndarray], np.ndarray]] = {
+    2: lambda image: image[:, ::-1],
+    3: lambda image: image[::-1, ::-1],
+    4: lambda image: image[::-1],
+    5: lambda image: image.swapaxes(0, 1),
+    6: lambda image: np.rot90(image, -1),
+    7: lambda image: image.swapaxes(0, 1)[::-1, ::-1],
+    8: lambda image: np.rot90(image, 1),
+}
+"""What turns an image stored with each EXIF orientation (2 to 8; 1 is upright) upright, as PIL's `exif_transpose`."""
+
+
+def _orientation(image: Image.Image) -> int:
+    """
+    The EXIF orientation (1 to 8; 1 upright) of an image opened with PIL, from its header only: a PNG's eXIf chunk is
+    read when it precedes the pixels (to not decode the file twice).
+    """
+    if image.format == "PNG" and "exif" not in image.info:
+        return 1
+    orientation = image.getexif().get(0x0112, 1)
+    return orientation if orientation in _UPRIGHT else 1
+
+
+def read_image(path: str | os.PathLike, keep_depth: bool = False) -> np.ndarray:
+    """
+    Reads an image as RGB, turned upright by its EXIF orientation (JPEG, TIFF, WebP, a PNG's eXIf chunk), as viewers
+    show it. Each view of a pair is turned by its own tag: views turned differently fail the pair's size check.
+
+    By default grayscale images are repeated to 3 channels, an alpha channel is dropped and 16-bit images are scaled
+    to 8 bits (`round(value / 257)`, so 65535 maps to 255): what the model takes. With `keep_depth` the file's bit
+    depth and a grayscale image's single channel are kept (to write rectified views as they came, [`write_image`]),
+    and a dropped alpha channel warns ([`ImageWarning`]); a gray PNG with alpha comes back RGB (OpenCV decodes it so).
 
     Returns:
-        `np.ndarray` of shape (H, W, 3), dtype uint8, RGB.
+        `np.ndarray` of shape (H, W, 3), dtype uint8, RGB; with `keep_depth`, (H, W) gray or (H, W, 3) RGB, uint8 or
+        uint16.
 
     Raises:
         ImageFileError: the file is missing, unreadable or not a supported image.
     """
     image = _decode(path, ImageFileError)
+    if image.dtype not in (np.uint8, np.uint16):
+        raise ImageFileError(f"{os.fspath(path)}: unsupported pixel type {image.dtype} (expected 8 or 16 bits)")
+    if image.ndim == 3 and image.shape[2] not in (1, 3, 4):
+        raise ImageFileError(f"{os.fspath(path)}: unsupported number of channels {image.shape[2]}")
+    try:
+        with Image.open(path) as header:
+            orientation = _orientation(header)
+    except OSError:  # a format OpenCV decodes and PIL does not know (UnidentifiedImageError): no EXIF read
+        orientation = 1
+    if orientation != 1:
+        image = np.ascontiguousarray(_UPRIGHT[orientation](image))
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim == 3:
+        if image.shape[2] == 4 and keep_depth:
+            warnings.warn(f"{os.fspath(path)}: its alpha channel is dropped", ImageWarning, stacklevel=2)
+        image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGB if image.shape[2] == 4 else cv2.COLOR_BGR2RGB)
+    if keep_depth:
+        return image
     if image.dtype == np.uint16:
         image = np.round(image / 257.0).astype(np.uint8)
-    elif image.dtype != np.uint8:
-        raise ImageFileError(f"{os.fspath(path)}: unsupported pixel type {image.dtype} (expected 8 or 16 bits)")
-    if image.ndim == 2:
-        image = image[:, :, None]
-    channels = image.shape[2]
-    if channels == 1:
-        return np.repeat(image, 3, axis=2)
-    if channels == 3:
-        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-    if channels == 4:
-        return cv2.cvtColor(image, cv2.COLOR_BGRA2RGB)
-    raise ImageFileError(f"{os.fspath(path)}: unsupported number of channels {channels}")
+    return np.repeat(image[:, :, None], 3, axis=2) if image.ndim == 2 else image
 
 
 def read_pfm(path: str | os.PathLike) -> np.ndarray:
@@ -221,7 +261,8 @@ def file_size(path: str | os.PathLike) -> tuple[int, int]:
         return read_float_disparity(path)[0].shape
     try:
         with Image.open(path) as image:
-            return image.height, image.width
+            turned = _orientation(image) in (5, 6, 7, 8)  # what read_image turns a quarter turn
+            return (image.width, image.height) if turned else (image.height, image.width)
     except OSError as exc:  # PIL's UnidentifiedImageError is an OSError
         raise ImageFileError(f"{name}: not a readable image ({exc})") from None
 
@@ -257,6 +298,39 @@ def write_kitti_disparity(path: str | os.PathLike, disparity: np.ndarray) -> Non
         file.write(data.tobytes())
 
 
+SIXTEEN_BIT_SUFFIXES = (".png", ".tif", ".tiff")
+"""The image formats [`write_image`] writes 16-bit images in (OpenCV cuts them to 8 bits in the others)."""
+
+
+def write_image(path: str | os.PathLike, image: np.ndarray) -> None:
+    """
+    Writes a (H, W) gray or (H, W, 3) RGB image, uint8 or uint16, in the format of `path`'s suffix and at its bit
+    depth: [`read_image`] with `keep_depth` reads a PNG back as the same array. It writes `path` itself: wrap it in
+    [`write_atomically`] for an output a killed run must not leave half-written.
+
+    Raises:
+        ValueError: `image` is not such an array, `path`'s suffix is no format OpenCV writes, or `image` is 16-bit and
+            `path` not a PNG or TIFF.
+        OSError: the image cannot be encoded in that format, or the file cannot be written (the message names it).
+    """
+    image, suffix = np.asarray(image), os.path.splitext(os.fspath(path))[1].lower()
+    if image.dtype not in (np.uint8, np.uint16) or not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)):
+        raise ValueError(
+            f"write_image expects a (H, W) or (H, W, 3) uint8 or uint16 array, got {image.dtype} {image.shape}"
+        )
+    if image.dtype == np.uint16 and suffix not in SIXTEEN_BIT_SUFFIXES:
+        raise ValueError(
+            f"{os.fspath(path)}: a {suffix or 'suffix-less'} file holds 8 bits; write 16-bit images as .png or .tif"
+        )
+    if not cv2.haveImageWriter(f"image{suffix}"):
+        raise ValueError(f"{os.fspath(path)}: OpenCV writes no {suffix or 'suffix-less'} images")
+    ok, data = cv2.imencode(suffix, cv2.cvtColor(image, cv2.COLOR_RGB2BGR) if image.ndim == 3 else image)
+    if not ok:
+        raise OSError(f"{os.fspath(path)}: {suffix} encoding failed")
+    with open(path, "wb") as file:
+        file.write(data.tobytes())
+
+
 def write_atomically(path: str | os.PathLike, write: Callable[[Path], object]) -> None:
     """
     Writes `path` by `write(temporary)` at a hidden name beside it with the same suffix
@@ -275,14 +349,17 @@ def write_atomically(path: str | os.PathLike, write: Callable[[Path], object]) -
 
 __all__ = [
     "KITTI_MAX_DISPARITY",
+    "SIXTEEN_BIT_SUFFIXES",
     "DisparityFileError",
     "ImageFileError",
+    "ImageWarning",
     "file_size",
     "read_float_disparity",
     "read_image",
     "read_kitti_disparity",
     "read_pfm",
     "write_atomically",
+    "write_image",
     "write_kitti_disparity",
     "write_pfm",
 ]
