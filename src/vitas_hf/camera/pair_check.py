@@ -134,12 +134,10 @@ def _gray_pair(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndar
     for view in (left, right):
         if view.dtype != np.uint8:
             view = np.clip(np.nan_to_num(view * scale), 0, 255).astype(np.uint8)
-        if view.ndim == 3:
-            view = (
-                view[..., 0]
-                if view.shape[2] == 1
-                else cv2.cvtColor(np.ascontiguousarray(view[..., :3]), cv2.COLOR_RGB2GRAY)
-            )
+        if view.ndim == 3 and view.shape[2] == 1:
+            view = view[..., 0]
+        elif view.ndim == 3:
+            view = cv2.cvtColor(np.ascontiguousarray(view[..., :3]), cv2.COLOR_RGB2GRAY)
         views.append(view)
     return views[0], views[1]
 
@@ -189,14 +187,14 @@ def check_rectified(left: np.ndarray, right: np.ndarray) -> PairCheck:
     second = np.float32([right_points[match.trainIdx].pt for match in matches])
     _, inliers = cv2.findFundamentalMat(first, second, cv2.FM_RANSAC, 1.0, 0.999)
     inliers = np.zeros(len(matches), bool) if inliers is None else inliers.ravel().astype(bool)
-    if inliers.sum() < MIN_MATCHES:
+    kept = int(inliers.sum())
+    if kept < MIN_MATCHES:
         return PairCheck(
-            int(inliers.sum()),
-            reason=f"only {inliers.sum()} of {len(matches)} ORB matches fit one epipolar geometry ({MIN_MATCHES} needed)",
+            kept, reason=f"only {kept} of {len(matches)} ORB matches fit one epipolar geometry ({MIN_MATCHES} needed)"
         )
     offsets = (first[inliers] - second[inliers]) / scale
     return PairCheck(
-        int(inliers.sum()),
+        kept,
         float(np.median(np.abs(offsets[:, 1]))),
         float(np.mean(offsets[:, 0] < -1.0)),
         float(np.mean(np.all(np.abs(offsets) <= STILL_OFFSET, axis=1))),
