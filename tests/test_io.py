@@ -164,21 +164,23 @@ def test_write_kitti_disparity_warns_how_many_pixels_it_clips(tmp_path, caplog):
     assert str(tmp_path / "clips.png") in message and "3 pixel(s) above 255.996 px clipped" in message
 
 
+@pytest.mark.parametrize("suffix", [".jpg", ".tif", ".webp"])
 @pytest.mark.parametrize("orientation", range(1, 9))
-def test_read_image_turns_a_jpeg_upright_by_its_exif_orientation_as_pil_does(tmp_path, orientation):
+def test_read_image_turns_an_image_upright_by_its_exif_orientation_as_pil_does(tmp_path, orientation, suffix):
     stored = np.zeros((40, 64, 3), np.uint8)
     stored[:8, :16] = (255, 0, 0)  # a red top-left corner and a green strip down the left: every turn differs
     stored[:, :4, 1] = 255
     exif = Image.Exif()
     exif[0x0112] = orientation
-    Image.fromarray(stored).save(tmp_path / "turned.jpg", exif=exif, quality=95)
-    with Image.open(tmp_path / "turned.jpg") as image:
+    path = tmp_path / f"turned{suffix}"
+    Image.fromarray(stored).save(path, exif=exif, quality=95)
+    with Image.open(path) as image:
         upright = np.asarray(ImageOps.exif_transpose(image).convert("RGB"))
     assert upright.shape[:2] == ((40, 64) if orientation < 5 else (64, 40))  # the reference does turn it
-    image = read_image(tmp_path / "turned.jpg")
+    image = read_image(path)
     assert image.shape == upright.shape and np.abs(image.astype(int) - upright).max() <= 2  # two JPEG decoders
-    assert read_image(tmp_path / "turned.jpg", keep_depth=True).shape == upright.shape
-    assert file_size(tmp_path / "turned.jpg") == upright.shape[:2]
+    assert read_image(path, keep_depth=True).shape == upright.shape
+    assert file_size(path) == upright.shape[:2]
 
 
 def test_read_image_turns_a_png_by_its_exif_chunk(tmp_path, rgb):

@@ -71,10 +71,11 @@ _UPRIGHT: dict[int, Callable[[np.ndarray], np.ndarray]] = {
 
 def _orientation(image: Image.Image) -> int:
     """
-    The EXIF orientation (1 to 8; 1 upright) of an image opened with PIL, from its header only: a PNG's eXIf chunk is
-    read when it precedes the pixels (to not decode the file twice).
+    The EXIF orientation (1 to 8; 1 upright) that decoding leaves to apply to an image opened with PIL, from its
+    header only: a PNG's eXIf chunk is read when it precedes the pixels (to not decode the file twice); a TIFF's is
+    applied by OpenCV's and PIL's decoders themselves (PIL reports the turned size).
     """
-    if image.format == "PNG" and "exif" not in image.info:
+    if image.format == "TIFF" or (image.format == "PNG" and "exif" not in image.info):
         return 1
     orientation = image.getexif().get(0x0112, 1)
     return orientation if orientation in _UPRIGHT else 1
@@ -82,8 +83,8 @@ def _orientation(image: Image.Image) -> int:
 
 def read_image(path: str | os.PathLike, keep_depth: bool = False) -> np.ndarray:
     """
-    Reads an image as RGB, turned upright by its EXIF orientation (JPEG, TIFF, WebP, a PNG's eXIf chunk), as viewers
-    show it. Each view of a pair is turned by its own tag: views turned differently fail the pair's size check.
+    Reads an image as RGB, turned upright by its EXIF orientation (JPEG, WebP, a PNG's eXIf chunk; OpenCV's decoder
+    turns TIFFs), as viewers show it. Each view of a pair is turned by its own tag: views turned differently fail the pair's size check.
 
     By default grayscale images are repeated to 3 channels, an alpha channel is dropped and 16-bit images are scaled
     to 8 bits (`round(value / 257)`, so 65535 maps to 255): what the model takes. With `keep_depth` the file's bit
@@ -261,7 +262,7 @@ def file_size(path: str | os.PathLike) -> tuple[int, int]:
         return read_float_disparity(path)[0].shape
     try:
         with Image.open(path) as image:
-            turned = _orientation(image) in (5, 6, 7, 8)  # what read_image turns a quarter turn
+            turned = _orientation(image) in (5, 6, 7, 8)  # what read_image turns a quarter turn (TIFFs: PIL did)
             return (image.width, image.height) if turned else (image.height, image.width)
     except OSError as exc:  # PIL's UnidentifiedImageError is an OSError
         raise ImageFileError(f"{name}: not a readable image ({exc})") from None
