@@ -70,6 +70,19 @@ class VideoFileError(InputError):
     """A video that cannot be read, or two videos that do not make a stereo pair (frame counts, sizes)."""
 
 
+class InputWarning(UserWarning):
+    """An input that can be used but looks wrong, or was changed on reading; the command line prints it as one line
+    `warning: ...`."""
+
+
+class CalibrationWarning(InputWarning):
+    """A calibration that can be used but looks wrong: an implausible baseline, a principal point off the image."""
+
+
+class ImageWarning(InputWarning):
+    """An image was read with a change the caller should know of (an alpha channel dropped)."""
+
+
 REFUSALS: dict[type[Exception], int] = {UsageError: 2, InputError: 2}
 """Error type -> the exit code of its one-line message; an exception of no type here keeps its traceback (exit 1)."""
 
@@ -90,12 +103,15 @@ def one_line(error: BaseException) -> str:
 __all__ = [
     "REFUSALS",
     "CalibrationError",
+    "CalibrationWarning",
     "CheckpointConversionError",
     "DisparityFileError",
     "ImageFileError",
+    "ImageWarning",
     "ImagePairingError",
     "IncompleteTestSetError",
     "InputError",
+    "InputWarning",
     "ModelFileError",
     "OutputFileError",
     "PlyFileError",

@@ -89,22 +89,9 @@ class PredictCamera:
         return left, right
 
     def _warn_about(self, name: str, left: np.ndarray, right: np.ndarray) -> None:
-        check = check_rectified(left, right)
-        if not check.rectified:
-            remedy = (
-                "the calibration may not be this rig's"
-                if self.rectifier is not None
-                else "pass --calibration FILE to rectify it"
-            )
-            warn(
-                f"{name}: the pair does not look rectified (median vertical offset {check.vertical_offset:.1f} px "
-                f"over {check.matches} ORB matches, more than 1 px); {remedy}"
-            )
-        elif check.swapped:
-            warn(
-                f"{name}: the views look swapped ({100 * check.negative_share:.0f}% of {check.matches} ORB matches "
-                "lie to the right in the right view); swap --left and --right"
-            )
+        message = check_rectified(left, right).warning(name, calibrated=self.rectifier is not None)
+        if message is not None:
+            warn(message)
 
     def complete(self, name: str, result: dict, left: np.ndarray) -> None:
         """Adds depth from the calibration (valid pixels only) and the point cloud to one pipeline result."""

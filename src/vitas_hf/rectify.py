@@ -53,7 +53,9 @@ def rectify_pairs(rectifier: StereoRectifier, outputs: dict[StereoPairFiles, dic
     try:
         for pair, paths in outputs.items():
             try:
-                left, right = rectifier.rectify(read_image(pair.left), read_image(pair.right), str(pair.left))
+                left, right = rectifier.rectify(
+                    read_image(pair.left, keep_depth=True), read_image(pair.right, keep_depth=True), str(pair.left)
+                )
             except InputError as error:  # unreadable images, or not the calibration's size
                 failed.append(pair.name)
                 print(f"failed {pair.name}: {error}", file=sys.stderr)

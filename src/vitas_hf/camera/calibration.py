@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..disparity import disparity_to_depth
-from ..errors import CalibrationError
+from ..errors import CalibrationError, CalibrationWarning
 
 BASELINE_UNITS = {"m": 1.0, "mm": 1e-3}
 """Units of a calibration's translation, in metres."""
@@ -37,10 +37,6 @@ RECTIFIED_TOLERANCE = 1e-6
 PLAUSIBLE_BASELINE = (1e-3, 10.0)
 """The baselines, in metres, of the stereo rigs one meets (a phone's 1 cm to a long-range rig's few metres): outside
 them a calibration is warned about (a translation in mm read as m, or in m read as mm, lands there)."""
-
-
-class CalibrationWarning(UserWarning):
-    """A calibration that can be used but looks wrong: an implausible baseline, a principal point off the image."""
 
 
 @dataclass(frozen=True)

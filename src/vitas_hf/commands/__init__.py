@@ -9,11 +9,15 @@ failed its check), and on any other error, with its traceback.
 
 from __future__ import annotations
 
+import contextlib
 import sys
-from collections.abc import Callable, Sequence
+import warnings
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
-from ..errors import REFUSALS, one_line, refusal_exit_code
+from tqdm import tqdm
+
+from ..errors import REFUSALS, InputWarning, one_line, refusal_exit_code
 from .arguments import ArgumentParser
 from .convert import convert_command_parser
 from .export import export_command_parser
@@ -34,13 +38,31 @@ def build_parser() -> ArgumentParser:
     return parser
 
 
+@contextlib.contextmanager
+def input_warnings_as_lines() -> Iterator[None]:
+    """Within it, an [`~vitas_hf.errors.InputWarning`] prints as one line `warning: ...` (above any progress bar);
+    every other warning as Python shows it."""
+    show_default = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        if issubclass(category, InputWarning):
+            tqdm.write(f"warning: {one_line(message)}", file=sys.stderr)
+        else:
+            show_default(message, category, filename, lineno, file, line)
+
+    with warnings.catch_warnings():
+        warnings.showwarning = show
+        yield
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `vitas-hf` console script; returns the process exit code (see the module docstring)."""
     prog = "vitas-hf"
     try:
         args = build_parser().parse_args(argv)
         prog = args.prog
-        return args.run(args)
+        with input_warnings_as_lines():
+            return args.run(args)
     except tuple(REFUSALS) as error:  # a refusal: one line; any other exception is a bug and keeps its traceback
         print(f"{getattr(error, 'prog', None) or prog}: error: {one_line(error)}", file=sys.stderr)
         return refusal_exit_code(error)
@@ -58,4 +80,4 @@ def run_script(main: Callable[[], object]) -> None:
         sys.exit(refusal_exit_code(error))
 
 
-__all__ = ["COMMANDS", "build_parser", "main", "run_script"]
+__all__ = ["COMMANDS", "build_parser", "main", "input_warnings_as_lines", "run_script"]

@@ -12,7 +12,13 @@ import re
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from ..camera import BASELINE_UNITS
+from ..camera import (
+    BASELINE_UNITS,
+    KITTI_CAMERA_PAIRS,
+    RectifiedCalibration,
+    StereoCalibration,
+    read_calibration,
+)
 from ..errors import UsageError, one_line
 from ..hardware import DTYPE_NAMES
 
@@ -62,9 +68,44 @@ def add_pair_arguments(parser: argparse.ArgumentParser, required: bool = False) 
     )
 
 
-def add_baseline_unit_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
-    """`--baseline-unit`: the unit of T in an OpenCV calibration file."""
-    parser.add_argument("--baseline-unit", choices=sorted(BASELINE_UNITS), help="unit of T in an OpenCV file")
+CALIBRATION_HELP = (
+    "stereo calibration: OpenCV .yaml/.xml/.json (K1, D1, K2, D2, R, T; or stereo_calib's intrinsics.yml with "
+    "--calibration-right extrinsics.yml), ROS camera_info (the left camera's, with --calibration-right), Kalibr "
+    "camchain.yaml, KITTI calib (P2/P3, P_rect_02/03), Middlebury calib.txt or a rectified_calibration.json"
+)
+
+
+def add_calibration_arguments(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup, required: bool = False, help: str = CALIBRATION_HELP
+) -> None:
+    """`--calibration` and the flags that say how to read it: `--calibration-right`, `--kitti-cameras`,
+    `--baseline-unit` (see [`~vitas_hf.camera.read_calibration`])."""
+    parser.add_argument("--calibration", type=Path, required=required, help=help)
+    parser.add_argument(
+        "--calibration-right",
+        type=Path,
+        metavar="FILE",
+        help="the second file of a two-file calibration: the right camera's ROS camera_info, or OpenCV stereo_calib's "
+        "extrinsics.yml",
+    )
+    parser.add_argument(
+        "--kitti-cameras",
+        choices=sorted(KITTI_CAMERA_PAIRS),
+        help="KITTI's camera pair: colour (P2/P3, P_rect_02/03; the default) or grey (P0/P1, P_rect_00/01)",
+    )
+    parser.add_argument(
+        "--baseline-unit",
+        choices=sorted(BASELINE_UNITS),
+        help="unit of T in an OpenCV file (the other formats define theirs and refuse another)",
+    )
+
+
+def read_calibration_arguments(args: argparse.Namespace) -> StereoCalibration | RectifiedCalibration:
+    """The calibration that [`add_calibration_arguments`]'s flags name, read; refuses the file in one line."""
+    with refused_input():  # the user's calibration file
+        return read_calibration(
+            args.calibration, args.baseline_unit, second_path=args.calibration_right, kitti_cameras=args.kitti_cameras
+        )
 
 
 def add_num_iterations_argument(parser: argparse.ArgumentParser) -> None:
@@ -110,10 +151,11 @@ def refused_input(prefix: str = "") -> Iterator[None]:
 
 __all__ = [
     "AUTO_DTYPE",
+    "CALIBRATION_HELP",
     "DTYPE_ALIASES",
     "HUB_ID",
     "ArgumentParser",
-    "add_baseline_unit_argument",
+    "add_calibration_arguments",
     "add_dtype_argument",
     "add_num_iterations_argument",
     "add_pair_arguments",
@@ -122,5 +164,6 @@ __all__ = [
     "positive",
     "positive_float",
     "positive_int",
+    "read_calibration_arguments",
     "refused_input",
 ]

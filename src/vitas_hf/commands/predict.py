@@ -27,7 +27,7 @@ from typing import Any
 
 import torch
 
-from ..camera import StereoRectifier, read_calibration
+from ..camera import StereoRectifier
 from ..consistency import DEFAULT_LR_THRESHOLD
 from ..disparity import check_depth_camera
 from ..errors import UsageError
@@ -41,13 +41,15 @@ from ..submission import BENCHMARKS, check_method_name, find_test_pairs, submiss
 from ..video import plan_video, run_video
 from ..visualization import COLORMAPS, DEFAULT_COLORMAP
 from .arguments import (
-    add_baseline_unit_argument,
+    CALIBRATION_HELP,
+    add_calibration_arguments,
     add_dtype_argument,
     add_num_iterations_argument,
     add_pair_arguments,
     check_model_source,
     positive_float,
     positive_int,
+    read_calibration_arguments,
     refused_input,
 )
 
@@ -122,14 +124,11 @@ def predict_command_parser(subparsers: argparse._SubParsersAction) -> argparse.A
 def add_camera_arguments(parser: argparse.ArgumentParser) -> None:
     """The camera flags of `vitas-hf predict` (see [`~vitas_hf.predict_camera.PredictCamera`])."""
     camera = parser.add_argument_group("camera (see docs/camera.md)")
-    camera.add_argument(
-        "--calibration",
-        type=Path,
-        help="stereo calibration: OpenCV .yaml/.xml/.json (K1, D1, K2, D2, R, T), KITTI calib (P2/P3, P_rect_02/03), "
-        "Middlebury calib.txt or a rectified_calibration.json; unrectified pairs are rectified on the fly, depth uses "
-        "its focal length, baseline and doffs (outputs are in the rectified left camera's frame)",
+    add_calibration_arguments(
+        camera,
+        help=CALIBRATION_HELP + "; unrectified pairs are rectified on the fly, depth uses its focal length, baseline "
+        "and doffs (outputs are in the rectified left camera's frame)",
     )
-    add_baseline_unit_argument(camera)
     camera.add_argument(
         "--lr-check",
         type=float,
@@ -187,9 +186,7 @@ def camera_from_arguments(args: argparse.Namespace) -> PredictCamera:
         raise UsageError(f"--lr-check must be a non-negative number of pixels, got {args.lr_check}")
     rectifier = None
     if args.calibration is not None:
-        with refused_input():  # the user's calibration file
-            calibration = read_calibration(args.calibration, args.baseline_unit)
-        rectifier = StereoRectifier(calibration)
+        rectifier = StereoRectifier(read_calibration_arguments(args))
     return PredictCamera(rectifier, args.lr_check, args.save_ply, args.max_depth, not args.no_pair_check)
 
 

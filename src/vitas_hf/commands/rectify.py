@@ -15,19 +15,18 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..camera import StereoRectifier, read_calibration
+from ..camera import StereoRectifier
 from ..errors import UsageError
 from ..outputs import check_writable
 from ..pairs import pair_arguments
 from ..rectify import plan_rectified_pairs, rectify_pairs
-from .arguments import add_baseline_unit_argument, add_pair_arguments, refused_input
+from .arguments import add_calibration_arguments, add_pair_arguments, read_calibration_arguments
 
 
 def rectify_command_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Adds `vitas-hf rectify` and its flags to `subparsers`."""
     parser = subparsers.add_parser("rectify", help=__doc__.strip().splitlines()[0], description=__doc__)
-    parser.add_argument("--calibration", type=Path, required=True, help="calibration file (see docs/camera.md)")
-    add_baseline_unit_argument(parser)
+    add_calibration_arguments(parser, required=True)
     add_pair_arguments(parser, required=True)
     parser.add_argument("--output", type=Path, required=True, help="folder to write left/, right/ and the JSON into")
     parser.add_argument(
@@ -51,9 +50,7 @@ def rectify_command(args: argparse.Namespace) -> int:
     """
     if not 0 <= args.alpha <= 1:
         raise UsageError(f"--alpha must be between 0 and 1, got {args.alpha}")
-    with refused_input():  # the user's calibration file
-        calibration = read_calibration(args.calibration, args.baseline_unit)
-    rectifier = StereoRectifier(calibration, alpha=args.alpha)
+    rectifier = StereoRectifier(read_calibration_arguments(args), alpha=args.alpha)
     outputs = plan_rectified_pairs(pair_arguments(args.left, args.right), args.output, args.overwrite)
     check_writable(args.output)
     return rectify_pairs(rectifier, outputs, args.output)
