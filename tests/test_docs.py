@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import re
-import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -25,6 +24,7 @@ from tests.helpers.docs import (
     message_pattern,
 )
 from tests.helpers.docs_fixtures import prepare
+from tests.helpers.warm_python import write_client
 
 TEXT_LANGUAGES = frozenset({"", "text"})
 """Fences that hold no code (folder layouts, printed output)."""
@@ -47,35 +47,47 @@ def _runs() -> list:
     ]
 
 
-def _shell_environment(folder: Path) -> dict[str, str]:
-    """
-    The environment of a shell block: this interpreter's `python`, `accelerate` and a `vitas-hf` of this checkout first
-    on PATH, this checkout's package importable, the Hub offline.
-    """
-    bin_dir = folder / ".bin"
-    bin_dir.mkdir()
-    entry_point = bin_dir / "vitas-hf"  # the console script of pyproject.toml, on whichever interpreter runs the tests
-    entry_point.write_text(
-        f'#!/bin/sh\nexec "{sys.executable}" -c "import sys; from vitas_hf.cli import main; sys.exit(main())" "$@"\n'
-    )
-    entry_point.chmod(entry_point.stat().st_mode | stat.S_IXUSR)
-    paths = [str(bin_dir), str(Path(sys.executable).parent), os.environ.get("PATH", "")]
-    python_path = [str(REPOSITORY / "src"), os.environ.get("PYTHONPATH", "")]
+def _environment() -> dict[str, str]:
+    """The environment of a shell block: this checkout's package importable, the Hub offline, no progress bars."""
+    python_path = [str(REPOSITORY / "src"), str(REPOSITORY), os.environ.get("PYTHONPATH", "")]
     return {
         **os.environ,
-        "PATH": os.pathsep.join(paths),
         "PYTHONPATH": os.pathsep.join(filter(None, python_path)),
         "HF_HUB_OFFLINE": "1",
         "TQDM_DISABLE": "1",
     }
 
 
-def _run_shell(block: Block, code: str, folder: Path) -> str:
+@pytest.fixture(scope="module")
+def warm_python(tmp_path_factory) -> Path:
+    """
+    A folder whose `vitas-hf` and `python` run each command in a process forked from a server that has imported the
+    package (`tests/helpers/warm_python.py`): 3-4 s of imports less per command.
+    """
+    folder = tmp_path_factory.mktemp("warm_python")
+    socket_path = folder / "socket"
+    server = subprocess.Popen(
+        [sys.executable, "-m", "tests.helpers.warm_python", str(socket_path)],
+        cwd=REPOSITORY,
+        env=_environment(),
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert server.stdout.readline().strip() == "ready", "the warm Python server did not start"
+    write_client(folder, socket_path)
+    yield folder
+    server.kill()
+    server.wait()
+
+
+def _run_shell(block: Block, code: str, folder: Path, bin_dir: Path) -> str:
     """Runs `code` as one bash script that stops at the first failing command; returns what it printed."""
+    environment = _environment()
+    environment["PATH"] = os.pathsep.join([str(bin_dir), str(Path(sys.executable).parent), environment["PATH"]])
     result = subprocess.run(
         ["bash", "-e", "-o", "pipefail", "-c", code],
         cwd=folder,
-        env=_shell_environment(folder),
+        env=environment,
         capture_output=True,
         text=True,
         timeout=SHELL_TIMEOUT,
@@ -95,12 +107,12 @@ def _run_python(block: Block, code: str) -> None:
 
 
 @pytest.mark.parametrize("block", _runs())
-def test_the_block_runs_as_written(block: Block, tmp_path, monkeypatch):
+def test_the_block_runs_as_written(block: Block, tmp_path, monkeypatch, warm_python):
     placeholders = prepare(tmp_path, block.marker.fixtures, block.id)
     code = block.substituted(placeholders)
     monkeypatch.chdir(tmp_path)
     if block.language in SHELL_LANGUAGES:
-        output = _run_shell(block, code, tmp_path)
+        output = _run_shell(block, code, tmp_path, warm_python)
         for expected in block.marker.values("expect"):
             assert message_pattern(expected).search(output), f"{block.id} did not print {expected!r}:\n{output}"
     else:
