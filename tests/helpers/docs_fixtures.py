@@ -142,6 +142,45 @@ def _videos(folder: Path) -> dict[str, str]:
     return {}
 
 
+def _bad_inputs(folder: Path) -> dict[str, str]:
+    """
+    The bad inputs of docs/troubleshooting.md's table: checkpoints that are not (random bytes, a text file, an empty
+    file, a damaged pickle, a cut zip and pickle, random `.safetensors`, a Lightning file with Python objects), a model
+    folder with cut weights, a BERT folder, an existing export, a 300 x 400 pair, a folder with an unreadable view.
+    """
+    import argparse
+
+    import torch
+    from transformers import BertConfig, BertModel
+
+    rng = np.random.default_rng(5)
+    noise = rng.integers(0, 256, 4096, dtype=np.uint8).tobytes()
+    (folder / "random.bin").write_bytes(noise)
+    (folder / "notes.txt").write_text("not a checkpoint\n")
+    (folder / "empty.pth").write_bytes(b"")
+    (folder / "damaged.pth").write_bytes(b"\x80\x02%" + noise)  # a pickle's protocol opcode, then no opcode
+    (folder / "random.safetensors").write_bytes(noise)
+    weights = {"weight": torch.arange(4096.0)}
+    torch.save(weights, folder / "zip.pth")
+    (folder / "short_zip.pth").write_bytes((folder / "zip.pth").read_bytes()[:300])
+    torch.save(weights, folder / "pickle.pth", _use_new_zipfile_serialization=False)
+    (folder / "short_pickle.pth").write_bytes((folder / "pickle.pth").read_bytes()[:300])
+    torch.save({"state_dict": weights, "hyper_parameters": argparse.Namespace(lr=1e-4)}, folder / "lightning.ckpt")
+    _tiny_model(folder)
+    shutil.copytree(folder / "tiny_model", folder / "truncated")
+    weights_file = folder / "truncated" / "model.safetensors"
+    weights_file.write_bytes(weights_file.read_bytes()[:100])
+    BertModel(BertConfig(hidden_size=32, num_hidden_layers=1, num_attention_heads=2, intermediate_size=64)).save_pretrained(
+        folder / "bert"
+    )
+    (folder / "existing.onnx").write_bytes(b"")
+    write_pair(folder / "large_left.png", folder / "large_right.png", 300, 400, rng)
+    write_pair(folder / "unreadable/left/a.png", folder / "unreadable/right/a.png", HEIGHT, WIDTH, rng)
+    write_pair(folder / "unreadable/left/b.png", folder / "unreadable/right/b.png", HEIGHT, WIDTH, rng)
+    (folder / "unreadable/right/b.png").write_bytes(b"not a png")
+    return {"tiny_model": "tiny_model"}
+
+
 FIXTURES: dict[str, Callable[[Path], dict[str, str]]] = {
     "tiny_model": _tiny_model,
     "fine_tuned_tiny_model": _fine_tuned_tiny_model,
@@ -154,6 +193,7 @@ FIXTURES: dict[str, Callable[[Path], dict[str, str]]] = {
     "released_checkpoint": _released_checkpoint,
     "stereo_rig": _stereo_rig,
     "videos": _videos,
+    "bad_inputs": _bad_inputs,
 }
 """Each fixture a marker may name, with the function that writes it into a folder and returns its placeholders."""
 

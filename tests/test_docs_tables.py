@@ -1,0 +1,158 @@
+"""
+The messages and exit codes the documentation quotes in its tables are the ones produced. A table that quotes them
+(a cell saying `exit code N` or `error:`) declares, in its `docs-test` marker, what produces each row
+(`tests/helpers/docs.py`): a `vitas-hf` command (run here in-process, on the marker's fixtures), `python: EXPRESSION`
+(whose exception is the message), `test: tests/FILE.py[::NAME]` (a test of its own checks it) or `skip: REASON`. The
+row's first quoted text must be in what its producer printed, and its exit code the one stated.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import shlex
+import warnings
+from pathlib import Path
+
+import pytest
+import torch
+
+from tests.helpers.docs import REPOSITORY, Table, document_tables, documents, message_pattern
+from tests.helpers.docs_fixtures import prepare
+
+TABLES = [table for path in documents() for table in document_tables(path)]
+
+QUOTES_MESSAGES = re.compile(r"exit code \d|error:")
+
+KNOWN_DRIFT = {
+    "`vitas-hf predict` a second time": "predict.py's refusal lacks the documented '--skip-existing' hint (issue 42)",
+    "`vitas-hf convert` on a legacy (pickle) `.pth` cut short": "a cut legacy .pth is answered with advice to pass "
+    "--allow-pickle (issue 42, item 5)",
+}
+"""Rows whose documented message the code does not print yet, with why: expected to fail until the code is fixed."""
+
+
+def _producer_of(table: Table, row: tuple[str, ...]) -> str | None:
+    """The producer the table's marker declares for `row` (the declaration whose text starts its first cell)."""
+    matches = [producer for first, producer in table.marker.rows() if row[0].startswith(first)]
+    assert len(matches) <= 1, f"{table.id}: {len(matches)} docs-test rows match {row[0]!r}"
+    return matches[0] if matches else None
+
+
+def _rows() -> list:
+    params = []
+    for table in TABLES:
+        for number, row in enumerate(table.rows):
+            producer = _producer_of(table, row)
+            if producer is None or producer.startswith(("test:", "skip:")):
+                continue
+            drift = next((reason for first, reason in KNOWN_DRIFT.items() if row[0].startswith(first)), None)
+            marks = [pytest.mark.xfail(reason=drift, strict=True)] if drift else []
+            params.append(pytest.param(table, row, producer, id=f"{table.id} row {number + 1}", marks=marks))
+    return params
+
+
+@pytest.fixture(scope="module")
+def table_inputs(tmp_path_factory) -> dict[str, tuple[Path, dict[str, str]]]:
+    """Each table's fixtures, prepared once (every row runs in a folder of its own that links to them)."""
+    prepared = {}
+    for table in TABLES:
+        if table.marker.rows():
+            folder = tmp_path_factory.mktemp("table")
+            prepared[table.id] = folder, prepare(folder, table.marker.fixtures, table.id)
+    return prepared
+
+
+def _vitas_hf(command: str) -> int:
+    """Runs one `vitas-hf ...` command line in this process, as the console script does; returns its exit code."""
+    from vitas_hf.cli import main
+
+    arguments = shlex.split(command)
+    assert arguments[0] == "vitas-hf", f"not a vitas-hf command: {command}"
+    try:
+        return main(arguments[1:])
+    except SystemExit as exit:
+        return exit.code if isinstance(exit.code, int) else 1
+
+
+def _python(expression: str) -> int:
+    """Runs a line of Python with the package's names; an exception is printed as a traceback's last line ends."""
+    import vitas_hf
+
+    namespace = {"torch": torch, **{name: getattr(vitas_hf, name) for name in vitas_hf.__all__}}
+    try:
+        exec(compile(expression, "<docs-test>", "exec"), namespace)
+    except Exception as error:  # noqa: BLE001 - the message is what the table quotes
+        print(f"{type(error).__name__}: {error}")
+        return 1
+    return 0
+
+
+@pytest.mark.parametrize(("table", "row", "producer"), _rows())
+def test_the_row_is_what_its_command_gives(table, row, producer, table_inputs, tmp_path, monkeypatch, capsys, caplog):
+    shared, placeholders = table_inputs[table.id]
+    if "--device cuda" in producer and torch.cuda.is_available():
+        pytest.skip("this row is about a machine without CUDA")
+    for entry in shared.iterdir():
+        (tmp_path / entry.name).symlink_to(entry)
+    monkeypatch.chdir(tmp_path)
+    caplog.set_level(logging.WARNING)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        if producer.startswith("python:"):
+            code = _python(producer.removeprefix("python:").strip())
+        else:
+            for command in producer.format(**placeholders).split(" ; "):
+                code = _vitas_hf(command)
+    captured = capsys.readouterr()
+    output = "\n".join([captured.out, captured.err, caplog.text, *(str(warning.message) for warning in caught)])
+    quoted = re.findall(r"`([^`]+)`", row[1])
+    assert quoted, f"{table.id}: the row {row[0]!r} quotes no message"
+    assert message_pattern(quoted[0]).search(output), f"{row[0]}: expected {quoted[0]!r}, got:\n{output}"
+    stated = re.search(r"exit code (\d+)", row[1])
+    if stated:
+        assert code == int(stated.group(1)), f"{row[0]}: exit code {code}, the table says {stated.group(1)}"
+
+
+def test_every_row_of_a_table_that_quotes_messages_says_what_produces_it():
+    for table in TABLES:
+        if not any(QUOTES_MESSAGES.search(" ".join(row)) for row in table.rows):
+            continue
+        if table.path == "docs/camera.md":  # its error table: tests/test_camera.py, until it carries a marker
+            continue
+        missing = [row[0] for row in table.rows if _producer_of(table, row) is None]
+        assert not missing, f"{table.id}: rows without a docs-test row: producer: {missing}"
+        stale = [first for first, _ in table.marker.rows() if not any(row[0].startswith(first) for row in table.rows)]
+        assert not stale, f"{table.id}: docs-test rows that match no row: {stale}"
+
+
+def test_the_tests_a_table_names_exist():
+    for table in TABLES:
+        for first, producer in table.marker.rows():
+            if not producer.startswith("test:"):
+                continue
+            path, _, name = producer.removeprefix("test:").strip().partition("::")
+            assert (REPOSITORY / path).is_file(), f"{table.id} ({first}): no test file {path}"
+            if name:
+                assert f"def {name}(" in (REPOSITORY / path).read_text(), f"{table.id} ({first}): no test {name}"
+
+
+SUMMARY = re.compile(r"`(N written, M failed[^`]*)`")
+
+
+def test_the_summary_line_quoted_in_inference_md_is_the_one_printed(tmp_path, capsys, monkeypatch):
+    """docs/inference.md's summary format, optional parts in brackets, against what two predict runs print."""
+    quoted = SUMMARY.search((REPOSITORY / "docs/inference.md").read_text()).group(1)
+    placeholders = {"N": r"\d+", "M": r"\d+", "K": r"\d+", "T": r"[\d.]+", "R": r"[\d.]+", "P": r"\d+"}
+    pattern = re.escape(quoted).replace(r"\[", "(?:").replace(r"\]", ")?").replace("<output>", r"\S+")
+    for letter, number in placeholders.items():
+        pattern = re.sub(rf"\b{letter}\b", number.replace("\\", "\\\\"), pattern)
+    prepare(tmp_path, ["tiny_model", "stereo_folders"], "docs/inference.md")
+    monkeypatch.chdir(tmp_path)
+    arguments = "vitas-hf predict --model tiny_model --left data/left --right data/right --output out"
+    assert _vitas_hf(arguments) == 0
+    (tmp_path / "out" / "b_disp.pfm").unlink()
+    assert _vitas_hf(arguments + " --skip-existing") == 0
+    printed = [line for line in capsys.readouterr().out.splitlines() if " written, " in line]
+    assert len(printed) == 2 and all(re.fullmatch(pattern, line) for line in printed), (quoted, printed)
+    assert "1 skipped (done before)" in printed[1]
