@@ -3,7 +3,8 @@ The messages and exit codes the documentation quotes in its tables are the ones 
 (a cell saying `exit code N` or `error:`) declares, in its `docs-test` marker, what produces each row
 (`tests/helpers/docs.py`): a `vitas-hf` command (run here in-process, on the marker's fixtures), `python: EXPRESSION`
 (whose exception is the message), `test: tests/FILE.py[::NAME]` (a test of its own checks it) or `skip: REASON`. The
-row's first quoted text must be in what its producer printed, and its exit code the one stated.
+row's first quoted text must be in what its producer printed, and its exit code the first one the row states (or N,
+where the producer starts with `exit N:`, for a row whose exit code is about another of its cases).
 """
 
 from __future__ import annotations
@@ -14,13 +15,42 @@ import shlex
 import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
-from tests.helpers.docs import REPOSITORY, Table, document_tables, documents, message_pattern
-from tests.helpers.docs_fixtures import prepare
+from tests.helpers.docs import REPOSITORY, Marker, Table, document_tables, documents, message_pattern
+from tests.helpers.docs_fixtures import prepare, write_opencv_calibration
 
-TABLES = [table for path in documents() for table in document_tables(path)]
+MARKERS_KEPT_HERE = {
+    ("docs/camera.md", "input"): """
+fixtures: tiny_model pair camera_inputs
+row: calibration for another image size => vitas-hf predict --model {tiny_model} --calibration calib.txt --left small_left.png --right small_right.png --output o
+row: `R` not a rotation => python: read_calibration(write_opencv_calibration("stereo.yaml", R=np.diag([1.0, 1.0, 0.0])))
+row: zero baseline => python: read_calibration(write_opencv_calibration("stereo.yaml", T=np.zeros((3, 1))))
+row: right camera on the left => python: read_calibration(write_opencv_calibration("stereo.yaml", T=np.array([[60.0], [0], [0]])))
+row: a vertical rig => python: read_calibration(write_opencv_calibration("stereo.yaml", T=np.array([[0.0], [-60], [0]])))
+row: a missing or malformed key => python: read_calibration(write_opencv_calibration("stereo.yaml", K1=None))
+row: an OpenCV file without a unit => python: read_calibration(write_opencv_calibration("stereo.yaml", unit=None))
+row: an unknown file => python: open("notes.txt", "w").write("hello"); read_calibration("notes.txt")
+row: videos of different lengths or sizes => vitas-hf predict --model {tiny_model} --left-video left.mp4 --right-video right.mp4 --output o
+row: a video that cannot be read => exit 2: vitas-hf predict --model {tiny_model} --left-video clip.mp4 --right-video clip.mp4 --output o
+row: an existing PLY => vitas-hf predict --model {tiny_model} --calibration examples/data/motorcycle/calib.txt --save-ply --left examples/data/motorcycle/im0.png --right examples/data/motorcycle/im1.png --output out
+row: `--save-ply` without `--calibration` => vitas-hf predict --model {tiny_model} --save-ply --left left.png --right right.png --output o
+""",
+}
+"""
+The markers of tables in documents another change is rewriting (docs/camera.md), by document and first header
+cell, in the syntax of a marker in the document: to be moved there.
+"""
+
+
+def _with_kept_marker(table: Table) -> Table:
+    kept = MARKERS_KEPT_HERE.get((table.path, table.header[0]))
+    return Table(table.path, table.line, table.header, table.rows, Marker.parse(kept, table.id)) if kept else table
+
+
+TABLES = [_with_kept_marker(table) for path in documents() for table in document_tables(path)]
 
 QUOTES_MESSAGES = re.compile(r"exit code \d|error:")
 
@@ -78,8 +108,11 @@ def _vitas_hf(command: str) -> int:
 def _python(expression: str) -> int:
     """Runs a line of Python with the package's names; an exception is printed as a traceback's last line ends."""
     import vitas_hf
+    from vitas_hf.camera import read_calibration
 
-    namespace = {"torch": torch, **{name: getattr(vitas_hf, name) for name in vitas_hf.__all__}}
+    namespace = {name: getattr(vitas_hf, name) for name in vitas_hf.__all__}
+    namespace |= {"np": np, "torch": torch, "read_calibration": read_calibration}
+    namespace |= {"write_opencv_calibration": write_opencv_calibration}
     try:
         exec(compile(expression, "<docs-test>", "exec"), namespace)
     except Exception as error:  # noqa: BLE001 - the message is what the table quotes
@@ -91,6 +124,8 @@ def _python(expression: str) -> int:
 @pytest.mark.parametrize(("table", "row", "producer"), _rows())
 def test_the_row_is_what_its_command_gives(table, row, producer, table_inputs, tmp_path, monkeypatch, capsys, caplog):
     shared, placeholders = table_inputs[table.id]
+    stated = re.match(r"exit (\d+): ", producer)
+    producer = producer[stated.end() :] if stated else producer
     if "--device cuda" in producer and torch.cuda.is_available():
         pytest.skip("this row is about a machine without CUDA")
     for entry in shared.iterdir():
@@ -109,7 +144,7 @@ def test_the_row_is_what_its_command_gives(table, row, producer, table_inputs, t
     quoted = re.findall(r"`([^`]+)`", row[1])
     assert quoted, f"{table.id}: the row {row[0]!r} quotes no message"
     assert message_pattern(quoted[0]).search(output), f"{row[0]}: expected {quoted[0]!r}, got:\n{output}"
-    stated = re.search(r"exit code (\d+)", row[1])
+    stated = stated or re.search(r"exit code (\d+)", row[1])
     if stated:
         assert code == int(stated.group(1)), f"{row[0]}: exit code {code}, the table says {stated.group(1)}"
 
@@ -117,8 +152,6 @@ def test_the_row_is_what_its_command_gives(table, row, producer, table_inputs, t
 def test_every_row_of_a_table_that_quotes_messages_says_what_produces_it():
     for table in TABLES:
         if not any(QUOTES_MESSAGES.search(" ".join(row)) for row in table.rows):
-            continue
-        if table.path == "docs/camera.md":  # its error table: tests/test_camera.py, until it carries a marker
             continue
         missing = [row[0] for row in table.rows if _producer_of(table, row) is None]
         assert not missing, f"{table.id}: rows without a docs-test row: producer: {missing}"

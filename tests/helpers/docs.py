@@ -208,11 +208,17 @@ def document_tables(path: Path) -> list[Table]:
     """The tables of one document outside code blocks: a header row, a rule row (`|---|`), then rows."""
     relative = path.relative_to(REPOSITORY).as_posix()
     lines = path.read_text().splitlines()
-    in_code = {line for block in document_blocks(path) for line in range(block.line, block.line + block.code.count("\n") + 2)}
+    in_code = {
+        line for block in document_blocks(path) for line in range(block.line, block.line + block.code.count("\n") + 2)
+    }
     tables, index = [], 0
     while index + 1 < len(lines):
         header, rule = lines[index], lines[index + 1]
-        if index + 1 in in_code or not header.lstrip().startswith("|") or not re.fullmatch(r"\s*\|[\s:|-]+\|\s*", rule):
+        if (
+            index + 1 in in_code
+            or not header.lstrip().startswith("|")
+            or not re.fullmatch(r"\s*\|[\s:|-]+\|\s*", rule)
+        ):
             index += 1
             continue
         end = index + 2

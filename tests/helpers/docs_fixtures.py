@@ -15,10 +15,9 @@ import numpy as np
 
 from tests.helpers import official_fixture, tiny_model, write_lightning_checkpoint
 from tests.helpers.dataset_writers import write_folder, write_kitti, write_pair
-
 from tests.helpers.docs import REPOSITORY
 
-__all__ = ["FIXTURES", "LINKED", "prepare", "workspace"]
+__all__ = ["FIXTURES", "LINKED", "prepare", "workspace", "write_opencv_calibration"]
 
 HEIGHT, WIDTH = 96, 160
 """The size of the fixtures' image pairs: small, and not a multiple of 64, as users' pairs are not."""
@@ -138,7 +137,7 @@ def _videos(folder: Path) -> dict[str, str]:
     rights = [np.roll(frame, -4, axis=1) for frame in lefts]
     _write_video(folder / "left.mp4", lefts)
     _write_video(folder / "right.mp4", rights)
-    _write_video(folder / "rig.mp4", [np.concatenate(views, axis=1) for views in zip(lefts, rights)])
+    _write_video(folder / "rig.mp4", [np.concatenate(views, axis=1) for views in zip(lefts, rights, strict=True)])
     return {}
 
 
@@ -170,15 +169,48 @@ def _bad_inputs(folder: Path) -> dict[str, str]:
     shutil.copytree(folder / "tiny_model", folder / "truncated")
     weights_file = folder / "truncated" / "model.safetensors"
     weights_file.write_bytes(weights_file.read_bytes()[:100])
-    BertModel(BertConfig(hidden_size=32, num_hidden_layers=1, num_attention_heads=2, intermediate_size=64)).save_pretrained(
-        folder / "bert"
-    )
+    BertModel(
+        BertConfig(hidden_size=32, num_hidden_layers=1, num_attention_heads=2, intermediate_size=64)
+    ).save_pretrained(folder / "bert")
     (folder / "existing.onnx").write_bytes(b"")
     write_pair(folder / "large_left.png", folder / "large_right.png", 300, 400, rng)
     write_pair(folder / "unreadable/left/a.png", folder / "unreadable/right/a.png", HEIGHT, WIDTH, rng)
     write_pair(folder / "unreadable/left/b.png", folder / "unreadable/right/b.png", HEIGHT, WIDTH, rng)
     (folder / "unreadable/right/b.png").write_bytes(b"not a png")
     return {"tiny_model": "tiny_model"}
+
+
+def write_opencv_calibration(path: str | Path, unit: str | None = "mm", **entries) -> Path:
+    """An OpenCV `stereoCalibrate` file of a side-by-side rig 60 mm wide; `entries` replace its keys (None: left out)."""
+    matrix = np.array([[500.0, 0, 80], [0, 500.0, 48], [0, 0, 1]])
+    values = {"K1": matrix, "D1": np.zeros(5), "K2": matrix, "D2": np.zeros(5), "R": np.eye(3)}
+    values |= {"T": np.array([[-60.0], [0], [0]]), **entries}
+    storage = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    for key, value in values.items():
+        if value is not None:
+            storage.write(key, value)
+    if unit:
+        storage.write("baseline_unit", unit)
+    storage.release()
+    return Path(path)
+
+
+def _camera_inputs(folder: Path) -> dict[str, str]:
+    """
+    The bad inputs of docs/camera.md's table: a 48 x 32 pair (`small_left.png`), Motorcycle's `calib.txt`, videos of
+    120 and 118 frames (`left.mp4`, `right.mp4`), a file that is no video (`clip.mp4`), an existing `out/im0.ply`;
+    the producers write the calibration files ([`write_opencv_calibration`]).
+    """
+    rng = np.random.default_rng(6)
+    write_pair(folder / "small_left.png", folder / "small_right.png", 32, 48, rng)
+    frame = rng.integers(0, 256, (32, 48, 3), dtype=np.uint8)
+    _write_video(folder / "left.mp4", [frame] * 120)
+    _write_video(folder / "right.mp4", [frame] * 118)
+    shutil.copy(REPOSITORY / "examples/data/motorcycle/calib.txt", folder / "calib.txt")
+    (folder / "clip.mp4").write_bytes(b"not a video")
+    (folder / "out").mkdir()
+    (folder / "out" / "im0.ply").write_bytes(b"ply\n")
+    return {}
 
 
 FIXTURES: dict[str, Callable[[Path], dict[str, str]]] = {
@@ -194,6 +226,7 @@ FIXTURES: dict[str, Callable[[Path], dict[str, str]]] = {
     "stereo_rig": _stereo_rig,
     "videos": _videos,
     "bad_inputs": _bad_inputs,
+    "camera_inputs": _camera_inputs,
 }
 """Each fixture a marker may name, with the function that writes it into a folder and returns its placeholders."""
 
