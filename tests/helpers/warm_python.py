@@ -78,8 +78,7 @@ def _run(request: dict, streams: list[int]) -> int:
 
 def serve(socket_path: str) -> None:
     """Imports the package, then forks one process per request, one at a time, and answers with its exit code."""
-    import vitas_hf.cli  # noqa: F401 - the imports every command would pay for
-    from vitas_hf import conversion, export, predict, rectify  # noqa: F401
+    import vitas_hf.cli  # noqa: F401 - torch, transformers and the package: the imports every command pays for
 
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
     listener.bind(socket_path)
