@@ -1,8 +1,9 @@
 """
 The documentation runs as written: every Python block and shell block of README.md, docs/*.md and the model card is
-run here (Python in this process, shell commands in a `bash` subprocess, as a user types them), in a folder of its
-own, on the inputs and with the substitutions its `docs-test` marker declares (`tests/helpers/docs.py`); a block that
-cannot run here says why in its marker, and a runnable block that is neither run nor marked fails.
+run here (Python in this process; a shell block as one `bash` script, whose `vitas-hf` and `python SCRIPT` commands
+are processes forked from a Python that imported the package already, `tests/helpers/warm_python.py`), in a folder
+of its own, on the inputs and with the substitutions its `docs-test` marker declares (`tests/helpers/docs.py`); a
+block that cannot run here says why in its marker. The tests the docs name as evidence must exist.
 """
 
 from __future__ import annotations
@@ -142,3 +143,22 @@ def test_commands_are_in_fenced_blocks(path: Path):
     for block in document_blocks(path):
         text = text.replace(block.code, "")
     assert not INDENTED_COMMAND.search(text), f"{path.name}: a command in an indented block; fence it (```bash)"
+
+
+TEST_REFERENCE = re.compile(r"(tests/[\w/]+\.py)(?:::(\w+))?|`(test_\w+)`")
+
+
+def test_the_tests_the_docs_name_exist():
+    """Every `tests/FILE.py`, `tests/FILE.py::NAME` and `` `test_NAME` `` the docs give as evidence is there."""
+    sources = "\n".join(path.read_text() for path in (REPOSITORY / "tests").rglob("*.py"))
+    missing = []
+    for path in documents():
+        for match in TEST_REFERENCE.finditer(path.read_text()):
+            file, name, bare = match.groups()
+            if file and not (REPOSITORY / file).is_file():
+                missing.append(file)
+            elif (file and name and f"def {name}(" not in (REPOSITORY / file).read_text()) or (
+                bare and f"def {bare}(" not in sources
+            ):
+                missing.append(match.group(0))
+    assert not missing, f"the docs name tests that do not exist: {missing}"
