@@ -33,6 +33,13 @@ row: a vertical rig => python: read_calibration(write_opencv_calibration("stereo
 row: a missing or malformed key => python: read_calibration(write_opencv_calibration("stereo.yaml", K1=None))
 row: an OpenCV file without a unit => python: read_calibration(write_opencv_calibration("stereo.yaml", unit=None))
 row: an unknown file => python: open("notes.txt", "w").write("hello"); read_calibration("notes.txt")
+row: a file the parser cannot read => test: tests/camera/test_formats.py::test_files_opencv_cannot_parse_are_one_line_errors_naming_the_file
+row: a unit the format contradicts => python: read_calibration("calib.txt", baseline_unit="m")
+row: a lone ROS `camera_info` => test: tests/camera/test_formats.py::test_formats_not_supported_are_named_in_their_refusal
+row: ROS files of different sizes => test: tests/camera/test_formats.py::test_every_image_size_a_calibration_states_is_enforced
+row: a format that is not supported => test: tests/camera/test_formats.py::test_formats_not_supported_are_named_in_their_refusal
+row: a second file with a one-file format => python: open("extrinsics.yml", "w").write("%YAML:1.0"); read_calibration("calib.txt", second_path="extrinsics.yml")
+row: an implausible baseline, a principal point => test: tests/camera/test_calibration.py::test_an_implausible_baseline_warns_and_a_plausible_one_does_not
 row: videos of different lengths or sizes => vitas-hf predict --model {tiny_model} --left-video left.mp4 --right-video right.mp4 --output o
 row: a video that cannot be read => exit 2: vitas-hf predict --model {tiny_model} --left-video clip.mp4 --right-video clip.mp4 --output o
 row: an existing PLY => vitas-hf predict --model {tiny_model} --calibration examples/data/motorcycle/calib.txt --save-ply --left examples/data/motorcycle/im0.png --right examples/data/motorcycle/im1.png --output out

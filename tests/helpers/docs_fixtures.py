@@ -145,7 +145,8 @@ def _bad_inputs(folder: Path) -> dict[str, str]:
     """
     The bad inputs of docs/troubleshooting.md's table: checkpoints that are not (random bytes, a text file, an empty
     file, a damaged pickle, a cut zip and pickle, random `.safetensors`, a Lightning file with Python objects), a model
-    folder with cut weights, a BERT folder, an existing export, a 300 x 400 pair, a folder with an unreadable view.
+    folder with cut weights, a BERT folder, an existing export, an empty calibration file and Motorcycle's `calib.txt`,
+    a 300 x 400 pair, a folder with an unreadable view.
     """
     import argparse
 
@@ -173,6 +174,8 @@ def _bad_inputs(folder: Path) -> dict[str, str]:
         BertConfig(hidden_size=32, num_hidden_layers=1, num_attention_heads=2, intermediate_size=64)
     ).save_pretrained(folder / "bert")
     (folder / "existing.onnx").write_bytes(b"")
+    (folder / "empty.yaml").write_bytes(b"")
+    shutil.copy(REPOSITORY / "examples/data/motorcycle/calib.txt", folder / "calib.txt")
     write_pair(folder / "large_left.png", folder / "large_right.png", 300, 400, rng)
     write_pair(folder / "unreadable/left/a.png", folder / "unreadable/right/a.png", HEIGHT, WIDTH, rng)
     write_pair(folder / "unreadable/left/b.png", folder / "unreadable/right/b.png", HEIGHT, WIDTH, rng)
