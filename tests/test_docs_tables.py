@@ -62,7 +62,6 @@ TABLES = [_with_kept_marker(table) for path in documents() for table in document
 QUOTES_MESSAGES = re.compile(r"exit code \d|error:")
 
 KNOWN_DRIFT = {
-    "`vitas-hf predict` a second time": "predict.py's refusal lacks the documented '--skip-existing' hint (issue 42)",
     "`vitas-hf convert` on a legacy (pickle) `.pth` cut short": "a cut legacy .pth is answered with advice to pass "
     "--allow-pickle (issue 42, item 5)",
 }

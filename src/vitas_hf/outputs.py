@@ -46,9 +46,15 @@ def output_paths(name: str, output: Path, save_npy: bool, with_depth: bool) -> d
     return paths
 
 
-def check_outputs(paths: Iterable[Path], inputs: set[Path], overwrite: bool) -> None:
+OVERWRITE_REMEDY = "pass --overwrite"
+"""What the refusal of existing outputs tells a user to do; `vitas-hf predict` adds its `--skip-existing`."""
+RESUME_REMEDY = "pass --overwrite, or --skip-existing to resume"
+
+
+def check_outputs(paths: Iterable[Path], inputs: set[Path], overwrite: bool, remedy: str = OVERWRITE_REMEDY) -> None:
     """
-    Refuses outputs that would replace an input (`inputs`: resolved paths), or existing files without `overwrite`.
+    Refuses outputs that would replace an input (`inputs`: resolved paths), or existing files without `overwrite`
+    (saying `remedy`).
 
     Raises:
         OutputFileError: naming the files.
@@ -59,7 +65,7 @@ def check_outputs(paths: Iterable[Path], inputs: set[Path], overwrite: bool) -> 
         raise OutputFileError(f"outputs would replace input images: {listing(clobbered)}")
     existing = [path for path in paths if path.exists()]
     if existing and not overwrite:
-        raise OutputFileError(f"refusing to overwrite {listing(existing)} (pass --overwrite)")
+        raise OutputFileError(f"refusing to overwrite {listing(existing)} ({remedy})")
 
 
 def plan_outputs(
@@ -68,6 +74,7 @@ def plan_outputs(
     inputs: Iterable[Path],
     overwrite: bool,
     extra: Sequence[Path] = (),
+    remedy: str = OVERWRITE_REMEDY,
 ) -> list[dict[str, Path]]:
     """
     The output files of each of `names` by kind, `files(name, index)`, checked with [`check_outputs`] together with
@@ -75,7 +82,7 @@ def plan_outputs(
     """
     planned = [files(name, index) for index, name in enumerate(names)]
     paths = [*extra, *(path for paths in planned for path in paths.values())]
-    check_outputs(paths, {Path(path).resolve() for path in inputs}, overwrite)
+    check_outputs(paths, {Path(path).resolve() for path in inputs}, overwrite, remedy)
     return planned
 
 
@@ -163,6 +170,8 @@ def check_writable(folder: Path) -> None:
 
 
 __all__ = [
+    "OVERWRITE_REMEDY",
+    "RESUME_REMEDY",
     "MAX_LISTED",
     "Writer",
     "check_outputs",

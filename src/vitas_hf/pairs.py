@@ -15,7 +15,7 @@ from pathlib import Path
 from .data.io import IMAGE_SUFFIXES
 from .data.views import KITTI_FOLDERS, SCENE_VIEWS
 from .errors import ImagePairingError, OutputFileError
-from .outputs import listing, plan_outputs
+from .outputs import OVERWRITE_REMEDY, listing, plan_outputs
 
 GLOB_CHARACTERS = frozenset("*?[")
 
@@ -121,6 +121,7 @@ def plan_pair_outputs(
     files: Callable[[str, int], dict[str, Path]],
     overwrite: bool,
     extra: Sequence[Path] = (),
+    remedy: str = OVERWRITE_REMEDY,
 ) -> dict[StereoPairFiles, dict[str, Path]]:
     """
     Each pair's output files by kind, `files(name, index)`: refused ([`OutputFileError`]) where two pairs share a
@@ -128,7 +129,7 @@ def plan_pair_outputs(
     """
     check_unique_names(pairs)
     inputs = [path for pair in pairs for path in (pair.left, pair.right)]
-    planned = plan_outputs([pair.name for pair in pairs], files, inputs, overwrite, extra)
+    planned = plan_outputs([pair.name for pair in pairs], files, inputs, overwrite, extra, remedy)
     return dict(zip(pairs, planned, strict=True))
 
 

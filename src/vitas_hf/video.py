@@ -25,7 +25,7 @@ from .data.io import partial_path, read_image, read_pfm, remove_partial_files
 from .disparity import valid_disparity_mask
 from .errors import OutputFileError, VideoFileError
 from .memory import InsufficientMemoryError
-from .outputs import completed, plan_outputs, remove_partial_outputs
+from .outputs import RESUME_REMEDY, completed, plan_outputs, remove_partial_outputs
 from .predict import PredictOptions, write_outputs
 from .predict_camera import PredictCamera
 from .visualization import MAX_DISPARITY_PERCENTILE, colorize_disparity
@@ -145,7 +145,7 @@ def plan_video(
     names = [f"{video.name}_{index:06d}" for index in range(video.frame_count)]
     movie = output / MOVIE_NAME
     try:
-        frame_outputs = plan_outputs(names, files, video.sources, overwrite or skip_existing, extra=[movie])
+        frame_outputs = plan_outputs(names, files, video.sources, overwrite or skip_existing, [movie], RESUME_REMEDY)
     except OutputFileError:
         video.close()
         raise

@@ -31,7 +31,7 @@ from ..camera import StereoRectifier
 from ..consistency import DEFAULT_LR_THRESHOLD
 from ..disparity import check_depth_camera
 from ..errors import UsageError
-from ..outputs import check_writable
+from ..outputs import RESUME_REMEDY, check_writable
 from ..pairs import StereoPairFiles, pair_arguments, pair_dataset, plan_pair_outputs
 from ..predict import PredictOptions, load_pipeline, prediction_files, report, run_pairs, share_pairs
 from ..predict_camera import PredictCamera
@@ -281,7 +281,9 @@ def predict_command(args: argparse.Namespace) -> int:
         check_writable(args.output)
         return run_video(plan, load_stereo(args), camera, options)
     pairs = find_pairs(args)
-    outputs = plan_pair_outputs(pairs, output_files(args, camera), args.overwrite or args.skip_existing)
+    outputs = plan_pair_outputs(
+        pairs, output_files(args, camera), args.overwrite or args.skip_existing, remedy=RESUME_REMEDY
+    )
     state = launched_state()  # several processes: each runs its share of the pairs
     check_writable(args.output)
     mine, skipped = share_pairs(outputs, args.skip_existing, state)
