@@ -10,6 +10,7 @@ from .metrics import StereoMetrics
 from .modeling_vitastereo import ViTAStereoModel, ViTAStereoOutput, ViTAStereoPreTrainedModel
 from .pipeline_stereo_matching import StereoMatchingPipeline
 from .visualization import colorize_disparity
+from .warm_start import VideoWarmStart
 
 AutoConfig.register(ViTAStereoConfig.model_type, ViTAStereoConfig, exist_ok=True)
 AutoModel.register(ViTAStereoConfig, ViTAStereoModel, exist_ok=True)
@@ -31,6 +32,7 @@ __all__ = [
     "ViTAStereoPreTrainedModel",
     "StereoMatchingPipeline",
     "StereoMetrics",
+    "VideoWarmStart",
     "colorize_disparity",
     "disparity_to_depth",
 ]

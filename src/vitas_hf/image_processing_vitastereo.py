@@ -370,6 +370,41 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
         data["resized_sizes"] = torch.tensor(sizes, dtype=torch.int64)
         return BatchFeature(data=data, tensor_type=return_tensors)
 
+    def prepare_initial_disparity(
+        self,
+        disparities: Sequence[torch.Tensor | np.ndarray],
+        original_sizes: torch.Tensor | Sequence[Sequence[int]],
+        resized_sizes: torch.Tensor | Sequence[Sequence[int]],
+        pad_size: tuple[int, int],
+    ) -> torch.Tensor:
+        """
+        The inverse of [`~ViTAStereoImageProcessor.post_process_disparity`] for a warm start: disparity maps at the
+        original image sizes, resized as [`~ViTAStereoImageProcessor.preprocess`] resized their pairs (values scaled
+        by the change of width) and padded by repeating their last row and column, as the model's
+        `initial_disparity` takes them.
+
+        Args:
+            disparities: per pair, an (H, W) map in pixels of the original image.
+            original_sizes, resized_sizes: `preprocess`'s sizes of the batch.
+            pad_size: (Hp, Wp) of its `pixel_values_left`.
+
+        Returns:
+            (B, Hp, Wp) float32.
+        """
+        originals = _as_size_list(original_sizes, "original_sizes", len(disparities))
+        resized = _as_size_list(resized_sizes, "resized_sizes", len(disparities))
+        maps = []
+        for index, (disparity, original, size) in enumerate(zip(disparities, originals, resized, strict=True)):
+            disparity = torch.as_tensor(disparity, dtype=torch.float32)
+            if tuple(disparity.shape) != original:
+                raise ValueError(
+                    f"initial_disparity {index} has shape {tuple(disparity.shape)}, its pair is {original[0]}x{original[1]}"
+                )
+            disparity = _resize(disparity[None, None], size, "bilinear") * (size[1] / original[1])
+            padding = (0, pad_size[1] - size[1], 0, pad_size[0] - size[0])
+            maps.append(F.pad(disparity, padding, mode="replicate")[0, 0])
+        return torch.stack(maps)
+
     def post_process_disparity(
         self,
         outputs: ModelOutput | torch.Tensor,

@@ -20,6 +20,10 @@ from .configuration_vitastereo import ViTAStereoConfig
 from .interpolation import resize_bilinear
 
 BACKBONE_STRIDE = 16  # the images are resized so that patch tokens land at 1/16 of the input
+AUTO_ITERATIONS = "auto"
+DEFAULT_TOLERANCE = 0.1
+"""`num_iterations="auto"`'s default tolerance, in full-resolution pixels (see docs/performance.md, "Adaptive
+iterations", for how it was chosen)."""
 
 
 @dataclass
@@ -45,6 +49,14 @@ class ViTAStereoOutput(ModelOutput):
             The adapter's left pyramid at 1/4, 1/8, 1/16 and 1/32, each `(batch_size, sdm_channels[i], h_i, w_i)`.
         feature_pyramid_right (`tuple(torch.FloatTensor)`, *optional*, returned with `output_hidden_states=True`):
             The same for the right view.
+        iterations_used (`torch.LongTensor` of shape `(batch_size,)`, *optional*, returned with
+            `num_iterations="auto"`):
+            The refinement steps each pair ran at the back end's finest scale before it converged (or reached
+            `max_iterations`).
+        first_update (`torch.FloatTensor` of shape `(batch_size,)`, *optional*, returned with `num_iterations="auto"`
+            or an `initial_disparity`):
+            How far each pair's first refinement step moved it ([`~vitas_hf.backends.base.update_size`], pixels);
+            large after a warm start where the scene changed ([`~vitas_hf.warm_start.VideoWarmStart`]).
     """
 
     loss: torch.FloatTensor | None = None
@@ -54,6 +66,8 @@ class ViTAStereoOutput(ModelOutput):
     backbone_feature_maps: tuple[torch.FloatTensor, ...] | None = None
     feature_pyramid_left: tuple[torch.FloatTensor, ...] | None = None
     feature_pyramid_right: tuple[torch.FloatTensor, ...] | None = None
+    iterations_used: torch.LongTensor | None = None
+    first_update: torch.FloatTensor | None = None
 
 
 def _outliving_graph_replays(call):
@@ -222,7 +236,12 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         return self
 
     def _check_inputs(
-        self, left: torch.Tensor, right: torch.Tensor, labels: torch.Tensor | None, sizes: dict[str, torch.Tensor]
+        self,
+        left: torch.Tensor,
+        right: torch.Tensor,
+        labels: torch.Tensor | None,
+        sizes: dict[str, torch.Tensor],
+        initial_disparity: torch.Tensor | None = None,
     ) -> None:
         for name, images in (("pixel_values_left", left), ("pixel_values_right", right)):
             if images.ndim != 4 or images.shape[1] != 3:
@@ -238,11 +257,14 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
                 f"input height and width must be multiples of {multiple} (config.padding_multiple), got "
                 f"{height}x{width}; ViTAStereoImageProcessor pads images to it"
             )
-        if labels is not None and labels.shape != (left.shape[0], height, width):
-            raise ValueError(
-                f"labels must have shape (batch_size, height, width) = {(left.shape[0], height, width)}, "
-                f"got {tuple(labels.shape)}"
-            )
+        for name, disparity in (("labels", labels), ("initial_disparity", initial_disparity)):
+            if disparity is not None and disparity.shape != (left.shape[0], height, width):
+                raise ValueError(
+                    f"{name} must have shape (batch_size, height, width) = {(left.shape[0], height, width)}, "
+                    f"got {tuple(disparity.shape)}"
+                )
+        if initial_disparity is not None and not torch.isfinite(initial_disparity).all():
+            raise ValueError("initial_disparity must be finite everywhere (fill unknown pixels before a warm start)")
         for name, value in sizes.items():
             if value is None:
                 continue
@@ -262,21 +284,26 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         self,
         pixel_values_left: torch.Tensor,
         pixel_values_right: torch.Tensor,
-        num_iterations: int | None = None,
+        num_iterations: int | str | None = None,
         labels: torch.Tensor | None = None,
         output_disparity_predictions: bool | None = None,
         output_hidden_states: bool | None = None,
         original_sizes: torch.Tensor | None = None,
         resized_sizes: torch.Tensor | None = None,
+        max_iterations: int | None = None,
+        tolerance: float | None = None,
+        initial_disparity: torch.Tensor | None = None,
     ) -> ViTAStereoOutput:
         r"""
         pixel_values_left (`torch.FloatTensor` of shape `(batch_size, 3, height, width)`):
             Normalised left images; height and width multiples of `config.padding_multiple`.
         pixel_values_right (`torch.FloatTensor` of shape `(batch_size, 3, height, width)`):
             Normalised right images, same shape.
-        num_iterations (`int`, *optional*):
+        num_iterations (`int` or `"auto"`, *optional*):
             The back end's refinement steps at its finest scale (IGEV's GRU iterations; see each back end);
             defaults to `config.train_iterations` in training mode and `config.eval_iterations` in eval mode.
+            `"auto"` (inference only): each pair stops once a step moves it by at most `tolerance`
+            ([`~vitas_hf.backends.base.update_size`]), after `max_iterations` at most; `iterations_used` says when.
         labels (`torch.FloatTensor` of shape `(batch_size, height, width)`, *optional*):
             Ground-truth disparity, 0 where unknown. Gives `loss`.
         output_disparity_predictions (`bool`, *optional*):
@@ -290,6 +317,14 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         resized_sizes (`torch.LongTensor` of shape `(batch_size, 2)`, *optional*):
             Each pair's valid region in the padded inputs, as the image processor returns it; checked to fit the
             inputs, then left to `post_process_disparity`.
+        max_iterations (`int`, *optional*):
+            With `num_iterations="auto"`, the most steps a pair runs; defaults to `config.eval_iterations`.
+        tolerance (`float`, *optional*):
+            With `num_iterations="auto"`, the update size in pixels at which a pair stops; defaults to
+            `DEFAULT_TOLERANCE`.
+        initial_disparity (`torch.FloatTensor` of shape `(batch_size, height, width)`, *optional*):
+            A warm start in pixels of these inputs (e.g. the previous video frame's disparity, padded as the images
+            are): the back end's recurrence starts from it instead of its own first estimate.
 
         Example:
 
@@ -309,15 +344,12 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         ```
         """
         sizes = {"original_sizes": original_sizes, "resized_sizes": resized_sizes}
-        self._check_inputs(pixel_values_left, pixel_values_right, labels, sizes)
+        self._check_inputs(pixel_values_left, pixel_values_right, labels, sizes, initial_disparity)
         # Inputs follow the weights' dtype (float32 images into a bfloat16 model), as in transformers' vision models.
         pixel_values_left, pixel_values_right = pixel_values_left.to(self.dtype), pixel_values_right.to(self.dtype)
         height, width = pixel_values_left.shape[-2:]
-        if num_iterations is None:
-            num_iterations = self.config.train_iterations if self.training else self.config.eval_iterations
-        if num_iterations < 1:
-            raise ValueError(f"num_iterations must be at least 1, got {num_iterations}")
         output_all = bool(self.training or labels is not None or output_disparity_predictions)
+        num_iterations, tolerance = self._iteration_budget(num_iterations, max_iterations, tolerance, output_all)
 
         patch_size = self.config.backbone_config.patch_size
         images = torch.cat((pixel_values_left, pixel_values_right), dim=0)
@@ -329,7 +361,15 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
             pyramid = self.adapter(list(backbone_maps))
             if not output_hidden_states:
                 backbone_maps = None  # four (2B, C_vit, H/16, W/16) maps, not needed by the back end
-            result = self.backend(pyramid, pixel_values_left, pixel_values_right, num_iterations, output_all)
+            result = self.backend(
+                pyramid,
+                pixel_values_left,
+                pixel_values_right,
+                num_iterations,
+                output_all,
+                tolerance=tolerance,
+                initial_disparity=initial_disparity,
+            )
             loss = None if labels is None else self.backend.loss(result, labels)
         output = ViTAStereoOutput(
             loss=loss,
@@ -339,8 +379,42 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
             backbone_feature_maps=tuple(backbone_maps) if output_hidden_states else None,
             feature_pyramid_left=tuple(pyramid.left) if output_hidden_states else None,
             feature_pyramid_right=tuple(pyramid.right) if output_hidden_states else None,
+            iterations_used=result.iterations_used,
+            first_update=result.first_update,
         )
         return output
 
+    def _iteration_budget(
+        self, num_iterations: int | str | None, max_iterations: int | None, tolerance: float | None, output_all: bool
+    ) -> tuple[int, float | None]:
+        """The back end's (num_iterations, tolerance) for `forward`'s arguments: the most steps, and the stop
+        tolerance of `"auto"` (`None` for a fixed count)."""
+        if num_iterations == AUTO_ITERATIONS:
+            if output_all:
+                raise ValueError(
+                    'num_iterations="auto" is for inference: it returns no per-iteration predictions (not in '
+                    "training, with labels or with output_disparity_predictions)"
+                )
+            num_iterations = self.config.eval_iterations if max_iterations is None else max_iterations
+            tolerance = DEFAULT_TOLERANCE if tolerance is None else tolerance
+            if not tolerance >= 0:
+                raise ValueError(f"tolerance must be a non-negative number of pixels, got {tolerance}")
+        elif isinstance(num_iterations, str):
+            raise ValueError(f'num_iterations must be a number or "auto", got {num_iterations!r}')
+        elif max_iterations is not None or tolerance is not None:
+            raise ValueError('max_iterations and tolerance go with num_iterations="auto"')
+        elif num_iterations is None:
+            num_iterations = self.config.train_iterations if self.training else self.config.eval_iterations
+        name = "max_iterations" if tolerance is not None else "num_iterations"
+        if num_iterations < 1:
+            raise ValueError(f"{name} must be at least 1, got {num_iterations}")
+        return num_iterations, tolerance
 
-__all__ = ["ViTAStereoModel", "ViTAStereoOutput", "ViTAStereoPreTrainedModel"]
+
+__all__ = [
+    "AUTO_ITERATIONS",
+    "DEFAULT_TOLERANCE",
+    "ViTAStereoModel",
+    "ViTAStereoOutput",
+    "ViTAStereoPreTrainedModel",
+]

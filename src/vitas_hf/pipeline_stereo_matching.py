@@ -63,11 +63,20 @@ class StereoMatchingPipeline(Pipeline):
     - `"depth"`: float32 tensor (H, W) in metres, only when `focal_length` and `baseline` are given (0 where the
       disparity is not positive, and outside `valid_mask` with `lr_check`);
     - `"valid_mask"`: bool tensor (H, W), only with `lr_check`: pixels that pass the left-right check and whose match
-      lies inside the right image (see [`~vitas_hf.consistency.left_right_consistency`]).
+      lies inside the right image (see [`~vitas_hf.consistency.left_right_consistency`]);
+    - `"iterations_used"`: `int`, only with `num_iterations="auto"`: the refinement steps the pair ran;
+    - `"first_update"`: `float`, with `"auto"` or an `initial_disparity`: how far the first step moved the pair, in
+      pixels of the model's input ([`~vitas_hf.backends.base.update_size`]; a scene-cut guard reads it).
 
     Options (at construction or per call):
         batch_size (`int`): pairs per forward pass (pairs of different sizes are padded to a shared size).
-        num_iterations (`int`): GRU refinement iterations (the model's `eval_iterations` by default).
+        num_iterations (`int` or `"auto"`): GRU refinement iterations (the model's `eval_iterations` by default);
+            `"auto"` stops each pair once a step moves it by at most `tolerance` pixels (default
+            `vitas_hf.modeling_vitastereo.DEFAULT_TOLERANCE`), after `max_iterations` steps at most (default
+            `eval_iterations`).
+        initial_disparity (per call: an (H, W) tensor or array for one pair, a list of them for a list of pairs):
+            a warm start at the original image size, e.g. the previous video frame's `predicted_disparity`
+            ([`~vitas_hf.warm_start.VideoWarmStart`] adds a scene-cut guard); not with `lr_check`.
         resize_scale (`float`) or max_size (`int`): resize pairs before the model; disparity is brought back to the
             original size and scale.
         dtype (`"auto"`, `"float32"`, `"bfloat16"`, `"float16"` or `torch.dtype`): autocast the forward pass to this
@@ -123,6 +132,8 @@ class StereoMatchingPipeline(Pipeline):
         max_disparity: float | None = None,
         memory_limit: float | None = None,
         lr_check: float | bool | None = None,
+        max_iterations: int | None = None,
+        tolerance: float | None = None,
     ) -> tuple[dict, dict, dict]:
         preprocess_params = {
             name: value
@@ -134,7 +145,15 @@ class StereoMatchingPipeline(Pipeline):
             threshold = DEFAULT_LR_THRESHOLD if lr_check is True else float(lr_check)
             if not threshold >= 0:
                 raise ValueError(f"lr_check must be True or a non-negative threshold in pixels, got {lr_check}")
-        forward_params = {} if num_iterations is None else {"num_iterations": num_iterations}
+        forward_params = {
+            name: value
+            for name, value in (
+                ("num_iterations", num_iterations),
+                ("max_iterations", max_iterations),
+                ("tolerance", tolerance),
+            )
+            if value is not None
+        }
         if dtype is not None:
             hardware.resolve_dtype(dtype, self.device)  # refuses an unknown dtype when it is given
             forward_params["dtype"] = dtype
@@ -169,8 +188,24 @@ class StereoMatchingPipeline(Pipeline):
         Predicts disparity for one pair or a list of pairs; see the class docstring for inputs, options and outputs.
         """
         pairs, is_single_pair = self._as_pairs(inputs, right_images)
+        initial_disparity = kwargs.pop("initial_disparity", None)
+        if initial_disparity is not None:
+            initial_disparity = [initial_disparity] if is_single_pair else list(initial_disparity)
+            if len(initial_disparity) != len(pairs):
+                raise ValueError(f"Got {len(initial_disparity)} initial_disparity maps for {len(pairs)} pairs")
+            lr_check = kwargs.get("lr_check")
+            if self._preprocess_params.get("with_flipped") if lr_check is None else lr_check is not False:
+                raise ValueError("initial_disparity and lr_check do not go together: a warm start has no right view")
         batch_size = batch_size or self._batch_size or 1
-        batches = [pairs[start : start + batch_size] for start in range(0, len(pairs), batch_size)]
+        batches = [
+            {
+                "pairs": pairs[start : start + batch_size],
+                "initial_disparity": None
+                if initial_disparity is None
+                else initial_disparity[start : start + batch_size],
+            }
+            for start in range(0, len(pairs), batch_size)
+        ]
         results = [result for batch in super().__call__(batches, batch_size=1, **kwargs) for result in batch]
         return results[0] if is_single_pair else results
 
@@ -204,22 +239,34 @@ class StereoMatchingPipeline(Pipeline):
                 )
         return [tuple(pair) for pair in pairs], False
 
-    def preprocess(
-        self, pairs: list[tuple[ImageSource, ImageSource]], with_flipped: bool = False, **processor_options
-    ) -> dict[str, Any]:
-        """The processed batch of `pairs`; `with_flipped` appends their flip-and-swap pairs (for the right views)."""
+    def preprocess(self, batch: dict[str, Any], with_flipped: bool = False, **processor_options) -> dict[str, Any]:
+        """
+        The processed batch of `batch["pairs"]`, with their `batch["initial_disparity"]` (a list of maps, or None)
+        brought to the model's input frame; `with_flipped` appends their flip-and-swap pairs (for the right views).
+        """
+        pairs = batch["pairs"]
         lefts = [_load_view(left) for left, _ in pairs]
         rights = [_load_view(right) for _, right in pairs]
         if with_flipped:
             lefts, rights = lefts + [flip_view(view) for view in rights], rights + [flip_view(view) for view in lefts]
-        return self.image_processor(lefts, rights, return_tensors="pt", **processor_options)
+        inputs = self.image_processor(lefts, rights, return_tensors="pt", **processor_options)
+        if batch["initial_disparity"] is not None:
+            inputs["initial_disparity"] = self.image_processor.prepare_initial_disparity(
+                batch["initial_disparity"],
+                inputs["original_sizes"],
+                inputs["resized_sizes"],
+                tuple(inputs["pixel_values_left"].shape[-2:]),
+            )
+        return inputs
 
     def _forward(
         self,
         model_inputs: dict[str, Any],
-        num_iterations: int | None = None,
+        num_iterations: int | str | None = None,
         dtype: str | torch.dtype = "auto",
         memory_limit: float | None = None,
+        max_iterations: int | None = None,
+        tolerance: float | None = None,
     ) -> dict[str, torch.Tensor]:
         autocast_dtype = hardware.resolve_dtype(dtype, self.device)
         autocast_dtype = None if autocast_dtype == torch.float32 else autocast_dtype
@@ -242,11 +289,15 @@ class StereoMatchingPipeline(Pipeline):
         )
         self.model.to_fastest_layout(compute_dtype)
         with autocast:
-            outputs = self.model(**model_inputs, num_iterations=num_iterations)
+            outputs = self.model(
+                **model_inputs, num_iterations=num_iterations, max_iterations=max_iterations, tolerance=tolerance
+            )
         return {
             "predicted_disparity": outputs.predicted_disparity.float(),
             "original_sizes": model_inputs["original_sizes"],
             "resized_sizes": model_inputs["resized_sizes"],
+            "iterations_used": outputs.iterations_used,
+            "first_update": outputs.first_update,
         }
 
     def postprocess(
@@ -269,6 +320,11 @@ class StereoMatchingPipeline(Pipeline):
                 result["valid_mask"] = left_right_consistency(
                     result["predicted_disparity"], right["predicted_disparity"].flip(-1), lr_threshold
                 )
+        for name in ("iterations_used", "first_update"):
+            if model_outputs[name] is not None:
+                # with lr_check the outputs hold the flip-and-swap passes after the pairs: zip stops at the pairs
+                for result, value in zip(results, model_outputs[name].tolist(), strict=False):
+                    result[name] = value
         for result in results:
             disparity = result["predicted_disparity"]
             result["disparity"] = colorize_disparity(disparity, max_disparity=max_disparity, colormap=colormap)

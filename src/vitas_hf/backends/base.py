@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from ..adapter.pyramid import FeaturePyramid
@@ -27,12 +28,111 @@ class StereoBackendOutput:
             supervises.
         vertical_flow_predictions: for a back end that estimates a 2D flow (CREStereo), the vertical component of
             every step, which its loss drives to 0; when asked for.
+        iterations_used: (B,) int64, the refinement steps each pair ran at the finest scale; set with a `tolerance`.
+        first_update: (B,) float32, each pair's [`update_size`] after its first step at the finest scale, in
+            full-resolution pixels; set with a `tolerance` or an `initial_disparity` (a scene-cut guard reads it).
     """
 
     predicted_disparity: torch.Tensor
     initial_disparity: torch.Tensor | None = None
     disparity_predictions: tuple[torch.Tensor, ...] | None = None
     vertical_flow_predictions: tuple[torch.Tensor, ...] | None = None
+    iterations_used: torch.Tensor | None = None
+    first_update: torch.Tensor | None = None
+
+
+UPDATE_PERCENTILE = 0.9
+"""The share of a pair's pixels whose update [`update_size`] bounds: its 90th percentile of |delta|."""
+
+
+def update_size(delta: torch.Tensor) -> torch.Tensor:
+    """
+    How much one refinement step moved each pair: the `UPDATE_PERCENTILE` quantile of |delta| over its pixels.
+
+    Args:
+        delta: (B, C, h, w) update in full-resolution pixels (for a 2D flow, C = 2: the larger component counts).
+
+    Returns:
+        (B,) float32.
+    """
+    moved = delta.detach().float().abs().amax(dim=1).flatten(1)
+    return torch.quantile(moved, UPDATE_PERCENTILE, dim=1)
+
+
+def warm_start_at(initial_disparity: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """(B, H, W) full-resolution disparity -> (B, 1, h, w) in pixels of the working scale `size`, float32 (the mean of
+    the full-resolution pixels each working pixel covers, scaled by w / W)."""
+    height, width = size
+    scaled = F.adaptive_avg_pool2d(initial_disparity.detach().float()[:, None], (height, width))
+    return scaled * (width / initial_disparity.shape[-1])
+
+
+class RefinementStop:
+    """
+    Per-pair bookkeeping of a back end's refinement loop at one scale: which pairs of the batch still refine, how
+    many steps each ran, and (with a `tolerance`) when each stops. Without a tolerance every pair runs
+    `num_iterations` steps and nothing is measured unless `measure` is set, so the fixed-count path computes what
+    it always did.
+
+    A back end calls [`step`] after each update with the update of the active pairs; it returns which of them stop
+    now (`None` while none does), and the back end then removes those rows from its per-pair state
+    ([`keep`]), after [`finish`]ing them with their final prediction.
+
+    Args:
+        batch_size: pairs in the batch.
+        num_iterations: the most steps a pair runs.
+        tolerance: stop a pair once its [`update_size`] is at most this, in full-resolution pixels; `None`: the
+            fixed count.
+        measure: record each pair's first update ([`first_update`]) even without a tolerance.
+    """
+
+    def __init__(self, batch_size: int, num_iterations: int, tolerance: float | None = None, measure: bool = False):
+        self.num_iterations = num_iterations
+        self.tolerance = tolerance
+        self.measure = measure or tolerance is not None
+        self.active = torch.arange(batch_size)
+        self.iterations_used = torch.zeros(batch_size, dtype=torch.long)
+        self.first_update = torch.zeros(batch_size) if self.measure else None
+        self.final: torch.Tensor | None = None
+
+    def step(self, iteration: int, delta: torch.Tensor, scale: float) -> torch.Tensor | None:
+        """
+        After step `iteration` (0-based) of the active pairs: `delta` (A, C, h, w) their update in pixels of the
+        working scale, `scale` full-resolution pixels per working pixel. Returns (A,) bool, the pairs that stop now,
+        or `None` while none does (every pair stops after the last step).
+        """
+        self.iterations_used[self.active] += 1
+        if self.measure:
+            size = update_size(delta).cpu() * scale
+            if iteration == 0:
+                self.first_update[self.active] = size
+        if iteration == self.num_iterations - 1:
+            return torch.ones(len(self.active), dtype=torch.bool)
+        if self.tolerance is None:
+            return None
+        stopping = size <= self.tolerance
+        return stopping if stopping.any() else None
+
+    def finish(self, stopping: torch.Tensor, prediction: torch.Tensor) -> None:
+        """Stores the final `prediction` (N, ...) of the `N` pairs `stopping` marks, then drops them from the active
+        ones."""
+        if self.final is None:
+            self.final = prediction.new_zeros((len(self.iterations_used), *prediction.shape[1:]))
+        if stopping.all() and len(self.active) == len(self.iterations_used):
+            self.final = prediction  # the whole batch at once: as the fixed-count loop always returned it
+        else:
+            self.final[self.active[stopping].to(prediction.device)] = prediction
+        self.active = self.active[~stopping]
+
+    @property
+    def done(self) -> bool:
+        """Whether every pair has stopped."""
+        return len(self.active) == 0
+
+
+def keep(tensor: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """The rows of `tensor` (N, ...) that `rows` (N,) bool marks; `tensor` itself when it marks all."""
+    return tensor if bool(rows.all()) else tensor[rows.to(tensor.device)]
 
 
 class StereoBackend(nn.Module, ABC):
@@ -44,14 +144,20 @@ class StereoBackend(nn.Module, ABC):
 
     - `__init__(config)`: built from a [`ViTAStereoConfig`]; it reads `config.max_disparity`, `config.loss_gamma` and
       its own `<name>_*` fields.
-    - `forward(pyramid, image_left, image_right, num_iterations, output_all=False)` -> [`StereoBackendOutput`]:
+    - `forward(pyramid, image_left, image_right, num_iterations, output_all=False, tolerance=None,
+      initial_disparity=None)` -> [`StereoBackendOutput`]:
       `pyramid` is the adapter's [`FeaturePyramid`] of both views (levels at 1/4, 1/8, 1/16, 1/32 of the input, the
       widths of `config.sdm_channels`); `image_left`, `image_right` are the (B, 3, H, W) normalised, padded images
       (H and W multiples of `config.padding_multiple`). `num_iterations` is the number of refinement steps at the
       finest scale of the back end's recurrence, the one count the model passes on (`config.train_iterations` in
       training, `config.eval_iterations` otherwise, or the caller's); each back end documents what else it derives
       from it. Without `output_all` only `predicted_disparity` is set (the cheap inference path); with it, every
-      field its loss needs.
+      field its loss needs. With a `tolerance` (full-resolution pixels; never with `output_all`) `num_iterations`
+      is the most steps: each pair stops once its [`update_size`] is at most `tolerance`, its finished rows dropped
+      from the per-pair state (so they cost nothing more), and `iterations_used` and `first_update` are set; a
+      [`RefinementStop`] per scale keeps that account. `initial_disparity`, (B, H, W) full-resolution pixels, is a
+      warm start: the recurrence starts from it ([`warm_start_at`] its working scale) instead of the back end's own
+      first estimate, and `first_update` is set. Without either, the fixed count runs exactly as it always did.
     - `loss(output, target)` -> scalar: its own training loss of `forward(..., output_all=True)`'s output against
       (B, H, W) ground-truth disparity (0 where unknown; the valid pixels are those of
       [`~vitas_hf.disparity.valid_disparity_mask`] below `config.max_disparity`); NaN when no pixel is valid.
@@ -74,6 +180,8 @@ class StereoBackend(nn.Module, ABC):
         image_right: torch.Tensor,
         num_iterations: int,
         output_all: bool = False,
+        tolerance: float | None = None,
+        initial_disparity: torch.Tensor | None = None,
     ) -> StereoBackendOutput:
         """Disparity of the pair; see the class docstring for the arguments."""
 
@@ -95,4 +203,13 @@ def bytes_per_element(dtype: torch.dtype) -> int:
     return torch.empty((), dtype=dtype).element_size()
 
 
-__all__ = ["StereoBackend", "StereoBackendOutput", "bytes_per_element"]
+__all__ = [
+    "UPDATE_PERCENTILE",
+    "RefinementStop",
+    "StereoBackend",
+    "StereoBackendOutput",
+    "bytes_per_element",
+    "keep",
+    "update_size",
+    "warm_start_at",
+]

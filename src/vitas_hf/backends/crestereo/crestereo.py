@@ -11,7 +11,7 @@ from ...adapter.pyramid import FeaturePyramid
 from ...configuration_vitastereo import ViTAStereoConfig
 from ...interpolation import resize_bilinear
 from ...losses import config_loss_options, flow_sequence_loss
-from ..base import StereoBackend, StereoBackendOutput, bytes_per_element
+from ..base import RefinementStop, StereoBackend, StereoBackendOutput, bytes_per_element, keep, warm_start_at
 from ..raft_update import HIDDEN_CHANNELS, BasicUpdateBlock, convex_upsample, update_step_bytes
 from .correlation import NUM_GROUPS, SEARCH_POINTS, deformable_group_correlation, warped_group_correlation
 
@@ -63,11 +63,15 @@ class CREStereoBackend(StereoBackend):
         image_right: torch.Tensor,
         num_iterations: int,
         output_all: bool = False,
+        tolerance: float | None = None,
+        initial_disparity: torch.Tensor | None = None,
     ) -> StereoBackendOutput:
         """
         [`StereoBackend.forward`]; only the images' size is used, and `num_iterations // 2` steps run at 1/16 and at
         1/8 before the `num_iterations` at 1/4. With `output_all`, every step of the three cascades:
         `initial_disparity` is the first 1/16 step's, `vertical_flow_predictions` the steps' vertical components.
+        A `tolerance` stops each cascade per pair (`iterations_used` counts the 1/4 steps); a warm start replaces
+        the zero flow the 1/16 cascade starts from, and `first_update` is that cascade's first step.
         """
         if num_iterations < 2:
             raise ValueError(
@@ -90,47 +94,81 @@ class CREStereoBackend(StereoBackend):
         left, right = [level.float() for level in left], [level.float() for level in right]
         predictions: list[torch.Tensor] = []  # (B, 2, H, W) flows at full resolution
 
-        def update(state, level_context, correlation, flow):
-            state, mask, delta = self.update_block(
-                state, level_context, correlation.to(compute_dtype), flow.to(compute_dtype)
-            )
-            return state, mask, flow + delta.float()
+        def cascade(level, flow, state, level_context, level_offsets, stop):
+            """`stop.num_iterations` updates of `flow` at pyramid `level` (a deformable correlation around
+            `level_offsets`, or the warped one at 1/4 without), each pair stopping as `stop` says. Returns
+            `stop.final`: each pair's last flow, (B, 2, 4h, 4w) convex-upsampled, in pixels of that resolution."""
+            level_left, level_right = left[level], right[level]
+            scale = full_height / level_left.shape[2]
+            for iteration in range(stop.num_iterations):
+                flow = flow.detach()
+                two_dimensional = iteration % 2 == 1
+                if level_offsets is None:
+                    correlation = warped_group_correlation(level_left, level_right, flow, two_dimensional)
+                else:
+                    correlation = deformable_group_correlation(
+                        level_left, level_right, flow, level_offsets, two_dimensional=two_dimensional
+                    )
+                state, mask, delta = self.update_block(
+                    state, level_context, correlation.to(compute_dtype), flow.to(compute_dtype)
+                )
+                flow = flow + delta.float()
+                stopping = stop.step(iteration, delta, scale)
+                if output_all:
+                    upsampled = convex_upsample(flow, mask, UPSAMPLE_FACTOR)
+                    predictions.append(full_resolution_disparity(upsampled))
+                if stopping is None:
+                    continue
+                if not output_all:
+                    upsampled = convex_upsample(keep(flow, stopping), keep(mask, stopping), UPSAMPLE_FACTOR)
+                stop.finish(stopping, upsampled)
+                if stop.done:
+                    break
+                rows = ~stopping  # the finished pairs leave the batch
+                level_left, level_right, flow, state, level_context = (
+                    keep(tensor, rows) for tensor in (level_left, level_right, flow, state, level_context)
+                )
+                level_offsets = None if level_offsets is None else keep(level_offsets, rows)
+            return stop.final
+
+        def full_resolution_disparity(upsampled):
+            """A cascade's upsampled flow as a full-resolution prediction: negated, and resized up from a coarse one."""
+            if upsampled.shape[2] == full_height:
+                return -upsampled
+            return -(full_height / upsampled.shape[2]) * resize_bilinear(upsampled, (full_height, full_width))
 
         # the coarse cascades, 1/16 then 1/8 (pooled 4x and 2x from 1/4); `upsampled` is the latest flow
         # convex-upsampled by 4, in pixels of that resolution
-        upsampled = None
+        upsampled, first_update = None, None
+        batch = len(hidden)
         for level, pooling in ((2, 4), (1, 2)):
-            batch, _, height, width = left[level].shape
-            if upsampled is None:
-                flow = torch.zeros(batch, 2, height, width, device=left[level].device)
-            else:  # the previous cascade's flow resized to this scale, its sign flipped as in CREStereo
+            height, width = left[level].shape[-2:]
+            if upsampled is not None:  # the previous cascade's flow resized to this scale, its sign flipped
                 flow = -(height / upsampled.shape[2]) * resize_bilinear(upsampled, (height, width))
-            state, level_context = states[pooling], contexts[pooling]
-            for iteration in range(num_iterations // 2):
-                flow = flow.detach()
-                correlation = deformable_group_correlation(
-                    left[level], right[level], flow, offsets[pooling], two_dimensional=iteration % 2 == 1
-                )
-                state, mask, flow = update(state, level_context, correlation, flow)
-                upsampled = convex_upsample(flow, mask, UPSAMPLE_FACTOR)
-                if output_all:
-                    factor = full_height / upsampled.shape[2]
-                    predictions.append(-factor * resize_bilinear(upsampled, (full_height, full_width)))
+            elif initial_disparity is None:
+                flow = torch.zeros(batch, 2, height, width, device=left[level].device)
+            else:  # a warm start, in the sign of CREStereo's coarse flows
+                warm = warm_start_at(initial_disparity, (height, width))
+                flow = torch.cat((-warm, torch.zeros_like(warm)), dim=1)
+            measure = upsampled is None and initial_disparity is not None
+            stop = RefinementStop(batch, num_iterations // 2, tolerance, measure)
+            first_update = stop.first_update if upsampled is None else first_update
+            upsampled = cascade(level, flow, states[pooling], contexts[pooling], offsets[pooling], stop)
 
         height, width = left[0].shape[-2:]
         flow = -(height / upsampled.shape[2]) * resize_bilinear(upsampled, (height, width))
-        for iteration in range(num_iterations):
-            flow = flow.detach()
-            correlation = warped_group_correlation(left[0], right[0], flow, two_dimensional=iteration % 2 == 1)
-            hidden, mask, flow = update(hidden, context, correlation, flow)
-            if output_all or iteration == num_iterations - 1:
-                predictions.append(-convex_upsample(flow, mask, UPSAMPLE_FACTOR))
+        stop = RefinementStop(batch, num_iterations, tolerance)
+        final = cascade(0, flow, hidden, context, None, stop)
+        if not output_all:
+            predictions.append(-final)
 
         return StereoBackendOutput(
             predicted_disparity=predictions[-1][:, 0],
             initial_disparity=predictions[0][:, 0] if output_all else None,
             disparity_predictions=tuple(p[:, 0] for p in predictions) if output_all else None,
             vertical_flow_predictions=tuple(p[:, 1] for p in predictions) if output_all else None,
+            iterations_used=stop.iterations_used if tolerance is not None else None,
+            first_update=first_update,
         )
 
     def loss(self, output: StereoBackendOutput, target: torch.Tensor) -> torch.Tensor:

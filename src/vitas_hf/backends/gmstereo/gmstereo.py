@@ -10,7 +10,7 @@ from ...adapter.pyramid import FeaturePyramid
 from ...configuration_vitastereo import ViTAStereoConfig
 from ...interpolation import resize_bilinear
 from ...losses import config_loss_options, smooth_l1_sequence_loss
-from ..base import StereoBackend, StereoBackendOutput, bytes_per_element
+from ..base import RefinementStop, StereoBackend, StereoBackendOutput, bytes_per_element, keep, warm_start_at
 from ..raft_update import (
     HIDDEN_CHANNELS,
     BasicUpdateBlock,
@@ -84,11 +84,15 @@ class GMStereoBackend(StereoBackend):
         image_right: torch.Tensor,
         num_iterations: int,
         output_all: bool = False,
+        tolerance: float | None = None,
+        initial_disparity: torch.Tensor | None = None,
     ) -> StereoBackendOutput:
         """
         [`StereoBackend.forward`]; only the images' size is used. With `output_all`, every intermediate disparity,
         bilinearly upsampled, in GMStereo's order (what its loss supervises); `initial_disparity` is the global
-        matching's.
+        matching's. A warm start replaces the global matching at the coarsest scale (the propagation and the finer
+        scales run from it); without the regression refinement there is no loop to stop, so a `tolerance` only
+        sets `iterations_used` (0) and `first_update` stays unset.
         """
         full_size = image_left.shape[-2:]
         predictions = []
@@ -103,7 +107,10 @@ class GMStereoBackend(StereoBackend):
             left, right = project(pyramid.left[level]), project(pyramid.right[level])
             factor = UPSAMPLE_FACTOR * 2**level
             if disparity is None:
-                disparity = global_correlation_disparity(left, right)
+                if initial_disparity is None:
+                    disparity = global_correlation_disparity(left, right)
+                else:
+                    disparity = warm_start_at(initial_disparity, left.shape[-2:])
             else:
                 disparity = resize_bilinear(disparity, left.shape[-2:]) * 2
                 disparity = disparity.detach()
@@ -117,28 +124,55 @@ class GMStereoBackend(StereoBackend):
             if level > 0 or self.regression_refinement:
                 record(disparity, factor)
 
+        batch = len(disparity)
         if not self.regression_refinement:
             predictions.append(self.upsample_with_features(disparity, left))
-            return self._output(predictions, output_all)
+            iterations_used = None if tolerance is None else torch.zeros(batch, dtype=torch.long)
+            return self._output(predictions, output_all, iterations_used)
         # GMStereo starts every step from this state, not from the previous step's
         hidden, context = self.refine_proj(left).chunk(2, dim=1)
         hidden, context = torch.tanh(hidden), torch.relu(context)
         compute_dtype = hidden.dtype
+        stop = RefinementStop(batch, num_iterations, tolerance, measure=initial_disparity is not None)
         for iteration in range(num_iterations):
             disparity = disparity.detach()
             correlation = local_correlation_around_disparity(left, right, disparity, REFINEMENT_RADIUS)
             _, mask, delta = self.refine(hidden, context, correlation.to(compute_dtype), disparity.to(compute_dtype))
-            disparity = (disparity + delta.float()).clamp(min=0)
-            if output_all or iteration == num_iterations - 1:
+            updated = (disparity + delta.float()).clamp(min=0)
+            stopping = stop.step(iteration, updated - disparity, UPSAMPLE_FACTOR)
+            disparity = updated
+            if output_all:
                 predictions.append(convex_upsample(disparity, mask, UPSAMPLE_FACTOR)[:, 0])
-        return self._output(predictions, output_all)
+            if stopping is None:
+                continue
+            if output_all:
+                stop.finish(stopping, predictions[-1])
+            else:
+                final = convex_upsample(keep(disparity, stopping), keep(mask, stopping), UPSAMPLE_FACTOR)
+                stop.finish(stopping, final[:, 0])
+            if stop.done:
+                break
+            rows = ~stopping  # the finished pairs leave the batch
+            left, right, hidden, context, disparity = (
+                keep(tensor, rows) for tensor in (left, right, hidden, context, disparity)
+            )
+        output = self._output(
+            predictions if output_all else [stop.final],
+            output_all,
+            stop.iterations_used if tolerance is not None else None,
+        )
+        output.first_update = stop.first_update
+        return output
 
     @staticmethod
-    def _output(predictions: list[torch.Tensor], output_all: bool) -> StereoBackendOutput:
+    def _output(
+        predictions: list[torch.Tensor], output_all: bool, iterations_used: torch.Tensor | None = None
+    ) -> StereoBackendOutput:
         return StereoBackendOutput(
             predicted_disparity=predictions[-1],
             initial_disparity=predictions[0] if output_all else None,
             disparity_predictions=tuple(predictions) if output_all else None,
+            iterations_used=iterations_used,
         )
 
     def loss(self, output: StereoBackendOutput, target: torch.Tensor) -> torch.Tensor:

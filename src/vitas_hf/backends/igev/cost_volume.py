@@ -198,3 +198,14 @@ class CombinedGeoEncodingVolume:
             features.append(linear_sample(volume, disparity / scale + offsets).flatten(1))
             features.append(linear_sample(correlation, columns / scale - disparity / scale + offsets).flatten(1))
         return torch.cat(features, dim=1).view(batch, height, width, -1).permute(0, 3, 1, 2).contiguous()
+
+    def select(self, rows: torch.Tensor) -> None:
+        """Keeps only the pairs that `rows` (B,) bool marks (the finished pairs of an adaptive stop leave)."""
+        batch, height, width = self.shape
+        rows = rows.to(self.volume_pyramid[0].device)
+
+        def pick(pyramid: list[torch.Tensor]) -> list[torch.Tensor]:
+            return [level.view(batch, height * width, *level.shape[1:])[rows].flatten(0, 1) for level in pyramid]
+
+        self.volume_pyramid, self.correlation_pyramid = pick(self.volume_pyramid), pick(self.correlation_pyramid)
+        self.shape = (int(rows.sum()), height, width)

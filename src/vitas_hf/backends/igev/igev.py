@@ -9,7 +9,7 @@ from torch import nn
 from ...adapter.pyramid import FeaturePyramid, split_views
 from ...configuration_vitastereo import ViTAStereoConfig
 from ...losses import config_loss_options, sequence_loss
-from ..base import StereoBackend, StereoBackendOutput, bytes_per_element
+from ..base import RefinementStop, StereoBackend, StereoBackendOutput, bytes_per_element, keep, warm_start_at
 from .blocks import BasicConv, Conv2x, Conv3d, FeatureAtt
 from .context import CONTEXT_CHANNELS, MultiBasicEncoder
 from .cost_volume import (
@@ -104,9 +104,12 @@ class IGEVBackend(StereoBackend):
         image_right: torch.Tensor,
         num_iterations: int,
         output_all: bool = False,
+        tolerance: float | None = None,
+        initial_disparity: torch.Tensor | None = None,
     ) -> StereoBackendOutput:
         """[`StereoBackend.forward`]; with `output_all`, also the upsampled initial disparity (the geometry volume's
-        soft-argmin) and every iteration."""
+        soft-argmin) and every iteration. A warm start replaces the soft-argmin as the GRUs' first estimate (the
+        geometry volume is still built: the iterations look it up)."""
         # the context network first: its full-resolution stage is the largest working set of the back end, and
         # run here it does not overlap the cost volumes
         context = self.cnet(image_left, num_levels=self.num_gru_layers)
@@ -132,11 +135,14 @@ class IGEVBackend(StereoBackend):
         # disparities stay in float32 whatever the compute dtype: bfloat16 would round 192 px to steps of 1 px
         disparity = disparity_regression(probabilities.float())  # (B, 1, H/4, W/4), in 1/4-scale pixels
         del volume, probabilities
-        initial_disparity = None
+        initial_disparity_upsampled = None
         if output_all:
             weights = F.softmax(self.spx(self.spx_2(self.spx_4(features_left_4), stem_2x)).float(), dim=1)
-            initial_disparity = context_upsample(disparity * 4.0, weights)
+            initial_disparity_upsampled = context_upsample(disparity * 4.0, weights)
         del features_4, features_left_4, left_pyramid, stems_4
+
+        if initial_disparity is not None:
+            disparity = warm_start_at(initial_disparity, disparity.shape[-2:])
 
         lookup = CombinedGeoEncodingVolume(
             match_left.float(), match_right.float(), geometry_volume.float(), self.num_levels, self.radius
@@ -147,19 +153,40 @@ class IGEVBackend(StereoBackend):
         columns = columns.view(1, 1, width).expand(batch, height, width).reshape(-1, 1)
         predictions = []
         compute_dtype = hidden[0].dtype
+        stop = RefinementStop(batch, num_iterations, tolerance, measure=initial_disparity is not None)
         for iteration in range(num_iterations):
             disparity = disparity.detach()
             geometry = lookup(disparity, columns).to(compute_dtype)
             hidden, delta = self.update_block(hidden, context, gates, geometry, disparity.to(compute_dtype))
             disparity = disparity + delta.float()
-            if output_all or iteration == num_iterations - 1:
+            stopping = stop.step(iteration, delta, 4.0)
+            if output_all:
                 mask_features = self.update_block.mask_feat_4(hidden[0])
                 predictions.append(self.upsample_disparity(disparity, mask_features, stem_2x))
+            if stopping is None:
+                continue
+            if output_all:
+                stop.finish(stopping, predictions[-1])
+            else:
+                mask_features = self.update_block.mask_feat_4(keep(hidden[0], stopping))
+                final = self.upsample_disparity(keep(disparity, stopping), mask_features, keep(stem_2x, stopping))
+                stop.finish(stopping, final)
+            if stop.done:
+                break
+            # the finished pairs leave the batch: the next steps run on the others only
+            rows = ~stopping
+            hidden = [keep(level_hidden, rows) for level_hidden in hidden]
+            context = [tuple(keep(bias, rows) for bias in level_context) for level_context in context]
+            disparity, stem_2x = keep(disparity, rows), keep(stem_2x, rows)
+            lookup.select(rows)
+            columns = columns[: len(disparity) * height * width]
 
         return StereoBackendOutput(
-            predicted_disparity=predictions[-1],
-            initial_disparity=initial_disparity,
+            predicted_disparity=stop.final,
+            initial_disparity=initial_disparity_upsampled,
             disparity_predictions=tuple(predictions) if output_all else None,
+            iterations_used=stop.iterations_used if tolerance is not None else None,
+            first_update=stop.first_update,
         )
 
     def loss(self, output: StereoBackendOutput, target: torch.Tensor) -> torch.Tensor:
