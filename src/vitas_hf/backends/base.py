@@ -71,8 +71,8 @@ class RefinementStop:
     """
     Per-pair bookkeeping of a back end's refinement loop at one scale: which pairs of the batch still refine, how
     many steps each ran, and (with a `tolerance`) when each stops. Without a tolerance every pair runs
-    `num_iterations` steps and nothing is measured unless `measure` is set, so the fixed-count path computes what
-    it always did.
+    `num_iterations` steps and nothing is measured (but the first step, with `measure`), so the fixed-count path
+    computes what it always did.
 
     A back end calls [`step`] after each update with the update of the active pairs; it returns which of them stop
     now (`None` while none does), and the back end then removes those rows from its per-pair state
@@ -102,7 +102,7 @@ class RefinementStop:
         or `None` while none does (every pair stops after the last step).
         """
         self.iterations_used[self.active] += 1
-        if self.measure:
+        if self.tolerance is not None or (self.measure and iteration == 0):
             size = update_size(delta).cpu() * scale
             if iteration == 0:
                 self.first_update[self.active] = size
