@@ -10,18 +10,19 @@ Four parts, each printed as a Markdown table and written to `--output` (`results
 
 1. **Fixed counts and auto**: on the `kinds` evaluation split (`synthetic_records(scene_mix="kinds")`, the scenes
    `benchmarks/evaluate_synthetic_kinds.py` scores), the model through the `stereo-matching` pipeline, batch 1,
-   float32, with each of `--counts` and `auto` at each of `--tolerances` (`max_iterations` the largest count): EPE,
+   float32, with each of `--counts` and `auto` at each of `--tolerances` (`max_iterations` the model's
+   `eval_iterations`, its fixed default, unless `--max-iterations`): EPE,
    bad-2 (in %), mean iterations, seconds per pair (the minimum of `--repeats` timed passes after a warm-up), and
    the plot `tradeoff.png`: seconds per pair against EPE.
-2. **Stop statistics** (`--statistics`): which per-pair statistic of an update tracks the error left best. For every
-   scene the per-iteration EPE (the fixed largest count, every step) and each candidate statistic of every step's
+2. **Stop statistics**: which per-pair statistic of an update tracks the error left best. For every
+   scene the per-iteration EPE (auto's `max_iterations` as a fixed count, every step) and each candidate statistic of every step's
    update (mean |delta|, its 90th and 99th percentiles, the share of pixels moving more than 0.5 px); stopping at
    the first step whose statistic is at most a threshold is then replayed for a sweep of thresholds, and for each
    statistic the table gives the EPE excess over the full count at the thresholds that spend about 25% and 50% of
    the iterations. The statistic with the smaller excess at the same spend wins.
 3. **Video**: two rendered sequences of `--frames` frames: `static` (one scene, fresh sensor noise and exposure on
    every frame, so any change of the prediction is flicker) and `moving` (a camera panning across a wider scene, a
-   textured object sliding in front). Per sequence, cold `auto`, warm `auto` ([`vitas_hf.VideoWarmStart`]) and the
+   textured object sliding in front). Per sequence, at the default tolerance, cold `auto`, warm `auto` ([`vitas_hf.VideoWarmStart`]) and the
    fixed default: EPE, iterations and seconds per frame, and flicker, the mean |d_t - d_(t-1)| over the pixels whose
    ground truth did not change.
 4. **Scene cuts**: each warm frame's `first_update` against the first frame after a cut (the moving sequence after
@@ -51,6 +52,7 @@ from vitas_hf.data.synthetic import (
     render_synthetic_record,
     synthetic_records,
 )
+from vitas_hf.modeling_vitastereo import DEFAULT_TOLERANCE
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED_MODEL = ROOT / "models" / "vitastereo-small-synthetic"
@@ -76,9 +78,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--max-disparity", type=float, default=112.0)
     parser.add_argument("--counts", type=int, nargs="+", default=[1, 2, 4, 8, 16, 32])
     parser.add_argument("--tolerances", type=float, nargs="+", default=[0.05, 0.1, 0.2])
+    parser.add_argument(
+        "--max-iterations",
+        type=int,
+        help="auto's most steps (default: the model's eval_iterations, its fixed default)",
+    )
+    parser.add_argument(
+        "--parts",
+        nargs="+",
+        choices=("synthetic", "statistics", "video"),
+        default=["synthetic", "statistics", "video"],
+        help="which parts to run (statistics: the stop statistics compared; video: parts 3 and 4)",
+    )
     parser.add_argument("--frames", type=int, default=12, help="frames per video sequence (0: no video part)")
     parser.add_argument("--repeats", type=int, default=1, help="timed passes per pair (the minimum counts)")
-    parser.add_argument("--statistics", action="store_true", help="also compare the candidate stop statistics")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--output", type=Path, help="write results.json, results.md and tradeoff.png here")
@@ -315,7 +328,7 @@ def plot(rows: list[dict], path: Path) -> None:
 
 def markdown(results: dict) -> str:
     lines = ["| setting | EPE (px) | bad-2 (%) | mean iterations | s / pair |", "|---|---|---|---|---|"]
-    for row in results["synthetic"]:
+    for row in results.get("synthetic", []):
         lines.append(
             f"| {row['setting']} | {row['epe']:.3f} | {row['bad_2']:.2f} | {row['iterations']:.2f} | "
             f"{row['seconds']:.3f} |"
@@ -358,15 +371,17 @@ def main(argv: list[str] | None = None) -> None:
     records = synthetic_records(None, "eval", count, args.height, args.width, args.max_disparity, scene_mix="kinds")
     scenes = [render_synthetic_record(record["synthetic_scene"]) for record in records]
 
+    args.max_iterations = args.max_iterations or model.config.eval_iterations
     print(f"{len(scenes)} held-out scenes, {args.height}x{args.width}", flush=True)
-    results = {"synthetic": fixed_and_auto(stereo, scenes, args)}
-    if args.statistics:
+    results = {}
+    if "synthetic" in args.parts:
+        results["synthetic"] = fixed_and_auto(stereo, scenes, args)
+    if "statistics" in args.parts:
         with torch.no_grad():
-            results["statistics"] = stop_statistics(model, stereo, scenes, max(args.counts))
-    if args.frames:
-        default_tolerance = args.tolerances[len(args.tolerances) // 2]
+            results["statistics"] = stop_statistics(model, stereo, scenes, args.max_iterations)
+    if "video" in args.parts and args.frames:
         results["video"], results["first_updates"] = video(
-            stereo, render_sequences(args), max(args.counts), default_tolerance
+            stereo, render_sequences(args), args.max_iterations, DEFAULT_TOLERANCE
         )
     table = markdown(results)
     print(table)
@@ -374,7 +389,8 @@ def main(argv: list[str] | None = None) -> None:
         args.output.mkdir(parents=True, exist_ok=True)
         (args.output / "results.json").write_text(json.dumps(results, indent=2))
         (args.output / "results.md").write_text(table + "\n")
-        plot(results["synthetic"], args.output / "tradeoff.png")
+        if "synthetic" in results:
+            plot(results["synthetic"], args.output / "tradeoff.png")
 
 
 if __name__ == "__main__":
