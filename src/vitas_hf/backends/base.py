@@ -29,8 +29,9 @@ class StereoBackendOutput:
         vertical_flow_predictions: for a back end that estimates a 2D flow (CREStereo), the vertical component of
             every step, which its loss drives to 0; when asked for.
         iterations_used: (B,) int64, the refinement steps each pair ran at the finest scale; set with a `tolerance`.
-        first_update: (B,) float32, each pair's [`update_size`] after its first step at the finest scale, in
-            full-resolution pixels; set with a `tolerance` or an `initial_disparity` (a scene-cut guard reads it).
+        first_update: (B,) float32, each pair's [`update_size`] after the first step of the recurrence a warm start
+            enters (IGEV, GMStereo: at 1/4; CREStereo: its 1/16 cascade), in full-resolution pixels; set with a
+            `tolerance` or an `initial_disparity` (a scene-cut guard reads it).
     """
 
     predicted_disparity: torch.Tensor
