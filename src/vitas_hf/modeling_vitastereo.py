@@ -22,8 +22,8 @@ from .interpolation import resize_bilinear
 BACKBONE_STRIDE = 16  # the images are resized so that patch tokens land at 1/16 of the input
 AUTO_ITERATIONS = "auto"
 DEFAULT_TOLERANCE = 0.1
-"""`num_iterations="auto"`'s default tolerance, in full-resolution pixels (see docs/performance.md, "Adaptive
-iterations", for how it was chosen)."""
+"""`num_iterations="auto"`'s default tolerance, in full-resolution pixels (docs/performance.md, "Adaptive iterations
+and warm starts", gives the measurements it was chosen from)."""
 
 
 @dataclass
