@@ -11,7 +11,8 @@ import torch
 DEFAULT_SCENE_CUT = 4.0
 """[`VideoWarmStart`]'s default guard, in pixels: a warm start whose first refinement step moves the frame by more
 than this (its `first_update`, [`~vitas_hf.backends.base.update_size`]) is taken for a scene cut and the frame is
-predicted again from a cold start (docs/performance.md, "Adaptive iterations and warm starts", gives the first updates it was chosen from)."""
+predicted again from a cold start (docs/performance.md, "Adaptive iterations and warm starts", gives the first
+updates it was chosen from)."""
 
 
 class VideoWarmStart:
