@@ -35,6 +35,7 @@ from .processes import PredictSummary, share_of
 from .shipped_model import SHIPPED_MODEL, SHIPPED_MODEL_NAME, shipped_model_path
 from .submission import write_submission_files, write_submission_zip
 from .visualization import DEFAULT_COLORMAP
+from .warm_start import DEFAULT_SCENE_CUT
 
 
 @dataclass(frozen=True)
@@ -43,7 +44,13 @@ class PredictOptions:
     The options of every pass of a run.
 
     Attributes:
-        num_iterations: the back end's refinement iterations (None: the model's `eval_iterations`).
+        num_iterations: the back end's refinement iterations (None: the model's `eval_iterations`), or `"auto"`:
+            each pair stops when its update has converged.
+        tolerance: with `"auto"`, the update size (full-resolution pixels) under which a pair stops (None: the
+            model's default).
+        warm_start: video only: each frame starts from the previous frame's disparity
+            ([`~vitas_hf.warm_start.VideoWarmStart`]), frames one at a time.
+        scene_cut: with `warm_start`, the first update (pixels) above which a frame is predicted again cold.
         max_size, resize_scale: shrink pairs whose longer side is larger / resize pairs by this factor.
         focal_length, baseline: the camera (pixels, metres) for depth, or None.
         max_disparity: the top of the colour scale (None: the 99th percentile).
@@ -53,7 +60,10 @@ class PredictOptions:
         batch_size: pairs per forward pass.
     """
 
-    num_iterations: int | None = None
+    num_iterations: int | str | None = None
+    tolerance: float | None = None
+    warm_start: bool = False
+    scene_cut: float = DEFAULT_SCENE_CUT
     max_size: int | None = None
     resize_scale: float | None = None
     focal_length: float | None = None
@@ -66,7 +76,15 @@ class PredictOptions:
 
     def pipeline_kwargs(self, camera: PredictCamera) -> dict[str, Any]:
         """The pipeline's keyword arguments for every pass of this run."""
-        names = ("num_iterations", "max_size", "resize_scale", "focal_length", "baseline", "max_disparity")
+        names = (
+            "num_iterations",
+            "tolerance",
+            "max_size",
+            "resize_scale",
+            "focal_length",
+            "baseline",
+            "max_disparity",
+        )
         kwargs = {name: getattr(self, name) for name in names if getattr(self, name) is not None}
         if self.memory_limit is not None:
             kwargs["memory_limit"] = self.memory_limit * 2**30
@@ -161,13 +179,14 @@ def run_pairs(
     options: PredictOptions,
     submission: str | None = None,
     show_progress: bool = True,
-) -> list[str]:
+) -> tuple[list[str], list[int]]:
     """
     Predicts and writes every pair, `options.batch_size` at a time (a `submission`'s files for benchmark
-    `submission`); returns the names of the pairs that failed.
+    `submission`); returns the names of the pairs that failed, and the refinement iterations each written pair used
+    where the model stopped them itself (`num_iterations="auto"`; else none).
     """
     kwargs = options.pipeline_kwargs(camera)
-    pairs, failed = list(outputs), []
+    pairs, failed, iterations = list(outputs), [], []
     with tqdm(total=len(pairs), desc="predict", unit="pair", disable=not show_progress) as progress:
         for start in range(0, len(pairs), options.batch_size):
             batch, views = [], []
@@ -204,9 +223,11 @@ def run_pairs(
                     tqdm.write(
                         f"failed {pair.name}: {error}; stopped, {len(rest)} pair(s) not written", file=sys.stderr
                     )
-                    return failed
+                    return failed, iterations
+                if result.get("iterations_used") is not None:
+                    iterations.append(int(result["iterations_used"]))
             progress.update(len(batch))
-    return failed
+    return failed, iterations
 
 
 def report(

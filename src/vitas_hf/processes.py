@@ -22,13 +22,20 @@ class PredictSummary:
     seconds: float = 0.0
     """Wall time from the first pair to the last, of the slowest process."""
     processes: int = 1
+    iterations: list[int] = field(default_factory=list)
+    """The refinement iterations each written pair used, where the run stopped them itself (`--num-iterations
+    auto`); empty for a fixed count."""
 
     def line(self) -> str:
         rate = self.written / self.seconds if self.seconds > 0 else float("nan")
         done = f"{self.written} written, {len(self.failed)} failed"
         skipped = f", {self.skipped} skipped (done before)" if self.skipped else ""
         processes = f" on {self.processes} processes" if self.processes > 1 else ""
-        return f"{done}{skipped} in {self.seconds:.1f} s ({rate:.2f} pairs/s{processes})"
+        line = f"{done}{skipped} in {self.seconds:.1f} s ({rate:.2f} pairs/s{processes})"
+        if self.iterations:
+            mean = sum(self.iterations) / len(self.iterations)
+            line += f", iterations per pair {mean:.1f} (auto; {min(self.iterations)} to {max(self.iterations)})"
+        return line
 
 
 def launched_state() -> Any | None:
@@ -67,6 +74,7 @@ def gather_summary(state: Any | None, summary: PredictSummary) -> PredictSummary
         skipped=summary.skipped,
         seconds=max(part.seconds for part in parts),
         processes=state.num_processes,
+        iterations=[count for part in parts for count in part.iterations],
     )
 
 

@@ -29,6 +29,7 @@ from .outputs import RESUME_REMEDY, completed, plan_outputs, remove_partial_outp
 from .predict import PredictOptions, write_outputs
 from .predict_camera import PredictCamera
 from .visualization import MAX_DISPARITY_PERCENTILE, colorize_disparity
+from .warm_start import VideoWarmStart
 
 MOVIE_NAME = "disparity.mp4"
 
@@ -177,12 +178,18 @@ def run_video(plan: VideoPlan, stereo, camera: PredictCamera, options: PredictOp
     Predicts every frame pair, writing its files and a frame of `disparity.mp4`; returns 0, or 1 when the stream
     broke off (the frames before stay written), a batch did not fit in memory or a file could not be written.
 
+    With `options.warm_start` the frames run one at a time, each from the previous frame's disparity
+    ([`~vitas_hf.warm_start.VideoWarmStart`], with its scene-cut guard).
+
     The movie is written under a temporary name and renamed when it holds every frame. A resumed run (`plan.done`
     frames there) starts at the first frame missing: the frames before go into the movie from their `_color.png`,
     on the colour scale of the first batch (from its PFMs), so that the movie is the one an unbroken run writes; a
     run killed inside the first batch (and without `--max-disparity`) starts afresh.
     """
     kwargs = options.pipeline_kwargs(camera)
+    warm_start = VideoWarmStart(options.scene_cut) if options.warm_start else None
+    batch_size = 1 if options.warm_start else options.batch_size  # a warm start waits for the frame before
+    iterations, started_warm = [], []  # per frame predicted: the iterations it used (auto), whether it started warm
     plan.output.mkdir(parents=True, exist_ok=True)
     count = plan.video.frame_count
     start = plan.done if options.max_disparity is not None or plan.done >= min(options.batch_size, count) else 0
@@ -204,9 +211,14 @@ def run_video(plan: VideoPlan, stereo, camera: PredictCamera, options: PredictOp
                 views = []
                 for left, right in frames:
                     views.append(camera.prepare(plan.names[written + len(views)], left, right))
-                    if len(views) == options.batch_size:
+                    if len(views) == batch_size:
                         break
-                results = stereo(views, batch_size=len(views), **kwargs)
+                if warm_start is None:
+                    results = stereo(views, batch_size=len(views), **kwargs)
+                else:
+                    results = [warm_start(stereo, *view, **kwargs) for view in views]
+                    started_warm.extend(result["warm_start"] for result in results)
+                iterations.extend(int(r["iterations_used"]) for r in results if r.get("iterations_used") is not None)
                 if scale is None:  # one colour scale for the whole video, from its first frames
                     scale = movie_scale(np.concatenate([r["predicted_disparity"].numpy().ravel() for r in results]))
                 for (left, _), result in zip(views, results, strict=True):
@@ -224,7 +236,13 @@ def run_video(plan: VideoPlan, stereo, camera: PredictCamera, options: PredictOp
         if written == count:
             os.replace(temporary, plan.movie)
         temporary.unlink(missing_ok=True)
-    print(f"{written} of {count} frames written (outputs and {plan.movie.name} in {plan.output})")
+    line = f"{written} of {count} frames written (outputs and {plan.movie.name} in {plan.output})"
+    if iterations:
+        line += f", iterations per frame {sum(iterations) / len(iterations):.1f} (auto)"
+    if started_warm:  # the first frame predicted has no frame before it to start from
+        cuts = len(started_warm) - 1 - sum(started_warm)
+        line += f", {sum(started_warm)} frames started warm, {cuts} scene cut(s) started cold"
+    print(line)
     return 0 if written == count else 1
 
 

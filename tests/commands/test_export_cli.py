@@ -66,3 +66,12 @@ def test_cli_refuses_to_check_bfloat16_onnx_on_the_cpu_provider(model_dir, tmp_p
     assert main([*argv, "--check"]) == 2
     assert "no bfloat16 Conv" in capsys.readouterr().err
     assert not output.exists()
+
+
+def test_cli_refuses_auto_iterations_saying_why(model_dir, tmp_path, capsys):
+    output = tmp_path / "tiny.pt2"
+    argv = ["export", "--model", str(model_dir), "--format", "torch-export", "--output", str(output)]
+    assert main([*argv, "--num-iterations", "auto"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "runs a fixed number of refinement iterations" in err and "pass a number" in err
+    assert not output.exists()

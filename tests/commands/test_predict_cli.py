@@ -13,7 +13,7 @@ import torch
 from transformers import BertConfig, BertModel
 
 from tests.helpers.dataset_writers import write_image
-from vitas_hf import StereoMatchingPipeline, hardware
+from vitas_hf import StereoMatchingPipeline, ViTAStereoConfig, hardware
 from vitas_hf.cli import main
 from vitas_hf.data import read_image, read_kitti_disparity, read_pfm
 
@@ -180,6 +180,15 @@ def test_globs_with_repeated_file_names_get_distinct_names(model_dir, tmp_path):
         (("--left", "{left}", "--right", "{right}", "--device", "foo"), "--device 'foo' is not a torch device"),
         (("--left", "{left}", "--right", "{right}", "--device", "cuda:99"), "no cuda device|has \\d+ cuda device"),
         (("--left", "{left}", "--right", "{right}", "--max-size", "10"), "max_size=10 is below pad_multiple=64"),
+        (("--left", "{left}", "--right", "{right}", "--num-iterations", "some"), "--num-iterations: must be a positive whole number or auto, got some"),
+        (
+            ("--left", "{left}", "--right", "{right}", "--tolerance", "0.2"),
+            "--tolerance goes with --num-iterations auto",
+        ),
+        (
+            ("--left", "{left}", "--right", "{right}", "--num-iterations", "auto", "--tolerance", "0"),
+            "--tolerance: must be positive",
+        ),
     ],
 )
 def test_bad_arguments_are_refused_before_running(model_dir, pair, tmp_path, capsys, flags, message):
@@ -262,3 +271,16 @@ def test_compile_compiles_the_repeated_blocks(model_dir, pair, tmp_path, monkeyp
     assert predict(model_dir, *flags) == 0
     assert calls == [{}]
     assert (tmp_path / "out" / "scene_L_disp.pfm").is_file()
+
+
+def test_auto_iterations_are_counted_in_the_summary(model_dir, pair, tmp_path, capsys):
+    """`--num-iterations auto`: each pair stops by itself, and the summary says how many iterations the pairs took."""
+    flags = ("--left", pair[0], "--right", pair[1], "--no-pair-check", "--num-iterations", "auto")
+    assert predict(model_dir, *flags, "--tolerance", "1000", "--output", tmp_path / "loose") == 0
+    assert "pairs/s), iterations per pair 1.0 (auto; 1 to 1) (outputs in" in capsys.readouterr().out
+    assert predict(model_dir, *flags, "--tolerance", "1e-9", "--output", tmp_path / "tight") == 0
+    eval_iterations = ViTAStereoConfig.from_pretrained(model_dir).eval_iterations
+    expected = f"iterations per pair {eval_iterations:.1f} (auto; {eval_iterations} to {eval_iterations})"
+    assert expected in capsys.readouterr().out
+    assert predict(model_dir, "--left", pair[0], "--right", pair[1], "--output", tmp_path / "fixed") == 0
+    assert "iterations per pair" not in capsys.readouterr().out

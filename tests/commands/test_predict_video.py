@@ -63,3 +63,29 @@ def test_videos_of_other_sizes_or_unreadable_ones_are_refused(tmp_path):
     (tmp_path / "broken.mp4").write_bytes(b"not a video")
     with pytest.raises(ValueError, match=r"broken.mp4: not a readable video"):
         StereoVideo(tmp_path / "broken.mp4", left)
+
+
+def test_a_warm_started_auto_video_starts_each_frame_from_the_one_before(model_dir, tmp_path, capsys):
+    """`--warm-start --num-iterations auto`: frames one at a time, the second and third started warm (a static
+    scene: no scene cut), the iterations in the summary; `--warm-start` without video is refused in one line."""
+    rng = np.random.default_rng(2)
+    frame = rng.integers(0, 256, (HEIGHT, WIDTH, 3), dtype=np.uint8)
+    left = write_video(tmp_path / "left.mp4", [frame] * 3)
+    right = write_video(tmp_path / "right.mp4", [np.roll(frame, -2, 1)] * 3)
+    flags = ("--left-video", left, "--right-video", right, "--no-pair-check", "--num-iterations", "auto")
+    warm = ("--warm-start", "--batch-size", 2, "--scene-cut", 1e6)  # the tiny random model's updates are large
+    assert predict(model_dir, *flags, *warm, "--output", tmp_path / "warm") == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert "3 of 3 frames written" in line and "iterations per frame" in line
+    assert "2 frames started warm, 0 scene cut(s) started cold" in line
+    assert len(list((tmp_path / "warm").glob("*_disp.pfm"))) == 3
+    assert predict(model_dir, *flags, "--warm-start", "--scene-cut", 1e-6, "--output", tmp_path / "cuts") == 0
+    assert "0 frames started warm, 2 scene cut(s) started cold" in capsys.readouterr().out
+
+    assert predict(model_dir, *flags, "--output", tmp_path / "cold") == 0
+    assert "started warm" not in capsys.readouterr().out
+    image = tmp_path / "frame.png"
+    cv2.imwrite(str(image), frame)
+    assert predict(model_dir, "--left", image, "--right", image, "--warm-start", "--output", tmp_path / "no") == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--warm-start is for video input" in err and not (tmp_path / "no").exists()

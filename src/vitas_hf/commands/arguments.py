@@ -21,6 +21,7 @@ from ..camera import (
 )
 from ..errors import UsageError, one_line
 from ..hardware import DTYPE_NAMES
+from ..modeling_vitastereo import AUTO_ITERATIONS
 
 HUB_ID = re.compile(r"[\w.-]+(/[\w.-]+)?")
 """A Hugging Face Hub repository id: `name` or `namespace/name`."""
@@ -108,12 +109,24 @@ def read_calibration_arguments(args: argparse.Namespace) -> StereoCalibration | 
         )
 
 
+def iteration_count(text: str) -> int | str:
+    """An argument type: a positive number of refinement iterations, or `auto` (stop when the update converged)."""
+    if text == AUTO_ITERATIONS:
+        return AUTO_ITERATIONS
+    try:
+        return positive_int(text)
+    except (ValueError, argparse.ArgumentTypeError):
+        raise argparse.ArgumentTypeError(f"must be a positive whole number or {AUTO_ITERATIONS}, got {text}") from None
+
+
 def add_num_iterations_argument(parser: argparse.ArgumentParser) -> None:
-    """`--num-iterations`: the back end's refinement iterations."""
+    """`--num-iterations N|auto`: the back end's refinement iterations."""
     parser.add_argument(
         "--num-iterations",
-        type=positive_int,
-        help="refinement iterations of the back end (default: the model's eval_iterations)",
+        type=iteration_count,
+        metavar="N|auto",
+        help="refinement iterations of the back end (default: the model's eval_iterations); auto: each pair stops "
+        "when its update has converged (--tolerance), at most eval_iterations",
     )
 
 
@@ -161,6 +174,7 @@ __all__ = [
     "add_pair_arguments",
     "check_model_source",
     "dtype_name",
+    "iteration_count",
     "positive",
     "positive_float",
     "positive_int",

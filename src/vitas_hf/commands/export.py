@@ -44,7 +44,7 @@ from ..export import (
     run_onnx,
 )
 from ..hardware import DTYPE_NAMES
-from ..modeling_vitastereo import ViTAStereoModel
+from ..modeling_vitastereo import AUTO_ITERATIONS, ViTAStereoModel
 from ..outputs import check_writable
 from .arguments import add_dtype_argument, add_num_iterations_argument, positive_int, refused_input
 
@@ -90,6 +90,11 @@ def check_arguments(args: argparse.Namespace) -> None:
         raise UsageError(f"refusing to overwrite {args.output} (pass --overwrite)")
     if args.output.exists() and not args.output.is_file():
         raise UsageError(f"--output {args.output} is not a file")
+    if args.num_iterations == AUTO_ITERATIONS:
+        raise UsageError(
+            "--num-iterations auto: an exported graph runs a fixed number of refinement iterations (the loop is "
+            "unrolled when traced); pass a number, e.g. the model's eval_iterations"
+        )
     if args.check and args.format == "onnx" and args.dtype == "bfloat16":
         raise UsageError(
             "--check runs ONNX Runtime's CPU provider, which has no bfloat16 Conv and refuses the graph; check an fp32 "

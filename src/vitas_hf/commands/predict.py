@@ -31,6 +31,7 @@ from ..camera import StereoRectifier
 from ..consistency import DEFAULT_LR_THRESHOLD
 from ..disparity import check_depth_camera
 from ..errors import UsageError
+from ..modeling_vitastereo import AUTO_ITERATIONS, DEFAULT_TOLERANCE
 from ..outputs import RESUME_REMEDY, check_writable
 from ..pairs import StereoPairFiles, pair_arguments, pair_dataset, plan_pair_outputs
 from ..predict import PredictOptions, load_pipeline, prediction_files, report, run_pairs, share_pairs
@@ -40,6 +41,7 @@ from ..shipped_model import SHIPPED_MODEL, SHIPPED_MODEL_NAME
 from ..submission import BENCHMARKS, check_method_name, find_test_pairs, submission_files
 from ..video import plan_video, run_video
 from ..visualization import COLORMAPS, DEFAULT_COLORMAP
+from ..warm_start import DEFAULT_SCENE_CUT
 from .arguments import (
     CALIBRATION_HELP,
     add_calibration_arguments,
@@ -87,6 +89,13 @@ def predict_command_parser(subparsers: argparse._SubParsersAction) -> argparse.A
     parser.add_argument("--allow-partial", action="store_true", help="--submission: run with test frames missing")
     parser.add_argument("--save-npy", action="store_true", help="also write float32 .npy files")
     add_num_iterations_argument(parser)
+    parser.add_argument(
+        "--tolerance",
+        type=positive_float,
+        metavar="PX",
+        help=f"with --num-iterations auto: a pair stops when 90%% of its pixels moved less than PX full-resolution "
+        f"pixels in one update (default {DEFAULT_TOLERANCE:g})",
+    )
     resize = parser.add_mutually_exclusive_group()
     resize.add_argument("--max-size", type=positive_int, help="shrink pairs whose longer side is larger than this")
     resize.add_argument("--resize-scale", type=positive_float, help="resize pairs by this factor before the model")
@@ -153,6 +162,19 @@ def add_video_arguments(parser: argparse.ArgumentParser) -> None:
     video.add_argument("--left-video", type=Path, help="left camera's video (with --right-video)")
     video.add_argument("--right-video", type=Path, help="right camera's video (with --left-video)")
     video.add_argument("--side-by-side", type=Path, help="one video, left view in the left half of each frame")
+    video.add_argument(
+        "--warm-start",
+        action="store_true",
+        help="start each frame's refinement from the previous frame's disparity (frames one at a time; a frame whose "
+        "first update is a scene cut is predicted again cold); best with --num-iterations auto",
+    )
+    video.add_argument(
+        "--scene-cut",
+        type=positive_float,
+        metavar="PX",
+        help=f"with --warm-start: a first update larger than PX pixels is taken for a scene cut (default "
+        f"{DEFAULT_SCENE_CUT:g})",
+    )
 
 
 def check_device(device: str | None) -> None:
@@ -192,8 +214,19 @@ def camera_from_arguments(args: argparse.Namespace) -> PredictCamera:
 
 def predict_options(args: argparse.Namespace) -> PredictOptions:
     """The options of every pass, from the flags."""
+    if args.tolerance is not None and args.num_iterations != AUTO_ITERATIONS:
+        raise UsageError("--tolerance goes with --num-iterations auto")
+    if args.warm_start and not any(getattr(args, flag) is not None for flag in VIDEO_FLAGS):
+        raise UsageError("--warm-start is for video input (--left-video/--right-video or --side-by-side)")
+    if args.scene_cut is not None and not args.warm_start:
+        raise UsageError("--scene-cut goes with --warm-start")
+    if args.warm_start and args.lr_check is not None:
+        raise UsageError("--warm-start does not go with --lr-check (it has no right-view disparity to start from)")
     return PredictOptions(
         num_iterations=args.num_iterations,
+        tolerance=args.tolerance,
+        warm_start=args.warm_start,
+        scene_cut=DEFAULT_SCENE_CUT if args.scene_cut is None else args.scene_cut,
         max_size=args.max_size,
         resize_scale=args.resize_scale,
         focal_length=args.focal_length,
@@ -291,8 +324,9 @@ def predict_command(args: argparse.Namespace) -> int:
     args.output.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     show_progress = state is None or state.is_local_main_process
-    failed = run_pairs(stereo, mine, camera, options, args.submission, show_progress)
-    summary = PredictSummary(len(mine) - len(failed), failed, skipped, time.perf_counter() - started)
+    failed, iterations = run_pairs(stereo, mine, camera, options, args.submission, show_progress)
+    seconds = time.perf_counter() - started
+    summary = PredictSummary(len(mine) - len(failed), failed, skipped, seconds, iterations=iterations)
     return report(gather_summary(state, summary), outputs, args.output, args.submission, state)
 
 
