@@ -1,5 +1,6 @@
-"""Fixtures shared by the test files (the tiny model, Accelerate's process-wide state, one torch thread), and the one
-place that marks tests `slow`."""
+"""Fixtures shared by the test files (the tiny model, Accelerate's process-wide state, one torch thread), and the order
+the test files run in. Tests that start subprocesses or export the model are marked `slow` where they are written
+(`@pytest.mark.slow`, or `pytestmark` for a whole file, each with its reason); `pytest -m "not slow"` leaves them out."""
 
 from __future__ import annotations
 
@@ -13,32 +14,6 @@ from accelerate.state import AcceleratorState, GradientState
 
 from tests.helpers import tiny_model
 from vitas_hf import ViTAStereoModel, hardware
-
-SLOW = {
-    "test_export.py": "its module fixture exports the tiny model (torch.export with dynamic shapes, the ONNX "
-    "translation, an ONNX Runtime session): about 5 min, one thread, AVX2 CPU",
-    "test_export_released_layout.py": "its module fixture traces the 24-block layout with dynamic shapes",
-    "test_export_cli.py::test_cli_exports_a_checked_static_bfloat16_torch_export_program": "traces and checks a "
-    "program",
-    "test_finetune_script.py": "every test starts Accelerate / torchrun subprocesses",
-    "test_packaging.py": "builds a wheel and runs vitas-hf predict in a subprocess",
-    "test_cli.py::test_python_dash_m_gives_the_same_one_line": "runs python -m vitas_hf.cli in a subprocess",
-    "test_backends.py::test_two_processes_fine_tune_the_backend": "starts Accelerate subprocesses",
-    "test_speed_memory.py::test_memory_estimate_is_within_2x_of_the_measured_peak_at_two_sizes": "starts a process "
-    "per back end and size",
-    "test_predict_processes.py": "starts vitas-hf predict under accelerate launch on 2 CPU processes, twice",
-    "test_evaluate_processes.py": "starts examples/evaluate.py under accelerate launch on 2 CPU processes",
-    "test_script_refusals.py": "runs the training and evaluation scripts in 3 subprocesses (their refusals are "
-    "tested in the fast loop in-process, test_training.py)",
-    "test_hf_dataset.py::test_a_streamed_training_run_resumes_at_the_same_sample": "a streamed training run and its "
-    "resumed run, with checkpoints: about 30 s, one thread, under load",
-    "test_hf_dataset.py::test_the_training_script_trains_from_a_saved_dataset": "a training step and an evaluation "
-    "of the script (its folder-dataset twin stays in the fast loop): about 11 s, one thread, under load",
-    "test_averaging.py::test_the_script_writes_a_loadable_average_and_keeps_an_existing_one": "runs "
-    "scripts/average_weights.py 4 times (about 30 s); the averaging itself is tested in the fast loop",
-}
-"""The tests `pytest -m "not slow"` (the fast loop) leaves out, by file or by `file::test`, with the reason: they start
-subprocesses or export the model."""
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -90,10 +65,12 @@ they become free, so the long files start at once and the short ones fill in aro
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Marks the tests of [`SLOW`] `slow` and moves the files of [`LONGEST_FIRST`] to the front."""
-    for item in items:
-        if item.path.name in SLOW or f"{item.path.name}::{item.originalname}" in SLOW:
-            item.add_marker(pytest.mark.slow)
+    """Moves the files of [`LONGEST_FIRST`] to the front, matched by file name wherever they are under `tests/`;
+    refuses a name that no test file has (a renamed file would otherwise silently lose its place)."""
+    tests = Path(__file__).parent
+    missing = [name for name in LONGEST_FIRST if next(tests.rglob(name), None) is None]
+    if missing:
+        raise pytest.UsageError(f"tests/conftest.py:LONGEST_FIRST names no test file: {', '.join(missing)}")
     rank = {name: index for index, name in enumerate(LONGEST_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order
 

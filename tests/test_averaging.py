@@ -64,6 +64,7 @@ def test_models_of_another_architecture_are_refused_with_the_tensor_named():
         average_weights([tiny_model(0), tiny_model(1, sdm_channels=[16, 16, 32, 48])])
 
 
+@pytest.mark.slow  # runs scripts/average_weights.py 4 times; the averaging itself is tested in the fast loop
 def test_the_script_writes_a_loadable_average_and_keeps_an_existing_one(tmp_path):
     folders = []
     for seed in (0, 1):

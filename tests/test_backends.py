@@ -127,6 +127,7 @@ def test_a_head_checkpoint_of_other_sizes_is_refused(tmp_path):
         load_backend_checkpoint(tiny_model(), tmp_path / "public.pth")
 
 
+@pytest.mark.slow  # starts Accelerate subprocesses
 @pytest.mark.parametrize(
     "backend", [backend for backend in BACKENDS if backend != "igev"]
 )  # IGEV's: test_finetune_script

@@ -55,6 +55,7 @@ def test_usage_error_is_a_value_error_that_names_its_command():
     assert isinstance(error, ValueError) and str(error) == "bad" and error.prog == "vitas-hf predict"
 
 
+@pytest.mark.slow  # runs python -m vitas_hf.cli in a subprocess
 def test_python_dash_m_gives_the_same_one_line(tmp_path):
     """As `python -m vitas_hf.cli`, the commands' UsageError is the one `main` catches (not a `__main__` copy)."""
     source = Path(__file__).resolve().parents[1] / "src"

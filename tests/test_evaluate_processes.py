@@ -11,6 +11,8 @@ from tests.helpers.dataset_writers import write_folder
 from tests.helpers.training import EVALUATE, run
 from tests.test_folder_dataset import load_example
 
+pytestmark = pytest.mark.slow  # starts examples/evaluate.py under accelerate launch on 2 CPU processes
+
 
 def test_two_processes_give_the_metrics_of_one_on_an_odd_number_of_frames(tmp_path, model, fresh_accelerate_state):
     model.save_pretrained(tmp_path / "model")

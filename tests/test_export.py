@@ -33,6 +33,8 @@ from vitas_hf.export import (
     scene_inputs,
 )
 
+pytestmark = pytest.mark.slow  # the module fixture exports the tiny model: torch.export, ONNX, an ONNX Runtime session
+
 # 4 blocks of width 32, 2 heads, hooks 1-4, a 4 x 4 position grid; traced at the CLI's default size (batch 2) and run
 # there, at smaller sizes (batch 1 and 3) and at a larger one of another aspect ratio
 TRACED = (256, 512)

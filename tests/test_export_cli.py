@@ -18,6 +18,7 @@ def model():
     return calmed_model()
 
 
+@pytest.mark.slow  # traces and checks a program
 def test_cli_exports_a_checked_static_bfloat16_torch_export_program(model_dir, tmp_path, capsys):
     output = tmp_path / "tiny.pt2"
     argv = ["export", "--model", str(model_dir), "--format", "torch-export", "--output", str(output)]

@@ -12,6 +12,8 @@ import pytest
 
 from tests.helpers.export import LayoutExport
 
+pytestmark = pytest.mark.slow  # the module fixture traces the 24-block layout with dynamic shapes
+
 OVERRIDES = dict(
     backbone=dict(
         hidden_size=64,

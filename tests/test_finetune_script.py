@@ -34,6 +34,8 @@ from tests.helpers.dataset_writers import write_kitti
 from tests.helpers.training import EVALUATE, FINETUNE, REPO, command, environment, kill_when, run
 from vitas_hf import ViTAStereoModel
 
+pytestmark = pytest.mark.slow  # every test starts Accelerate / torchrun subprocesses
+
 MAX_STEPS = 3
 STEPS_PER_EPOCH = 3  # 6 KITTI Train frames, 2 processes x batch 1 (or 1 process x batch 1 x 2 accumulated)
 

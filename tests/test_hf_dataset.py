@@ -101,6 +101,7 @@ def test_a_stream_resumes_at_the_same_sample_on_each_process(kitti_records, tmp_
     assert sorted(first_pass) == ["000000_10", "000001_10", "000002_10"]  # each frame on one process
 
 
+@pytest.mark.slow  # a training step and an evaluation of the script; its folder-dataset twin stays in the fast loop
 def test_the_training_script_trains_from_a_saved_dataset(tmp_path, model, fresh_accelerate_state):
     write_folder(tmp_path / "mine", stems=tuple("abc"), height=64, width=128, density=0.5)
     to_hf_dataset(load_stereo_records("folder", tmp_path / "mine", "all")).save_to_disk(tmp_path / "saved")
@@ -114,6 +115,7 @@ def test_the_training_script_trains_from_a_saved_dataset(tmp_path, model, fresh_
     assert log[0]["step"] == 1 and set(log[0]["frames"]) <= {"a", "b"} and log[1]["eval"]["num_images"] == 1
 
 
+@pytest.mark.slow  # a streamed training run and its resumed run, with checkpoints
 def test_a_streamed_training_run_resumes_at_the_same_sample(tmp_path, model, fresh_accelerate_state, monkeypatch):
     monkeypatch.setattr(datasets.config, "SLEEP_TIME_ON_THREADS_SHUTDOWN", 0)
     write_folder(tmp_path / "mine", stems=tuple("abcde"), height=64, width=128, density=0.5)

@@ -11,9 +11,12 @@ import zipfile
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from tests.helpers.dataset_writers import write_image
 from vitas_hf.predict import SHIPPED_MODEL_NAME
+
+pytestmark = pytest.mark.slow  # builds a wheel and runs vitas-hf predict in a subprocess
 
 ROOT = Path(__file__).resolve().parents[1]
 BUILD_INPUTS = ("pyproject.toml", "setup.py", "README.md", "src", "models")

@@ -17,6 +17,8 @@ from tests.helpers.dataset_writers import write_image
 from tests.helpers.training import environment, free_port, kill_when
 from vitas_hf.data import read_pfm
 
+pytestmark = pytest.mark.slow  # starts vitas-hf predict under accelerate launch on 2 CPU processes, twice
+
 NUM_PAIRS = 6
 
 

@@ -14,6 +14,8 @@ from tests.helpers import tiny_model
 from tests.helpers.dataset_writers import write_kitti
 from tests.helpers.training import EVALUATE, FINETUNE, command, environment
 
+pytestmark = pytest.mark.slow  # runs the scripts in subprocesses (their refusals: in-process, test_training.py)
+
 
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory) -> Path:

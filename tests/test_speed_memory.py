@@ -72,6 +72,7 @@ def test_only_gmstereo_memory_grows_with_the_square_of_the_pixels():
     assert all(ratio < 4.5 for ratio in growth.values()), growth
 
 
+@pytest.mark.slow  # starts a process per back end and size
 @pytest.mark.skipif(not Path("/proc/self/clear_refs").exists(), reason="needs Linux's resettable VmHWM")
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_memory_estimate_is_within_2x_of_the_measured_peak_at_two_sizes(backend):
