@@ -48,7 +48,7 @@ def model():
 
 @pytest.fixture(scope="module")
 def export(tmp_path_factory) -> LayoutExport:
-    return LayoutExport({}, TRACED, SIZES, onnx=True, folder=tmp_path_factory.mktemp("tiny"))
+    return LayoutExport({}, TRACED, SIZES, folder=tmp_path_factory.mktemp("tiny"))
 
 
 @pytest.mark.parametrize("size", SIZES)

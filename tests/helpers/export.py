@@ -40,26 +40,26 @@ def eager(model: ViTAStereoModel, left: torch.Tensor, right: torch.Tensor) -> to
 
 class LayoutExport:
     """
-    One layout's model, its dynamic program (traced once), that program saved and reloaded, optionally its ONNX
-    session, and per (batch, height, width) of `sizes` a random pair with eager PyTorch's disparity and noise floor
-    (computed once for both formats).
+    One layout's model, its dynamic program (traced once), and per (batch, height, width) of `sizes` a random pair
+    with eager PyTorch's disparity and noise floor (computed once for every format checked); with a `folder`, also
+    that program saved and reloaded and its ONNX translation in an ONNX Runtime session.
 
     Args:
         overrides: config overrides of `tests.helpers.tiny_config`.
         traced: the (height, width) the program is traced at.
         sizes: the (batch, height, width) the checks run at.
-        onnx: also translate the program to ONNX and open an ONNX Runtime session.
-        folder: where the program (and the ONNX file) are written.
+        folder: where the program and the ONNX file are written; None checks the program as traced only (saving
+            and the ONNX translation do not depend on the layout, and cost as much as the trace).
     """
 
     def __init__(
-        self, overrides: dict, traced: tuple[int, int], sizes: list[tuple[int, int, int]], onnx: bool, folder: Path
+        self, overrides: dict, traced: tuple[int, int], sizes: list[tuple[int, int, int]], folder: Path | None = None
     ):
         self.model = model = calmed_model(**overrides)
         self.program = export_program(model, height=traced[0], width=traced[1], num_iterations=NUM_ITERATIONS)
-        torch.export.save(self.program, folder / "program.pt2")
-        self.reloaded = torch.export.load(folder / "program.pt2").module()
-        if onnx:
+        if folder is not None:
+            torch.export.save(self.program, folder / "program.pt2")
+            self.reloaded = torch.export.load(folder / "program.pt2").module()
             self.onnx_path = program_to_onnx(self.program, folder / "model.onnx")
             self.session = onnxruntime_session(self.onnx_path)
         self.cases = {}
