@@ -3,6 +3,7 @@ tensor, the ends of an interpolation reproduce their models, and checkpoints tha
 
 from __future__ import annotations
 
+import importlib.util
 import subprocess
 import sys
 from pathlib import Path
@@ -64,28 +65,38 @@ def test_models_of_another_architecture_are_refused_with_the_tensor_named():
         average_weights([tiny_model(0), tiny_model(1, sdm_channels=[16, 16, 32, 48])])
 
 
-@pytest.mark.slow  # runs scripts/average_weights.py 4 times; the averaging itself is tested in the fast loop
-def test_the_script_writes_a_loadable_average_and_keeps_an_existing_one(tmp_path):
+def run_script_in_process(monkeypatch, capsys, *arguments) -> tuple[int, str]:
+    """`scripts/average_weights.py` with `arguments`, run in this process: its exit code and stderr."""
+    spec = importlib.util.spec_from_file_location("average_weights", SCRIPT)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    monkeypatch.setattr(sys, "argv", [str(SCRIPT), *map(str, arguments)])
+    code = script.main()
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.slow  # runs scripts/average_weights.py in a subprocess, as users do (its refusals run in-process)
+def test_the_script_writes_a_loadable_average_and_keeps_an_existing_one(tmp_path, monkeypatch, capsys):
     folders = []
     for seed in (0, 1):
         folders.append(tmp_path / f"model{seed}")
         tiny_model(seed).save_pretrained(folders[-1])
     output = tmp_path / "soup"
-    command = [sys.executable, SCRIPT, "--model", *folders, "--weights", "0.25", "0.75", "--output", output]
-    run = subprocess.run(command, capture_output=True, text=True)
+    arguments = ["--model", *folders, "--weights", "0.25", "0.75", "--output", output]
+    run = subprocess.run([sys.executable, SCRIPT, *arguments], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr[-2000:]
     loaded = ViTAStereoModel.from_pretrained(output).state_dict()
     torch.testing.assert_close(loaded, average_weights(folders, [0.25, 0.75]).state_dict())
 
     stored = (output / "model.safetensors").read_bytes()
-    again = subprocess.run(command, capture_output=True, text=True)
-    assert again.returncode == 2 and "--overwrite" in again.stderr
+    code, stderr = run_script_in_process(monkeypatch, capsys, *arguments)
+    assert code == 2 and "--overwrite" in stderr
     assert (output / "model.safetensors").read_bytes() == stored
 
-    elsewhere = [sys.executable, SCRIPT, "--model", folders[0], tmp_path, "--output", tmp_path / "other"]
-    refused = subprocess.run(elsewhere, capture_output=True, text=True)
-    assert refused.returncode == 2 and f"not a model folder (no config.json): {tmp_path}" in refused.stderr
+    code, stderr = run_script_in_process(
+        monkeypatch, capsys, "--model", folders[0], tmp_path, "--output", tmp_path / "other"
+    )
+    assert code == 2 and f"not a model folder (no config.json): {tmp_path}" in stderr
 
-    onto_a_file = [*command[:-1], folders[0] / "config.json"]
-    refused = subprocess.run(onto_a_file, capture_output=True, text=True)
-    assert refused.returncode == 2 and "is a file, not a folder" in refused.stderr
+    code, stderr = run_script_in_process(monkeypatch, capsys, *arguments[:-1], folders[0] / "config.json")
+    assert code == 2 and "is a file, not a folder" in stderr
