@@ -58,6 +58,7 @@ def test_usage_error_is_a_value_error_that_names_its_command():
     assert isinstance(error, ValueError) and str(error) == "bad" and error.prog == "vitas-hf predict"
 
 
+@pytest.mark.slow  # runs python -m in subprocesses
 @pytest.mark.parametrize("module", ["vitas_hf.cli", "vitas_hf"])
 def test_python_dash_m_gives_the_same_one_line(module, tmp_path):
     """As `python -m vitas_hf.cli` and `python -m vitas_hf` (what `accelerate launch -m` runs): the same one line."""
