@@ -22,6 +22,15 @@ DEFAULT_COLORMAP = "turbo"
 MAX_DISPARITY_PERCENTILE = 99.0
 
 
+def disparity_scale(disparity: torch.Tensor | np.ndarray) -> float:
+    """The top of [`colorize_disparity`]'s default scale: the 99th percentile of the valid pixels (1 when none are)."""
+    if isinstance(disparity, torch.Tensor):
+        disparity = disparity.detach().float().cpu().numpy()
+    disparity = np.asarray(disparity, dtype=np.float32)
+    valid = valid_disparity_mask(disparity)
+    return float(np.percentile(disparity[valid], MAX_DISPARITY_PERCENTILE)) if valid.any() else 1.0
+
+
 def colorize_disparity(
     disparity: torch.Tensor | np.ndarray,
     max_disparity: float | None = None,
@@ -50,7 +59,7 @@ def colorize_disparity(
 
     valid = valid_disparity_mask(disparity)
     if max_disparity is None:
-        max_disparity = float(np.percentile(disparity[valid], MAX_DISPARITY_PERCENTILE)) if valid.any() else 1.0
+        max_disparity = disparity_scale(disparity)
     if not max_disparity > 0:
         raise ValueError(f"max_disparity must be positive, got {max_disparity}")
 
@@ -126,6 +135,25 @@ def comparison_panel(
     return PIL.Image.fromarray(grid)
 
 
+def add_color_bar(
+    image: PIL.Image.Image, max_value: float, colormap: str = DEFAULT_COLORMAP, unit: str = "px"
+) -> PIL.Image.Image:
+    """
+    `image` (a map coloured by [`colorize_disparity`] up to `max_value`) with its colour scale on the right: a
+    vertical bar, `max_value` at the top and 0 at the bottom, labelled in `unit`.
+    """
+    if colormap not in COLORMAPS:
+        raise ValueError(f"Unknown colormap {colormap!r}; choose one of {sorted(COLORMAPS)}")
+    height = image.height
+    levels = np.linspace(255, 0, height).round().astype(np.uint8)[:, None].repeat(24, axis=1)  # top: the high end
+    bar = cv2.cvtColor(cv2.applyColorMap(levels, COLORMAPS[colormap]), cv2.COLOR_BGR2RGB)
+    panel = np.full((height, 24 + 96, 3), 255, dtype=np.uint8)
+    panel[:, 8:32] = bar[:, :24]
+    for text, y in ((f"{max_value:.3g} {unit}", 16), (f"0 {unit}", height - 6)):
+        cv2.putText(panel, text, (36, y), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    return PIL.Image.fromarray(np.concatenate([np.asarray(image.convert("RGB")), panel], axis=1))
+
+
 def _captioned(image: np.ndarray, caption: str) -> np.ndarray:
     """`image` with a white band on top holding `caption` in black."""
     band = np.full((28, image.shape[1], 3), 255, dtype=np.uint8)
@@ -133,4 +161,12 @@ def _captioned(image: np.ndarray, caption: str) -> np.ndarray:
     return np.concatenate([band, image], axis=0)
 
 
-__all__ = ["COLORMAPS", "DEFAULT_COLORMAP", "colorize_disparity", "colorize_error", "comparison_panel"]
+__all__ = [
+    "COLORMAPS",
+    "DEFAULT_COLORMAP",
+    "add_color_bar",
+    "colorize_disparity",
+    "colorize_error",
+    "comparison_panel",
+    "disparity_scale",
+]

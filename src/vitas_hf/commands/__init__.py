@@ -1,5 +1,5 @@
-"""The `vitas-hf` command line: `vitas-hf convert ...`, `vitas-hf predict ...`, `vitas-hf rectify ...` and
-`vitas-hf export ...`.
+"""The `vitas-hf` command line: `vitas-hf convert ...`, `vitas-hf predict ...`, `vitas-hf rectify ...`,
+`vitas-hf export ...` and `vitas-hf app ...`.
 
 Exit codes, alike for every command: 0 when it did what was asked; 2 when it refused its arguments or inputs before
 running (argparse's refusals, and the usage and input errors of `vitas_hf.errors`, printed as one line `vitas-hf
@@ -18,13 +18,20 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ..errors import REFUSALS, InputWarning, one_line, refusal_exit_code
+from .app import app_command_parser
 from .arguments import ArgumentParser
 from .convert import convert_command_parser
 from .export import export_command_parser
 from .predict import predict_command_parser
 from .rectify import rectify_command_parser
 
-COMMANDS = (convert_command_parser, predict_command_parser, rectify_command_parser, export_command_parser)
+COMMANDS = (
+    convert_command_parser,
+    predict_command_parser,
+    rectify_command_parser,
+    export_command_parser,
+    app_command_parser,
+)
 """Each command's `<name>_command_parser(subparsers)`, which adds it with its flags and its `<name>_command`."""
 
 
