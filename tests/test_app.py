@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import contextlib
+import importlib.metadata
+import importlib.util
 import json
 import os
 import re
@@ -15,8 +17,10 @@ import numpy as np
 import PIL.Image
 import pytest
 
-gradio = pytest.importorskip("gradio")
+if importlib.util.find_spec("gradio") is None:  # not imported here: the app imports it in its temporary folder
+    pytest.skip("the app needs Gradio (pip install 'vitas-hf[app]')", allow_module_level=True)
 gradio_client = pytest.importorskip("gradio_client")
+GRADIO_VERSION = importlib.metadata.version("gradio")
 
 from vitas_hf.app import EXAMPLE_FILES, MAX_VIEW_POINTS, example_folder, write_points_glb  # noqa: E402
 from vitas_hf.camera import read_ply  # noqa: E402
@@ -49,10 +53,11 @@ class Served:
                  (left, right, side_by_side, calibration)]  # fmt: skip
         values = {"focal_length": None, "baseline": None, "num_iterations": 2, "dtype": "float32",
                   "lr_check": True, "max_size": 128} | options  # fmt: skip
-        return self.client.predict(
+        outputs = self.client.predict(
             *files[:3], files[3], None, values["focal_length"], values["baseline"], None, None,
             values["num_iterations"], values["dtype"], values["lr_check"], values["max_size"], api_name="/predict",
         )  # fmt: skip
+        return [output["value"] if isinstance(output, dict) else output for output in outputs]  # shown or hidden
 
 
 @pytest.fixture(scope="module")
@@ -93,8 +98,9 @@ def test_a_side_by_side_image_is_split_in_two(served, motorcycle, tmp_path):
     left, right = (np.asarray(PIL.Image.open(motorcycle[view]).convert("RGB")) for view in ("left", "right"))
     path = tmp_path / "pair.png"
     PIL.Image.fromarray(np.concatenate([left, right], axis=1)).save(path)
-    disparity, *_, summary, downloads = served.predict(side_by_side=path, lr_check=False)
+    disparity, _, validity, depth, summary, downloads = served.predict(side_by_side=path, lr_check=False)
     assert PIL.Image.open(disparity).height == 500
+    assert validity is None and depth is None  # no check, no camera: both hidden
     assert read_pfm(next(p for p in downloads if p.endswith("_disp.pfm"))).shape == (500, 741)
     assert "camera: none given" in summary
 
@@ -163,7 +169,7 @@ def test_the_space_folder_is_what_a_hugging_face_space_reads():
     header = (SPACE / "README.md").read_text().split("---")[1]
     fields = dict(line.split(": ", 1) for line in header.strip().splitlines())
     assert fields["sdk"] == "gradio" and fields["app_file"] == "app.py"
-    assert fields["sdk_version"] == gradio.__version__
+    assert fields["sdk_version"] == GRADIO_VERSION
     requirements = (SPACE / "requirements.txt").read_text()
-    assert f"gradio=={gradio.__version__}" in requirements and "vitas-hf[app]" in requirements
+    assert f"gradio=={GRADIO_VERSION}" in requirements and "vitas-hf[app]" in requirements
     assert "from vitas_hf.app.interface import launch" in (SPACE / "app.py").read_text()

@@ -136,15 +136,15 @@ def test_every_module_says_its_public_names():
     assert missing == []
 
 
-def test_help_imports_neither_datasets_nor_onnx():
-    """`vitas-hf --help` (and every command's parser) pays for no dataset or ONNX import."""
+def test_help_imports_neither_datasets_nor_onnx_nor_gradio():
+    """`vitas-hf --help` (and every command's parser) pays for no dataset, ONNX or Gradio import."""
     script = (
         "import sys\n"
         "from vitas_hf.cli import main\n"
         "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
-        "for command in ('convert', 'predict', 'rectify', 'export'):\n"
+        "for command in ('convert', 'predict', 'rectify', 'export', 'app'):\n"
         "    try:\n        main([command, '--help'])\n    except SystemExit:\n        pass\n"
-        "print(sorted(name for name in ('datasets', 'onnx', 'onnxscript', 'onnxruntime') if name in sys.modules))\n"
+        "print(sorted(name for name in ('datasets', 'onnx', 'onnxscript', 'onnxruntime', 'gradio') if name in sys.modules))\n"
     )
     run = subprocess.run(
         [sys.executable, "-c", script],

@@ -140,17 +140,17 @@ def add_color_bar(
 ) -> PIL.Image.Image:
     """
     `image` (a map coloured by [`colorize_disparity`] up to `max_value`) with its colour scale on the right: a
-    vertical bar, `max_value` at the top and 0 at the bottom, labelled in `unit`.
+    vertical bar from `max_value` (its top, an eighth of the height down, below where image viewers put their
+    buttons) to 0 (the bottom), labelled in `unit` at the top, the middle and the bottom.
     """
     if colormap not in COLORMAPS:
         raise ValueError(f"Unknown colormap {colormap!r}; choose one of {sorted(COLORMAPS)}")
-    height = image.height
-    levels = np.linspace(255, 0, height).round().astype(np.uint8)[:, None].repeat(24, axis=1)  # top: the high end
-    bar = cv2.cvtColor(cv2.applyColorMap(levels, COLORMAPS[colormap]), cv2.COLOR_BGR2RGB)
-    panel = np.full((height, 24 + 96, 3), 255, dtype=np.uint8)
-    panel[:, 8:32] = bar[:, :24]
-    for text, y in ((f"{max_value:.3g} {unit}", 16), (f"0 {unit}", height - 6)):
-        cv2.putText(panel, text, (36, y), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    height, top = image.height, image.height // 8
+    levels = np.linspace(255, 0, height - top).round().astype(np.uint8)[:, None].repeat(24, axis=1)
+    panel = np.full((height, 120, 3), 255, dtype=np.uint8)
+    panel[top:, 8:32] = cv2.cvtColor(cv2.applyColorMap(levels, COLORMAPS[colormap]), cv2.COLOR_BGR2RGB)
+    for value, y in ((max_value, top + 10), (max_value / 2, (top + height) // 2 + 5), (0, height - 4)):
+        cv2.putText(panel, f"{value:.3g} {unit}", (36, y), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     return PIL.Image.fromarray(np.concatenate([np.asarray(image.convert("RGB")), panel], axis=1))
 
 

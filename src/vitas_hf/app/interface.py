@@ -1,7 +1,8 @@
 """
 The app's page in Gradio: [`build_app`] lays it out around one `stereo-matching` pipeline, [`running_app`] serves it
-(in a background thread) and [`launch`] serves it until interrupted. This is the only module of vitas-hf that imports
-Gradio; [`vitas_hf.app`] imports it only when the app starts.
+(in a background thread) and [`launch`] serves it until interrupted. This is the only module of vitas-hf that uses
+Gradio, and it imports Gradio only in [`build_app`], inside [`temporary_folder`]: Gradio fixes its temporary folder
+(`GRADIO_TEMP_DIR`) when imported, and creates a folder there when an app is built.
 
 Everything the app writes (Gradio's uploads and its copies of the outputs, and each request's files) goes into one
 temporary folder, removed when the server stops; a request's own files are removed when the next request starts.
@@ -12,11 +13,12 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import signal
+import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-
-import gradio as gr
+from typing import TYPE_CHECKING
 
 from ..camera import BASELINE_UNITS, KITTI_CAMERA_PAIRS
 from ..errors import InputError, one_line
@@ -26,22 +28,26 @@ from ..shipped_model import SHIPPED_MODEL
 from .examples import EXAMPLE_FILES, example_folder
 from .prediction import APP_MAX_SIZE, AppOptions, PairInputs, predict_pair
 
+if TYPE_CHECKING:
+    import gradio as gr
+
 TITLE = "ViTAStereo: disparity, depth and a point cloud from a stereo pair"
 CACHE_CLEANUP = (600, 3600)
 """Gradio's `delete_cache`: every 10 minutes, its cached files older than an hour are removed."""
 
 
-class ImageFile(gr.Image):
+def image_file(label: str, **kwargs) -> gr.Image:
     """
     Gradio's image input (preview, upload, drag and drop, paste) that hands over the uploaded file's path unread, so
-    that vitas-hf reads it (EXIF orientation, 16-bit, gray) and refuses a file that is not an image in its own words.
+    that vitas-hf reads it (EXIF orientation, 16-bit, gray) and refuses a file that is not an image in its own words
+    (Gradio's own reading would fail first, with its own message). The instance's `preprocess` is replaced rather than
+    the class subclassed: Gradio writes a `.pyi` stub beside the module of every component class defined.
     """
+    import gradio as gr
 
-    def preprocess(self, payload) -> Path | None:
-        return None if payload is None else Path(payload.path)
-
-    def get_block_name(self) -> str:
-        return "image"  # the frontend's component
+    image = gr.Image(label=label, type="filepath", **kwargs)
+    image.preprocess = lambda payload: None if payload is None else Path(payload.path)
+    return image
 
 
 def _path(value: str | None) -> Path | None:
@@ -76,6 +82,8 @@ def build_app(stereo, folder: Path) -> gr.Blocks:
         stereo: a `stereo-matching` pipeline.
         folder: where the requests' files go.
     """
+    import gradio as gr
+
     requests = RequestFolders(folder / "requests")
     config = stereo.model.config
 
@@ -115,7 +123,8 @@ def build_app(stereo, folder: Path) -> gr.Blocks:
             raise gr.Error(one_line(error)) from None
         for warning in result.warnings:
             gr.Warning(warning)
-        return (result.disparity, str(result.files["glb"]), result.validity, result.depth, result.summary(),
+        shown = [gr.Image(image, visible=image is not None) for image in (result.validity, result.depth)]
+        return (result.disparity, str(result.files["glb"]), *shown, result.summary(),
                 [str(path) for path in result.downloads])  # fmt: skip
 
     with gr.Blocks(title="vitas-hf", analytics_enabled=False, delete_cache=CACHE_CLEANUP) as demo:
@@ -124,10 +133,10 @@ def build_app(stereo, folder: Path) -> gr.Blocks:
             with gr.Column():
                 with gr.Tab("Left and right"):
                     with gr.Row():
-                        left = ImageFile(label="Left image", type="filepath", height=220)
-                        right = ImageFile(label="Right image", type="filepath", height=220)
+                        left = image_file("Left image", height=220)
+                        right = image_file("Right image", height=220)
                 with gr.Tab("Side by side"):
-                    side_by_side = ImageFile(label="One image, the left view in its left half", type="filepath")
+                    side_by_side = image_file("One image, the left view in its left half")
                 with gr.Accordion("Camera (optional: depth in metres, rectification)", open=False):
                     calibration = gr.File(label="Calibration (OpenCV, ROS, Kalibr, KITTI, Middlebury calib.txt)")
                     calibration_right = gr.File(label="Its second file (ROS right camera_info, extrinsics.yml)")
@@ -135,8 +144,10 @@ def build_app(stereo, folder: Path) -> gr.Blocks:
                         focal_length = gr.Number(label="or: focal length (pixels)")
                         baseline = gr.Number(label="and baseline (metres)")
                     with gr.Row():
-                        baseline_unit = gr.Dropdown(sorted(BASELINE_UNITS), label="Baseline unit (OpenCV files)")
-                        kitti_cameras = gr.Dropdown(sorted(KITTI_CAMERA_PAIRS), label="KITTI camera pair")
+                        baseline_unit = gr.Dropdown(
+                            sorted(BASELINE_UNITS), value=None, label="Baseline unit (OpenCV files)"
+                        )
+                        kitti_cameras = gr.Dropdown(sorted(KITTI_CAMERA_PAIRS), value=None, label="KITTI camera pair")
                 with gr.Row():
                     num_iterations = gr.Number(
                         config.eval_iterations, label="Iterations", precision=0, minimum=1, maximum=64
@@ -146,18 +157,21 @@ def build_app(stereo, folder: Path) -> gr.Blocks:
                         APP_MAX_SIZE, label="Max size (px; empty: full size)", precision=0, minimum=32
                     )
                 lr_check = gr.Checkbox(False, label="Left-right check (validity mask; doubles the time)")
-                button = gr.Button("Estimate disparity", variant="primary")
+                button = gr.Button("Estimate disparity", variant="primary", elem_id="run")
                 example = example_folder()
                 if example is not None:
                     gr.Examples(
                         [[str(example / name) for name in EXAMPLE_FILES]],
                         [left, right, calibration],
                         label="Middlebury Motorcycle (with its calib.txt)",
+                        elem_id="example",
                     )
             with gr.Column():
-                disparity = gr.Image(label="Disparity", type="pil", format="png", interactive=False)
+                disparity = gr.Image(
+                    label="Disparity", type="pil", format="png", interactive=False, elem_id="disparity"
+                )
                 view = gr.Model3D(label="Point cloud (drag to rotate, scroll to zoom)", height=420,
-                                  camera_position=(-90, 90, None), interactive=False)  # fmt: skip
+                                  camera_position=(-90, 90, None), interactive=False, elem_id="view")  # fmt: skip
                 summary = gr.Markdown()
                 with gr.Row():
                     validity = gr.Image(
@@ -211,7 +225,7 @@ def running_app(
     Raises:
         ModelFileError: the model cannot be loaded.
     """
-    stereo = load_pipeline(str(model), device)
+    stereo = load_pipeline(str(model), device)  # a model that cannot be loaded is refused before anything is written
     with temporary_folder() as folder:
         demo = build_app(stereo, folder)
         demo.queue(default_concurrency_limit=1)
@@ -229,7 +243,11 @@ def launch(
     share: bool = False,
     device: str | None = None,
 ) -> None:
-    """Serves the app (see [`running_app`]) until interrupted (Ctrl-C)."""
+    """
+    Serves the app (see [`running_app`]) until interrupted: Ctrl-C, or SIGTERM (what `kill` and a Space's stop send),
+    turned into a `SystemExit` here so that the server stops and the temporary folder is removed all the same.
+    """
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     with running_app(model, host, port, share, device) as demo:
         demo.block_thread()
 
@@ -237,9 +255,9 @@ def launch(
 __all__ = [
     "CACHE_CLEANUP",
     "TITLE",
-    "ImageFile",
     "RequestFolders",
     "build_app",
+    "image_file",
     "launch",
     "running_app",
     "temporary_folder",

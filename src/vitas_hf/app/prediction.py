@@ -261,7 +261,7 @@ def predict_pair(
     write_files(writers)
     report(1.0, "done")
     num_iterations = int(result.get("num_iterations", options.num_iterations or stereo.model.config.eval_iterations))
-    where = camera.source if rectifier is not None else "none given; 3D points in units of the baseline"
+    where = Path(camera.source).name if rectifier is not None else "none given; 3D points in units of the baseline"
     return AppResult(
         disparity=add_color_bar(result["disparity"], scale, options.colormap, "px"),
         validity=None if valid is None else validity_overlay(left, valid),
