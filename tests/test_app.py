@@ -173,3 +173,12 @@ def test_the_space_folder_is_what_a_hugging_face_space_reads():
     requirements = (SPACE / "requirements.txt").read_text()
     assert f"gradio=={GRADIO_VERSION}" in requirements and "vitas-hf[app]" in requirements
     assert "from vitas_hf.app.interface import launch" in (SPACE / "app.py").read_text()
+
+
+def test_the_command_refuses_a_model_that_is_not_there_in_one_line(tmp_path, capsys):
+    from vitas_hf.commands import main
+
+    assert main(["app", "--model", str(tmp_path / "missing")]) == 2
+    error = capsys.readouterr().err
+    assert error.startswith("vitas-hf app: error: --model ") and "no such local folder" in error
+    assert error.count("\n") == 1

@@ -35,6 +35,7 @@ def test_an_installed_wheel_predicts_with_the_shipped_model_by_default(tmp_path)
     with zipfile.ZipFile(wheel) as archive:
         names = archive.namelist()
         assert f"vitas_hf/models/{SHIPPED_MODEL_NAME}/model.safetensors" in names
+        assert all(f"vitas_hf/examples/motorcycle/{name}" in names for name in ("im0.png", "im1.png", "calib.txt"))
         assert not any(name.startswith(("tests/", "models/")) for name in names)
         archive.extractall(installed)  # what `pip install --no-deps --target` does with a pure-Python wheel
 
