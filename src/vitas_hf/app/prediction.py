@@ -240,8 +240,7 @@ def predict_pair(
     report(0.8, "writing the files")
     disparity = result["predicted_disparity"].numpy()
     valid = result["valid_mask"].numpy() if "valid_mask" in result else None
-    scale = disparity_scale(disparity)
-    result["disparity"] = colorize_disparity(disparity, scale, options.colormap)
+    scale = disparity_scale(disparity)  # the top of the pipeline's colour scale for `result["disparity"]`
     paths = output_paths(name, folder, save_npy=False, with_depth=rectifier is not None)
     depth_picture = None
     if rectifier is not None:
