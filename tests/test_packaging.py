@@ -16,7 +16,7 @@ from tests.helpers.dataset_writers import write_image
 from vitas_hf.predict import SHIPPED_MODEL_NAME
 
 ROOT = Path(__file__).resolve().parents[1]
-BUILD_INPUTS = ("pyproject.toml", "setup.py", "README.md", "src", "models")
+BUILD_INPUTS = ("pyproject.toml", "setup.py", "README.md", "src", "models", "examples/data")
 
 
 def test_an_installed_wheel_predicts_with_the_shipped_model_by_default(tmp_path):
