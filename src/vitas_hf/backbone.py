@@ -26,6 +26,7 @@ class ViTAStereoDinov2Embeddings(Dinov2Embeddings):
             return self.position_embeddings
         patch_height, patch_width = self.patch_embeddings.patch_size
         grid = int(num_positions**0.5)
+        channels = self.position_embeddings.shape[-1]
         rows, columns = height // patch_height, width // patch_width
         device = self.position_embeddings.device
         row_weights = bicubic_interpolation_matrix(rows, grid, (rows + ORIGINAL_INTERPOLATION_OFFSET) / grid, device)
@@ -33,9 +34,12 @@ class ViTAStereoDinov2Embeddings(Dinov2Embeddings):
             columns, grid, (columns + ORIGINAL_INTERPOLATION_OFFSET) / grid, device
         )
         class_embedding = self.position_embeddings[:, :1]
-        patch_embedding = self.position_embeddings[0, 1:].reshape(grid, grid, -1).float()
-        patch_embedding = torch.einsum("yi,ijc,xj->yxc", row_weights, patch_embedding, column_weights)
-        patch_embedding = patch_embedding.reshape(1, rows * columns, -1).to(self.position_embeddings.dtype)
+        patch_embedding = self.position_embeddings[0, 1:].reshape(grid, grid * channels).float()
+        # two matrix products rather than one three-operand einsum, whose contraction path opt_einsum (when
+        # installed) would choose for the traced sizes, fixing them in an exported graph
+        patch_embedding = (row_weights @ patch_embedding).reshape(rows, grid, channels)  # (rows, grid, C)
+        patch_embedding = column_weights @ patch_embedding  # (rows, columns, C)
+        patch_embedding = patch_embedding.reshape(1, rows * columns, channels).to(self.position_embeddings.dtype)
         return torch.cat((class_embedding, patch_embedding), dim=1)
 
 
