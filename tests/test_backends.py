@@ -65,6 +65,18 @@ def test_a_training_step_changes_every_backend_parameter(backend):
         assert not torch.equal(param, before[name]), name
 
 
+@pytest.mark.parametrize("num_gru_layers", [1, 2])  # 3: test_a_training_step_changes_every_backend_parameter
+def test_every_trainable_parameter_of_igev_gets_a_gradient_at_each_gru_depth(num_gru_layers):
+    """DDP fails at its first synchronisation on a parameter that no loss reaches: IGEV builds only the context
+    stages, heads and GRUs of its `igev_num_gru_layers` levels (the shipped model has 2)."""
+    model = tiny_model(igev_num_gru_layers=num_gru_layers, pafm_drop_path=0.0).train()
+    model.freeze_backbone()  # as the training script does: DINOv2's unused mask token is frozen with it
+    left, right = random_pair()
+    model(left, right, labels=torch.rand(1, 64, 128) * 30).loss.backward()
+    unused = [name for name, param in model.named_parameters() if param.requires_grad and param.grad is None]
+    assert not unused
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_save_load_round_trip_is_exact(backend, tmp_path):
     model = tiny_backend_model(backend)
@@ -128,12 +140,15 @@ def test_a_head_checkpoint_of_other_sizes_is_refused(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "backend", [backend for backend in BACKENDS if backend != "igev"]
-)  # IGEV's: test_finetune_script
-def test_two_processes_fine_tune_the_backend(backend, tmp_path):
-    """`examples/finetune_kitti.py` with a config naming the back end, on 2 CPU processes, 2 steps and an evaluation."""
+    ("backend", "sizes"),
+    [*((backend, {}) for backend in BACKENDS if backend != "igev"), ("igev", {"igev_num_gru_layers": 2})],
+    ids=[*(backend for backend in BACKENDS if backend != "igev"), "igev-2-gru-levels"],
+)  # IGEV's 3 levels: test_finetune_script; 2 are the shipped model's
+def test_two_processes_fine_tune_the_backend(backend, sizes, tmp_path):
+    """`examples/finetune_kitti.py` with a config naming the back end, on 2 CPU processes, 2 steps and an evaluation:
+    DDP fails at its first synchronisation if a parameter gets no gradient."""
     write_kitti(tmp_path / "kitti", num_frames=6, density=1.0)
-    tiny_config(backend=backend, pafm_drop_path=0.0, **BACKEND_SIZES.get(backend, {})).save_pretrained(
+    tiny_config(backend=backend, pafm_drop_path=0.0, **BACKEND_SIZES.get(backend, {}), **sizes).save_pretrained(
         tmp_path / "config"
     )
     output_dir = tmp_path / "run"

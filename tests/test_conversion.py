@@ -295,13 +295,33 @@ def test_other_sizes_convert_exactly(overrides, tmp_path):
         "cam_num_layers",
         "cam_ffn_expansion",
         "pafm_num_heads",
-        "igev_hidden_dims",
         "igev_num_gru_layers",
         "igev_correlation_groups",
     ):
         assert getattr(inferred, field) == getattr(model.config, field), field
+    levels = model.config.igev_num_gru_layers  # a level not in use has no weights to read its width from
+    assert inferred.igev_hidden_dims[:levels] == model.config.igev_hidden_dims[:levels]
     assert inferred.backbone_config.hidden_size == model.config.backbone_config.hidden_size
     assert inferred.backbone_config.num_hidden_layers == model.config.backbone_config.num_hidden_layers
+
+
+def test_the_weights_of_gru_levels_not_in_use_are_left_out(tmp_path):
+    """The original IGEV-Stereo builds the 1/16 level whatever its `n_gru_layers`, so a 2-level checkpoint holds its
+    context stage, heads and GRU, which the 2-level model does not build: they convert to nothing, and the model to
+    the same one."""
+    model = tiny_model(seed=3, igev_num_gru_layers=2)
+    unused_level = {
+        key: tensor
+        for key, tensor in tiny_model(seed=4).state_dict().items()
+        if re.match(r"backend\.(cnet\.layer5|cnet\.outputs16|update_block\.gru16)\.", key)
+    }
+    assert unused_level and not set(unused_level) & set(model.state_dict())
+    checkpoint = tmp_path / "two-levels.ckpt"
+    write_lightning_checkpoint(to_official_layout({**model.state_dict(), **unused_level}), checkpoint)
+    model.config.save_pretrained(tmp_path / "config")
+    converted = convert_checkpoint(checkpoint, tmp_path / "converted", config=tmp_path / "config")
+    assert_same_weights(converted, model.state_dict())
+    assert infer_config(load_source_state_dict(checkpoint)).igev_num_gru_layers == 2
 
 
 def test_cli_reports_a_missing_config_without_a_traceback(official, tmp_path, capsys):

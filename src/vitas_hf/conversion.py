@@ -268,10 +268,15 @@ def infer_config(source: dict[str, torch.Tensor], base: ViTAStereoConfig | None 
     head_channels = shape("ViTAS.fuse_blocks.SWCA.0.DANE.fc_spatial.0.weight")[0]
     fields["pafm_num_heads"] = fields["sdm_channels"][0] // head_channels
     fields["pafm_channel_reduction"] = head_channels // shape("ViTAS.fuse_blocks.SWCA.0.DANE.fc_channel.0.weight")[0]
-    fields["igev_hidden_dims"] = [
-        shape(f"igev.update_block.gru{level}.convz.weight")[0] for level in ("04", "08", "16")
-    ]
     fields["igev_num_gru_layers"] = _count(source, r"^igev\.context_zqr_convs\.(\d+)\.")
+    # the width of a GRU level not in use is read where the checkpoint holds its GRU (the original code builds every
+    # level), else kept from `base` or the default: no module of that width is built
+    hidden_dims = list(fields.get("igev_hidden_dims", ViTAStereoConfig.igev_hidden_dims))
+    for level, scale in enumerate(("04", "08", "16")):
+        gru = f"igev.update_block.gru{scale}.convz.weight"
+        if level < fields["igev_num_gru_layers"] or gru in source:
+            hidden_dims[level] = shape(gru)[0]
+    fields["igev_hidden_dims"] = hidden_dims
     fields["igev_correlation_groups"] = shape("igev.corr_stem.conv.weight")[1]
     return ViTAStereoConfig(**fields)
 
@@ -296,6 +301,9 @@ def load_converted_model(source: dict[str, torch.Tensor], config: ViTAStereoConf
     converted, unmapped = convert_state_dict(source)
     expected = model.state_dict()
     missing = sorted(set(expected) - set(converted))
+    # the weights of GRU levels not in use, which the original code builds, have no place and need none
+    not_built = re.compile("|".join(model._keys_to_ignore_on_load_unexpected) or "(?!)")
+    converted = {key: tensor for key, tensor in converted.items() if key in expected or not not_built.search(key)}
     unexpected = sorted(set(converted) - set(expected))
     mismatched = [
         f"{key}: checkpoint {tuple(converted[key].shape)} vs model {tuple(expected[key].shape)}"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -24,6 +26,13 @@ from .update import BasicMultiUpdateBlock
 STEM_CHANNELS = (32, 48)  # the CNN stems at 1/2 and 1/4
 VOLUME_CHANNELS = 8  # width of the regularised volumes
 UPSAMPLING_NEIGHBOURS = 9  # the convex upsampling's 3x3 weights per full-resolution pixel
+COARSER_LEVEL_MODULES = (
+    ("cnet.layer4", "cnet.outputs08", "update_block.gru08"),  # 1/8
+    ("cnet.layer5", "cnet.outputs16", "update_block.gru16"),  # 1/16
+)
+"""The modules of the GRU levels below 1/4, which only the levels in use build: the context stage that halves the map
+to the level, its two heads and its GRU. The original IGEV-Stereo builds all three levels whatever its `n_gru_layers`,
+so its checkpoints (and the shipped model's, saved before) may hold the weights of levels not in use."""
 
 
 def _stem(in_channels: int, out_channels: int) -> nn.Sequential:
@@ -59,12 +68,19 @@ class IGEVBackend(StereoBackend):
         self.num_levels = config.igev_correlation_levels
         self.radius = config.igev_correlation_radius
         self.num_gru_layers = config.igev_num_gru_layers
+        # weights of levels not in use load without an "unexpected keys" warning (transformers' `post_init` collects
+        # this list from the model's children)
+        self._keys_to_ignore_on_load_unexpected = [
+            rf"(^|\.){re.escape(name)}\."
+            for level in COARSER_LEVEL_MODULES[self.num_gru_layers - 1 :]
+            for name in level
+        ]
         hidden_dims = config.igev_hidden_dims
         stem_2, stem_4 = STEM_CHANNELS
         channels_4 = config.sdm_channels[0] + stem_4
         geometry_channels = self.num_levels * (2 * self.radius + 1) * (VOLUME_CHANNELS + 1)
 
-        self.cnet = MultiBasicEncoder(hidden_dims)
+        self.cnet = MultiBasicEncoder(hidden_dims, self.num_gru_layers)
         self.update_block = BasicMultiUpdateBlock(hidden_dims, self.num_gru_layers, geometry_channels)
         self.context_zqr_convs = nn.ModuleList(
             [nn.Conv2d(dim, 3 * dim, 3, padding=1) for dim in hidden_dims[: self.num_gru_layers]]
@@ -109,7 +125,7 @@ class IGEVBackend(StereoBackend):
         soft-argmin) and every iteration."""
         # the context network first: its full-resolution stage is the largest working set of the back end, and
         # run here it does not overlap the cost volumes
-        context = self.cnet(image_left, num_levels=self.num_gru_layers)
+        context = self.cnet(image_left)
         hidden = [torch.tanh(level_hidden) for level_hidden, _ in context]
         context = [  # per level the z and r biases stacked, as the fused z/r gate convolution adds them, and q's
             conv(torch.relu(level_context)).split([2 * conv.out_channels // 3, conv.out_channels // 3], dim=1)

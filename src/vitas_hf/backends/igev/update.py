@@ -94,8 +94,8 @@ def interp(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
 
 class BasicMultiUpdateBlock(nn.Module):
     """
-    ConvGRUs at 1/16, 1/8 and 1/4 (coarse first, each fed by its neighbours), then the disparity update and the mask
-    features of the convex upsampling from the 1/4 state.
+    ConvGRUs at 1/16, 1/8 and 1/4, only the `num_levels` finest built (coarse first, each fed by its neighbours),
+    then the disparity update and the mask features of the convex upsampling from the 1/4 state.
 
     Args:
         hidden_dims: GRU widths at 1/4, 1/8, 1/16.
@@ -109,14 +109,17 @@ class BasicMultiUpdateBlock(nn.Module):
         self.num_levels = num_levels
         self.encoder = BasicMotionEncoder(geometry_channels)
         self.gru04 = ConvGRU(dim_4, 128 + dim_8 * (num_levels > 1))
-        self.gru08 = ConvGRU(dim_8, dim_4 + dim_16 * (num_levels == 3))
-        self.gru16 = ConvGRU(dim_16, dim_8)
+        if num_levels >= 2:  # the GRUs of the levels not in use are not built: DDP requires every parameter used
+            self.gru08 = ConvGRU(dim_8, dim_4 + dim_16 * (num_levels == 3))
+        if num_levels == 3:
+            self.gru16 = ConvGRU(dim_16, dim_8)
         self.disp_head = DispHead(dim_4, hidden_dim=256)
         self.mask_feat_4 = nn.Sequential(nn.Conv2d(dim_4, 32, 3, padding=1), nn.ReLU())
 
     def gate_parameters(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
         """The stacked z/r gate parameters of the GRUs in use, 1/4 first (see [`ConvGRU.gate_parameters`])."""
-        return [gru.gate_parameters() for gru in (self.gru04, self.gru08, self.gru16)[: self.num_levels]]
+        grus = [getattr(self, f"gru{scale}") for scale in ("04", "08", "16")[: self.num_levels]]
+        return [gru.gate_parameters() for gru in grus]
 
     def forward(
         self,
