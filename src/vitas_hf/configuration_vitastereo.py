@@ -69,7 +69,8 @@ class ViTAStereoConfig(PreTrainedConfig):
             Largest disparity of IGEV's geometry volume, in full-resolution pixels; for every back end the largest
             ground-truth value that counts in the loss.
         igev_hidden_dims (`list[int]`, *optional*, defaults to `[128, 128, 128]`):
-            Widths of the ConvGRU hidden states (and context features) at 1/4, 1/8 and 1/16.
+            Widths of the ConvGRU hidden states (and context features) at 1/4, 1/8 and 1/16; a level past
+            `igev_num_gru_layers` is not built and its width not used.
         igev_correlation_groups (`int`, *optional*, defaults to 8):
             Groups of the group-wise correlation volume.
         igev_correlation_levels (`int`, *optional*, defaults to 2):
@@ -77,7 +78,8 @@ class ViTAStereoConfig(PreTrainedConfig):
         igev_correlation_radius (`int`, *optional*, defaults to 4):
             Lookup radius around the current disparity, per pyramid level.
         igev_num_gru_layers (`int`, *optional*, defaults to 3):
-            ConvGRU levels (1/4 only, 1/4 + 1/8, or 1/4 + 1/8 + 1/16).
+            ConvGRU levels (1/4 only, 1/4 + 1/8, or 1/4 + 1/8 + 1/16); only these levels' context stages, heads and
+            GRUs are built.
         gmstereo_feature_channels (`int`, *optional*, defaults to 128):
             GMStereo: width the pyramid levels are projected to (1x1 convs) for matching and propagation.
         gmstereo_num_scales (`int`, *optional*, defaults to 2):
