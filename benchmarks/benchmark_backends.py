@@ -51,28 +51,40 @@ def time_forward(config: ViTAStereoConfig, height: int, width: int, device: str,
     return result
 
 
-def main() -> None:
+def benchmark_row(config: ViTAStereoConfig, height: int, width: int, time_device: str | None, repeats: int) -> dict:
+    """One back end's row: its config's eval iterations, parameters and GFLOPs; timings on `time_device` if given."""
+    with torch.device("meta"):
+        model = ViTAStereoModel(config)
+    row = {
+        "backend": config.backend,
+        "eval_iterations": config.eval_iterations,
+        "parameters_m": sum(p.numel() for p in model.parameters()) / 1e6,
+        "backend_parameters_m": sum(p.numel() for p in model.backend.parameters()) / 1e6,
+        "gflops": forward_gflops(config, height, width),
+    }
+    if time_device is not None:
+        row.update(time_forward(config, height, width, time_device, repeats))
+    return row
+
+
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--height", type=int, default=256)
     parser.add_argument("--width", type=int, default=512)
     parser.add_argument("--backends", nargs="+", default=list(BACKENDS), choices=BACKENDS)
+    parser.add_argument(
+        "--config",
+        help="a config folder or config.json whose sizes to count instead of the released ones (its back end is "
+        "replaced by each of --backends)",
+    )
     parser.add_argument("--time", action="store_true", help="also time the forward pass (random weights)")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--repeats", type=int, default=2)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
+    base = ViTAStereoConfig.from_pretrained(args.config).to_dict() if args.config else {}
     for backend in args.backends:
-        config = ViTAStereoConfig(backend=backend)
-        with torch.device("meta"):
-            model = ViTAStereoModel(config)
-        row = {
-            "backend": backend,
-            "eval_iterations": config.eval_iterations,
-            "parameters_m": sum(p.numel() for p in model.parameters()) / 1e6,
-            "backend_parameters_m": sum(p.numel() for p in model.backend.parameters()) / 1e6,
-            "gflops": forward_gflops(config, args.height, args.width),
-        }
-        if args.time:
-            row.update(time_forward(config, args.height, args.width, args.device, args.repeats))
+        config = ViTAStereoConfig(**{**base, "backend": backend})
+        row = benchmark_row(config, args.height, args.width, args.device if args.time else None, args.repeats)
         print(json.dumps(row))
 
 

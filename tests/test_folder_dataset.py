@@ -3,13 +3,13 @@ splits and its bad samples; the training script trains on it and the evaluation 
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.helpers import load_script
 from tests.helpers.dataset_writers import write_folder, write_image
 from vitas_hf.cli import UsageError
 from vitas_hf.data.datasets import (
@@ -25,10 +25,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def load_example(name: str):
-    spec = importlib.util.spec_from_file_location(name, EXAMPLES / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(EXAMPLES / f"{name}.py")
 
 
 @pytest.mark.parametrize(

@@ -6,7 +6,6 @@ truth without a valid pixel, how the script starts afresh over an earlier run, a
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import re
@@ -16,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.helpers import tiny_model
+from tests.helpers import load_script, tiny_model
 from tests.helpers.dataset_writers import write_kitti
 from tests.helpers.training import guarded_step, make_batch, stack_batches
 from vitas_hf.cli import UsageError
@@ -40,10 +39,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def load_finetune_script():
-    spec = importlib.util.spec_from_file_location("finetune_kitti", EXAMPLES / "finetune_kitti.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(EXAMPLES / "finetune_kitti.py")
 
 
 def make_checkpoint(path: Path, step: int, complete: bool = True) -> Path:

@@ -101,6 +101,15 @@ def compute_dtype(tensor: torch.Tensor) -> torch.dtype:
     return tensor.dtype
 
 
+def autocast_off(tensor: torch.Tensor) -> contextlib.AbstractContextManager:
+    """Autocast switched off on `tensor`'s device, for a step that must compute in its inputs' dtype; nothing to switch
+    where the device has no autocast (`torch.autocast` refuses such a device, e.g. the meta device that counts FLOPs)."""
+    device_type = tensor.device.type
+    if torch.amp.is_autocast_available(device_type):
+        return torch.autocast(device_type, enabled=False)
+    return contextlib.nullcontext()
+
+
 def run_in_float32(function: Callable[..., torch.Tensor], *args: Any, **kwargs: Any) -> torch.Tensor:
     """`function` on float32 copies of the floating-point tensors among its arguments, autocast off, its output
     rounded to bfloat16 (differentiable)."""
@@ -195,6 +204,7 @@ def _device_name(device: torch.device) -> str:
 __all__ = [
     "Float32Convolutions",
     "auto_dtype",
+    "autocast_off",
     "bfloat16_fallbacks",
     "compute_dtype",
     "describe_auto_dtype",

@@ -76,12 +76,17 @@ def official_fixture() -> tuple[dict, dict[str, torch.Tensor]]:
     return manifest, _fixture_weights().state_dict_from_manifest(manifest["state_dict"])
 
 
+def load_script(path: Path, name: str | None = None):
+    """A Python file that is not in a package (an example, a benchmark, a fixture recipe), imported as a module."""
+    spec = importlib.util.spec_from_file_location(name or path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def _fixture_weights():
     """The fixtures' weight recipe, `fixtures/weights.py`, as a module."""
-    spec = importlib.util.spec_from_file_location("parity_weights", FIXTURES / "weights.py")
-    weights = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(weights)
-    return weights
+    return load_script(FIXTURES / "weights.py", "parity_weights")
 
 
 def recipe_weights(module: torch.nn.Module) -> dict[str, torch.Tensor]:

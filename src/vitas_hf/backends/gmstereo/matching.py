@@ -6,6 +6,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from ... import hardware
 from ..igev.cost_volume import linear_sample
 
 MASKED_SCORE = -1e9  # the score of a candidate that the softmax must ignore
@@ -24,7 +25,7 @@ def global_correlation_disparity(left: torch.Tensor, right: torch.Tensor) -> tor
         (B, 1, H, W) disparity in pixels of this scale, float32.
     """
     channels, width = left.shape[1], left.shape[-1]
-    with torch.autocast(left.device.type, enabled=False):  # float32 scores: float16 cannot hold the mask's score
+    with hardware.autocast_off(left):  # float32 scores: float16 cannot hold the mask's score
         scores = torch.einsum("bchx,bchy->bhxy", left.float(), right.float()) / channels**0.5  # (B, H, W_l, W_r)
     columns = torch.arange(width, dtype=torch.float32, device=left.device)
     beyond = columns.view(1, -1) > columns.view(-1, 1)  # a right column beyond the left one: negative disparity
@@ -49,7 +50,7 @@ def local_correlation_disparity(left: torch.Tensor, right: torch.Tensor, radius:
     channels, width = left.shape[1], left.shape[-1]
     size = 2 * radius + 1
     windows = F.pad(right.float(), (radius, radius)).unfold(-1, size, 1)  # (B, C, H, W, K): column x - r + k
-    with torch.autocast(left.device.type, enabled=False):  # float32 scores, as in the global matching
+    with hardware.autocast_off(left):  # float32 scores, as in the global matching
         scores = torch.einsum("bchx,bchxk->bhxk", left.float(), windows) / channels**0.5
     offsets = torch.arange(-radius, radius + 1, dtype=torch.float32, device=left.device)
     target = torch.arange(width, dtype=torch.float32, device=left.device).view(-1, 1) + offsets  # (W, K)

@@ -50,7 +50,7 @@ def all_pairs_row_correlation(left: torch.Tensor, right: torch.Tensor) -> torch.
     """
     if hardware.compute_dtype(left) != torch.float16:
         return torch.einsum("bchx,bchy->bhxy", left, right)
-    with torch.autocast(left.device.type, enabled=False):
+    with hardware.autocast_off(left):
         return torch.einsum("bchx,bchy->bhxy", left.float(), right.float())
 
 
