@@ -2,7 +2,7 @@
 r"""
 Averages the weights of ViTAStereo checkpoints of one architecture and lineage ([`vitas_hf.averaging.average_weights`]):
 a model soup of fine-tuned runs, or the interpolation between a model and its fine-tuned successor. Writes a
-`save_pretrained` folder with the first model's config, ready for `scripts/package_model.py`.
+`save_pretrained` folder with the first model's config and the image processor, ready for `scripts/package_model.py`.
 
     python scripts/average_weights.py --model models/vitastereo-small-synthetic outputs/run/final --weights 0.5 0.5 \
         --output outputs/soup
@@ -16,17 +16,18 @@ import argparse
 import sys
 from pathlib import Path
 
+from vitas_hf import ViTAStereoImageProcessor
 from vitas_hf.averaging import average_weights, check_weights
 from vitas_hf.conversion import check_output_folder
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", nargs="+", required=True, help="model folders (save_pretrained output)")
     parser.add_argument("--weights", nargs="+", type=float, help="one weight per model, summing to 1 (default: equal)")
     parser.add_argument("--output", required=True, help="the averaged model's folder")
     parser.add_argument("--overwrite", action="store_true", help="write into a non-empty --output")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     try:
         output = check_output_folder(args.output, args.overwrite)
@@ -44,6 +45,7 @@ def main() -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     averaged.save_pretrained(output)
+    ViTAStereoImageProcessor.for_model(averaged.config).save_pretrained(output)
     terms = " + ".join(f"{weight:g} x {model}" for weight, model in zip(weights, args.model, strict=True))
     print(f"wrote {output}: {terms}")
     return 0

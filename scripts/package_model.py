@@ -56,7 +56,7 @@ def main() -> int:
     config = json.loads(config_path.read_text())
     config["dtype"] = "float32"  # run in float32 whatever the storage
     config_path.write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
-    ViTAStereoImageProcessor(pad_multiple=trained.config.padding_multiple).save_pretrained(output)
+    ViTAStereoImageProcessor.for_model(trained.config).save_pretrained(output)
 
     shipped = ViTAStereoModel.from_pretrained(output).eval()
     if next(shipped.parameters()).dtype != torch.float32:

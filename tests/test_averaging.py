@@ -3,15 +3,18 @@ tensor, the ends of an interpolation reproduce their models, and checkpoints tha
 
 from __future__ import annotations
 
+import os
+import stat
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 import torch
+from transformers import AutoImageProcessor
 
-from tests.helpers import tiny_model
-from vitas_hf import ViTAStereoModel
+from tests.helpers import load_script, tiny_model
+from vitas_hf import ViTAStereoImageProcessor, ViTAStereoModel
 from vitas_hf.averaging import average_weights
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "average_weights.py"
@@ -88,3 +91,18 @@ def test_the_script_writes_a_loadable_average_and_keeps_an_existing_one(tmp_path
     onto_a_file = [*command[:-1], folders[0] / "config.json"]
     refused = subprocess.run(onto_a_file, capture_output=True, text=True)
     assert refused.returncode == 2 and "is a file, not a folder" in refused.stderr
+
+
+def test_the_average_is_a_model_folder_with_its_processor_in_the_umask_mode(tmp_path):
+    """`AutoImageProcessor.from_pretrained` works on the script's output, whose files are 0644 under umask 022."""
+    folders = [tmp_path / "model0", tmp_path / "model1"]
+    for seed, folder in enumerate(folders):
+        tiny_model(seed).save_pretrained(folder)
+    previous = os.umask(0o022)
+    try:
+        assert load_script(SCRIPT).main(["--model", *map(str, folders), "--output", str(tmp_path / "soup")]) == 0
+    finally:
+        os.umask(previous)
+    assert isinstance(AutoImageProcessor.from_pretrained(tmp_path / "soup"), ViTAStereoImageProcessor)
+    modes = {path.name: oct(stat.S_IMODE(path.stat().st_mode)) for path in (tmp_path / "soup").iterdir()}
+    assert modes == {"config.json": "0o644", "model.safetensors": "0o644", "preprocessor_config.json": "0o644"}

@@ -8,16 +8,20 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
+import stat
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from transformers import AutoImageProcessor
 
 from tests.helpers import load_script, tiny_model
 from tests.helpers.dataset_writers import write_kitti
 from tests.helpers.training import guarded_step, make_batch, stack_batches
+from vitas_hf import ViTAStereoImageProcessor
 from vitas_hf.cli import UsageError
 from vitas_hf.data.io import write_kitti_disparity
 from vitas_hf.evaluation import evaluate_stereo
@@ -30,6 +34,7 @@ from vitas_hf.training import (
     find_latest_checkpoint,
     resolve_checkpoint,
     save_checkpoint,
+    save_pretrained_atomically,
 )
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -82,6 +87,27 @@ def test_a_crash_while_saving_leaves_no_checkpoint_behind(tmp_path, accelerator,
     assert not (tmp_path / "checkpoint-2").exists() and (tmp_path / ".partial-checkpoint-2").exists()
     assert find_latest_checkpoint(tmp_path) == first
     del model
+
+
+@pytest.fixture
+def umask_022():
+    previous = os.umask(0o022)
+    yield
+    os.umask(previous)
+
+
+def test_a_run_saves_the_processor_with_the_model_and_files_in_the_umask_mode(tmp_path, accelerator, umask_022):
+    """What a training run writes (`best/`, `final/`, checkpoints): `AutoImageProcessor.from_pretrained` works on a
+    model folder, and every file is 0644 under umask 022 (safetensors alone writes its files 0600)."""
+    model = accelerator.prepare(tiny_model())
+    folder = save_pretrained_atomically(accelerator, model, tmp_path / "final")
+    processor = AutoImageProcessor.from_pretrained(folder)
+    assert isinstance(processor, ViTAStereoImageProcessor) and processor.pad_multiple == model.config.padding_multiple
+    checkpoint = save_checkpoint(accelerator, tmp_path, TrainingState(global_step=1))
+    files = [*folder.iterdir(), *checkpoint.iterdir()]
+    assert {"model.safetensors", "preprocessor_config.json"} <= {path.name for path in files}
+    modes = {str(path.relative_to(tmp_path)): oct(stat.S_IMODE(path.stat().st_mode)) for path in files}
+    assert modes == dict.fromkeys(modes, "0o644")
 
 
 def test_epoch_sampler_is_seeded_per_epoch():

@@ -436,7 +436,7 @@ def _save_image_processor(config: ViTAStereoConfig, output_dir: Path) -> None:
     """Writes `preprocessor_config.json` beside the weights, padding to the model's multiple."""
     from .image_processing_vitastereo import ViTAStereoImageProcessor
 
-    ViTAStereoImageProcessor(pad_multiple=config.padding_multiple).save_pretrained(output_dir)
+    ViTAStereoImageProcessor.for_model(config).save_pretrained(output_dir)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -42,7 +42,7 @@ def evaluate_stereo(
         appears with its `error` instead.
     """
     model = accelerator.unwrap_model(model)  # no DDP collectives: a process may have fewer usable images
-    image_processor = image_processor or ViTAStereoImageProcessor(pad_multiple=model.config.padding_multiple)
+    image_processor = image_processor or ViTAStereoImageProcessor.for_model(model.config)
     was_training = model.training
     model.eval()
     rows = []

@@ -16,6 +16,8 @@ from transformers.image_utils import IMAGENET_DEFAULT_MEAN, IMAGENET_DEFAULT_STD
 from transformers.processing_utils import Unpack
 from transformers.utils import ModelOutput, TensorType, logging
 
+from .configuration_vitastereo import ViTAStereoConfig
+
 logger = logging.get_logger(__name__)
 
 StereoImage = PIL.Image.Image | np.ndarray | torch.Tensor
@@ -208,6 +210,12 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
         super().__init__(**kwargs)
         self._set_attributes(**kwargs)
         self._validate_preprocess_kwargs(**{name: getattr(self, name) for name in self._valid_kwargs_names})
+
+    @classmethod
+    def for_model(cls, config: ViTAStereoConfig) -> ViTAStereoImageProcessor:
+        """The processor of a model of `config`: padding to its `config.padding_multiple`, the rest the defaults. The
+        one that training, evaluation and the pipeline use by default, and that every saved model folder holds."""
+        return cls(pad_multiple=config.padding_multiple)
 
     def _standardize_kwargs(self, image_mean=None, image_std=None, **kwargs) -> dict:
         """Mean and std as tuples (they may come as lists from JSON); this processor has no size options."""

@@ -18,6 +18,7 @@ from .backbone import build_dinov2_backbone, hooked_feature_maps
 from .backends import build_backend
 from .configuration_vitastereo import ViTAStereoConfig
 from .interpolation import resize_bilinear
+from .permissions import apply_umask_mode
 
 BACKBONE_STRIDE = 16  # the images are resized so that patch tokens land at 1/16 of the input
 
@@ -100,6 +101,13 @@ class ViTAStereoPreTrainedModel(PreTrainedModel):
             raise OSError(
                 f"{name} cannot be read ({error}): it is truncated or corrupt (an interrupted copy or save?)"
             ) from error
+
+    def save_pretrained(self, save_directory: str | os.PathLike, is_main_process: bool = True, **kwargs):
+        """`PreTrainedModel.save_pretrained`, with the weights files given the umask's mode (safetensors writes them
+        0600; [`~vitas_hf.permissions.apply_umask_mode`])."""
+        super().save_pretrained(save_directory, is_main_process=is_main_process, **kwargs)
+        if is_main_process:
+            apply_umask_mode(save_directory)
 
     @torch.no_grad()
     def _init_weights(self, module: nn.Module) -> None:

@@ -104,7 +104,7 @@ class StereoMatchingPipeline(Pipeline):
                 f"got a {type(model).__name__} (model_type {model_type!r})"
             )
         if image_processor is None:
-            image_processor = ViTAStereoImageProcessor(pad_multiple=model.config.padding_multiple)
+            image_processor = ViTAStereoImageProcessor.for_model(model.config)
         super().__init__(model=model, image_processor=image_processor, **kwargs)
         # The base class takes `dtype` as the dtype the model was loaded in; here it also sets the autocast dtype.
         if dtype is None or dtype == "auto":

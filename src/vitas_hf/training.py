@@ -42,6 +42,7 @@ from accelerate.utils import gather_object
 
 from .ground_truth import drop_samples_without_ground_truth
 from .image_processing_vitastereo import ViTAStereoImageProcessor
+from .permissions import apply_umask_mode
 
 logger = get_logger(__name__)
 
@@ -167,6 +168,7 @@ def save_checkpoint(accelerator: Accelerator, output_dir: str | os.PathLike, sta
     accelerator.save_state(str(partial))
     accelerator.wait_for_everyone()
     if accelerator.is_main_process:
+        apply_umask_mode(partial)
         state.save(partial / TRAINING_STATE_NAME)
         if final.exists():  # only when the caller allowed overwriting a previous run's checkpoint of this step
             shutil.rmtree(final)
@@ -175,10 +177,17 @@ def save_checkpoint(accelerator: Accelerator, output_dir: str | os.PathLike, sta
     return final
 
 
-def save_pretrained_atomically(accelerator: Accelerator, model: torch.nn.Module, path: str | os.PathLike) -> Path:
+def save_pretrained_atomically(
+    accelerator: Accelerator,
+    model: torch.nn.Module,
+    path: str | os.PathLike,
+    image_processor: ViTAStereoImageProcessor | None = None,
+) -> Path:
     """
-    `save_pretrained` of the unwrapped model into `path`, replacing an earlier save there only once the new one is
-    complete (written to a hidden sibling folder, then renamed). Call on every process.
+    `save_pretrained` of the unwrapped model and of its image processor (by default
+    [`~vitas_hf.ViTAStereoImageProcessor.for_model`]: `AutoImageProcessor.from_pretrained(path)` then works) into
+    `path`, replacing an earlier save there only once the new one is complete (written to a hidden sibling folder,
+    then renamed). Call on every process.
     """
     path = Path(path)
     partial, previous = path.with_name(f".partial-{path.name}"), path.with_name(f".previous-{path.name}")
@@ -187,11 +196,11 @@ def save_pretrained_atomically(accelerator: Accelerator, model: torch.nn.Module,
             if leftover.exists():
                 shutil.rmtree(leftover)
     accelerator.wait_for_everyone()
-    accelerator.unwrap_model(model).save_pretrained(
-        partial, is_main_process=accelerator.is_main_process, save_function=accelerator.save
-    )
+    unwrapped = accelerator.unwrap_model(model)
+    unwrapped.save_pretrained(partial, is_main_process=accelerator.is_main_process, save_function=accelerator.save)
     accelerator.wait_for_everyone()
     if accelerator.is_main_process:
+        (image_processor or ViTAStereoImageProcessor.for_model(unwrapped.config)).save_pretrained(partial)
         if path.exists():
             os.replace(path, previous)
         os.replace(partial, path)
@@ -291,7 +300,7 @@ class GuardedOptimizationStep:
         self.nan_policy = nan_policy
         self.num_iterations = num_iterations
         config = accelerator.unwrap_model(model).config
-        self.image_processor = image_processor or ViTAStereoImageProcessor(pad_multiple=config.padding_multiple)
+        self.image_processor = image_processor or ViTAStereoImageProcessor.for_model(config)
         self.max_disparity = config.max_disparity
         self._losses: list[torch.Tensor] = []
         self._frame_ids: list[str] = []
