@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> dict:
     rows = evaluate_stereo(model, loader, accelerator, metrics, args.num_iterations)
     no_ground_truth = sum(row.get("no_ground_truth", False) for row in rows)
     if all(row["error"] is not None or row["no_ground_truth"] for row in rows):
-        raise ValueError(
+        raise UsageError(
             f"none of the {len(rows)} pairs can be measured: each is unreadable or has no valid ground-truth pixel "
             f"(0 < disparity < {metrics.max_disparity})"
         )
@@ -155,4 +155,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    run_script(main)  # a refusal, before anything was evaluated or written: one line, exit code 2
+    run_script(main)  # a refusal, before anything was written: one line, exit code 2

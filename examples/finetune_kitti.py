@@ -292,11 +292,11 @@ def load_records(
     names: list[str], roots: list[str], split: str, args: argparse.Namespace
 ) -> tuple[datasets.Dataset, int]:
     """The records of each dataset's split, mixed, without bad samples (see `without_bad_samples`), and their count."""
-    with refused_input():  # an unknown dataset, a missing folder, no frames: the message says which
+    with refused_input():  # an unknown dataset, a missing folder, no frames, pixels mixed with files: it says which
         parts = [
             load_stereo_records(n, r, split, **dataset_options(n, args)) for n, r in zip(names, roots, strict=True)
         ]
-    records = parts[0] if len(parts) == 1 else mix_datasets(parts, args.dataset_weights, seed=args.seed)
+        records = parts[0] if len(parts) == 1 else mix_datasets(parts, args.dataset_weights, seed=args.seed)
     records, bad = without_bad_samples(records, "training", args)
     if len(records) == 0:
         raise UsageError(f"no usable samples in {names} ({split}) after dropping {bad} bad sample(s)")

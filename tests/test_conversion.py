@@ -119,13 +119,34 @@ def test_not_a_vitastereo_checkpoint(tmp_path):
         load_converted_model(load_source_state_dict(path))
 
 
-def test_pickled_objects_need_the_explicit_opt_in(official, reference_state, tmp_path):
+def test_pickled_objects_need_the_explicit_opt_in(official, reference_state, tmp_path, capsys):
     config, state_dict = official
     path = tmp_path / "lightning.ckpt"
     torch.save({"state_dict": state_dict, "hyper_parameters": argparse.Namespace(lr=1e-4)}, path)
     with pytest.raises(CheckpointConversionError, match="--allow-pickle"):
         load_source_state_dict(path)
+    assert cli_main(["convert", "--checkpoint", str(path), "--output", str(tmp_path / "out")]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "\x1b" not in error, repr(error)  # torch's message has bold ANSI codes
+    assert error.rstrip().endswith("Details: Unsupported global: GLOBAL argparse.Namespace")
     assert_same_weights(load_converted_model(load_source_state_dict(path, allow_pickle=True), config), reference_state)
+
+
+@pytest.mark.parametrize("allow_pickle", [False, True], ids=["default", "allow_pickle"])
+def test_a_legacy_pickle_cut_short_is_said_to_be_truncated(official, tmp_path, allow_pickle):
+    """A legacy (non-zip) torch.save file that ends inside its pickles, wherever: truncated, not unsafe, whatever
+    the weights-only unpickler stumbles on (a half-read global name, a missing opcode argument)."""
+    _, state_dict = official
+    whole = tmp_path / "legacy.pth"
+    torch.save(state_dict, whole, _use_new_zipfile_serialization=False)
+    data = whole.read_bytes()
+    path = tmp_path / "cut.pth"
+    for size in [*range(1, 4000, 23), 300]:
+        path.write_bytes(data[:size])
+        with pytest.raises(CheckpointConversionError) as refused:
+            load_source_state_dict(path, allow_pickle=allow_pickle)
+        message = str(refused.value)
+        assert "is truncated" in message and "--allow-pickle" not in message, (size, message)
 
 
 def test_corrupt_and_missing_files(tmp_path):

@@ -14,6 +14,7 @@ import torch
 from tests.helpers.dataset_writers import write_folder, write_kitti
 from tests.test_folder_dataset import load_example
 from vitas_hf import ViTAStereoModel
+from vitas_hf.cli import UsageError
 from vitas_hf.data import StreamingStereoDataset, to_hf_dataset
 from vitas_hf.data.augmentation import StereoAugmentation
 from vitas_hf.data.datasets import (
@@ -112,6 +113,18 @@ def test_the_training_script_trains_from_a_saved_dataset(tmp_path, model, fresh_
     )  # fmt: skip
     log = [json.loads(line) for line in (tmp_path / "run/train_log.jsonl").read_text().splitlines()]
     assert log[0]["step"] == 1 and set(log[0]["frames"]) <= {"a", "b"} and log[1]["eval"]["num_images"] == 1
+
+
+def test_the_training_script_refuses_pixels_mixed_with_files_in_one_line(tmp_path, model, fresh_accelerate_state):
+    write_folder(tmp_path / "mine", stems=tuple("ab"), height=64, width=128, density=0.5)
+    to_hf_dataset(load_stereo_records("folder", tmp_path / "mine", "all")).save_to_disk(tmp_path / "saved")
+    model.save_pretrained(tmp_path / "model")
+    with pytest.raises(UsageError, match=r"^datasets of pixels \(hf\) and of files cannot be mixed; convert"):
+        load_example("finetune_kitti").main(
+            ["--model_name_or_path", str(tmp_path / "model"), "--dataset", "hf", "folder", "--data_root",
+             str(tmp_path / "saved"), str(tmp_path / "mine"), "--crop_size", "64", "128", "--max_steps", "1",
+             "--eval_steps", "0", "--report_to", "none", "--output_dir", str(tmp_path / "run")]
+        )  # fmt: skip
 
 
 def test_a_streamed_training_run_resumes_at_the_same_sample(tmp_path, model, fresh_accelerate_state, monkeypatch):

@@ -287,6 +287,19 @@ def test_script_warns_about_and_leaves_out_samples_without_valid_ground_truth(
         load_finetune_script().main([*arguments, "--overwrite_output_dir"])
 
 
+def test_evaluating_a_split_with_nothing_measurable_is_refused_in_one_line(
+    tmp_path, tiny_model_dir, fresh_accelerate_state
+):
+    kitti = write_kitti(tmp_path / "kitti", num_frames=6)
+    for frame in ("000000_10", "000005_10"):  # KITTI Eval
+        write_ground_truth(kitti, frame, 0.0)
+    arguments = ["--model_name_or_path", str(tiny_model_dir), "--dataset", "kitti2015", "--data_root", str(kitti),
+                 "--num_iterations", "1", "--output_dir", str(tmp_path / "eval")]  # fmt: skip
+    with pytest.raises(UsageError, match=r"^none of the 2 pairs can be measured: .* \(0 < disparity < 64\)$"):
+        load_script(EXAMPLES / "evaluate.py").main(arguments)
+    assert not (tmp_path / "eval").exists()
+
+
 def test_best_is_chosen_on_a_finite_evaluation_epe_only(
     tmp_path, tiny_model_dir, fresh_accelerate_state, caplog, monkeypatch
 ):

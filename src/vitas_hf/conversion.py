@@ -16,9 +16,12 @@ from __future__ import annotations
 import argparse
 import logging
 import pickle
+import pickletools
 import re
+import struct
 import zipfile
 from pathlib import Path
+from typing import NoReturn
 
 import torch
 from huggingface_hub.errors import StrictDataclassClassValidationError
@@ -100,6 +103,49 @@ def _is_torch_save_file(path: Path) -> bool:
         return file.read(1) == pickle.PROTO
 
 
+ANSI_ESCAPE = re.compile(r"\x1b\[[0-9;]*m")
+"""A terminal colour or style code, as torch's weights-only refusal puts in its message."""
+UNSUPPORTED_GLOBAL = re.compile(r"Unsupported global: GLOBAL \S+")
+"""The part of torch's weights-only refusal that names the Python object it refused."""
+
+
+def _ends_inside_its_pickles(path: Path) -> bool:
+    """
+    Whether a legacy (non-zip) `torch.save` file ends inside one of the pickles it starts with (magic number, protocol,
+    system info, the object, its storage keys): read as opcodes only (`pickletools.genops`), nothing unpickled, so
+    that a truncated file is told from one that holds Python objects. A pickle of unknown opcodes is damaged, not
+    truncated: its parser stops before the end.
+    """
+    with open(path, "rb") as file:
+        try:
+            for _ in range(5):
+                for _ in pickletools.genops(file):
+                    pass
+        except ValueError:  # no STOP opcode before the end, or an argument cut off, or an unknown opcode
+            return file.tell() == path.stat().st_size
+    return False
+
+
+def _refuse_unreadable_torch_file(path: Path, error: Exception, allow_pickle: bool) -> NoReturn:
+    """Raises the [`CheckpointConversionError`] that says why `torch.load` could not read `path` (not truncated)."""
+    reason = ANSI_ESCAPE.sub("", str(error)) or type(error).__name__
+    if isinstance(error, pickle.UnpicklingError):
+        # torch's weights-only unpickler names what it refused: a Python object ("Unsupported global: ..."), or an
+        # opcode that no pickle holds (random bytes after the pickle's first one, a damaged file)
+        opcodes = [line.strip() for line in str(error).splitlines() if line.startswith("Unsupported operand")]
+        if not allow_pickle and not opcodes:
+            refused = UNSUPPORTED_GLOBAL.search(str(error))
+            details = refused.group(0) if refused else ANSI_ESCAPE.sub("", str(error).splitlines()[0])
+            raise CheckpointConversionError(
+                f"{path} holds Python objects besides tensors, which are not loaded by default because unpickling "
+                f"can execute code. If you trust the file, convert it with `--allow-pickle` "
+                f"(`allow_pickle=True`). Details: {details}"
+            ) from error
+        if opcodes:  # not about Python objects: the pickle itself is broken
+            reason = f"not a pickle that torch.save wrote ({opcodes[0]})"
+    raise CheckpointConversionError(f"{path} is not a readable PyTorch checkpoint: {reason}") from error
+
+
 def load_source_state_dict(path: str | Path, allow_pickle: bool = False) -> dict[str, torch.Tensor]:
     """
     Reads a checkpoint file and returns its tensors with the `model.` / `module.` prefixes removed.
@@ -134,21 +180,15 @@ def load_source_state_dict(path: str | Path, allow_pickle: bool = False) -> dict
     else:
         try:
             checkpoint = torch.load(path, map_location="cpu", weights_only=not allow_pickle)
-        except pickle.UnpicklingError as error:
-            # torch's weights-only unpickler names what it refused: a Python object ("Unsupported global: ..."), or
-            # an opcode that no pickle holds (random bytes after the pickle's first one, a damaged file)
-            opcodes = [line.strip() for line in str(error).splitlines() if line.startswith("Unsupported operand")]
-            if allow_pickle or opcodes:  # not about Python objects: the pickle itself is broken
-                reason = f"not a pickle that torch.save wrote ({opcodes[0]})" if opcodes else error
-                raise CheckpointConversionError(f"{path} is not a readable PyTorch checkpoint: {reason}") from error
-            raise CheckpointConversionError(
-                f"{path} holds Python objects besides tensors, which are not loaded by default because unpickling "
-                f"can execute code. If you trust the file, convert it with `--allow-pickle` "
-                f"(`allow_pickle=True`). Details: {str(error).splitlines()[0]}"
-            ) from error
-        except (RuntimeError, EOFError, OSError, ValueError) as error:
-            reason = str(error) or type(error).__name__
-            raise CheckpointConversionError(f"{path} is not a readable PyTorch checkpoint: {reason}") from error
+        except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError, IndexError, struct.error) as error:
+            # the weights-only unpickler meets a truncated pickle as an object it refuses (a half-read global's
+            # name), an IndexError or a struct.error
+            if not zipfile.is_zipfile(path) and _ends_inside_its_pickles(path):
+                raise CheckpointConversionError(
+                    f"{path} is truncated: it ends inside its pickle (a legacy torch.save file), not a readable "
+                    "checkpoint (an interrupted download or copy?)"
+                ) from error
+            _refuse_unreadable_torch_file(path, error, allow_pickle)
     for wrapper in ("state_dict", "model"):  # Lightning's, and UniMatch's training checkpoints
         if isinstance(checkpoint, dict) and isinstance(checkpoint.get(wrapper), dict):
             checkpoint = checkpoint[wrapper]
