@@ -14,7 +14,8 @@ import torch.nn.functional as F
 
 from vitas_hf.adapter.cam import window_attention
 from vitas_hf.backends.igev.blocks import Conv3d
-from vitas_hf.backends.igev.cost_volume import context_upsample, groupwise_correlation_volume, linear_sample
+from vitas_hf.backends.igev.cost_volume import context_upsample, groupwise_correlation_volume
+from vitas_hf.backends.sampling import linear_sample
 from vitas_hf.losses import sequence_loss
 
 

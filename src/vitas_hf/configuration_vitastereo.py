@@ -8,6 +8,9 @@ from huggingface_hub.dataclasses import strict
 from transformers import AutoConfig, PreTrainedConfig
 from transformers.configuration_utils import SubConfigSpec
 
+BACKBONE_STRIDE = 16
+"""Input pixels per backbone token along each axis: the model resizes the images so that the patch tokens land at 1/16
+of the input, whatever the backbone's patch size (14 for DINOv2), as the released ViTAStereo does."""
 POSITION_EMBEDDING_INTERPOLATIONS = ("original", "transformers")
 BACKENDS = ("igev", "gmstereo", "crestereo")
 # each back end's iteration counts and loss decay, as its own paper trains and evaluates it
@@ -313,4 +316,4 @@ class ViTAStereoConfig(PreTrainedConfig):
         return problems
 
 
-__all__ = ["ViTAStereoConfig"]
+__all__ = ["BACKBONE_STRIDE", "BACKENDS", "ViTAStereoConfig"]

@@ -16,7 +16,7 @@ from transformers.image_utils import IMAGENET_DEFAULT_MEAN, IMAGENET_DEFAULT_STD
 from transformers.processing_utils import Unpack
 from transformers.utils import ModelOutput, TensorType, logging
 
-from .configuration_vitastereo import ViTAStereoConfig
+from .configuration_vitastereo import BACKBONE_STRIDE, ViTAStereoConfig
 
 logger = logging.get_logger(__name__)
 
@@ -25,9 +25,9 @@ StereoImage = PIL.Image.Image | np.ndarray | torch.Tensor
 
 DISPARITY_RESAMPLING_MODES = {"bilinear": "bilinear", "nearest": "nearest-exact"}
 MIN_SENSIBLE_SIZE = 256
-"""A `max_size` below this leaves the DINOv2 backbone fewer than 16 patches (one per 16 input pixels) along the
-longer side, too few tokens for a useful disparity: such a `max_size`, or a `resize_scale` that shrinks a pair below
-it, is warned about."""
+"""A `max_size` below this leaves the DINOv2 backbone fewer than 16 patches (one per `BACKBONE_STRIDE` input pixels)
+along the longer side, too few tokens for a useful disparity: such a `max_size`, or a `resize_scale` that shrinks a
+pair below it, is warned about."""
 
 
 class ViTAStereoImageProcessorKwargs(TypedDict, total=False):
@@ -241,7 +241,7 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
             )
         if max_size is not None and max_size < MIN_SENSIBLE_SIZE:
             logger.warning_once(
-                f"max_size={max_size} leaves the backbone fewer than {MIN_SENSIBLE_SIZE // 16} patches along the "
+                f"max_size={max_size} leaves the backbone fewer than {MIN_SENSIBLE_SIZE // BACKBONE_STRIDE} patches along the "
                 f"longer side; expect a coarse, unreliable disparity (at least {MIN_SENSIBLE_SIZE} is sensible)"
             )
 
@@ -319,7 +319,7 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
             if resize_scale is not None and max(size) < MIN_SENSIBLE_SIZE <= max(original_sizes[-1]):
                 logger.warning_once(
                     f"resize_scale={resize_scale} shrinks a {left.shape[1]}x{left.shape[2]} pair to {size[0]}x{size[1]}, "
-                    f"fewer than {MIN_SENSIBLE_SIZE // 16} backbone patches along the longer side; expect a coarse, "
+                    f"fewer than {MIN_SENSIBLE_SIZE // BACKBONE_STRIDE} backbone patches along the longer side; expect a coarse, "
                     "unreliable disparity"
                 )
             pair = _resize(torch.stack([left, right]), size, "bilinear")

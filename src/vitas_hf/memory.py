@@ -16,7 +16,7 @@ import torch
 
 from .backends import BACKEND_CLASSES
 from .backends.base import bytes_per_element
-from .configuration_vitastereo import ViTAStereoConfig
+from .configuration_vitastereo import BACKBONE_STRIDE, ViTAStereoConfig
 
 OVERHEAD = 1.3
 """Factor on the largest phase: allocator caching and fragmentation, temporaries not counted one by one. The
@@ -49,7 +49,7 @@ def estimate_inference_memory(
     backbone = config.backbone_config
 
     # backbone: the hooked hidden states (the only ones it keeps), plus one block's working set
-    tokens = (height // 16) * (width // 16) + 1
+    tokens = (height // BACKBONE_STRIDE) * (width // BACKBONE_STRIDE) + 1
     hidden = views * tokens * backbone.hidden_size * act
     mlp_ratio = getattr(backbone, "mlp_ratio", 4)
     backbone_maps = len(config.backbone_config.out_indices) * hidden

@@ -16,11 +16,9 @@ from . import hardware
 from .adapter import ViTASAdapter
 from .backbone import build_dinov2_backbone, hooked_feature_maps
 from .backends import build_backend
-from .configuration_vitastereo import ViTAStereoConfig
+from .configuration_vitastereo import BACKBONE_STRIDE, ViTAStereoConfig
 from .interpolation import resize_bilinear
 from .permissions import apply_umask_mode
-
-BACKBONE_STRIDE = 16  # the images are resized so that patch tokens land at 1/16 of the input
 
 
 @dataclass

@@ -13,6 +13,7 @@ from torch import nn
 
 from ..adapter.pyramid import FeaturePyramid
 from ..configuration_vitastereo import ViTAStereoConfig
+from ..losses import config_loss_options
 
 
 @dataclass
@@ -42,8 +43,9 @@ class StereoBackend(nn.Module, ABC):
     memory estimate) and is named in `BACKEND_CLASSES`; the model, the pipeline's memory check and
     `compile_repeated_blocks` then use it through this contract alone:
 
-    - `__init__(config)`: built from a [`ViTAStereoConfig`]; it reads `config.max_disparity`, `config.loss_gamma` and
-      its own `<name>_*` fields.
+    - `__init__(config)`: built from a [`ViTAStereoConfig`], calling `super().__init__(config)` first, which sets
+      the fields every back end's loss reads (`max_disparity`, `loss_gamma`, `loss_options`); then it reads its own
+      `<name>_*` fields.
     - `forward(pyramid, image_left, image_right, num_iterations, output_all=False)` -> [`StereoBackendOutput`]:
       `pyramid` is the adapter's [`FeaturePyramid`] of both views (levels at 1/4, 1/8, 1/16, 1/32 of the input, the
       widths of `config.sdm_channels`); `image_left`, `image_right` are the (B, 3, H, W) normalised, padded images
@@ -65,6 +67,12 @@ class StereoBackend(nn.Module, ABC):
     """
 
     _repeated_blocks: ClassVar[tuple[str, ...]] = ()
+
+    def __init__(self, config: ViTAStereoConfig):
+        super().__init__()
+        self.max_disparity = config.max_disparity  # the largest ground-truth disparity that counts in the loss
+        self.loss_gamma = config.loss_gamma
+        self.loss_options = config_loss_options(config)  # the keyword arguments of the losses in `vitas_hf.losses`
 
     @abstractmethod
     def forward(

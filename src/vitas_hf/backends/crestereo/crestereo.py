@@ -10,7 +10,7 @@ from torch import nn
 from ...adapter.pyramid import FeaturePyramid
 from ...configuration_vitastereo import ViTAStereoConfig
 from ...interpolation import resize_bilinear
-from ...losses import config_loss_options, flow_sequence_loss
+from ...losses import flow_sequence_loss
 from ..base import StereoBackend, StereoBackendOutput, bytes_per_element
 from ..raft_update import HIDDEN_CHANNELS, BasicUpdateBlock, convex_upsample, update_step_bytes
 from .correlation import NUM_GROUPS, SEARCH_POINTS, deformable_group_correlation, warped_group_correlation
@@ -42,10 +42,7 @@ class CREStereoBackend(StereoBackend):
     _repeated_blocks = ("BasicUpdateBlock",)
 
     def __init__(self, config: ViTAStereoConfig):
-        super().__init__()
-        self.max_disparity = config.max_disparity
-        self.loss_gamma = config.loss_gamma
-        self.loss_options = config_loss_options(config)
+        super().__init__(config)
         # 1/4, 1/8, 1/16
         self.feature_projections = nn.ModuleList(
             [nn.Conv2d(width, FEATURE_CHANNELS, 1) for width in config.sdm_channels[:3]]

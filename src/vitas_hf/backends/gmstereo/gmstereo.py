@@ -9,7 +9,7 @@ from torch import nn
 from ...adapter.pyramid import FeaturePyramid
 from ...configuration_vitastereo import ViTAStereoConfig
 from ...interpolation import resize_bilinear
-from ...losses import config_loss_options, smooth_l1_sequence_loss
+from ...losses import smooth_l1_sequence_loss
 from ..base import StereoBackend, StereoBackendOutput, bytes_per_element
 from ..raft_update import (
     HIDDEN_CHANNELS,
@@ -49,15 +49,12 @@ class GMStereoBackend(StereoBackend):
     _repeated_blocks = ("BasicUpdateBlock",)
 
     def __init__(self, config: ViTAStereoConfig):
-        super().__init__()
+        super().__init__(config)
         channels = config.gmstereo_feature_channels
         self.num_scales = config.gmstereo_num_scales
         self.correlation_radius = config.gmstereo_correlation_radius
         self.propagation_radius = config.gmstereo_propagation_radius
         self.regression_refinement = config.gmstereo_regression_refinement
-        self.max_disparity = config.max_disparity
-        self.loss_gamma = config.loss_gamma
-        self.loss_options = config_loss_options(config)
         # fine to coarse, as the pyramid
         self.feature_projections = nn.ModuleList(
             [nn.Conv2d(width, channels, 1) for width in config.sdm_channels[: self.num_scales]]

@@ -7,7 +7,7 @@ import torch
 import torch.nn.functional as F
 
 from ... import hardware
-from ..igev.cost_volume import linear_sample
+from ..sampling import linear_sample
 
 MASKED_SCORE = -1e9  # the score of a candidate that the softmax must ignore
 

@@ -8,6 +8,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ... import hardware
+from ..sampling import linear_sample
 from .blocks import BasicConv, FeatureAtt
 
 
@@ -126,31 +127,6 @@ class Hourglass(nn.Module):
         conv1 = self.agg_1(torch.cat((self.conv2_up(conv2), conv1), dim=1))
         conv1 = self.feature_att_up_8(conv1, features[1])
         return self.conv1_up(conv1)
-
-
-def linear_sample(values: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
-    """
-    Linear interpolation along the last axis with zeros outside it (`grid_sample` with `align_corners=True` and
-    zero padding, in one dimension).
-
-    Args:
-        values: (N, C, L).
-        positions: (N, K) fractional indices.
-
-    Returns:
-        (N, C, K).
-    """
-    length = values.shape[-1]
-    left = positions.floor()
-    frac = (positions - left).unsqueeze(1).to(values.dtype)
-    left = left.long()
-
-    def gather(index: torch.Tensor) -> torch.Tensor:
-        inside = ((index >= 0) & (index < length)).unsqueeze(1)
-        picked = values.gather(-1, index.clamp(0, length - 1).unsqueeze(1).expand(-1, values.shape[1], -1))
-        return picked * inside
-
-    return gather(left) * (1 - frac) + gather(left + 1) * frac
 
 
 class CombinedGeoEncodingVolume:

@@ -10,7 +10,7 @@ from torch import nn
 
 from ...adapter.pyramid import FeaturePyramid, split_views
 from ...configuration_vitastereo import ViTAStereoConfig
-from ...losses import config_loss_options, sequence_loss
+from ...losses import sequence_loss
 from ..base import StereoBackend, StereoBackendOutput, bytes_per_element
 from .blocks import BasicConv, Conv2x, Conv3d, FeatureAtt
 from .context import CONTEXT_CHANNELS, MultiBasicEncoder
@@ -60,10 +60,7 @@ class IGEVBackend(StereoBackend):
     _repeated_blocks = ("BasicMultiUpdateBlock",)
 
     def __init__(self, config: ViTAStereoConfig):
-        super().__init__()
-        self.max_disparity = config.max_disparity
-        self.loss_gamma = config.loss_gamma
-        self.loss_options = config_loss_options(config)
+        super().__init__(config)
         self.num_groups = config.igev_correlation_groups
         self.num_levels = config.igev_correlation_levels
         self.radius = config.igev_correlation_radius
