@@ -72,7 +72,7 @@ def test_every_trainable_parameter_of_igev_gets_a_gradient_at_each_gru_depth(num
     model = tiny_model(igev_num_gru_layers=num_gru_layers, pafm_drop_path=0.0).train()
     model.freeze_backbone()  # as the training script does: DINOv2's unused mask token is frozen with it
     left, right = random_pair()
-    model(left, right, labels=torch.rand(1, 64, 128) * 30).loss.backward()
+    model(left, right, labels=torch.rand(1, 64, 128) * 30, num_iterations=1).loss.backward()
     unused = [name for name, param in model.named_parameters() if param.requires_grad and param.grad is None]
     assert not unused
 
