@@ -180,15 +180,15 @@ def load_source_state_dict(path: str | Path, allow_pickle: bool = False) -> dict
     else:
         try:
             checkpoint = torch.load(path, map_location="cpu", weights_only=not allow_pickle)
-        except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError, IndexError, struct.error) as error:
-            # the weights-only unpickler meets a truncated pickle as an object it refuses (a half-read global's
-            # name), an IndexError or a struct.error
+        except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError, IndexError, struct.error) as err:
+            # a truncated pickle reaches the weights-only unpickler as an object it refuses (a half-read global's
+            # name), an IndexError or a struct.error: the opcodes tell
             if not zipfile.is_zipfile(path) and _ends_inside_its_pickles(path):
                 raise CheckpointConversionError(
                     f"{path} is truncated: it ends inside its pickle (a legacy torch.save file), not a readable "
                     "checkpoint (an interrupted download or copy?)"
-                ) from error
-            _refuse_unreadable_torch_file(path, error, allow_pickle)
+                ) from err
+            _refuse_unreadable_torch_file(path, err, allow_pickle)
     for wrapper in ("state_dict", "model"):  # Lightning's, and UniMatch's training checkpoints
         if isinstance(checkpoint, dict) and isinstance(checkpoint.get(wrapper), dict):
             checkpoint = checkpoint[wrapper]

@@ -102,8 +102,9 @@ def compute_dtype(tensor: torch.Tensor) -> torch.dtype:
 
 
 def autocast_off(tensor: torch.Tensor) -> contextlib.AbstractContextManager:
-    """Autocast switched off on `tensor`'s device, for a step that must compute in its inputs' dtype; nothing to switch
-    where the device has no autocast (`torch.autocast` refuses such a device, e.g. the meta device that counts FLOPs)."""
+    """Autocast switched off on `tensor`'s device, for a step that must compute in its inputs' dtype; nothing to
+    switch where the device has no autocast (`torch.autocast` refuses such a device, e.g. the meta device that counts
+    FLOPs)."""
     device_type = tensor.device.type
     if torch.amp.is_autocast_available(device_type):
         return torch.autocast(device_type, enabled=False)

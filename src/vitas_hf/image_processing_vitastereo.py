@@ -241,8 +241,9 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
             )
         if max_size is not None and max_size < MIN_SENSIBLE_SIZE:
             logger.warning_once(
-                f"max_size={max_size} leaves the backbone fewer than {MIN_SENSIBLE_SIZE // BACKBONE_STRIDE} patches along the "
-                f"longer side; expect a coarse, unreliable disparity (at least {MIN_SENSIBLE_SIZE} is sensible)"
+                f"max_size={max_size} leaves the backbone fewer than {MIN_SENSIBLE_SIZE // BACKBONE_STRIDE} patches "
+                f"along the longer side; expect a coarse, unreliable disparity (at least {MIN_SENSIBLE_SIZE} is "
+                "sensible)"
             )
 
     def check_resize_options(self, resize_scale: float | None = None, max_size: int | None = None) -> None:
@@ -319,8 +320,8 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
             if resize_scale is not None and max(size) < MIN_SENSIBLE_SIZE <= max(original_sizes[-1]):
                 logger.warning_once(
                     f"resize_scale={resize_scale} shrinks a {left.shape[1]}x{left.shape[2]} pair to {size[0]}x{size[1]}, "
-                    f"fewer than {MIN_SENSIBLE_SIZE // BACKBONE_STRIDE} backbone patches along the longer side; expect a coarse, "
-                    "unreliable disparity"
+                    f"fewer than {MIN_SENSIBLE_SIZE // BACKBONE_STRIDE} backbone patches along the longer side; "
+                    "expect a coarse, unreliable disparity"
                 )
             pair = _resize(torch.stack([left, right]), size, "bilinear")
             pairs.append((pair - mean) / std if options["do_normalize"] else pair)
