@@ -7,6 +7,7 @@ mean wall-clock time of the float32 forward pass (random weights) and, on CUDA, 
 
     python benchmarks/benchmark_backends.py --height 256 --width 512                 # parameters and GFLOPs
     python benchmarks/benchmark_backends.py --height 256 --width 512 --time --repeats 2
+    python benchmarks/benchmark_backends.py --config models/vitastereo-small-synthetic  # the sizes of a config
 """
 
 from __future__ import annotations
