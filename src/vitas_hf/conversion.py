@@ -13,7 +13,6 @@ default, from the released model (with hooks at the quarter points of the depth 
 
 from __future__ import annotations
 
-import argparse
 import logging
 import pickle
 import pickletools
@@ -24,10 +23,10 @@ from pathlib import Path
 from typing import NoReturn
 
 import torch
-from huggingface_hub.errors import StrictDataclassClassValidationError
 
-from .cli import UsageError
 from .configuration_vitastereo import ViTAStereoConfig
+from .errors import CheckpointConversionError
+from .image_processing_vitastereo import ViTAStereoImageProcessor
 from .modeling_vitastereo import ViTAStereoModel
 
 logger = logging.getLogger(__name__)
@@ -85,10 +84,6 @@ _RENAMES: list[tuple[str, str]] = [
     (r"^igev\.", "backend."),
 ]
 _QKV = re.compile(_BLOCK + r"attn\.qkv\.(weight|bias)$")
-
-
-class CheckpointConversionError(ValueError):
-    """The checkpoint does not fit the ViTAStereo layout (the message lists what does not)."""
 
 
 ZIP_MAGIC = b"PK\x03\x04"
@@ -385,7 +380,7 @@ def check_output_folder(output_dir: str | Path, overwrite: bool = False) -> Path
 
 
 def convert_checkpoint(
-    checkpoint_path: str | Path,
+    checkpoint_path: str | Path | dict[str, torch.Tensor],
     output_dir: str | Path,
     config: ViTAStereoConfig | str | Path | None = None,
     allow_pickle: bool = False,
@@ -395,7 +390,7 @@ def convert_checkpoint(
     Converts a released checkpoint and saves it (safetensors) with its config and image-processor config.
 
     Args:
-        checkpoint_path: the released checkpoint.
+        checkpoint_path: the released checkpoint, or its tensors as [`load_source_state_dict`] returns them.
         output_dir: folder to write; must not exist or be empty unless `overwrite`.
         config: a `ViTAStereoConfig` or a path to a saved one, for the sizes shapes do not tell.
         allow_pickle: see [`load_source_state_dict`].
@@ -407,7 +402,10 @@ def convert_checkpoint(
     output_dir = check_output_folder(output_dir, overwrite)
     if isinstance(config, (str, Path)):
         config = ViTAStereoConfig.from_pretrained(config)
-    model = load_converted_model(load_source_state_dict(checkpoint_path, allow_pickle), config)
+    source = (
+        checkpoint_path if isinstance(checkpoint_path, dict) else load_source_state_dict(checkpoint_path, allow_pickle)
+    )
+    model = load_converted_model(source, config)
     model.save_pretrained(output_dir)
     _save_image_processor(model.config, output_dir)
     reloaded = ViTAStereoModel.from_pretrained(output_dir)
@@ -415,7 +413,7 @@ def convert_checkpoint(
     for key, tensor in model.state_dict().items():
         if not torch.equal(tensor, reloaded_state[key]):
             raise RuntimeError(f"{key} changed in the save / load round trip of {output_dir}")
-    logger.info("converted %s into %s", checkpoint_path, output_dir)
+    logger.info("converted the checkpoint into %s", output_dir)
     return model
 
 
@@ -474,39 +472,22 @@ def load_backend_checkpoint(
 
 def _save_image_processor(config: ViTAStereoConfig, output_dir: Path) -> None:
     """Writes `preprocessor_config.json` beside the weights, padding to the model's multiple."""
-    from .image_processing_vitastereo import ViTAStereoImageProcessor
-
     ViTAStereoImageProcessor.for_model(config).save_pretrained(output_dir)
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The `vitas-hf convert` flags."""
-    parser.add_argument("--checkpoint", required=True, help="released checkpoint (.ckpt, .pth or .safetensors)")
-    parser.add_argument("--output", required=True, help="folder to write the converted model into")
-    parser.add_argument(
-        "--config", help="a saved ViTAStereoConfig (folder or config.json) for sizes shapes do not tell"
-    )
-    parser.add_argument(
-        "--allow-pickle",
-        action="store_true",
-        help="unpickle Python objects in the checkpoint (Lightning hyper-parameters); only for files you trust",
-    )
-    parser.add_argument("--overwrite", action="store_true", help="write into a non-empty output folder")
-
-
-def main(args: argparse.Namespace) -> int:
-    """
-    Runs `vitas-hf convert`; returns 0 when the model was written.
-
-    Raises:
-        UsageError: the checkpoint, the config or the output folder was refused; nothing was written (`vitas-hf`
-            exits 2).
-    """
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    try:
-        model = convert_checkpoint(args.checkpoint, args.output, args.config, args.allow_pickle, args.overwrite)
-    except (ValueError, OSError, StrictDataclassClassValidationError) as error:  # bad inputs, said in one line
-        raise UsageError(str(error)) from None
-    count = sum(p.numel() for p in model.parameters())
-    print(f"wrote {args.output}: ViTAStereoModel with {count:,} parameters")
-    return 0
+__all__ = [
+    "ALIASED_SOURCE_KEYS",
+    "BACKEND_HEAD_KEYS",
+    "PREFIXES",
+    "UNUSED_SOURCE_KEYS",
+    "ZIP_MAGIC",
+    "CheckpointConversionError",
+    "check_output_folder",
+    "convert_checkpoint",
+    "convert_state_dict",
+    "infer_config",
+    "load_backend_checkpoint",
+    "load_converted_model",
+    "load_source_state_dict",
+    "rename_key",
+]

@@ -1,34 +1,29 @@
 """Export a ViTAStereo model for deployment: an ONNX graph or a `torch.export` program, checked against eager.
 
-Either holds the inference path with a fixed number of refinement iterations as one graph: the two padded, normalised views
-`pixel_values_left` and `pixel_values_right`, `(batch_size, 3, height, width)` in the model's dtype, in; the
-disparity `predicted_disparity`, `(batch_size, height, width)` float32 pixels, out. Batch, height and width are
-dynamic, height and width multiples of `config.padding_multiple` (64) from twice that (128; the range is declared
-in the program's dynamic-shape constraints, see [`MIN_DYNAMIC_BLOCKS`]); `--static-shapes` fixes them to
-`--batch-size` x `--height` x `--width` instead. `--height`/`--width` otherwise only set the example the graph is
-traced at.
+Either holds the inference path with a fixed number of refinement iterations as one graph ([`ViTAStereoForExport`]):
+the two padded, normalised views `pixel_values_left` and `pixel_values_right`, `(batch_size, 3, height, width)` in the
+model's dtype, in; the disparity `predicted_disparity`, `(batch_size, height, width)` float32 pixels, out. Batch,
+height and width are dynamic, height and width multiples of `config.padding_multiple` (64) from twice that (128; the
+range is declared in the program's dynamic-shape constraints, see [`MIN_DYNAMIC_BLOCKS`]); `static_shapes=True`
+fixes them to the traced size instead.
 
-`--check` runs the written export and eager PyTorch on synthetic stereo scenes ([`scene_inputs`]) at the traced size
-and, for a dynamic graph, at a smaller size and at a larger one of another aspect ratio ([`check_sizes`]), and
-compares the two disparities with eager's own noise floor: how far eager PyTorch moves when the left view changes in its last
-digits ([`check_against_eager`]). The export passes when its difference is within `--tolerance` pixels or within
-`--noise-multiple` times that floor: the export computes the same operations in another order, which moves the
-output by rounding alone, and the refinement iterations amplify rounding as much for one as for the other; a real fault (a
-wrong operation or weight) moves it by far more.
+[`check_export`] runs an export and eager PyTorch on synthetic stereo scenes ([`scene_inputs`]) at the sizes of
+[`check_sizes`] and compares the two disparities with eager's own noise floor: how far eager PyTorch moves when the
+left view changes in its last digits ([`check_against_eager`]). An export passes when its difference is within a
+tolerance in pixels or within a multiple of that floor: the export computes the same operations in another order,
+which moves the output by rounding alone, and the refinement iterations amplify rounding as much for one as for the
+other; a real fault (a wrong operation or weight) moves it by far more.
 
-ONNX export needs `pip install vitas-hf[export]` (onnx, onnxscript; onnxruntime for `--check`). Existing files are
-never replaced without `--overwrite`. Exit code: 0 when written (and, with `--check`, passed), 1 when the check
-failed, 2 when nothing was written (one line `vitas-hf export: error: ...`).
+ONNX export needs `pip install vitas-hf[export]` (onnx, onnxscript; onnxruntime to run the graph). The command is
+`vitas-hf export` ([`~vitas_hf.commands.export`]).
 """
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -36,8 +31,7 @@ import torch
 from torch import nn
 from torch.export import Dim, ExportedProgram
 
-from .cli import UsageError
-from .data.synthetic import SyntheticSceneConfig, SyntheticStereoGenerator
+from .data.io import write_atomically
 from .image_processing_vitastereo import ViTAStereoImageProcessor
 from .modeling_vitastereo import ViTAStereoModel
 
@@ -47,7 +41,6 @@ if TYPE_CHECKING:
 logger = logging.getLogger(__name__)
 
 FORMATS = ("onnx", "torch-export")
-DTYPES = {"fp32": torch.float32, "fp16": torch.float16, "bf16": torch.bfloat16}
 INPUT_NAMES = ("pixel_values_left", "pixel_values_right")
 OUTPUT_NAMES = ("predicted_disparity",)
 ONNX_PACKAGES = ("onnx", "onnxscript")
@@ -102,6 +95,8 @@ def scene_inputs(
     """Synthetic stereo scenes ([`SyntheticStereoGenerator`], seeds `seed`, `seed + 1`, ...) of `height` x `width`,
     prepared by [`ViTAStereoImageProcessor`] as a real pair is: `(batch_size, 3, height, width)` each, normalised, in
     the model's dtype and on its device."""
+    from .data.synthetic import SyntheticSceneConfig, SyntheticStereoGenerator  # only here: it imports `datasets`
+
     generator = SyntheticStereoGenerator(SyntheticSceneConfig(height=height, width=width))
     scenes = [generator.render(seed + index) for index in range(batch_size)]
     inputs = ViTAStereoImageProcessor(do_resize=False, pad_multiple=model.config.padding_multiple)(
@@ -174,6 +169,28 @@ def check_against_eager(
     )
 
 
+def check_export_options(
+    multiple: int, height: int, width: int, num_iterations: int | None = None, static_shapes: bool = False
+) -> None:
+    """
+    The rule for the traced size and iterations of [`export_program`], for a model padding to `multiple`.
+
+    Raises:
+        ValueError: a size that is not a positive multiple of `multiple` (for a dynamic graph: from
+            [`MIN_DYNAMIC_BLOCKS`] of them), or fewer than one iteration.
+    """
+    if height <= 0 or width <= 0 or height % multiple or width % multiple:
+        raise ValueError(f"height and width must be positive multiples of {multiple}, got {height}x{width}")
+    if num_iterations is not None and num_iterations < 1:
+        raise ValueError(f"num_iterations must be at least 1, got {num_iterations}")
+    minimum = MIN_DYNAMIC_BLOCKS * multiple
+    if not static_shapes and min(height, width) < minimum:
+        raise ValueError(
+            f"a dynamic graph serves heights and widths that are multiples of {multiple} from {minimum}; trace it "
+            f"at such a size, not {height}x{width} (or pass --static-shapes for a graph of that size only)"
+        )
+
+
 def export_program(
     model: ViTAStereoModel,
     height: int = 256,
@@ -197,19 +214,10 @@ def export_program(
     Returns:
         The `ExportedProgram`; `program.module()(left, right)` runs it.
     """
+    check_export_options(model.config.padding_multiple, height, width, num_iterations, static_shapes)
     multiple = model.config.padding_multiple
-    if height <= 0 or width <= 0 or height % multiple or width % multiple:
-        raise ValueError(f"height and width must be positive multiples of {multiple}, got {height}x{width}")
-    if num_iterations is not None and num_iterations < 1:
-        raise ValueError(f"num_iterations must be at least 1, got {num_iterations}")
     dynamic_shapes = None
     if not static_shapes:
-        minimum = MIN_DYNAMIC_BLOCKS * multiple
-        if min(height, width) < minimum:
-            raise ValueError(
-                f"a dynamic graph serves heights and widths that are multiples of {multiple} from {minimum}; trace it "
-                f"at such a size, not {height}x{width} (or pass --static-shapes for a graph of that size only)"
-            )
         batch_size = DYNAMIC_EXAMPLE_BATCH_SIZE
         batch = Dim("batch")
         blocks = {axis: Dim(f"{axis}_blocks", min=MIN_DYNAMIC_BLOCKS) for axis in ("height", "width")}
@@ -227,16 +235,18 @@ def export_program(
 def without_fake_tensor_cache():
     """
     A context in which torch's tracers do not cache fake-tensor results. With dynamic shapes a cache hit rebuilds its
-    output's symbolic sizes, which costs more than computing them: the tiny test model's dynamic trace took 71 s
-    without the cache against 93 s with it (AMD EPYC, AVX2, 1 thread).
+    output's symbolic sizes, which costs more than computing them: a dynamic trace runs faster without the cache.
     """
     return torch._dynamo.config.patch(fake_tensor_cache_enabled=False)
 
 
 def export_torch_program(model: ViTAStereoModel, output: str | Path, **options) -> ExportedProgram:
-    """[`export_program`], saved with `torch.export.save` (`torch.export.load(output)` reads it back)."""
+    """
+    [`export_program`], saved with `torch.export.save` under a temporary name and renamed ([`write_atomically`]):
+    `torch.export.load(output)` reads it back.
+    """
     program = export_program(model, **options)
-    torch.export.save(program, output)
+    write_atomically(output, lambda path: torch.export.save(program, path))
     return program
 
 
@@ -271,9 +281,9 @@ def program_to_onnx(program: ExportedProgram, output: str | Path, opset_version:
 def simplify_onnx(model: onnx_ir.Model) -> None:
     """
     Folds the constants of a translated ONNX graph (in place), removes what is then unused and merges repeated
-    subexpressions: `torch.onnx.export`'s `optimize=True` without onnxscript's pattern rewriter, which took about
-    13 minutes on the tiny test model's dynamic graph on a 2-core AVX2 CPU, where these passes take 8 s (12,941
-    nodes to 4,166). ONNX Runtime fuses the operators itself when it loads the graph.
+    subexpressions: `torch.onnx.export`'s `optimize=True` without onnxscript's pattern rewriter, whose rewrites of a
+    dynamic graph take many times longer than these passes (docs/deployment.md). ONNX Runtime fuses the operators
+    itself when it loads the graph.
     """
     import onnx_ir as ir
     from onnx_ir.passes import common
@@ -314,38 +324,6 @@ def run_onnx(session, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
     return torch.from_numpy(session.run(list(OUTPUT_NAMES), feeds)[0])
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The `vitas-hf export` flags."""
-    parser.add_argument("--model", required=True, help="folder of a saved ViTAStereoModel (config.json, weights)")
-    parser.add_argument("--format", required=True, choices=FORMATS, help="ONNX graph or torch.export program (.pt2)")
-    parser.add_argument("--output", type=Path, required=True, help="file to write")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing output file")
-    parser.add_argument("--height", type=int, default=256, help="traced padded height (checked at, and around)")
-    parser.add_argument("--width", type=int, default=512, help="traced padded width (checked at, and around)")
-    parser.add_argument(
-        "--num-iterations",
-        type=int,
-        help="refinement iterations of the back end (default: the model's eval_iterations)",
-    )
-    parser.add_argument("--dtype", choices=sorted(DTYPES), default="fp32", help="dtype of the weights and inputs")
-    parser.add_argument("--static-shapes", action="store_true", help="fix batch, height and width")
-    parser.add_argument("--batch-size", type=int, default=1, help="batch of a --static-shapes graph and of --check")
-    parser.add_argument("--opset", type=int, help="ONNX opset (default: torch's recommended one)")
-    parser.add_argument(
-        "--check",
-        action="store_true",
-        help="compare the export with eager PyTorch on synthetic scenes at H x W and (dynamic graphs) at a smaller "
-        "and a larger size of another aspect ratio",
-    )
-    parser.add_argument("--tolerance", type=float, default=1e-3, help="--check difference always accepted, in pixels")
-    parser.add_argument(
-        "--noise-multiple",
-        type=float,
-        default=NOISE_MULTIPLE,
-        help="--check difference accepted as a multiple of eager's noise floor (0: the tolerance only)",
-    )
-
-
 def check_sizes(height: int, width: int, multiple: int, static_shapes: bool = False) -> list[tuple[int, int]]:
     """
     The sizes `--check` runs at: the traced `height` x `width`; for a dynamic graph also a smaller one (half of each
@@ -365,91 +343,52 @@ def check_sizes(height: int, width: int, multiple: int, static_shapes: bool = Fa
 
 
 def check_export(
-    args: argparse.Namespace, model: ViTAStereoModel, program: ExportedProgram | None
+    run_export: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+    model: ViTAStereoModel,
+    sizes: list[tuple[int, int]],
+    batch_size: int = 1,
+    num_iterations: int | None = None,
+    tolerance: float = 1e-3,
+    noise_multiple: float = NOISE_MULTIPLE,
 ) -> list[tuple[tuple[int, int], ExportCheck]]:
     """
-    The written export against eager PyTorch on a synthetic scene of `--batch-size` pairs at each size of
-    [`check_sizes`]; `(height, width)` and the check per size.
+    An export, `run_export(left, right)`, against eager PyTorch on synthetic scenes of `batch_size` pairs at each
+    of `sizes` (see [`check_sizes`]); `(height, width)` and the check per size.
     """
-    if args.format == "onnx":
-        run_export = partial(run_onnx, onnxruntime_session(args.output))
-    else:
-        run_export = program.module()
     checks = []
-    for height, width in check_sizes(args.height, args.width, model.config.padding_multiple, args.static_shapes):
-        logger.info("checking against eager PyTorch at %dx3x%dx%d", args.batch_size, height, width)
-        left, right = scene_inputs(model, args.batch_size, height, width)
-        check = check_against_eager(
-            run_export, model, left, right, args.num_iterations, args.tolerance, args.noise_multiple
-        )
+    for height, width in sizes:
+        logger.info("checking against eager PyTorch at %dx3x%dx%d", batch_size, height, width)
+        left, right = scene_inputs(model, batch_size, height, width)
+        check = check_against_eager(run_export, model, left, right, num_iterations, tolerance, noise_multiple)
         checks.append(((height, width), check))
     return checks
 
 
-def _check_arguments(args: argparse.Namespace) -> None:
-    """Refuses, with a [`UsageError`], what cannot give a checked export, before the model is loaded."""
-    if args.output.exists() and not args.overwrite:
-        raise UsageError(f"refusing to overwrite {args.output} (pass --overwrite)")
-    if args.output.exists() and not args.output.is_file():
-        raise UsageError(f"--output {args.output} is not a file")
-    if args.batch_size < 1:
-        raise UsageError(f"--batch-size must be positive, got {args.batch_size}")
-    if args.check and args.format == "onnx" and args.dtype == "bf16":
-        raise UsageError(
-            "--check runs ONNX Runtime's CPU provider, which has no bfloat16 Conv and refuses the graph; check an fp32 "
-            "or fp16 export, or run the bf16 file where bfloat16 kernels exist (TensorRT)"
-        )
-    needed = ONNX_PACKAGES + (CHECK_PACKAGES if args.check else ()) if args.format == "onnx" else ()
-    missing = missing_packages(needed)
-    if missing:
-        raise UsageError(f"--format onnx needs {', '.join(missing)}: pip install 'vitas-hf[export]'")
-
-
-def main(args: argparse.Namespace) -> int:
-    """
-    Runs `vitas-hf export`; returns the exit code (0: written and, with `--check`, passed; 1: the check failed).
-
-    Raises:
-        UsageError: the arguments or the model were refused, or the model cannot be exported; nothing was written
-            (`vitas-hf` exits 2).
-    """
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    _check_arguments(args)
-    logger.info("loading %s (%s)", args.model, args.dtype)
-    try:
-        model = ViTAStereoModel.from_pretrained(args.model, dtype=DTYPES[args.dtype]).eval()
-    except (OSError, ValueError) as error:
-        raise UsageError(f"cannot load a model from {args.model}: {error}") from None
-    options = dict(
-        height=args.height,
-        width=args.width,
-        num_iterations=args.num_iterations,
-        static_shapes=args.static_shapes,
-        batch_size=args.batch_size,
-    )
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    program = None
-    try:
-        if args.format == "onnx":
-            export_onnx(model, args.output, opset_version=args.opset, **options)
-        else:
-            program = export_torch_program(model, args.output, **options)
-    except (ImportError, ValueError) as error:
-        raise UsageError(str(error)) from None
-    shapes = (
-        f"{args.batch_size}x3x{args.height}x{args.width}" if args.static_shapes else "dynamic batch, height, width"
-    )
-    print(f"wrote {args.output}: {args.format}, {args.dtype}, {shapes}")
-    if not args.check:
-        return 0
-    checks = check_export(args, model, program)
-    for (height, width), check in checks:
-        print(
-            f"check on a synthetic scene at {args.batch_size}x3x{height}x{width}: "
-            f"max |export - eager| = {check.difference:.3g} px; eager's noise floor {check.noise_floor:.3g} px; "
-            f"accepted up to max({check.tolerance:g}, {check.noise_multiple:g} x floor) = {check.bound:.3g} px: "
-            + ("PASSED" if check.passed else "FAILED")
-        )
-    passed = all(check.passed for _, check in checks)
-    print(f"check at {len(checks)} size(s): " + ("PASSED" if passed else "FAILED"))
-    return 0 if passed else 1
+__all__ = [
+    "CHECK_PACKAGES",
+    "FORMATS",
+    "INPUT_NAMES",
+    "MIN_DYNAMIC_BLOCKS",
+    "NOISE_FLOOR_SCALE",
+    "NOISE_MULTIPLE",
+    "ONNX_PACKAGES",
+    "OUTPUT_NAMES",
+    "ExportCheck",
+    "ViTAStereoForExport",
+    "check_against_eager",
+    "check_export",
+    "check_export_options",
+    "check_sizes",
+    "eager_noise_floor",
+    "example_inputs",
+    "export_onnx",
+    "export_program",
+    "export_torch_program",
+    "missing_packages",
+    "onnxruntime_session",
+    "program_to_onnx",
+    "run_onnx",
+    "scene_inputs",
+    "simplify_onnx",
+    "without_fake_tensor_cache",
+]
