@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from transformers.utils import logging as transformers_logging
 
 from tests.helpers.docs import REPOSITORY, Marker, Table, document_tables, documents, message_pattern
 from tests.helpers.docs_fixtures import prepare, write_opencv_calibration
@@ -135,6 +136,7 @@ def test_the_row_is_what_its_command_gives(table, row, producer, table_inputs, t
         (tmp_path / entry.name).symlink_to(entry)
     monkeypatch.chdir(tmp_path)
     caplog.set_level(logging.WARNING)
+    transformers_logging.warning_once.cache_clear()  # a warning given once already in this process, by another test
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         if producer.startswith("python:"):
