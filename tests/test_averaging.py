@@ -3,16 +3,18 @@ tensor, the ends of an interpolation reproduce their models, and checkpoints tha
 
 from __future__ import annotations
 
-import importlib.util
+import os
+import stat
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 import torch
+from transformers import AutoImageProcessor
 
-from tests.helpers import tiny_model
-from vitas_hf import ViTAStereoModel
+from tests.helpers import load_script, tiny_model
+from vitas_hf import ViTAStereoImageProcessor, ViTAStereoModel
 from vitas_hf.averaging import average_weights
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "average_weights.py"
@@ -67,9 +69,7 @@ def test_models_of_another_architecture_are_refused_with_the_tensor_named():
 
 def run_script_in_process(monkeypatch, capsys, *arguments) -> tuple[int, str]:
     """`scripts/average_weights.py` with `arguments`, run in this process: its exit code and stderr."""
-    spec = importlib.util.spec_from_file_location("average_weights", SCRIPT)
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script(SCRIPT)
     monkeypatch.setattr(sys, "argv", [str(SCRIPT), *map(str, arguments)])
     code = script.main()
     return code, capsys.readouterr().err
@@ -100,3 +100,18 @@ def test_the_script_writes_a_loadable_average_and_keeps_an_existing_one(tmp_path
 
     code, stderr = run_script_in_process(monkeypatch, capsys, *arguments[:-1], folders[0] / "config.json")
     assert code == 2 and "is a file, not a folder" in stderr
+
+
+def test_the_average_is_a_model_folder_with_its_processor_in_the_umask_mode(tmp_path):
+    """`AutoImageProcessor.from_pretrained` works on the script's output, whose files are 0644 under umask 022."""
+    folders = [tmp_path / "model0", tmp_path / "model1"]
+    for seed, folder in enumerate(folders):
+        tiny_model(seed).save_pretrained(folder)
+    previous = os.umask(0o022)
+    try:
+        assert load_script(SCRIPT).main(["--model", *map(str, folders), "--output", str(tmp_path / "soup")]) == 0
+    finally:
+        os.umask(previous)
+    assert isinstance(AutoImageProcessor.from_pretrained(tmp_path / "soup"), ViTAStereoImageProcessor)
+    modes = {path.name: oct(stat.S_IMODE(path.stat().st_mode)) for path in (tmp_path / "soup").iterdir()}
+    assert modes == {"config.json": "0o644", "model.safetensors": "0o644", "preprocessor_config.json": "0o644"}

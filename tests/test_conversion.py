@@ -119,13 +119,34 @@ def test_not_a_vitastereo_checkpoint(tmp_path):
         load_converted_model(load_source_state_dict(path))
 
 
-def test_pickled_objects_need_the_explicit_opt_in(official, reference_state, tmp_path):
+def test_pickled_objects_need_the_explicit_opt_in(official, reference_state, tmp_path, capsys):
     config, state_dict = official
     path = tmp_path / "lightning.ckpt"
     torch.save({"state_dict": state_dict, "hyper_parameters": argparse.Namespace(lr=1e-4)}, path)
     with pytest.raises(CheckpointConversionError, match="--allow-pickle"):
         load_source_state_dict(path)
+    assert cli_main(["convert", "--checkpoint", str(path), "--output", str(tmp_path / "out")]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "\x1b" not in error, repr(error)  # torch's message has bold ANSI codes
+    assert error.rstrip().endswith("Details: Unsupported global: GLOBAL argparse.Namespace")
     assert_same_weights(load_converted_model(load_source_state_dict(path, allow_pickle=True), config), reference_state)
+
+
+@pytest.mark.parametrize("allow_pickle", [False, True], ids=["default", "allow_pickle"])
+def test_a_legacy_pickle_cut_short_is_said_to_be_truncated(official, tmp_path, allow_pickle):
+    """A legacy (non-zip) torch.save file that ends inside its pickles, wherever: truncated, not unsafe, whatever
+    the weights-only unpickler stumbles on (a half-read global name, a missing opcode argument)."""
+    _, state_dict = official
+    whole = tmp_path / "legacy.pth"
+    torch.save(state_dict, whole, _use_new_zipfile_serialization=False)
+    data = whole.read_bytes()
+    path = tmp_path / "cut.pth"
+    for size in [*range(1, 4000, 23), 300]:
+        path.write_bytes(data[:size])
+        with pytest.raises(CheckpointConversionError) as refused:
+            load_source_state_dict(path, allow_pickle=allow_pickle)
+        message = str(refused.value)
+        assert "is truncated" in message and "--allow-pickle" not in message, (size, message)
 
 
 def test_corrupt_and_missing_files(tmp_path):
@@ -295,13 +316,33 @@ def test_other_sizes_convert_exactly(overrides, tmp_path):
         "cam_num_layers",
         "cam_ffn_expansion",
         "pafm_num_heads",
-        "igev_hidden_dims",
         "igev_num_gru_layers",
         "igev_correlation_groups",
     ):
         assert getattr(inferred, field) == getattr(model.config, field), field
+    levels = model.config.igev_num_gru_layers  # a level not in use has no weights to read its width from
+    assert inferred.igev_hidden_dims[:levels] == model.config.igev_hidden_dims[:levels]
     assert inferred.backbone_config.hidden_size == model.config.backbone_config.hidden_size
     assert inferred.backbone_config.num_hidden_layers == model.config.backbone_config.num_hidden_layers
+
+
+def test_the_weights_of_gru_levels_not_in_use_are_left_out(tmp_path):
+    """The original IGEV-Stereo builds the 1/16 level whatever its `n_gru_layers`, so a 2-level checkpoint holds its
+    context stage, heads and GRU, which the 2-level model does not build: they convert to nothing, and the model to
+    the same one."""
+    model = tiny_model(seed=3, igev_num_gru_layers=2)
+    unused_level = {
+        key: tensor
+        for key, tensor in tiny_model(seed=4).state_dict().items()
+        if re.match(r"backend\.(cnet\.layer5|cnet\.outputs16|update_block\.gru16)\.", key)
+    }
+    assert unused_level and not set(unused_level) & set(model.state_dict())
+    checkpoint = tmp_path / "two-levels.ckpt"
+    write_lightning_checkpoint(to_official_layout({**model.state_dict(), **unused_level}), checkpoint)
+    model.config.save_pretrained(tmp_path / "config")
+    converted = convert_checkpoint(checkpoint, tmp_path / "converted", config=tmp_path / "config")
+    assert_same_weights(converted, model.state_dict())
+    assert infer_config(load_source_state_dict(checkpoint)).igev_num_gru_layers == 2
 
 
 def test_cli_reports_a_missing_config_without_a_traceback(official, tmp_path, capsys):

@@ -16,6 +16,8 @@ from transformers.image_utils import IMAGENET_DEFAULT_MEAN, IMAGENET_DEFAULT_STD
 from transformers.processing_utils import Unpack
 from transformers.utils import ModelOutput, TensorType, logging
 
+from .configuration_vitastereo import BACKBONE_STRIDE, ViTAStereoConfig
+
 logger = logging.get_logger(__name__)
 
 StereoImage = PIL.Image.Image | np.ndarray | torch.Tensor
@@ -23,9 +25,9 @@ StereoImage = PIL.Image.Image | np.ndarray | torch.Tensor
 
 DISPARITY_RESAMPLING_MODES = {"bilinear": "bilinear", "nearest": "nearest-exact"}
 MIN_SENSIBLE_SIZE = 256
-"""A `max_size` below this leaves the DINOv2 backbone fewer than 16 patches (one per 16 input pixels) along the
-longer side, too few tokens for a useful disparity: such a `max_size`, or a `resize_scale` that shrinks a pair below
-it, is warned about."""
+"""A `max_size` below this leaves the DINOv2 backbone fewer than 16 patches (one per `BACKBONE_STRIDE` input pixels)
+along the longer side, too few tokens for a useful disparity: such a `max_size`, or a `resize_scale` that shrinks a
+pair below it, is warned about."""
 
 
 class ViTAStereoImageProcessorKwargs(TypedDict, total=False):
@@ -209,6 +211,12 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
         self._set_attributes(**kwargs)
         self._validate_preprocess_kwargs(**{name: getattr(self, name) for name in self._valid_kwargs_names})
 
+    @classmethod
+    def for_model(cls, config: ViTAStereoConfig) -> ViTAStereoImageProcessor:
+        """The processor of a model of `config`: padding to its `config.padding_multiple`, the rest the defaults. The
+        one that training, evaluation and the pipeline use by default, and that every saved model folder holds."""
+        return cls(pad_multiple=config.padding_multiple)
+
     def _standardize_kwargs(self, image_mean=None, image_std=None, **kwargs) -> dict:
         """Mean and std as tuples (they may come as lists from JSON); this processor has no size options."""
         image_mean = tuple(image_mean) if isinstance(image_mean, list) else image_mean
@@ -233,8 +241,9 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
             )
         if max_size is not None and max_size < MIN_SENSIBLE_SIZE:
             logger.warning_once(
-                f"max_size={max_size} leaves the backbone fewer than {MIN_SENSIBLE_SIZE // 16} patches along the "
-                f"longer side; expect a coarse, unreliable disparity (at least {MIN_SENSIBLE_SIZE} is sensible)"
+                f"max_size={max_size} leaves the backbone fewer than {MIN_SENSIBLE_SIZE // BACKBONE_STRIDE} patches "
+                f"along the longer side; expect a coarse, unreliable disparity (at least {MIN_SENSIBLE_SIZE} is "
+                "sensible)"
             )
 
     def check_resize_options(self, resize_scale: float | None = None, max_size: int | None = None) -> None:
@@ -311,8 +320,8 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
             if resize_scale is not None and max(size) < MIN_SENSIBLE_SIZE <= max(original_sizes[-1]):
                 logger.warning_once(
                     f"resize_scale={resize_scale} shrinks a {left.shape[1]}x{left.shape[2]} pair to {size[0]}x{size[1]}, "
-                    f"fewer than {MIN_SENSIBLE_SIZE // 16} backbone patches along the longer side; expect a coarse, "
-                    "unreliable disparity"
+                    f"fewer than {MIN_SENSIBLE_SIZE // BACKBONE_STRIDE} backbone patches along the longer side; "
+                    "expect a coarse, unreliable disparity"
                 )
             pair = _resize(torch.stack([left, right]), size, "bilinear")
             pairs.append((pair - mean) / std if options["do_normalize"] else pair)
