@@ -22,6 +22,7 @@ if importlib.util.find_spec("gradio") is None:  # not imported here: the app imp
 gradio_client = pytest.importorskip("gradio_client")
 GRADIO_VERSION = importlib.metadata.version("gradio")
 
+from vitas_hf import ViTAStereoConfig  # noqa: E402
 from vitas_hf.app import EXAMPLE_FILES, MAX_VIEW_POINTS, example_folder, write_points_glb  # noqa: E402
 from vitas_hf.camera import read_ply  # noqa: E402
 from vitas_hf.data.io import read_kitti_disparity, read_pfm  # noqa: E402
@@ -51,7 +52,7 @@ class Served:
     def predict(self, left=None, right=None, side_by_side=None, calibration=None, **options):
         files = [None if path is None else gradio_client.handle_file(str(path)) for path in
                  (left, right, side_by_side, calibration)]  # fmt: skip
-        values = {"focal_length": None, "baseline": None, "num_iterations": 2, "dtype": "float32",
+        values = {"focal_length": None, "baseline": None, "num_iterations": "2", "dtype": "float32",
                   "lr_check": True, "max_size": 128} | options  # fmt: skip
         outputs = self.client.predict(
             *files[:3], files[3], None, values["focal_length"], values["baseline"], None, None,
@@ -112,6 +113,7 @@ def test_a_side_by_side_image_is_split_in_two(served, motorcycle, tmp_path):
         ("sizes differ", "the views differ in size: im0.png is 741x500, small.png is 64x32"),
         ("not an image", "notes.png"),
         ("bad calibration", "calib.txt"),
+        ("bad iterations", "Iterations must be auto or a positive whole number, got '0.5'"),
     ],
 )
 def test_bad_inputs_give_their_one_line_message(served, motorcycle, tmp_path, case, message):
@@ -124,13 +126,20 @@ def test_bad_inputs_give_their_one_line_message(served, motorcycle, tmp_path, ca
     elif case == "not an image":
         (tmp_path / "notes.png").write_text("not an image\n")
         inputs["right"] = tmp_path / "notes.png"
-    else:
+    elif case == "bad calibration":
         (tmp_path / "calib.txt").write_text("cam0=[1 0 0; oops\nbaseline=\n")
         inputs["calibration"] = tmp_path / "calib.txt"
+    options = {"num_iterations": "0.5"} if case == "bad iterations" else {}
     with pytest.raises(gradio_client.exceptions.AppError) as error:
-        served.predict(**inputs)
+        served.predict(**inputs, **options)
     assert message in str(error.value) and "\n" not in str(error.value)
     assert str(served.folder) not in str(error.value)  # files are named by their names, not the server's paths
+
+
+def test_auto_iterations_stop_by_themselves_and_say_how_many(served, motorcycle, model_dir):
+    *_, summary, _ = served.predict(**motorcycle, num_iterations="auto", lr_check=False)
+    used = int(re.fullmatch(r"[\d.]+ s, (\d+) iterations; camera: .*", summary).group(1))
+    assert 1 <= used <= ViTAStereoConfig.from_pretrained(model_dir).eval_iterations
 
 
 def test_the_server_stops_and_leaves_nothing_behind(served):

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 from ..camera import BASELINE_UNITS, KITTI_CAMERA_PAIRS
 from ..errors import InputError, one_line
 from ..hardware import DTYPE_NAMES
+from ..modeling_vitastereo import AUTO_ITERATIONS
 from ..predict import load_pipeline
 from ..shipped_model import SHIPPED_MODEL
 from .examples import EXAMPLE_FILES, example_folder
@@ -52,6 +53,26 @@ def image_file(label: str, **kwargs) -> gr.Image:
 
 def _path(value: str | None) -> Path | None:
     return None if value is None else Path(value)
+
+
+ITERATION_CHOICES = (1, 2, 4, 8, 16, 32)
+"""The iteration counts the page offers besides `auto` (any other positive number may be typed)."""
+
+
+def _iterations(value: str | float | None) -> int | str | None:
+    """The Iterations box: `auto`, a positive whole number, or empty (the model's `eval_iterations`)."""
+    text = "" if value is None else str(value).strip()
+    if text in ("", "nan"):
+        return None
+    if text == AUTO_ITERATIONS:
+        return AUTO_ITERATIONS
+    try:
+        count = float(text)
+    except ValueError:
+        count = 0
+    if not (count >= 1 and count == int(count)):
+        raise InputError(f"Iterations must be {AUTO_ITERATIONS} or a positive whole number, got {text!r}")
+    return int(count)
 
 
 def _number(value: float | None) -> float | None:
@@ -106,10 +127,9 @@ def build_app(stereo, folder: Path) -> gr.Blocks:
         try:
             inputs = PairInputs(_path(left), _path(right), _path(side_by_side), _path(calibration),
                                 _path(calibration_right))  # fmt: skip
-            iterations = _number(num_iterations)
             size = _number(max_size)
             options = AppOptions(
-                num_iterations=None if iterations is None else int(iterations),
+                num_iterations=_iterations(num_iterations),
                 dtype=dtype,
                 lr_check=1.0 if lr_check else None,
                 max_size=None if size is None else int(size),
@@ -149,8 +169,11 @@ def build_app(stereo, folder: Path) -> gr.Blocks:
                         )
                         kitti_cameras = gr.Dropdown(sorted(KITTI_CAMERA_PAIRS), value=None, label="KITTI camera pair")
                 with gr.Row():
-                    num_iterations = gr.Number(
-                        config.eval_iterations, label="Iterations", precision=0, minimum=1, maximum=64
+                    num_iterations = gr.Dropdown(
+                        [AUTO_ITERATIONS, *map(str, ITERATION_CHOICES)],
+                        value=str(config.eval_iterations),
+                        allow_custom_value=True,
+                        label="Iterations (auto: stop when converged)",
                     )
                     dtype = gr.Dropdown(["auto", *DTYPE_NAMES], value="auto", label="dtype")
                     max_size = gr.Number(

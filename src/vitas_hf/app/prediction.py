@@ -56,7 +56,8 @@ class AppOptions:
     The options of one request.
 
     Attributes:
-        num_iterations: the back end's refinement iterations (None: the model's `eval_iterations`).
+        num_iterations: the back end's refinement iterations (None: the model's `eval_iterations`), or `"auto"`: stop
+            when the update has converged (the model's default tolerance).
         dtype: the compute dtype, `"auto"` or a name of [`~vitas_hf.hardware.DTYPE_NAMES`].
         lr_check: the left-right check's threshold in pixels (the validity mask; doubles the model's work), or None.
         max_size: shrink pairs whose longer side is larger (the disparity comes back at the input's size), or None
@@ -67,7 +68,7 @@ class AppOptions:
         colormap: the colour scale of the disparity and depth pictures.
     """
 
-    num_iterations: int | None = None
+    num_iterations: int | str | None = None
     dtype: str = "auto"
     lr_check: float | None = None
     max_size: int | None = APP_MAX_SIZE
@@ -97,7 +98,7 @@ class AppResult:
         files: the written files by kind: `"pfm"`, `"kitti"` (16-bit PNG), `"color"`, `"ply"`, `"glb"` (the 3D
             view's) and, with a camera, `"depth_pfm"`.
         seconds: the model's time.
-        num_iterations: the refinement iterations used.
+        num_iterations: the refinement iterations used (with `"auto"`, the steps the pair took).
         camera: where the camera came from, for the summary.
         warnings: one-line warnings about the pair (it looks swapped or unrectified).
     """
@@ -259,7 +260,9 @@ def predict_pair(
     }
     write_files(writers)
     report(1.0, "done")
-    num_iterations = int(result.get("num_iterations", options.num_iterations or stereo.model.config.eval_iterations))
+    used = result.get("iterations_used")  # with "auto": the steps the pair took
+    fixed = options.num_iterations if isinstance(options.num_iterations, int) else stereo.model.config.eval_iterations
+    num_iterations = fixed if used is None else int(used)
     where = Path(camera.source).name if rectifier is not None else "none given; 3D points in units of the baseline"
     return AppResult(
         disparity=add_color_bar(result["disparity"], scale, options.colormap, "px"),
