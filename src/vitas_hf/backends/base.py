@@ -69,6 +69,10 @@ def warm_start_at(initial_disparity: torch.Tensor, size: tuple[int, int]) -> tor
     return scaled * (width / initial_disparity.shape[-1])
 
 
+ALL_ACTIVE = True
+"""What [`RefinementStop.step`] returns when every active pair stops (always so after the last step)."""
+
+
 class RefinementStop:
     """
     Per-pair bookkeeping of a back end's refinement loop at one scale: which pairs of the batch still refine, how
@@ -77,8 +81,10 @@ class RefinementStop:
     computes what it always did.
 
     A back end calls [`step`] after each update with the update of the active pairs; it returns which of them stop
-    now (`None` while none does), and the back end then removes those rows from its per-pair state
-    ([`keep`]), after [`finish`]ing them with their final prediction.
+    now (`None` while none does, [`ALL_ACTIVE`] when every active pair does), and the back end then removes those
+    rows from its per-pair state ([`keep`]), after [`finish`]ing them with their final prediction. The fixed count
+    only ever meets `None` and [`ALL_ACTIVE`], plain Python values: no step reads a tensor's value to decide, so the
+    loop traces (torch.export, torch.compile) as it always did.
 
     Args:
         batch_size: pairs in the batch.
@@ -97,11 +103,11 @@ class RefinementStop:
         self.first_update = torch.zeros(batch_size) if self.measure else None
         self.final: torch.Tensor | None = None
 
-    def step(self, iteration: int, delta: torch.Tensor, scale: float) -> torch.Tensor | None:
+    def step(self, iteration: int, delta: torch.Tensor, scale: float) -> torch.Tensor | bool | None:
         """
         After step `iteration` (0-based) of the active pairs: `delta` (A, C, h, w) their update in pixels of the
         working scale, `scale` full-resolution pixels per working pixel. Returns (A,) bool, the pairs that stop now,
-        or `None` while none does (every pair stops after the last step).
+        [`ALL_ACTIVE`] when all of them do (every pair stops after the last step), or `None` while none does.
         """
         self.iterations_used[self.active] += 1
         if self.tolerance is not None or (self.measure and iteration == 0):
@@ -109,22 +115,26 @@ class RefinementStop:
             if iteration == 0:
                 self.first_update[self.active] = size
         if iteration == self.num_iterations - 1:
-            return torch.ones(len(self.active), dtype=torch.bool)
+            return ALL_ACTIVE
         if self.tolerance is None:
             return None
         stopping = size <= self.tolerance
+        if stopping.all():
+            return ALL_ACTIVE
         return stopping if stopping.any() else None
 
-    def finish(self, stopping: torch.Tensor, prediction: torch.Tensor) -> None:
-        """Stores the final `prediction` (N, ...) of the `N` pairs `stopping` marks, then drops them from the active
-        ones."""
+    def finish(self, stopping: torch.Tensor | bool, prediction: torch.Tensor) -> None:
+        """Stores the final `prediction` (N, ...) of the `N` pairs `stopping` marks ([`ALL_ACTIVE`]: every active
+        pair), then drops them from the active ones."""
+        if stopping is ALL_ACTIVE and self.final is None:
+            self.final = prediction  # the whole batch at once: as the fixed-count loop always returned it
+            self.active = self.active[:0]
+            return
         if self.final is None:
             self.final = prediction.new_zeros((len(self.iterations_used), *prediction.shape[1:]))
-        if stopping.all() and len(self.active) == len(self.iterations_used):
-            self.final = prediction  # the whole batch at once: as the fixed-count loop always returned it
-        else:
-            self.final[self.active[stopping].to(prediction.device)] = prediction
-        self.active = self.active[~stopping]
+        stopped = self.active if stopping is ALL_ACTIVE else self.active[stopping]
+        self.final[stopped.to(prediction.device)] = prediction
+        self.active = self.active[:0] if stopping is ALL_ACTIVE else self.active[~stopping]
 
     @property
     def done(self) -> bool:
@@ -132,9 +142,9 @@ class RefinementStop:
         return len(self.active) == 0
 
 
-def keep(tensor: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-    """The rows of `tensor` (N, ...) that `rows` (N,) bool marks; `tensor` itself when it marks all."""
-    return tensor if bool(rows.all()) else tensor[rows.to(tensor.device)]
+def keep(tensor: torch.Tensor, rows: torch.Tensor | bool) -> torch.Tensor:
+    """The rows of `tensor` (N, ...) that `rows` (N,) bool marks; `tensor` itself for [`ALL_ACTIVE`]."""
+    return tensor if rows is ALL_ACTIVE else tensor[rows.to(tensor.device)]
 
 
 class StereoBackend(nn.Module, ABC):
@@ -213,6 +223,7 @@ def bytes_per_element(dtype: torch.dtype) -> int:
 
 
 __all__ = [
+    "ALL_ACTIVE",
     "UPDATE_PERCENTILE",
     "RefinementStop",
     "StereoBackend",
