@@ -57,6 +57,10 @@ class ViTAStereoOutput(ModelOutput):
             or an `initial_disparity`):
             How far each pair's first refinement step moved it ([`~vitas_hf.backends.base.update_size`], pixels);
             large after a warm start where the scene changed ([`~vitas_hf.warm_start.VideoWarmStart`]).
+        confidence (`torch.FloatTensor` of shape `(batch_size, height, width)`, *optional*, returned with
+            `output_confidence=True`):
+            How much the back end's matching evidence supports `predicted_disparity` at each pixel, in [0, 1]
+            ([`~vitas_hf.backends.confidence`]; docs/inference.md, "Confidence").
     """
 
     loss: torch.FloatTensor | None = None
@@ -68,6 +72,7 @@ class ViTAStereoOutput(ModelOutput):
     feature_pyramid_right: tuple[torch.FloatTensor, ...] | None = None
     iterations_used: torch.LongTensor | None = None
     first_update: torch.FloatTensor | None = None
+    confidence: torch.FloatTensor | None = None
 
 
 def _outliving_graph_replays(call):
@@ -293,6 +298,7 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         max_iterations: int | None = None,
         tolerance: float | None = None,
         initial_disparity: torch.Tensor | None = None,
+        output_confidence: bool | None = None,
     ) -> ViTAStereoOutput:
         r"""
         pixel_values_left (`torch.FloatTensor` of shape `(batch_size, 3, height, width)`):
@@ -325,6 +331,8 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         initial_disparity (`torch.FloatTensor` of shape `(batch_size, height, width)`, *optional*):
             A warm start in pixels of these inputs (e.g. the previous video frame's disparity, padded as the images
             are): the back end's recurrence starts from it instead of its own first estimate.
+        output_confidence (`bool`, *optional*):
+            Also return `confidence`, from the same pass (the disparity is unchanged).
 
         Example:
 
@@ -369,6 +377,7 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
                 output_all,
                 tolerance=tolerance,
                 initial_disparity=initial_disparity,
+                output_confidence=bool(output_confidence),
             )
             loss = None if labels is None else self.backend.loss(result, labels)
         output = ViTAStereoOutput(
@@ -381,6 +390,7 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
             feature_pyramid_right=tuple(pyramid.right) if output_hidden_states else None,
             iterations_used=result.iterations_used,
             first_update=result.first_update,
+            confidence=result.confidence,
         )
         return output
 

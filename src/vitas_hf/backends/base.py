@@ -32,6 +32,9 @@ class StereoBackendOutput:
         first_update: (B,) float32, each pair's [`update_size`] after the first step of the recurrence a warm start
             enters (IGEV, GMStereo: at 1/4; CREStereo: its 1/16 cascade), in full-resolution pixels; set with a
             `tolerance` or an `initial_disparity` (a scene-cut guard reads it).
+        confidence: (B, H, W) float32 in [0, 1], how much the back end's matching evidence supports
+            `predicted_disparity` at each pixel ([`~vitas_hf.backends.confidence`]); when asked for
+            (`output_confidence`).
     """
 
     predicted_disparity: torch.Tensor
@@ -40,6 +43,7 @@ class StereoBackendOutput:
     vertical_flow_predictions: tuple[torch.Tensor, ...] | None = None
     iterations_used: torch.Tensor | None = None
     first_update: torch.Tensor | None = None
+    confidence: torch.Tensor | None = None
 
 
 UPDATE_PERCENTILE = 0.9
@@ -146,7 +150,7 @@ class StereoBackend(nn.Module, ABC):
     - `__init__(config)`: built from a [`ViTAStereoConfig`]; it reads `config.max_disparity`, `config.loss_gamma` and
       its own `<name>_*` fields.
     - `forward(pyramid, image_left, image_right, num_iterations, output_all=False, tolerance=None,
-      initial_disparity=None)` -> [`StereoBackendOutput`]:
+      initial_disparity=None, output_confidence=False)` -> [`StereoBackendOutput`]:
       `pyramid` is the adapter's [`FeaturePyramid`] of both views (levels at 1/4, 1/8, 1/16, 1/32 of the input, the
       widths of `config.sdm_channels`); `image_left`, `image_right` are the (B, 3, H, W) normalised, padded images
       (H and W multiples of `config.padding_multiple`). `num_iterations` is the number of refinement steps at the
@@ -159,6 +163,8 @@ class StereoBackend(nn.Module, ABC):
       [`RefinementStop`] per scale keeps that account. `initial_disparity`, (B, H, W) full-resolution pixels, is a
       warm start: the recurrence starts from it ([`warm_start_at`] its working scale) instead of the back end's own
       first estimate, and `first_update` is set. Without either, the fixed count runs exactly as it always did.
+      With `output_confidence`, `confidence` is set too, from the matching evidence of the same pass (no second
+      pass; the disparity is the same with or without it).
     - `loss(output, target)` -> scalar: its own training loss of `forward(..., output_all=True)`'s output against
       (B, H, W) ground-truth disparity (0 where unknown; the valid pixels are those of
       [`~vitas_hf.disparity.valid_disparity_mask`] below `config.max_disparity`); NaN when no pixel is valid.
@@ -183,6 +189,7 @@ class StereoBackend(nn.Module, ABC):
         output_all: bool = False,
         tolerance: float | None = None,
         initial_disparity: torch.Tensor | None = None,
+        output_confidence: bool = False,
     ) -> StereoBackendOutput:
         """Disparity of the pair; see the class docstring for the arguments."""
 

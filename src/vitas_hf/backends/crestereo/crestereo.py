@@ -12,6 +12,7 @@ from ...configuration_vitastereo import ViTAStereoConfig
 from ...interpolation import resize_bilinear
 from ...losses import config_loss_options, flow_sequence_loss
 from ..base import RefinementStop, StereoBackend, StereoBackendOutput, bytes_per_element, keep, warm_start_at
+from ..gmstereo.matching import matching_confidence
 from ..raft_update import HIDDEN_CHANNELS, BasicUpdateBlock, convex_upsample, update_step_bytes
 from .correlation import NUM_GROUPS, SEARCH_POINTS, deformable_group_correlation, warped_group_correlation
 
@@ -65,6 +66,7 @@ class CREStereoBackend(StereoBackend):
         output_all: bool = False,
         tolerance: float | None = None,
         initial_disparity: torch.Tensor | None = None,
+        output_confidence: bool = False,
     ) -> StereoBackendOutput:
         """
         [`StereoBackend.forward`]; only the images' size is used, and `num_iterations // 2` steps run at 1/16 and at
@@ -169,6 +171,7 @@ class CREStereoBackend(StereoBackend):
             vertical_flow_predictions=tuple(p[:, 1] for p in predictions) if output_all else None,
             iterations_used=stop.iterations_used if tolerance is not None else None,
             first_update=first_update,
+            confidence=matching_confidence(left[0], right[0], -final[:, 0]) if output_confidence else None,
         )
 
     def loss(self, output: StereoBackendOutput, target: torch.Tensor) -> torch.Tensor:

@@ -22,6 +22,7 @@ from .matching import (
     global_correlation_disparity,
     local_correlation_around_disparity,
     local_correlation_disparity,
+    matching_confidence,
     warp_by_disparity,
 )
 from .propagation import SelfAttnPropagation
@@ -86,13 +87,15 @@ class GMStereoBackend(StereoBackend):
         output_all: bool = False,
         tolerance: float | None = None,
         initial_disparity: torch.Tensor | None = None,
+        output_confidence: bool = False,
     ) -> StereoBackendOutput:
         """
         [`StereoBackend.forward`]; only the images' size is used. With `output_all`, every intermediate disparity,
         bilinearly upsampled, in GMStereo's order (what its loss supervises); `initial_disparity` is the global
         matching's. A warm start replaces the global matching at the coarsest scale (the propagation and the finer
         scales run from it); without the regression refinement there is no loop to stop, so a `tolerance` only
-        sets `iterations_used` (0) and `first_update` stays unset.
+        sets `iterations_used` (0) and `first_update` stays unset. Its `confidence` is the finest scale's local
+        matching mass around the final disparity ([`matching_confidence`]).
         """
         full_size = image_left.shape[-2:]
         predictions = []
@@ -128,7 +131,11 @@ class GMStereoBackend(StereoBackend):
         if not self.regression_refinement:
             predictions.append(self.upsample_with_features(disparity, left))
             iterations_used = None if tolerance is None else torch.zeros(batch, dtype=torch.long)
-            return self._output(predictions, output_all, iterations_used)
+            output = self._output(predictions, output_all, iterations_used)
+            if output_confidence:
+                output.confidence = matching_confidence(left, right, output.predicted_disparity)
+            return output
+        finest_left, finest_right = left, right  # the refinement drops finished pairs from `left` and `right`
         # GMStereo starts every step from this state, not from the previous step's
         hidden, context = self.refine_proj(left).chunk(2, dim=1)
         hidden, context = torch.tanh(hidden), torch.relu(context)
@@ -162,6 +169,8 @@ class GMStereoBackend(StereoBackend):
             stop.iterations_used if tolerance is not None else None,
         )
         output.first_update = stop.first_update
+        if output_confidence:
+            output.confidence = matching_confidence(finest_left, finest_right, output.predicted_disparity)
         return output
 
     @staticmethod

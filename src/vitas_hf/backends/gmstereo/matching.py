@@ -6,9 +6,15 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from ...interpolation import resize_bilinear
+from ..base import warm_start_at
+from ..confidence import CONFIDENCE_RADIUS
 from ..igev.cost_volume import linear_sample
 
 MASKED_SCORE = -1e9  # the score of a candidate that the softmax must ignore
+MATCHING_WINDOW = 4
+"""The local matching's search radius, in pixels of the 1/4 scale, for [`matching_confidence`]: candidates at
+`-MATCHING_WINDOW..MATCHING_WINDOW` around the predicted disparity compete in its softmax."""
 
 
 def global_correlation_disparity(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
@@ -33,18 +39,18 @@ def global_correlation_disparity(left: torch.Tensor, right: torch.Tensor) -> tor
     return (columns - matched_column).unsqueeze(1)
 
 
-def local_correlation_disparity(left: torch.Tensor, right: torch.Tensor, radius: int) -> torch.Tensor:
+def local_matching_probabilities(left: torch.Tensor, right: torch.Tensor, radius: int) -> torch.Tensor:
     """
     Local matching along rows: correlation of each left pixel with the right pixels at horizontal offsets
     `-radius..radius` (zero features, and candidates excluded from the softmax, outside the image), divided by
-    `sqrt(C)`, softmax-normalised; the disparity update is minus the expected offset.
+    `sqrt(C)`, softmax-normalised.
 
     Args:
         left, right: (B, C, H, W) features, `right` already warped by the current disparity.
         radius: search radius in pixels of this scale.
 
     Returns:
-        (B, 1, H, W) disparity update, float32.
+        (B, H, W, 2 * radius + 1) float32, the probability of each offset, `-radius` first.
     """
     channels, width = left.shape[1], left.shape[-1]
     size = 2 * radius + 1
@@ -54,7 +60,22 @@ def local_correlation_disparity(left: torch.Tensor, right: torch.Tensor, radius:
     offsets = torch.arange(-radius, radius + 1, dtype=torch.float32, device=left.device)
     target = torch.arange(width, dtype=torch.float32, device=left.device).view(-1, 1) + offsets  # (W, K)
     outside = (target < 0) | (target >= width)
-    probabilities = F.softmax(scores.masked_fill(outside, MASKED_SCORE), dim=-1)
+    return F.softmax(scores.masked_fill(outside, MASKED_SCORE), dim=-1)
+
+
+def local_correlation_disparity(left: torch.Tensor, right: torch.Tensor, radius: int) -> torch.Tensor:
+    """
+    The disparity update of the local matching ([`local_matching_probabilities`]): minus the expected offset.
+
+    Args:
+        left, right: (B, C, H, W) features, `right` already warped by the current disparity.
+        radius: search radius in pixels of this scale.
+
+    Returns:
+        (B, 1, H, W) disparity update, float32.
+    """
+    probabilities = local_matching_probabilities(left, right, radius)
+    offsets = torch.arange(-radius, radius + 1, dtype=torch.float32, device=left.device)
     return -(probabilities * offsets).sum(-1).unsqueeze(1)
 
 
@@ -111,3 +132,33 @@ def local_correlation_around_disparity(
         windows = sample_rows(padded[:, :, dy : dy + height], columns).reshape(batch, channels, height, width, size)
         correlations.append(torch.einsum("bchx,bchxk->bkhx", left, windows))
     return torch.cat(correlations, dim=1) / channels**0.5
+
+
+def matching_confidence(
+    left: torch.Tensor,
+    right: torch.Tensor,
+    disparity: torch.Tensor,
+    radius: float = CONFIDENCE_RADIUS,
+    window: int = MATCHING_WINDOW,
+) -> torch.Tensor:
+    """
+    [`~vitas_hf.backends.confidence.volume_confidence`]'s mass for a back end without a disparity volume: the left features are matched against
+    the right ones warped by the final disparity at offsets `-window..window` (a softmax over the scaled dot
+    products, [`local_matching_probabilities`]), and the mass within `radius` of offset 0 (the estimate itself) is
+    upsampled bilinearly to full resolution.
+
+    Args:
+        left, right: (B, C, h, w) matching features of the two views at the working scale.
+        disparity: (B, H, W) final disparity in full-resolution pixels.
+        radius: half-width of the band in working-scale pixels.
+        window: the search radius in working-scale pixels.
+
+    Returns:
+        (B, H, W) float32 in [0, 1].
+    """
+    working = warm_start_at(disparity, left.shape[-2:])
+    probabilities = local_matching_probabilities(left, warp_by_disparity(right, working), window)
+    offsets = torch.arange(-window, window + 1, device=left.device).abs()
+    near = (offsets <= radius).to(probabilities.dtype)
+    mass = (probabilities * near).sum(-1, keepdim=True).permute(0, 3, 1, 2)  # (B, 1, h, w)
+    return resize_bilinear(mass, disparity.shape[-2:])[:, 0].clamp(0, 1)

@@ -10,6 +10,7 @@ from ...adapter.pyramid import FeaturePyramid, split_views
 from ...configuration_vitastereo import ViTAStereoConfig
 from ...losses import config_loss_options, sequence_loss
 from ..base import RefinementStop, StereoBackend, StereoBackendOutput, bytes_per_element, keep, warm_start_at
+from ..confidence import volume_confidence
 from .blocks import BasicConv, Conv2x, Conv3d, FeatureAtt
 from .context import CONTEXT_CHANNELS, MultiBasicEncoder
 from .cost_volume import (
@@ -106,10 +107,12 @@ class IGEVBackend(StereoBackend):
         output_all: bool = False,
         tolerance: float | None = None,
         initial_disparity: torch.Tensor | None = None,
+        output_confidence: bool = False,
     ) -> StereoBackendOutput:
         """[`StereoBackend.forward`]; with `output_all`, also the upsampled initial disparity (the geometry volume's
         soft-argmin) and every iteration. A warm start replaces the soft-argmin as the GRUs' first estimate (the
-        geometry volume is still built: the iterations look it up)."""
+        geometry volume is still built: the iterations look it up). Its `confidence` is the geometry volume's
+        probability mass within `CONFIDENCE_RADIUS` of the final disparity ([`volume_confidence`])."""
         # the context network first: its full-resolution stage is the largest working set of the back end, and
         # run here it does not overlap the cost volumes
         context = self.cnet(image_left, num_levels=self.num_gru_layers)
@@ -134,7 +137,9 @@ class IGEVBackend(StereoBackend):
         probabilities = F.softmax(self.classifier(geometry_volume).squeeze(1), dim=1)
         # disparities stay in float32 whatever the compute dtype: bfloat16 would round 192 px to steps of 1 px
         disparity = disparity_regression(probabilities.float())  # (B, 1, H/4, W/4), in 1/4-scale pixels
-        del volume, probabilities
+        del volume
+        if not output_confidence:
+            del probabilities
         initial_disparity_upsampled = None
         if output_all:
             weights = F.softmax(self.spx(self.spx_2(self.spx_4(features_left_4), stem_2x)).float(), dim=1)
@@ -183,6 +188,7 @@ class IGEVBackend(StereoBackend):
 
         return StereoBackendOutput(
             predicted_disparity=stop.final,
+            confidence=volume_confidence(probabilities, stop.final) if output_confidence else None,
             initial_disparity=initial_disparity_upsampled,
             disparity_predictions=tuple(predictions) if output_all else None,
             iterations_used=stop.iterations_used if tolerance is not None else None,
