@@ -1,11 +1,14 @@
 """The confidence every back end returns beside its disparity (`output_confidence`), the pipeline's key, and the
 library helpers that turn it into a mask and an 8-bit image."""
 
+import cv2
 import numpy as np
 import pytest
 import torch
 
 from tests.helpers import random_pair, tiny_backend_model
+from vitas_hf import StereoMatchingPipeline, ViTAStereoImageProcessor
+from vitas_hf.confidence import CONFIDENCE_PNG_SCALE, check_min_confidence, confidence_mask, save_confidence_png
 
 BACKENDS = ("igev", "gmstereo", "crestereo")
 
@@ -41,3 +44,48 @@ def test_confidence_bfloat16():
         output = model(left, right, num_iterations=1, output_confidence=True)
     assert output.confidence.dtype == torch.float32 and torch.isfinite(output.confidence).all()
     assert 0 <= output.confidence.min() and output.confidence.max() <= 1
+
+
+def test_pipeline_returns_confidence_at_the_original_size(model):
+    stereo = StereoMatchingPipeline(model=model, image_processor=ViTAStereoImageProcessor(), device="cpu")
+    rng = np.random.default_rng(0)
+    left, right = (rng.integers(0, 256, (41, 91, 3), dtype=np.uint8) for _ in range(2))  # odd: padded, cropped
+    for options in ({}, {"max_size": 64}, {"lr_check": True}):
+        result = stereo((left, right), dtype="float32", **options)
+        confidence = result["confidence"]
+        assert confidence.shape == (41, 91) and confidence.dtype == torch.float32
+        assert 0 <= confidence.min() and confidence.max() <= 1
+
+
+def test_post_process_crops_and_resizes_the_confidence():
+    processor = ViTAStereoImageProcessor()
+    disparity = torch.full((1, 64, 128), 10.0)
+    confidence = torch.rand(1, 64, 128)
+    (result,) = processor.post_process_disparity(
+        disparity, target_sizes=[(80, 200)], resized_sizes=[(40, 100)], confidence=confidence
+    )
+    assert result["confidence"].shape == (80, 200)
+    torch.testing.assert_close(result["predicted_disparity"], torch.full((80, 200), 20.0))
+    (cropped,) = processor.post_process_disparity(disparity, resized_sizes=[(40, 100)], confidence=confidence)
+    assert torch.equal(cropped["confidence"], confidence[0, :40, :100])
+
+
+def test_confidence_mask_combines_with_the_left_right_mask():
+    confidence = torch.tensor([[0.2, 0.5], [0.9, 1.0]])
+    assert confidence_mask(confidence, 0.5).tolist() == [[False, True], [True, True]]
+    valid = torch.tensor([[True, True], [False, True]])
+    assert confidence_mask(confidence, 0.5, valid).tolist() == [[False, True], [False, True]]
+
+
+@pytest.mark.parametrize("value", [1.5, -0.1, float("nan")])
+def test_min_confidence_outside_the_unit_range_is_refused(value):
+    with pytest.raises(ValueError, match=r"min_confidence must lie in \[0, 1\]"):
+        check_min_confidence(value)
+
+
+def test_confidence_png_is_8_bit_on_the_documented_scale(tmp_path):
+    confidence = torch.tensor([[0.0, 0.5], [1.0, 0.25]])
+    path = save_confidence_png(confidence, tmp_path / "pair_confidence.png")
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    assert image.dtype == np.uint8 and image.tolist() == [[0, 128], [255, 64]]
+    np.testing.assert_allclose(image / CONFIDENCE_PNG_SCALE, confidence.numpy(), atol=1 / 510)

@@ -411,10 +411,11 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
         target_sizes: torch.Tensor | Sequence[Sequence[int]] | None = None,
         resized_sizes: torch.Tensor | Sequence[Sequence[int]] | None = None,
         resample: str = "bilinear",
+        confidence: torch.Tensor | None = None,
     ) -> list[dict[str, torch.Tensor]]:
         """
-        Crops the padding off the predicted disparity and undoes the resize of preprocessing, in the manner of
-        `post_process_depth_estimation`.
+        Crops the padding off the predicted disparity (and its confidence) and undoes the resize of preprocessing, in
+        the manner of `post_process_depth_estimation`.
 
         Disparity is a horizontal distance in pixels, so when a map is resized back from width `w` to width `W` its
         values are multiplied by `W / w` as well.
@@ -431,13 +432,19 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
             resample (`str`, *optional*, defaults to `"bilinear"`):
                 How maps are resized back: `"bilinear"` (smooth; antialiased when it shrinks) or `"nearest"` (keeps
                 predicted values, no blending across depth edges).
+            confidence (`torch.Tensor` of shape (B, Hp, Wp), *optional*):
+                A per-pixel confidence to crop and resize alike (its values kept); defaults to the model output's
+                `confidence`, when it has one.
 
         Returns:
-            `list[dict]`, one per pair: `{"predicted_disparity": float32 tensor (H, W)}`.
+            `list[dict]`, one per pair: `{"predicted_disparity": float32 tensor (H, W)}`, with
+            `"confidence": float32 tensor (H, W)` in [0, 1] when there is one.
         """
         if resample not in DISPARITY_RESAMPLING_MODES:
             raise ValueError(f"resample must be one of {sorted(DISPARITY_RESAMPLING_MODES)}, got {resample!r}")
         disparity = outputs.predicted_disparity if isinstance(outputs, ModelOutput) else outputs
+        if confidence is None and isinstance(outputs, ModelOutput):
+            confidence = outputs.get("confidence")
         if disparity.ndim == 4 and disparity.shape[1] == 1:
             disparity = disparity[:, 0]
         if disparity.ndim != 3:
@@ -448,20 +455,29 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
             _as_size_list(resized_sizes, "resized_sizes", len(disparity)) if resized_sizes is not None else targets
         ) or whole
 
+        if confidence is not None and confidence.shape != disparity.shape:
+            raise ValueError(
+                f"confidence {tuple(confidence.shape)} and disparity {tuple(disparity.shape)} differ in shape"
+            )
+
+        def restore(values: torch.Tensor, valid: tuple[int, int], target: tuple[int, int]) -> torch.Tensor:
+            """One (Hp, Wp) map cropped to `valid` and resized to `target`, float32 (values unscaled)."""
+            cropped = values[: valid[0], : valid[1]].to(torch.float32, copy=True)
+            if target == valid:
+                return cropped
+            return _resize(cropped[None, None], target, DISPARITY_RESAMPLING_MODES[resample])[0, 0]
+
         results = []
-        for disparity_map, (valid_height, valid_width), target in zip(
-            disparity, resized, targets or resized, strict=True
-        ):
-            if valid_height > disparity_map.shape[0] or valid_width > disparity_map.shape[1]:
+        for index, (valid, target) in enumerate(zip(resized, targets or resized, strict=True)):
+            if valid[0] > disparity.shape[1] or valid[1] > disparity.shape[2]:
                 raise ValueError(
-                    f"A valid region of {valid_height}x{valid_width} does not fit a disparity map of "
-                    f"{disparity_map.shape[0]}x{disparity_map.shape[1]}"
+                    f"A valid region of {valid[0]}x{valid[1]} does not fit a disparity map of "
+                    f"{disparity.shape[1]}x{disparity.shape[2]}"
                 )
-            cropped = disparity_map[:valid_height, :valid_width].to(torch.float32, copy=True)
-            if target != (valid_height, valid_width):
-                resized_map = _resize(cropped[None, None], target, DISPARITY_RESAMPLING_MODES[resample])[0, 0]
-                cropped = resized_map * (target[1] / valid_width)
-            results.append({"predicted_disparity": cropped})
+            result = {"predicted_disparity": restore(disparity[index], valid, target) * (target[1] / valid[1])}
+            if confidence is not None:
+                result["confidence"] = restore(confidence[index], valid, target).clamp(0, 1)
+            results.append(result)
         return results
 
 

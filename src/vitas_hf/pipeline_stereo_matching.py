@@ -59,6 +59,8 @@ class StereoMatchingPipeline(Pipeline):
     an image path, a PIL image, a numpy array or a tensor. A single pair gives one dict, a list gives a list of dicts:
 
     - `"predicted_disparity"`: float32 tensor (H, W), disparity in pixels at the original image size;
+    - `"confidence"`: float32 tensor (H, W) in [0, 1] at the same size: how much the model's matching evidence
+      supports each pixel's disparity, from the same pass (see docs/inference.md, "Confidence");
     - `"disparity"`: a `PIL.Image` of it, colourised by [`colorize_disparity`];
     - `"depth"`: float32 tensor (H, W) in metres, only when `focal_length` and `baseline` are given (0 where the
       disparity is not positive, and outside `valid_mask` with `lr_check`);
@@ -290,10 +292,15 @@ class StereoMatchingPipeline(Pipeline):
         self.model.to_fastest_layout(compute_dtype)
         with autocast:
             outputs = self.model(
-                **model_inputs, num_iterations=num_iterations, max_iterations=max_iterations, tolerance=tolerance
+                **model_inputs,
+                num_iterations=num_iterations,
+                max_iterations=max_iterations,
+                tolerance=tolerance,
+                output_confidence=True,
             )
         return {
             "predicted_disparity": outputs.predicted_disparity.float(),
+            "confidence": outputs.confidence,
             "original_sizes": model_inputs["original_sizes"],
             "resized_sizes": model_inputs["resized_sizes"],
             "iterations_used": outputs.iterations_used,
@@ -313,6 +320,7 @@ class StereoMatchingPipeline(Pipeline):
             model_outputs["predicted_disparity"],
             target_sizes=model_outputs["original_sizes"],
             resized_sizes=model_outputs["resized_sizes"],
+            confidence=model_outputs["confidence"],
         )
         if lr_threshold is not None:  # the second half holds the flip-and-swap passes, mirrored right disparities
             results, flipped = results[: len(results) // 2], results[len(results) // 2 :]
