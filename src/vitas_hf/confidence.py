@@ -1,6 +1,6 @@
 """What a caller does with the model's per-pixel confidence (`result["confidence"]` of the pipeline, (H, W) in
-[0, 1]): a validity mask at a threshold, combined with the left-right check's when both are given, and an 8-bit PNG
-of it. The confidence itself is computed by the back ends ([`~vitas_hf.backends.confidence`])."""
+[0, 1]): a validity mask at a threshold, combined with the left-right check's when both are given, an 8-bit PNG
+of it, and its sparsification curve (how it is measured). The confidence itself is computed by the back ends ([`~vitas_hf.backends.confidence`])."""
 
 from __future__ import annotations
 
@@ -63,10 +63,55 @@ def save_confidence_png(confidence: torch.Tensor, path: str | Path) -> Path:
     return path
 
 
+SPARSIFICATION_DENSITIES = tuple(round(0.05 * step, 2) for step in range(1, 21))
+"""The kept fractions of pixels at which a sparsification curve is read: 0.05, 0.10, ..., 1.0."""
+
+
+def sparsification_curve(
+    error: torch.Tensor,
+    score: torch.Tensor,
+    densities: tuple[float, ...] = SPARSIFICATION_DENSITIES,
+    bad_threshold: float = 2.0,
+) -> dict[str, list[float]]:
+    """
+    EPE and bad-`bad_threshold` (%) of the pixels kept at each density when the lowest-`score` pixels are removed
+    first (the field's sparsification curve; with `score = -error` it is the oracle's).
+
+    Args:
+        error: (N,) absolute disparity errors of the scored pixels.
+        score: (N,) their confidence (higher: kept longer).
+        densities: kept fractions, each in (0, 1].
+        bad_threshold: the bad-pixel threshold in pixels.
+
+    Returns:
+        `{"density": [...], "epe": [...], "bad": [...]}`, one entry per density.
+    """
+    order = torch.argsort(score.double(), descending=True, stable=True)
+    ranked = error.double()[order]
+    cumulative_error = ranked.cumsum(0)
+    cumulative_bad = (ranked > bad_threshold).double().cumsum(0)
+    curve: dict[str, list[float]] = {"density": [], "epe": [], "bad": []}
+    for density in densities:
+        kept = max(1, round(density * len(ranked)))
+        curve["density"].append(density)
+        curve["epe"].append((cumulative_error[kept - 1] / kept).item())
+        curve["bad"].append(100 * (cumulative_bad[kept - 1] / kept).item())
+    return curve
+
+
+def sparsification_auc(curve: dict[str, list[float]], metric: str = "bad") -> float:
+    """The area under one metric (`"epe"` or `"bad"`) of a [`sparsification_curve`] over its densities (trapezoids;
+    random removal's area is the metric of all pixels times the density range)."""
+    return float(np.trapezoid(curve[metric], curve["density"]))
+
+
 __all__ = [
     "CONFIDENCE_PNG_SCALE",
+    "SPARSIFICATION_DENSITIES",
     "check_min_confidence",
     "confidence_mask",
     "confidence_to_uint8",
     "save_confidence_png",
+    "sparsification_auc",
+    "sparsification_curve",
 ]
