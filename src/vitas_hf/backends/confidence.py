@@ -1,8 +1,9 @@
 """Training-free confidences of a back end's final disparity, read from the matching evidence its pass already has:
-the probability mass that a matching distribution puts within a small radius of the predicted disparity (a peaked
-distribution centred on the estimate: confident; a flat, shifted or two-peaked one: not). Each is (B, H, W) in
-[0, 1] at full resolution; a back end without a disparity volume (GMStereo, CREStereo) uses
-[`~vitas_hf.backends.gmstereo.matching.matching_confidence`]. docs/inference.md ("Confidence") has their measured quality."""
+how tightly a matching distribution gathers around the predicted disparity (a peaked distribution centred on the
+estimate: confident; a flat, shifted or two-peaked one: not). Each is (B, H, W) in [0, 1] at full resolution. A back
+end with a disparity volume (IGEV) uses [`volume_confidence`], the others (GMStereo, CREStereo)
+[`~vitas_hf.backends.gmstereo.matching.matching_confidence`]; docs/inference.md ("Confidence") has their measured
+quality."""
 
 from __future__ import annotations
 
@@ -10,49 +11,38 @@ import torch
 
 CONFIDENCE_RADIUS = 1.0
 """Half-width, in pixels of the matching scale (1/4 for every back end: 4 full-resolution pixels), of the band around
-the predicted disparity whose probability mass is the confidence."""
+the predicted disparity whose probability mass is [`matching_confidence`]'s confidence."""
+
+SPREAD_SCALE = 2.0
+"""[`volume_confidence`]'s scale, in pixels of the volume's scale (1/4: 8 full-resolution pixels): a distribution
+whose standard deviation is this many pixels gives a confidence of `exp(-1)`."""
 
 
-def volume_confidence(
-    probabilities: torch.Tensor, disparity: torch.Tensor, radius: float = CONFIDENCE_RADIUS
-) -> torch.Tensor:
+def volume_confidence(probabilities: torch.Tensor, size: tuple[int, int], scale: float = SPREAD_SCALE) -> torch.Tensor:
     """
-    The mass of a disparity distribution within `radius` of the final disparity, per full-resolution pixel.
-
-    Candidate `k` of a working-scale cell holds the mass of disparities in `[k - 1/2, k + 1/2]`; the mass of a band is
-    read from the cumulative distribution, linearly between candidates, in the cell that covers the pixel, at the
-    pixel's own disparity (so a pixel whose estimate left its cell's peak, e.g. at a depth edge, scores low).
+    `exp(-spread / scale)`, the spread being the standard deviation of a disparity distribution, per full-resolution
+    pixel from the working-scale cell that covers it: a peaked distribution scores near 1, a flat or many-peaked one
+    (textureless, occluded, repeated texture, a depth edge mixing two surfaces) low. (Its spread about the final
+    disparity instead ranks errors worse on the synthetic split: docs/inference.md, "Confidence".)
 
     Args:
-        probabilities: (B, D, h, w), over the disparities `0..D-1` in pixels of the working scale (`w / W` of the
-            full resolution), summing to 1 over `D`.
-        disparity: (B, H, W) final disparity in full-resolution pixels.
-        radius: half-width of the band in working-scale pixels.
+        probabilities: (B, D, h, w), over the disparities `0..D-1` in pixels of the working scale, summing to 1 over
+            `D`.
+        size: the full resolution (H, W).
+        scale: the standard deviation, in working-scale pixels, that scores `exp(-1)`.
 
     Returns:
         (B, H, W) float32 in [0, 1].
     """
-    batch, candidates, height, width = probabilities.shape
-    full_height, full_width = disparity.shape[-2:]
-    cells = height * width
-    cumulative = torch.cat(
-        (probabilities.new_zeros(batch, 1, height, width, dtype=torch.float32), probabilities.float().cumsum(1)), 1
-    ).flatten(1)  # (B, (D + 1) * h * w): entry k of a cell is the mass of the candidates below k
-    device = disparity.device
-    rows = torch.arange(full_height, device=device) * height // full_height
-    columns = torch.arange(full_width, device=device) * width // full_width
-    cell = (rows.view(-1, 1) * width + columns.view(1, -1)).view(1, -1)  # (1, H * W)
-    position = disparity.detach().float().flatten(1) * (width / full_width)
-
-    def mass_below(edge: torch.Tensor) -> torch.Tensor:
-        boundary = (edge + 0.5).clamp(0, candidates)
-        lower = boundary.floor().clamp(max=candidates - 1)
-        fraction = boundary - lower
-        index = lower.long() * cells + cell
-        return cumulative.gather(1, index) * (1 - fraction) + cumulative.gather(1, index + cells) * fraction
-
-    mass = mass_below(position + radius) - mass_below(position - radius)
-    return mass.clamp(0, 1).view(batch, full_height, full_width)
+    height, width = probabilities.shape[-2:]
+    probabilities = probabilities.float()
+    candidates = torch.arange(probabilities.shape[1], device=probabilities.device, dtype=torch.float32).view(-1, 1, 1)
+    mean = (probabilities * candidates).sum(1)
+    variance = (probabilities * (candidates - mean[:, None]) ** 2).sum(1)  # (B, h, w)
+    confidence = torch.exp(-variance.clamp(min=0).sqrt() / scale)
+    rows = torch.arange(size[0], device=confidence.device) * height // size[0]
+    columns = torch.arange(size[1], device=confidence.device) * width // size[1]
+    return confidence[:, rows][:, :, columns]
 
 
-__all__ = ["CONFIDENCE_RADIUS", "volume_confidence"]
+__all__ = ["CONFIDENCE_RADIUS", "SPREAD_SCALE", "volume_confidence"]

@@ -111,8 +111,8 @@ class IGEVBackend(StereoBackend):
     ) -> StereoBackendOutput:
         """[`StereoBackend.forward`]; with `output_all`, also the upsampled initial disparity (the geometry volume's
         soft-argmin) and every iteration. A warm start replaces the soft-argmin as the GRUs' first estimate (the
-        geometry volume is still built: the iterations look it up). Its `confidence` is the geometry volume's
-        probability mass within `CONFIDENCE_RADIUS` of the final disparity ([`volume_confidence`])."""
+        geometry volume is still built: the iterations look it up). Its `confidence` is the sharpness of the geometry
+        volume's distribution ([`volume_confidence`])."""
         # the context network first: its full-resolution stage is the largest working set of the back end, and
         # run here it does not overlap the cost volumes
         context = self.cnet(image_left, num_levels=self.num_gru_layers)
@@ -188,7 +188,7 @@ class IGEVBackend(StereoBackend):
 
         return StereoBackendOutput(
             predicted_disparity=stop.final,
-            confidence=volume_confidence(probabilities, stop.final) if output_confidence else None,
+            confidence=volume_confidence(probabilities, stop.final.shape[-2:]) if output_confidence else None,
             initial_disparity=initial_disparity_upsampled,
             disparity_predictions=tuple(predictions) if output_all else None,
             iterations_used=stop.iterations_used if tolerance is not None else None,
