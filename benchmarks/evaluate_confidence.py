@@ -61,7 +61,7 @@ def plot_curves(curves: dict[str, dict[str, list[float]]], path: str, size: tupl
     for row, (name, curve) in enumerate(curves.items()):
         points = np.array([point(d, v) for d, v in zip(curve["density"], curve["bad"], strict=True)], np.int32)
         cv2.polylines(canvas, [points], False, COLOURS[name], 2, cv2.LINE_AA)
-        legend = (width - margin - 110, margin + 20 + 18 * row)
+        legend = (margin + 10, margin + 40 + 18 * row)  # top left, below the random line
         cv2.putText(canvas, name, legend, cv2.FONT_HERSHEY_SIMPLEX, 0.5, COLOURS[name], 1, cv2.LINE_AA)
     if not cv2.imwrite(path, canvas):
         raise OSError(f"Could not write {path}")
