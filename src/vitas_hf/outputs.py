@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from .data.io import remove_partial_files, write_atomically, write_kitti_disparity, write_pfm
+from .confidence import confidence_to_uint8
+from .data.io import remove_partial_files, write_atomically, write_image, write_kitti_disparity, write_pfm
 from .errors import OutputFileError
 
 MAX_LISTED = 10
@@ -30,7 +31,9 @@ def listing(items: Sequence[Any]) -> str:
     return shown + (f" and {len(items) - MAX_LISTED} more" if len(items) > MAX_LISTED else "")
 
 
-def output_paths(name: str, output: Path, save_npy: bool, with_depth: bool) -> dict[str, Path]:
+def output_paths(
+    name: str, output: Path, save_npy: bool, with_depth: bool, with_confidence: bool = False
+) -> dict[str, Path]:
     """The prediction files of pair (or frame) `name` in folder `output`, by kind."""
     paths = {
         "color": output / f"{name}_color.png",
@@ -39,6 +42,10 @@ def output_paths(name: str, output: Path, save_npy: bool, with_depth: bool) -> d
     }
     if save_npy:
         paths["npy"] = output / f"{name}_disp.npy"
+    if with_confidence:
+        paths["confidence"] = output / f"{name}_confidence.png"
+        if save_npy:
+            paths["confidence_npy"] = output / f"{name}_confidence.npy"
     if with_depth:
         paths["depth_pfm"] = output / f"{name}_depth.pfm"
         if save_npy:
@@ -134,6 +141,11 @@ def prediction_writers(result: dict, paths: dict[str, Path]) -> dict[Path, Write
     }
     if "npy" in paths:
         writers[paths["npy"]] = lambda path: np.save(path, disparity)
+    if "confidence" in paths:
+        confidence = result["confidence"]
+        writers[paths["confidence"]] = lambda path: write_image(path, confidence_to_uint8(confidence))
+        if "confidence_npy" in paths:
+            writers[paths["confidence_npy"]] = lambda path: np.save(path, confidence.numpy())
     if "depth_pfm" in paths:
         depth = result["depth"].numpy()
         writers[paths["depth_pfm"]] = lambda path: write_pfm(path, depth)

@@ -97,7 +97,8 @@ def prediction_files(
     """The files of pair (or frame) number `index`, `name`, by kind: [`output_paths`] and the camera's."""
 
     def files(name: str, index: int) -> dict[str, Path]:
-        return output_paths(name, output, save_npy, with_depth) | camera.output_paths(name, output, first=index == 0)
+        paths = output_paths(name, output, save_npy, with_depth, with_confidence=camera.save_confidence)
+        return paths | camera.output_paths(name, output, first=index == 0)
 
     return files
 

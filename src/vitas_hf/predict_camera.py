@@ -19,6 +19,7 @@ import torch
 from tqdm import tqdm
 
 from .camera import RectifiedCalibration, StereoRectifier, check_rectified
+from .confidence import check_min_confidence, confidence_mask
 from .outputs import Writer
 from .pointcloud import disparity_to_points, write_ply
 
@@ -37,6 +38,10 @@ class PredictCamera:
         save_ply: write `<name>.ply` point clouds (needs `rectifier`).
         max_depth: leave points farther than this (metres) out of the point clouds.
         check_pairs: warn about pairs that look swapped or unrectified (an ORB check).
+        min_confidence: blank the pixels whose confidence is below this (in [0, 1]) in depth, the point cloud and
+            the coloured disparity, as the left-right check's mask does (both together when both are given), or None.
+        save_confidence: write `<name>_confidence.png` (8-bit, `round(255 * confidence)`; and `.npy` with
+            `--save-npy`).
     """
 
     def __init__(
@@ -46,9 +51,13 @@ class PredictCamera:
         save_ply: bool = False,
         max_depth: float | None = None,
         check_pairs: bool = True,
+        min_confidence: float | None = None,
+        save_confidence: bool = False,
     ):
         if save_ply and rectifier is None:
             raise ValueError("point clouds need a calibration (the principal point, focal length and baseline)")
+        self.min_confidence = None if min_confidence is None else check_min_confidence(min_confidence)
+        self.save_confidence = save_confidence
         self.rectifier = rectifier
         self.lr_check = lr_check
         self.save_ply = save_ply
@@ -94,14 +103,25 @@ class PredictCamera:
             warn(message)
 
     def complete(self, name: str, result: dict, left: np.ndarray) -> None:
-        """Adds depth from the calibration (valid pixels only) and the point cloud to one pipeline result."""
+        """
+        Adds depth from the calibration (valid pixels only) and the point cloud to one pipeline result; with
+        `min_confidence`, blanks the pixels below it (and outside the left-right check's mask) in the depth and the
+        coloured disparity too.
+        """
         valid = result.get("valid_mask")
-        valid = None if valid is None else valid.numpy()
-        if valid is not None and valid.mean() < MIN_KEPT_SHARE:
+        if valid is not None and valid.float().mean() < MIN_KEPT_SHARE:
             warn(
-                f"{name}: the left-right check keeps only {100 * valid.mean():.0f}% of the pixels; are the views "
-                "swapped (--left is the left camera) and rectified?"
+                f"{name}: the left-right check keeps only {100 * valid.float().mean():.0f}% of the pixels; are the "
+                "views swapped (--left is the left camera) and rectified?"
             )
+        if self.min_confidence is not None:
+            valid = confidence_mask(result["confidence"], self.min_confidence, valid)
+            colours = np.array(result["disparity"])
+            colours[~valid.numpy()] = 0
+            result["disparity"] = PIL.Image.fromarray(colours)
+            if "depth" in result:  # from --focal-length and --baseline
+                result["depth"] = torch.where(valid, result["depth"], 0.0)
+        valid = None if valid is None else valid.numpy()
         if self._rectified is None:
             return
         disparity = result["predicted_disparity"].numpy()

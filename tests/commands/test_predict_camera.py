@@ -68,6 +68,34 @@ def test_calibration_lr_check_and_ply(model_dir, pair, tmp_path, capsys):
     assert "refusing to overwrite" in capsys.readouterr().err and (output / "a.ply").read_bytes() == b"mine"
 
 
+def test_confidence_is_saved_and_blanks_depth_points_and_colours_with_the_lr_check(model_dir, pair, tmp_path):
+    """`--save-confidence` writes the 8-bit map (and .npy with --save-npy); `--min-confidence` keeps in depth, the
+    PLY and the coloured disparity only the pixels at or above it, and with `--lr-check` only those both keep."""
+    calibration = middlebury(tmp_path / "calib.txt")
+    flags = ("--left", pair[0], "--right", pair[1], "--calibration", calibration, "--no-pair-check", "--save-npy")
+    assert predict(model_dir, *flags, "--save-confidence", "--output", tmp_path / "first") == 0
+    confidence = np.load(tmp_path / "first" / "a_confidence.npy")
+    picture = np.asarray(PIL.Image.open(tmp_path / "first" / "a_confidence.png"))
+    assert picture.dtype == np.uint8 and picture.shape == confidence.shape == (HEIGHT, WIDTH)
+    np.testing.assert_array_equal(picture, np.rint(confidence * 255).astype(np.uint8))
+    threshold = float(np.median(confidence))  # half the pixels either side
+    for lr_check in ((), ("--lr-check",)):
+        output = tmp_path / f"out{len(lr_check)}"
+        assert (
+            predict(model_dir, *flags, "--min-confidence", threshold, "--save-ply", *lr_check, "--output", output) == 0
+        )
+        kept = confidence >= threshold
+        if lr_check:
+            kept &= np.asarray(PIL.Image.open(output / "a_valid.png")) > 0
+        else:
+            assert 0 < kept.sum() < kept.size
+        depth, disparity = read_pfm(output / "a_depth.pfm"), read_pfm(output / "a_disp.pfm")
+        assert (depth[~kept] == 0).all()
+        np.testing.assert_array_equal(depth[kept] > 0, (disparity + DOFFS)[kept] > 0)
+        assert len(read_ply(output / "a.ply")["z"]) == np.count_nonzero(kept & (disparity + DOFFS > 0))
+        assert (np.asarray(PIL.Image.open(output / "a_color.png"))[~kept] == 0).all()
+
+
 @pytest.mark.parametrize(
     ("flags", "message"),
     [
@@ -75,6 +103,8 @@ def test_calibration_lr_check_and_ply(model_dir, pair, tmp_path, capsys):
         (("--calibration", "CALIB", "--focal-length", "10", "--baseline", "1"), "Give --calibration or --focal"),
         (("--calibration", "CALIB", "--save-ply", "--max-depth", "0"), "--max-depth must be positive"),
         (("--calibration", "MISSING"), "MISSING: no such calibration file"),
+        (("--min-confidence", "1.5"), "--min-confidence must lie in [0, 1], got 1.5"),
+        (("--min-confidence", "-0.1"), "--min-confidence must lie in [0, 1], got -0.1"),
     ],
 )
 def test_bad_camera_flags_are_refused_before_anything_runs(model_dir, pair, tmp_path, capsys, flags, message):

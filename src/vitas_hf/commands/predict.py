@@ -147,6 +147,19 @@ def add_camera_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"left-right check (default {DEFAULT_LR_THRESHOLD:g} px when given): writes <name>_valid.png; depth and "
         "points keep only the pixels it passes (about twice the time: both views' disparity in one batch)",
     )
+    camera.add_argument(
+        "--save-confidence",
+        action="store_true",
+        help="write <name>_confidence.png, the model's confidence as 8-bit grey (255 x confidence in [0, 1]; with "
+        "--save-npy also <name>_confidence.npy)",
+    )
+    camera.add_argument(
+        "--min-confidence",
+        type=float,
+        metavar="C",
+        help="blank the pixels whose confidence is below C (in [0, 1]) in depth, points and the coloured disparity, "
+        "as --lr-check's mask does (both when both are given); one pass, no second view",
+    )
     camera.add_argument("--save-ply", action="store_true", help="write <name>.ply point clouds (needs --calibration)")
     camera.add_argument("--max-depth", type=float, metavar="M", help="leave points farther than M metres out of PLYs")
     camera.add_argument(
@@ -204,12 +217,22 @@ def camera_from_arguments(args: argparse.Namespace) -> PredictCamera:
         raise UsageError("--save-ply needs --calibration (the principal point, focal length and baseline)")
     if args.max_depth is not None and not (args.save_ply and args.max_depth > 0):
         raise UsageError(f"--max-depth must be positive and goes with --save-ply, got {args.max_depth}")
+    if args.min_confidence is not None and not 0 <= args.min_confidence <= 1:
+        raise UsageError(f"--min-confidence must lie in [0, 1], got {args.min_confidence:g}")
     if args.lr_check is not None and not args.lr_check >= 0:
         raise UsageError(f"--lr-check must be a non-negative number of pixels, got {args.lr_check}")
     rectifier = None
     if args.calibration is not None:
         rectifier = StereoRectifier(read_calibration_arguments(args))
-    return PredictCamera(rectifier, args.lr_check, args.save_ply, args.max_depth, not args.no_pair_check)
+    return PredictCamera(
+        rectifier,
+        args.lr_check,
+        args.save_ply,
+        args.max_depth,
+        not args.no_pair_check,
+        min_confidence=args.min_confidence,
+        save_confidence=args.save_confidence,
+    )
 
 
 def predict_options(args: argparse.Namespace) -> PredictOptions:
