@@ -76,10 +76,11 @@ def motorcycle() -> dict[str, Path]:
 
 
 def test_a_calibrated_pair_gives_disparity_depth_a_ply_and_a_3d_view(served, motorcycle):
-    disparity, view, validity, depth, summary, downloads = served.predict(**motorcycle)
+    disparity, view, validity, confidence, depth, summary, downloads = served.predict(**motorcycle)
     shown = PIL.Image.open(disparity)
     assert shown.height == 500 and shown.width > 741  # the colour bar beside the 741 x 500 disparity
     assert PIL.Image.open(validity).size == (741, 500) and PIL.Image.open(depth).height == 500
+    assert PIL.Image.open(confidence).size == (741, 500) and PIL.Image.open(confidence).mode == "L"
     assert re.fullmatch(r"[\d.]+ s, 2 iterations; camera: .*calib\.txt.*", summary)
     names = sorted(Path(path).name for path in downloads)
     assert names == ["im0.ply", "im0_color.png", "im0_depth.pfm", "im0_disp.pfm", "im0_disp.png"]
@@ -99,7 +100,7 @@ def test_a_side_by_side_image_is_split_in_two(served, motorcycle, tmp_path):
     left, right = (np.asarray(PIL.Image.open(motorcycle[view]).convert("RGB")) for view in ("left", "right"))
     path = tmp_path / "pair.png"
     PIL.Image.fromarray(np.concatenate([left, right], axis=1)).save(path)
-    disparity, _, validity, depth, summary, downloads = served.predict(side_by_side=path, lr_check=False)
+    disparity, _, validity, _, depth, summary, downloads = served.predict(side_by_side=path, lr_check=False)
     assert PIL.Image.open(disparity).height == 500
     assert validity is None and depth is None  # no check, no camera: both hidden
     assert read_pfm(next(p for p in downloads if p.endswith("_disp.pfm"))).shape == (500, 741)

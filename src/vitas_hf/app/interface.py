@@ -96,7 +96,7 @@ class RequestFolders:
 def build_app(stereo, folder: Path) -> gr.Blocks:
     """
     The page: the inputs (a pair, or a side-by-side image; the camera; the options) on the left, the outputs
-    (coloured disparity, 3D view, validity, depth, summary, downloads) on the right. Build it inside
+    (coloured disparity, 3D view, validity, confidence, depth, summary, downloads) on the right. Build it inside
     [`temporary_folder`], so that Gradio's cache is `folder`'s too.
 
     Args:
@@ -144,6 +144,7 @@ def build_app(stereo, folder: Path) -> gr.Blocks:
         for warning in result.warnings:
             gr.Warning(warning)
         shown = [gr.Image(image, visible=image is not None) for image in (result.validity, result.depth)]
+        shown.insert(1, result.confidence)
         return (result.disparity, str(result.files["glb"]), *shown, result.summary(),
                 [str(path) for path in result.downloads])  # fmt: skip
 
@@ -200,13 +201,16 @@ def build_app(stereo, folder: Path) -> gr.Blocks:
                     validity = gr.Image(
                         label="Left-right check (rejected pixels tinted)", type="pil", interactive=False
                     )
+                    confidence = gr.Image(
+                        label="Confidence (bright: trusted)", type="pil", format="png", interactive=False
+                    )
                     depth = gr.Image(label="Depth", type="pil", format="png", interactive=False)
                 downloads = gr.File(label="Downloads: PFM, 16-bit PNG, PLY", file_count="multiple", interactive=False)
         button.click(
             run,
             [left, right, side_by_side, calibration, calibration_right, focal_length, baseline, baseline_unit,
              kitti_cameras, num_iterations, dtype, lr_check, max_size],
-            [disparity, view, validity, depth, summary, downloads],
+            [disparity, view, validity, confidence, depth, summary, downloads],
             api_name="predict",
         )  # fmt: skip
     return demo

@@ -20,6 +20,7 @@ import torch
 
 from ..camera import RectifiedCalibration, StereoRectifier, check_rectified, disparity_to_points, read_calibration
 from ..camera.pointcloud import write_ply
+from ..confidence import confidence_to_uint8
 from ..data.io import read_image
 from ..errors import CalibrationError, ImageFileError, ImagePairingError
 from ..outputs import output_paths, prediction_writers, write_files
@@ -94,6 +95,8 @@ class AppResult:
     Attributes:
         disparity: the coloured disparity with its colour bar.
         validity: the left view with the pixels the left-right check rejects tinted, or None without the check.
+        confidence: the model's confidence as grey, bright where it is high ([`~vitas_hf.confidence`]: 255 x
+            confidence in [0, 1]).
         depth: the coloured depth in metres with its colour bar, or None without a camera.
         files: the written files by kind: `"pfm"`, `"kitti"` (16-bit PNG), `"color"`, `"ply"`, `"glb"` (the 3D
             view's) and, with a camera, `"depth_pfm"`.
@@ -105,6 +108,7 @@ class AppResult:
 
     disparity: PIL.Image.Image
     validity: PIL.Image.Image | None
+    confidence: PIL.Image.Image
     depth: PIL.Image.Image | None
     files: dict[str, Path]
     seconds: float
@@ -267,6 +271,7 @@ def predict_pair(
     return AppResult(
         disparity=add_color_bar(result["disparity"], scale, options.colormap, "px"),
         validity=None if valid is None else validity_overlay(left, valid),
+        confidence=PIL.Image.fromarray(confidence_to_uint8(result["confidence"])),
         depth=depth_picture,
         files=paths,
         seconds=seconds,
