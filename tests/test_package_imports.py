@@ -136,6 +136,7 @@ def test_every_module_says_its_public_names():
     assert missing == []
 
 
+@pytest.mark.slow  # starts a Python process per command
 def test_help_imports_neither_datasets_nor_onnx_nor_gradio():
     """`vitas-hf --help` (and every command's parser) pays for no dataset, ONNX or Gradio import."""
     script = (
