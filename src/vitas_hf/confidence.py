@@ -15,11 +15,11 @@ CONFIDENCE_PNG_SCALE = 255
 full; divide by 255 to read it back (to within 1/510)."""
 
 
-def check_min_confidence(min_confidence: float) -> float:
-    """`min_confidence` as a float, or a one-line `ValueError` unless it lies in [0, 1]."""
+def check_min_confidence(min_confidence: float, name: str = "min_confidence") -> float:
+    """`min_confidence` as a float, or a one-line `ValueError` (naming it `name`) unless it lies in [0, 1]."""
     value = float(min_confidence)
     if not 0.0 <= value <= 1.0:  # NaN fails too
-        raise ValueError(f"min_confidence must lie in [0, 1], got {min_confidence}")
+        raise ValueError(f"{name} must lie in [0, 1], got {min_confidence}")
     return value
 
 

@@ -28,6 +28,7 @@ from typing import Any
 import torch
 
 from ..camera import StereoRectifier
+from ..confidence import check_min_confidence
 from ..consistency import DEFAULT_LR_THRESHOLD
 from ..disparity import check_depth_camera
 from ..errors import UsageError
@@ -217,8 +218,9 @@ def camera_from_arguments(args: argparse.Namespace) -> PredictCamera:
         raise UsageError("--save-ply needs --calibration (the principal point, focal length and baseline)")
     if args.max_depth is not None and not (args.save_ply and args.max_depth > 0):
         raise UsageError(f"--max-depth must be positive and goes with --save-ply, got {args.max_depth}")
-    if args.min_confidence is not None and not 0 <= args.min_confidence <= 1:
-        raise UsageError(f"--min-confidence must lie in [0, 1], got {args.min_confidence:g}")
+    if args.min_confidence is not None:
+        with refused_input():
+            check_min_confidence(args.min_confidence, "--min-confidence")
     if args.lr_check is not None and not args.lr_check >= 0:
         raise UsageError(f"--lr-check must be a non-negative number of pixels, got {args.lr_check}")
     rectifier = None
