@@ -100,6 +100,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     model.add_argument("--eval_iterations", type=int, help="GRU iterations at evaluation (default config: 32)")
     model.add_argument("--train_batch_norm", action="store_true", help="update BatchNorm (frozen by default)")
     model.add_argument(
+        "--train_refinement_only",
+        action="store_true",
+        help="train only the back end's recurrent refinement (IGEV: context network, GRUs, their upsampling); the "
+        "backbone, the adapter and the initial estimate stay fixed",
+    )
+    model.add_argument(
         "--num_trainable_backbone_layers",
         type=int,
         help="backbone blocks left trainable (default: config.num_trainable_backbone_layers; -1: all)",
@@ -502,6 +508,8 @@ def build_model_and_optimizer(args: argparse.Namespace, max_steps: int):
     model = load_model(args)
     trainable = args.num_trainable_backbone_layers
     model.freeze_backbone(len(model.backbone.encoder.layer) if trainable == -1 else trainable)
+    if args.train_refinement_only:
+        model.freeze_initial_estimate()
     if not args.train_batch_norm:
         model.freeze_batch_norm()
     model.train()

@@ -193,6 +193,19 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
             layer.requires_grad_(True)
         self.backbone.layernorm.requires_grad_(True)
 
+    def freeze_initial_estimate(self) -> None:
+        """
+        Stops training everything but the back end's recurrent refinement (its `refinement_modules()`): the backbone,
+        the adapter and the back end's initial estimate keep their weights, and a training step back-propagates
+        through the refinement only. For retraining a refinement on a model whose initial estimate is already good
+        (docs/training.md, "Does the refinement learn?").
+        """
+        if not hasattr(self.backend, "refinement_modules"):
+            raise ValueError(f"the {self.config.backend} back end does not name its refinement modules")
+        self.requires_grad_(False)
+        for module in self.backend.refinement_modules().values():
+            module.requires_grad_(True)
+
     def to_channels_last(self, channels_last: bool = True) -> "ViTAStereoModel":
         """
         Stores every 2D convolution weight channels-last and every 3D one channels-last-3d (oneDNN's preferred

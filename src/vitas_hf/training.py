@@ -10,6 +10,8 @@ Pieces of the ViTAStereo training loop on Accelerate, shared by `examples/finetu
   checkpoints), [`TrainingState`] (step counters saved in each checkpoint).
 - Batches are padded for the model by [`~vitas_hf.ViTAStereoImageProcessor.pad`], as in evaluation
   ([`~vitas_hf.evaluation.evaluate_stereo`]) and the pipeline: one implementation.
+- [`calibrate_batch_norm`]: running statistics of a part's BatchNorms measured on training data, for a model whose
+  BatchNorms were frozen at their initial statistics (docs/training.md, "Does the refinement learn?").
 - [`LauncherWatch`]: notices that the launcher (`accelerate launch`, `torchrun`) of a worker process has died.
 
 Why not Accelerate's own pieces:
@@ -218,6 +220,66 @@ def prune_checkpoints(output_dir: str | os.PathLike, keep: int) -> list[Path]:
     return deleted
 
 
+def batch_norms_of(module: torch.nn.Module) -> list[torch.nn.modules.batchnorm._BatchNorm]:
+    """The BatchNorm layers inside `module`."""
+    return [m for m in module.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+
+
+def at_initial_statistics(norm: torch.nn.modules.batchnorm._BatchNorm) -> bool:
+    """Whether a BatchNorm still holds the running statistics it was built with (mean 0, variance 1, no batch
+    tracked): frozen from its initialisation, it normalises nothing and only scales and shifts."""
+    return (
+        norm.running_mean is not None
+        and int(norm.num_batches_tracked) == 0
+        and bool(torch.all(norm.running_mean == 0))
+        and bool(torch.all(norm.running_var == 1))
+    )
+
+
+@torch.no_grad()
+def calibrate_batch_norm(model: torch.nn.Module, part: torch.nn.Module, batches: Iterator[dict[str, Any]]) -> int:
+    """
+    Measures the running statistics of every BatchNorm in `part` (a module of `model`) on `batches`, then leaves them
+    fixed: the statistics are reset and averaged over all the batches (`momentum=None`), each BatchNorm normalising
+    by its batch's statistics meanwhile, as in training mode; the rest of the model runs in eval mode and nothing
+    else changes (no gradient, no other buffer). The model is left in the mode it was in, its BatchNorms with their
+    momentum restored.
+
+    This is for a model trained with its BatchNorms frozen at their initial statistics (the released recipe's
+    freeze): they then only scale and shift, and the activations of a deep part can grow far beyond the range of the
+    gates that read them. The new statistics change the function of `part`: train after calibrating.
+
+    Args:
+        model: called as `model(**batch, num_iterations=1)`.
+        part: the module whose BatchNorms are measured (e.g. `model.backend.cnet`).
+        batches: model inputs (`pixel_values_left`, `pixel_values_right`, ...).
+
+    Returns:
+        The number of pairs measured.
+    """
+    norms = batch_norms_of(part)
+    if not norms:
+        raise ValueError(f"{type(part).__name__} has no BatchNorm to calibrate")
+    was_training, momenta = model.training, [norm.momentum for norm in norms]
+    model.eval()
+    for norm in norms:
+        norm.reset_running_stats()
+        norm.momentum = None  # a cumulative average over the batches
+        norm.train()
+    pairs = 0
+    try:
+        for batch in batches:
+            model(**batch, num_iterations=1)
+            pairs += len(batch["pixel_values_left"])
+    finally:
+        for norm, momentum in zip(norms, momenta, strict=True):
+            norm.momentum = momentum
+        model.train(was_training)
+    if pairs == 0:
+        raise ValueError("calibrate_batch_norm got no batch")
+    return pairs
+
+
 def any_process(accelerator: Accelerator, flag: bool) -> bool:
     """Whether `flag` is True on at least one process (a collective: call it on every process)."""
     flags = accelerator.gather(torch.tensor([int(flag)], device=accelerator.device))
@@ -364,6 +426,9 @@ __all__ = [
     "StepResult",
     "TrainingState",
     "any_process",
+    "at_initial_statistics",
+    "batch_norms_of",
+    "calibrate_batch_norm",
     "checkpoint_dirs",
     "epoch_batches",
     "find_latest_checkpoint",

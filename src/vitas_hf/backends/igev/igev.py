@@ -27,6 +27,8 @@ from .update import BasicMultiUpdateBlock
 STEM_CHANNELS = (32, 48)  # the CNN stems at 1/2 and 1/4
 VOLUME_CHANNELS = 8  # width of the regularised volumes
 UPSAMPLING_NEIGHBOURS = 9  # the convex upsampling's 3x3 weights per full-resolution pixel
+REFINEMENT_MODULES = ("cnet", "context_zqr_convs", "update_block", "spx_2_gru", "spx_gru")
+"""The attributes of [`IGEVBackend`] that make the recurrent refinement ([`IGEVBackend.refinement_modules`])."""
 COARSER_LEVEL_MODULES = (
     ("cnet.layer4", "cnet.outputs08", "update_block.gru08"),  # 1/8
     ("cnet.layer5", "cnet.outputs16", "update_block.gru16"),  # 1/16
@@ -105,6 +107,31 @@ class IGEVBackend(StereoBackend):
         self.corr_feature_att = FeatureAtt(VOLUME_CHANNELS, channels_4)
         self.cost_agg = Hourglass(VOLUME_CHANNELS, config.sdm_channels[1:])
         self.classifier = Conv3d(VOLUME_CHANNELS, 1, 3, 1, 1, bias=False)
+
+    def refinement_modules(self) -> dict[str, nn.Module]:
+        """The modules of the recurrent refinement, by attribute name: the context network and its gate biases, the
+        ConvGRUs with their motion encoder and disparity head, and the convex upsampling the GRU state drives. The
+        rest (the stems, the cost volume, the geometry volume's soft-argmin and its upsampling) makes the initial
+        estimate."""
+        return {name: getattr(self, name) for name in REFINEMENT_MODULES}
+
+    def reset_refinement(self) -> None:
+        """
+        Initialises the [`refinement_modules`] as the released IGEV-Stereo does: the context network's convolutions
+        Kaiming-normal (fan-out), its norms to 1 and 0 with fresh running statistics; every other refinement layer
+        PyTorch's default initialisation. For a model whose refinement has to be trained again (docs/training.md,
+        "Does the refinement learn?"); the initial estimate is untouched.
+        """
+        for name, module in self.refinement_modules().items():
+            for layer in module.modules():
+                if isinstance(layer, nn.modules.batchnorm._BatchNorm):
+                    layer.reset_parameters()  # weight 1, bias 0, running statistics 0 / 1
+                elif name == "cnet" and isinstance(layer, nn.Conv2d):
+                    nn.init.kaiming_normal_(layer.weight, mode="fan_out", nonlinearity="relu")
+                    if layer.bias is not None:
+                        nn.init.zeros_(layer.bias)
+                elif hasattr(layer, "reset_parameters"):  # convolutions: PyTorch's default
+                    layer.reset_parameters()
 
     def upsample_disparity(self, disparity: torch.Tensor, mask_features: torch.Tensor, stem_2x: torch.Tensor):
         """(B, 1, H/4, W/4) disparity at 1/4 scale -> (B, H, W) in full-resolution pixels, guided by the GRU state."""

@@ -45,13 +45,20 @@ class ConvGRU(nn.Module):
         Returns:
             The new (B, C_h, H, W) state.
         """
-        context_zr, context_q = context
         x = torch.cat(inputs, dim=1)
-        hx = torch.cat((hidden, x), dim=1)
-        weight, bias = gates
-        z, r = torch.sigmoid(F.conv2d(hx, weight, bias, padding=1) + context_zr).chunk(2, dim=1)
-        q = torch.tanh(self.convq(torch.cat((r * hidden, x), dim=1)) + context_q)
+        z, r = self.update_and_reset_gates(hidden, context[0], gates, x)
+        q = torch.tanh(self.convq(torch.cat((r * hidden, x), dim=1)) + context[1])
         return (1 - z) * hidden + z * q
+
+    def update_and_reset_gates(
+        self, hidden: torch.Tensor, context_zr: torch.Tensor, gates: tuple[torch.Tensor, torch.Tensor], x: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The update gate z and the reset gate r, (B, C_h, H, W) each in (0, 1), from the state, the stacked z/r
+        context biases, `gate_parameters()` and the concatenated inputs `x` (B, C_in, H, W)."""
+        weight, bias = gates
+        gate_inputs = F.conv2d(torch.cat((hidden, x), dim=1), weight, bias, padding=1) + context_zr
+        z, r = torch.sigmoid(gate_inputs).chunk(2, dim=1)
+        return z, r
 
 
 class BasicMotionEncoder(nn.Module):

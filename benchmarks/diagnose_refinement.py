@@ -1,0 +1,292 @@
+#!/usr/bin/env python
+r"""
+Why an IGEV-backed ViTAStereo's refinement does (or does not) refine: the measurements of docs/training.md's
+"Does the refinement learn?".
+
+For each model given, on synthetic scenes of the `kinds` mix (`--split eval`: the held-out split; `--split train`:
+the training distribution, seeds a run trains on):
+
+1. **Per-iteration error**: EPE and bad-1 / bad-2 over all pixels and on thin-structure pixels, for the initial
+   estimate (the geometry volume's soft-argmin, upsampled by its own superpixel weights) and after each GRU update,
+   and the mean |change| each update makes.
+2. **The upsampling**: the final 1/4-scale disparity upsampled by the learned convex weights against plain bilinear
+   upsampling of the same map (and against the 1/4-scale map's own error, bilinear at full size): whether the
+   upsampling learned anything beyond bilinear.
+3. **The context network and the gates**: how saturated the GRU's initial hidden state is (share of |tanh| > 0.99),
+   the share of each GRU's update-gate units that are not saturated (z in (0.05, 0.95)), and the statistics of every
+   BatchNorm (running statistics still at their initial 0 / 1, i.e. never updated).
+4. **Gradients** (`--gradient-steps N`): N training-mode forward / backward passes of the released loss on training
+   scenes at `--crop` with the paper's freeze (as `examples/finetune_kitti.py` does by default), the gradient norm of
+   each part of the model, and the gradient each loss term (the initial estimate's, each iteration's) sends to the
+   update block and to the context network.
+
+    python benchmarks/diagnose_refinement.py --model models/vitastereo-small-synthetic --scenes 10 \
+        --height 224 --width 512 --max-disparity 112 --gradient-steps 4 --output diagnosis.json
+
+Float32, the given number of iterations (default: the model's evaluation count); the scenes are rendered by the
+library's generator, never an evaluation pair.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+
+import torch
+import torch.nn.functional as F
+
+from vitas_hf import ViTAStereoImageProcessor, ViTAStereoModel
+from vitas_hf.data.synthetic import render_synthetic_record, synthetic_records
+from vitas_hf.losses import robust_error, structure_weights
+from vitas_hf.training import at_initial_statistics, batch_norms_of
+
+PARTS = {
+    "backbone": ("backbone.",),
+    "adapter": ("adapter.",),
+    "cost volume": (
+        "backend.stem_2.",
+        "backend.stem_4.",
+        "backend.conv.",
+        "backend.desc.",
+        "backend.corr_",
+        "backend.cost_agg.",
+        "backend.classifier.",
+    ),
+    "initial upsampling": ("backend.spx.", "backend.spx_2.", "backend.spx_4."),
+    "context network": ("backend.cnet.", "backend.context_zqr_convs."),
+    "update block": ("backend.update_block.gru", "backend.update_block.encoder.", "backend.update_block.disp_head."),
+    "upsampling mask": ("backend.update_block.mask_feat_4.", "backend.spx_gru.", "backend.spx_2_gru."),
+}
+"""The parts of an IGEV-backed model whose gradients are reported, by parameter-name prefix."""
+
+
+def part_of(name: str) -> str:
+    """The [`PARTS`] entry a parameter belongs to ("other" if none)."""
+    return next((part for part, prefixes in PARTS.items() if name.startswith(prefixes)), "other")
+
+
+def error_rates(errors: list[torch.Tensor]) -> dict[str, float]:
+    """EPE, bad-1 and bad-2 (%) over the pixels of every error map in `errors` (absolute errors, known pixels)."""
+    error = torch.cat(errors)
+    if error.numel() == 0:
+        return {"epe": float("nan"), "bad1": float("nan"), "bad2": float("nan")}
+    return {
+        "epe": error.mean().item(),
+        "bad1": 100 * (error > 1).float().mean().item(),
+        "bad2": 100 * (error > 2).float().mean().item(),
+    }
+
+
+def scenes_of(split: str, count: int, height: int, width: int, max_disparity: float, skip: int = 0) -> list:
+    records = synthetic_records(None, split, skip + count, height, width, max_disparity, scene_mix="kinds")
+    return [render_synthetic_record(record["synthetic_scene"]) for record in records[skip:]]
+
+
+def as_inputs(processor: ViTAStereoImageProcessor, scene) -> dict[str, torch.Tensor]:
+    inputs = dict(processor(scene.left, scene.right, return_tensors="pt"))
+    return {key: value for key, value in inputs.items() if key.startswith("pixel_values")}
+
+
+def cropped(disparity: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """A padded map cut back to the scene's (H, W): the processor pads at the bottom and the right."""
+    return disparity[..., : size[0], : size[1]]
+
+
+@torch.no_grad()
+def iteration_errors(model: ViTAStereoModel, scenes: list, num_iterations: int) -> dict:
+    """Per-iteration errors, the upsampling comparison, the hidden state's saturation and the GRUs' gates over
+    `scenes`."""
+    processor = ViTAStereoImageProcessor.for_model(model.config)
+    backend = model.backend
+    quarter_maps: list[torch.Tensor] = []
+    upsample = backend.upsample_disparity
+
+    def recording_upsample(disparity, mask_features, stem_2x):  # keeps the 1/4-scale map each update upsamples
+        quarter_maps.append(disparity.detach() * 4.0)
+        return upsample(disparity, mask_features, stem_2x)
+
+    saturation = []
+    context_forward = backend.cnet.forward
+
+    def recording_context(image):
+        outputs = context_forward(image)
+        saturation.append([(torch.tanh(hidden).abs() > 0.99).float().mean().item() for hidden, _ in outputs])
+        return outputs
+
+    open_gates = defaultdict(list)  # per GRU: the share of update-gate units in (0.05, 0.95), i.e. not saturated
+    grus = {name: module for name, module in backend.update_block.named_children() if name.startswith("gru")}
+
+    def recording_gru(name, forward):
+        def record(hidden, context, gates, *inputs):
+            z, _ = grus[name].update_and_reset_gates(hidden, context[0], gates, torch.cat(inputs, dim=1))
+            open_gates[name].append(((z > 0.05) & (z < 0.95)).float().mean().item())
+            return forward(hidden, context, gates, *inputs)
+
+        return record
+
+    backend.upsample_disparity, backend.cnet.forward = recording_upsample, recording_context
+    for name, gru in grus.items():
+        gru.forward = recording_gru(name, gru.forward)
+    errors: dict[tuple, list[torch.Tensor]] = defaultdict(list)
+    changes = defaultdict(list)
+    try:
+        for scene in scenes:
+            quarter_maps.clear()
+            output = model(
+                **as_inputs(processor, scene), num_iterations=num_iterations, output_disparity_predictions=True
+            )
+            target = torch.from_numpy(scene.disparity)
+            size = target.shape
+            regions = {"all": target > 0, "thin": torch.from_numpy(scene.thin_structure) & (target > 0)}
+            maps = {"initial": cropped(output.initial_disparity[0], size)}
+            for i, prediction in enumerate(output.disparity_predictions):
+                maps[f"update {i + 1}"] = cropped(prediction[0], size)
+                previous = maps["initial"] if i == 0 else maps[f"update {i}"]
+                changes[f"update {i + 1}"].append((maps[f"update {i + 1}"] - previous).abs().mean().item())
+            final_quarter = quarter_maps[-1]
+            bilinear = F.interpolate(final_quarter, scale_factor=4, mode="bilinear", align_corners=False)[0, 0]
+            nearest = F.interpolate(final_quarter, scale_factor=4, mode="nearest")[0, 0]
+            maps["last update, bilinear upsampling"] = cropped(bilinear, size)
+            maps["last update, nearest upsampling"] = cropped(nearest, size)
+            for name, prediction in maps.items():
+                for region, mask in regions.items():
+                    errors[(name, region)].append((prediction - target).abs()[mask])
+    finally:
+        del backend.upsample_disparity, backend.cnet.forward  # back to the classes' methods
+        for gru in grus.values():
+            del gru.forward
+
+    return {
+        "errors": {f"{name} / {region}": error_rates(maps) for (name, region), maps in errors.items()},
+        "mean_change": {name: sum(values) / len(values) for name, values in changes.items()},
+        "hidden_saturation_per_level": [sum(level) / len(saturation) for level in zip(*saturation, strict=True)],
+        "open_update_gates": {name: sum(values) / len(values) for name, values in open_gates.items()},
+    }
+
+
+def batch_norm_statistics(model: ViTAStereoModel) -> dict:
+    """How many BatchNorms the model has and how many still hold their initial running statistics."""
+    norms = batch_norms_of(model)
+    return {"batch_norms": len(norms), "at_initial_statistics": sum(map(at_initial_statistics, norms))}
+
+
+def loss_terms(model: ViTAStereoModel, output, labels: torch.Tensor) -> dict[str, torch.Tensor]:
+    """The terms of the released sequence loss (with the config's structure weights and robust scale) one by one:
+    the initial estimate's smooth-L1 and each update's weighted L1; their sum is `vitas_hf.losses.sequence_loss`."""
+    config = model.config
+    valid = (labels > 0) & (labels < config.max_disparity)
+    weights = structure_weights(labels, config.loss_edge_weight, config.loss_thin_weight)
+    weights = valid.float() if weights is None else weights * valid
+    target = torch.where(valid, labels, torch.zeros_like(labels))
+
+    def mean(error: torch.Tensor) -> torch.Tensor:
+        return (robust_error(error * valid, config.loss_robust_scale) * weights).sum() / weights.sum()
+
+    predictions = output.disparity_predictions
+    n = len(predictions)
+    decay = config.loss_gamma ** (15 / (n - 1)) if n > 1 else 1.0
+    terms = {"initial estimate": mean(F.smooth_l1_loss(output.initial_disparity, target, reduction="none"))}
+    for i, prediction in enumerate(predictions):
+        terms[f"update {i + 1}"] = decay ** (n - i - 1) * mean((prediction - target).abs())
+    return terms
+
+
+def gradient_norms(model: ViTAStereoModel, scenes: list, crop_size: tuple[int, int]) -> dict:
+    """Per part of the model: the gradient norm of the released loss, and of each of its terms for two parts."""
+    processor = ViTAStereoImageProcessor.for_model(model.config)
+    model.freeze_backbone()
+    model.freeze_batch_norm()
+    model.train()
+    params = {name: p for name, p in model.named_parameters() if p.requires_grad}
+    watched = {
+        part: [p for name, p in params.items() if part_of(name) == part]
+        for part in ("update block", "context network", "upsampling mask", "cost volume")
+    }
+    per_part = defaultdict(list)
+    per_term = defaultdict(list)
+    for scene in scenes:
+        height, width = crop_size
+        left = torch.from_numpy(scene.left[:height, :width].copy())
+        right = torch.from_numpy(scene.right[:height, :width].copy())
+        target = torch.from_numpy(scene.disparity[:height, :width].copy())
+        inputs = dict(processor.pad([left.permute(2, 0, 1)], [right.permute(2, 0, 1)], labels=[target]))
+        labels = inputs.pop("labels")
+        inputs = {key: value for key, value in inputs.items() if key.startswith("pixel_values")}
+        output = model(**inputs, labels=labels)
+        terms = loss_terms(model, output, labels)
+        check = sum(terms.values())
+        if not torch.allclose(check, output.loss, rtol=1e-4):
+            raise RuntimeError(f"the loss terms add up to {check.item()}, the model's loss is {output.loss.item()}")
+        model.zero_grad(set_to_none=True)
+        output.loss.backward(retain_graph=True)
+        for part in PARTS:
+            grads = [p.grad for name, p in params.items() if part_of(name) == part and p.grad is not None]
+            if grads:
+                per_part[part].append(torch.linalg.vector_norm(torch.stack([g.norm() for g in grads])).item())
+        tensors = [p for part_tensors in watched.values() for p in part_tensors]
+        for term, loss in terms.items():
+            grads = iter(torch.autograd.grad(loss, tensors, retain_graph=True, allow_unused=True))
+            for part, part_tensors in watched.items():
+                norms = [g.norm() for g in (next(grads) for _ in part_tensors) if g is not None]
+                per_term[(term, part)].append(torch.linalg.vector_norm(torch.stack(norms)).item() if norms else 0.0)
+    model.eval()
+    return {
+        "per_part": {part: sum(v) / len(v) for part, v in per_part.items()},
+        "per_term": {f"{term} -> {part}": sum(v) / len(v) for (term, part), v in per_term.items()},
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", nargs="+", required=True, help="model folders (save_pretrained), IGEV back end")
+    parser.add_argument("--scenes", type=int, default=10, help="scenes of the split (5 kinds, interleaved)")
+    parser.add_argument("--split", choices=("eval", "train"), default="eval")
+    parser.add_argument("--height", type=int, default=224)
+    parser.add_argument("--width", type=int, default=512)
+    parser.add_argument("--max-disparity", type=float, default=112.0)
+    parser.add_argument("--num-iterations", type=int, help="default: each model's config.eval_iterations")
+    parser.add_argument("--gradient-steps", type=int, default=0, help="training scenes for the gradient study")
+    parser.add_argument("--crop", type=int, nargs=2, default=(160, 384), metavar=("H", "W"))
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--output", help="write the results as JSON here")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+
+    scenes = scenes_of(args.split, args.scenes, args.height, args.width, args.max_disparity)
+    training_scenes = scenes_of("train", args.gradient_steps, args.height, args.width, args.max_disparity)
+    results = {}
+    for folder in args.model:
+        model = ViTAStereoModel.from_pretrained(folder).eval()
+        if model.config.backend != "igev":
+            parser.error(f"{folder}: the diagnosis reads the IGEV back end's modules, not {model.config.backend!r}")
+        iterations = args.num_iterations or model.config.eval_iterations
+        result = {"batch_norm": batch_norm_statistics(model)}
+        result |= iteration_errors(model, scenes, iterations)
+        if training_scenes:
+            result["gradients"] = gradient_norms(model, training_scenes, tuple(args.crop))
+        results[folder] = result
+        print(f"\n{folder} ({args.split} split, {len(scenes)} scenes, {iterations} iterations)")
+        print(f"  BatchNorms at their initial statistics: {result['batch_norm']}")
+        print(f"  hidden-state saturation per GRU level: {result['hidden_saturation_per_level']}")
+        print(f"  update gates not saturated, per GRU: {result['open_update_gates']}")
+        print(f"  {'':40s} {'EPE':>7s} {'bad-1':>7s} {'bad-2':>7s} {'thin EPE':>9s} {'|change|':>9s}")
+        for name in [key[: -len(" / all")] for key in result["errors"] if key.endswith(" / all")]:
+            row, thin = result["errors"][f"{name} / all"], result["errors"][f"{name} / thin"]
+            change = result["mean_change"].get(name)
+            print(
+                f"  {name:40s} {row['epe']:7.3f} {row['bad1']:7.2f} {row['bad2']:7.2f} {thin['epe']:9.3f}"
+                + (f" {change:9.3f}" if change is not None else "")
+            )
+        if training_scenes:
+            print("  gradient norm per part:", json.dumps(result["gradients"]["per_part"], indent=None))
+            for key, value in result["gradients"]["per_term"].items():
+                print(f"    {key:50s} {value:.4g}")
+    if args.output:
+        with open(args.output, "w") as file:
+            json.dump(results, file, indent=2)
+
+
+if __name__ == "__main__":
+    main()
