@@ -52,6 +52,7 @@ def device(request) -> torch.device:
 
 LONGEST_FIRST = (
     "test_export.py",
+    "test_refinement_training.py",
     "test_finetune_script.py",
     "test_export_released_layout.py",
     "test_speed_memory.py",

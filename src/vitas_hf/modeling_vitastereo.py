@@ -127,6 +127,14 @@ class ViTAStereoPreTrainedModel(PreTrainedModel):
         if is_main_process:
             apply_umask_mode(save_directory)
 
+    def initialize_weights(self) -> None:
+        """transformers' initialisation ([`_init_weights`] on every layer not loaded from a checkpoint), then the back
+        end's released initialisation where it differs ([`~vitas_hf.backends.base.StereoBackend.init_weights_as_released`]), under the same
+        guard: a weight loaded from a checkpoint is never touched."""
+        super().initialize_weights()
+        with torch.no_grad(), init.guard_torch_init_functions():
+            self.backend.init_weights_as_released()
+
     @torch.no_grad()
     def _init_weights(self, module: nn.Module) -> None:
         """The adapter's and the back end's modules; the DINOv2 backbone is a `PreTrainedModel` that inits its own."""

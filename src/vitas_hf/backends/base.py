@@ -180,6 +180,9 @@ class StereoBackend(nn.Module, ABC):
     - `loss(output, target)` -> scalar: its own training loss of `forward(..., output_all=True)`'s output against
       (B, H, W) ground-truth disparity (0 where unknown; the valid pixels are those of
       [`~vitas_hf.disparity.valid_disparity_mask`] below `config.max_disparity`); NaN when no pixel is valid.
+    - `init_weights_as_released()`: optional, the released code's initialisation where it differs from the
+      library's (IGEV: PyTorch's default outside the context network, so that the GRUs' gates do not start
+      saturated).
     - `_repeated_blocks`: the class names of its blocks that run once per iteration with the same shapes, which
       [`~vitas_hf.ViTAStereoModel.compile_repeated_blocks`] compiles (as diffusers declares them on the class
       that owns the blocks).
@@ -196,6 +199,15 @@ class StereoBackend(nn.Module, ABC):
         self.max_disparity = config.max_disparity  # the largest ground-truth disparity that counts in the loss
         self.loss_gamma = config.loss_gamma
         self.loss_options = config_loss_options(config)  # the keyword arguments of the losses in `vitas_hf.losses`
+
+    def init_weights_as_released(self) -> None:
+        """
+        Re-initialises, where the released code of the back end initialises differently from the library's default
+        (Kaiming-normal convolutions, [`~vitas_hf.ViTAStereoPreTrainedModel._init_weights`]), the layers it names, as
+        the released code does. The model calls it once the back end's layers have their default initialisation,
+        under transformers' initialisation guards, so weights loaded from a checkpoint are never touched. The default
+        keeps the library's initialisation.
+        """
 
     @abstractmethod
     def forward(

@@ -38,6 +38,27 @@ to the level, its two heads and its GRU. The original IGEV-Stereo builds all thr
 so its checkpoints (and the shipped model's, saved before) may hold the weights of levels not in use."""
 
 
+KAIMING_INITIALIZED = ("cnet",)
+"""The modules the released IGEV-Stereo initialises Kaiming-normal (fan-out); it leaves every other layer at PyTorch's
+default initialisation."""
+
+
+def initialize_as_released(module: nn.Module, kaiming: bool) -> None:
+    """
+    Initialises `module`'s convolutions as the released IGEV-Stereo: Kaiming-normal (fan-out, ReLU) with zero bias if
+    `kaiming`, else PyTorch's default (`reset_parameters`). Only `torch.nn.init` functions, which transformers guards
+    while it initialises a model, so that weights loaded from a checkpoint stay as loaded. (The library's own default,
+    Kaiming everywhere, saturates the GRUs' gates from the start: docs/training.md, "Does the refinement learn?".)
+    """
+    for layer in module.modules():
+        if kaiming and isinstance(layer, nn.Conv2d):
+            nn.init.kaiming_normal_(layer.weight, mode="fan_out", nonlinearity="relu")
+            if layer.bias is not None:
+                nn.init.zeros_(layer.bias)
+        elif isinstance(layer, (nn.Conv2d, nn.Conv3d, nn.ConvTranspose2d, nn.ConvTranspose3d)):
+            layer.reset_parameters()
+
+
 def _stem(in_channels: int, out_channels: int) -> nn.Sequential:
     """A stride-2 conv block then a 3x3 conv, both InstanceNorm: one halving of the image."""
     return nn.Sequential(
@@ -117,21 +138,24 @@ class IGEVBackend(StereoBackend):
 
     def reset_refinement(self) -> None:
         """
-        Initialises the [`refinement_modules`] as the released IGEV-Stereo does: the context network's convolutions
-        Kaiming-normal (fan-out), its norms to 1 and 0 with fresh running statistics; every other refinement layer
-        PyTorch's default initialisation. For a model whose refinement has to be trained again (docs/training.md,
-        "Does the refinement learn?"); the initial estimate is untouched.
+        Initialises the [`refinement_modules`] afresh, as the released IGEV-Stereo initialises them
+        ([`initialize_as_released`]), the context network's running statistics back to 0 / 1. For a model whose
+        refinement has to be trained again (docs/training.md, "Does the refinement learn?"); the initial estimate is
+        untouched.
         """
         for name, module in self.refinement_modules().items():
-            for layer in module.modules():
-                if isinstance(layer, nn.modules.batchnorm._BatchNorm):
-                    layer.reset_parameters()  # weight 1, bias 0, running statistics 0 / 1
-                elif name == "cnet" and isinstance(layer, nn.Conv2d):
-                    nn.init.kaiming_normal_(layer.weight, mode="fan_out", nonlinearity="relu")
-                    if layer.bias is not None:
-                        nn.init.zeros_(layer.bias)
-                elif hasattr(layer, "reset_parameters"):  # convolutions: PyTorch's default
-                    layer.reset_parameters()
+            initialize_as_released(module, kaiming=name in KAIMING_INITIALIZED)
+            for norm in module.modules():
+                if isinstance(norm, nn.modules.batchnorm._BatchNorm):
+                    norm.reset_parameters()  # weight 1, bias 0, running statistics 0 / 1
+
+    def init_weights_as_released(self) -> None:
+        """[`StereoBackend.init_weights_as_released`]: PyTorch's default initialisation for every layer but the
+        context network's, as in the released IGEV-Stereo, whose only explicit initialisation is the Kaiming-normal
+        one of its encoders (here the context network; the feature encoder is the ViTAS adapter's)."""
+        for name, module in self.named_children():
+            if name not in KAIMING_INITIALIZED:
+                initialize_as_released(module, kaiming=False)
 
     def upsample_disparity(self, disparity: torch.Tensor, mask_features: torch.Tensor, stem_2x: torch.Tensor):
         """(B, 1, H/4, W/4) disparity at 1/4 scale -> (B, H, W) in full-resolution pixels, guided by the GRU state."""

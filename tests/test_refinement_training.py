@@ -1,0 +1,96 @@
+"""Training teaches the IGEV back end's refinement: after a short run from random weights, on the library's synthetic
+scenes, with the training script's defaults (scaled down to 16 scenes of 64 x 128 without augmentation, so that
+150 steps learn something), the GRU updates make the disparity better, not worse (docs/training.md, "Does the
+refinement learn?"). With the library's earlier initialisation (Kaiming everywhere, the GRUs' gates saturated from
+the start) the same run's updates made bad-1 worse."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from tests.helpers import random_pair, tiny_config
+from tests.helpers.training import FINETUNE, run
+from vitas_hf import ViTAStereoConfig, ViTAStereoImageProcessor, ViTAStereoModel
+from vitas_hf.data.synthetic import render_synthetic_record, synthetic_records
+from vitas_hf.shipped_model import SHIPPED_MODEL
+
+HEIGHT, WIDTH, MAX_DISPARITY = 64, 128, 24
+TRAIN_ITERATIONS = 4
+
+
+def per_update_errors(model: ViTAStereoModel, scenes: list) -> list[torch.Tensor]:
+    """For the initial estimate and each of `TRAIN_ITERATIONS` updates: |error| at every known pixel of `scenes`."""
+    processor = ViTAStereoImageProcessor.for_model(model.config)
+    errors = []
+    with torch.no_grad():
+        for scene in scenes:
+            inputs = processor(scene.left, scene.right, return_tensors="pt")
+            output = model(
+                inputs["pixel_values_left"],
+                inputs["pixel_values_right"],
+                num_iterations=TRAIN_ITERATIONS,
+                output_disparity_predictions=True,
+            )
+            target = torch.from_numpy(scene.disparity)
+            known = target > 0
+            maps = (output.initial_disparity, *output.disparity_predictions)
+            errors.append([(prediction[0, :HEIGHT, :WIDTH] - target).abs()[known] for prediction in maps])
+    return [torch.cat(step) for step in zip(*errors, strict=True)]
+
+
+@pytest.mark.slow
+def test_a_short_run_from_random_weights_teaches_the_updates_to_refine(tmp_path):
+    config = tiny_config(max_disparity=32, train_iterations=TRAIN_ITERATIONS, eval_iterations=TRAIN_ITERATIONS)
+    config.save_pretrained(tmp_path / "config")
+    run(
+        FINETUNE,
+        *("--config_name", str(tmp_path / "config"), "--dataset", "synthetic", "--synthetic_scene_mix", "kinds"),
+        *("--synthetic_size", str(HEIGHT), str(WIDTH), "--synthetic_max_disparity", str(MAX_DISPARITY)),
+        *("--synthetic_num_samples", "16", "--crop_size", str(HEIGHT), str(WIDTH), "--no_augmentation"),
+        *("--per_device_train_batch_size", "2", "--max_steps", "150", "--learning_rate", "5e-4"),
+        *("--eval_steps", "0", "--report_to", "none", "--seed", "0"),
+        *("--output_dir", str(tmp_path / "run")),
+    )
+    model = ViTAStereoModel.from_pretrained(tmp_path / "run" / "final").eval()
+    records = synthetic_records(None, "eval", 6, HEIGHT, WIDTH, MAX_DISPARITY, scene_mix="kinds")
+    errors = per_update_errors(model, [render_synthetic_record(record["synthetic_scene"]) for record in records])
+    epe = [error.mean().item() for error in errors]
+    bad_1 = [100 * (error > 1).float().mean().item() for error in errors]
+    # index 1: after the first update; -1: after the last one of the count it trained with. The library's earlier
+    # initialisation failed both (the updates after the first made it worse); 150 steps of a tiny model do not reach
+    # the shipped model's margin, so the bar is that the later updates improve at all
+    assert bad_1[-1] < bad_1[1], f"bad-1 per update (initial first): {bad_1}"
+    assert epe[-1] < epe[1], f"EPE per update (initial first): {epe}"
+
+
+def open_update_gates(model: ViTAStereoModel, left: torch.Tensor, right: torch.Tensor) -> dict[str, float]:
+    """Per ConvGRU of the IGEV update block, the share of update-gate units in (0.05, 0.95) over one pass: the units
+    through which a gradient can still teach the gate."""
+    shares: dict[str, list[float]] = {}
+    grus = {name: gru for name, gru in model.backend.update_block.named_children() if name.startswith("gru")}
+    for name, gru in grus.items():
+
+        def record(hidden, context, gates, *inputs, name=name, gru=gru, forward=gru.forward):
+            z, _ = gru.update_and_reset_gates(hidden, context[0], gates, torch.cat(inputs, dim=1))
+            shares.setdefault(name, []).append(((z > 0.05) & (z < 0.95)).float().mean().item())
+            return forward(hidden, context, gates, *inputs)
+
+        gru.forward = record
+    with torch.no_grad():
+        model(left, right, num_iterations=2)
+    return {name: sum(values) / len(values) for name, values in shares.items()}
+
+
+@pytest.mark.parametrize("config", ["tiny", "shipped architecture"])
+def test_a_randomly_initialised_model_starts_with_gru_gates_that_can_learn(config):
+    # the library's earlier initialisation (Kaiming everywhere) left 9-12% (tiny) and 14-19% (shipped architecture)
+    # of the 1/4 GRU's update-gate units unsaturated at random init; the released one leaves 29-35% and 54-80%
+    torch.manual_seed(0)
+    if config == "tiny":
+        model = ViTAStereoModel(tiny_config()).eval()
+    else:
+        model = ViTAStereoModel(ViTAStereoConfig.from_pretrained(SHIPPED_MODEL)).eval()
+    left, right = random_pair(height=128, width=256)
+    shares = open_update_gates(model, left, right)
+    assert shares["gru04"] > 0.25, shares  # the 1/4 GRU, whose state gives the update
