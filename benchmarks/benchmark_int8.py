@@ -1,0 +1,212 @@
+#!/usr/bin/env python
+"""
+Static int8 (ONNX Runtime, calibrated) against float32 for the shipped model: seconds per pair, speed-up, mean
+|disparity change| against float32 and EPE, on Motorcycle and on held-out synthetic scenes.
+
+    python benchmarks/benchmark_int8.py                     # shipped model, Motorcycle size (512 x 768 padded), 16 it.
+    python benchmarks/benchmark_int8.py --keep-float-modules ""   # every Conv and MatMul in int8
+    python benchmarks/benchmark_int8.py --workdir int8_work       # keep the graphs; a second run reuses them
+
+Steps: `vitas_hf.export.export_onnx` writes the float32 graph (static shapes, `--num-iterations` unrolled) at the
+padded size of the Motorcycle pair; ONNX Runtime's `quant_pre_process` and `quantize_static` (QDQ, weights int8 per
+output channel, activations uint8 per tensor, MinMax ranges) quantize its `Conv` and `MatMul` nodes, calibrated on
+`--calibration-pairs` scenes of the library's synthetic *train* split (`synthetic_records(None, "train")`), never an
+evaluation pair or Motorcycle. The nodes of the modules matched by `--keep-float-modules` (regular expressions on
+the module path torch.onnx records for each node) stay float32; see docs/performance.md for why each default is
+there. Then float32 ONNX Runtime, int8 ONNX Runtime and eager PyTorch float32 run alternately in one process
+(`--rounds` rounds after a warm-up, `--threads` intra-op threads each), so that all three see the same load.
+
+Scores: mean |int8 - float32| (px, over the unpadded image) against the float32 graph; EPE against ground truth on
+Motorcycle (valid pixels) and on `--eval-pairs` scenes of the synthetic *eval* split at the same size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+import onnx
+import torch
+
+from vitas_hf import ViTAStereoImageProcessor, ViTAStereoModel
+from vitas_hf.data.io import read_image, read_pfm
+from vitas_hf.data.synthetic import render_synthetic_record, synthetic_records
+from vitas_hf.export import INPUT_NAMES, ViTAStereoForExport, export_onnx, onnxruntime_session
+
+ROOT = Path(__file__).resolve().parents[1]
+MOTORCYCLE = ROOT / "examples" / "data" / "motorcycle"
+SHIPPED_MODEL = ROOT / "models" / "vitastereo-small-synthetic"
+QUANTIZED_OPS = ("Conv", "MatMul")
+KEEP_FLOAT_MODULES = (
+    r"update_block\.encoder\.convd1$",  # reads the disparity itself (0 to ~200 px): a uint8 step of ~0.8 px
+    r"update_block\.disp_head\.conv2$",  # writes the disparity update added at every iteration
+    r"backend\.classifier$",  # the cost logits of the initial disparity's soft-argmin (disparity regression)
+    r"backend\.spx",  # the convex-upsampling logits (softmax weights)
+    r"backend\.(stem_2|stem_4|conv|desc)\.",  # the features the correlation volume is built from
+)
+
+
+def parse_args() -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", default=str(SHIPPED_MODEL), help="a saved ViTAStereo folder (default: shipped)")
+    parser.add_argument("--num-iterations", type=int, default=16, help="GRU iterations unrolled in the graph")
+    parser.add_argument("--calibration-pairs", type=int, default=6, help="synthetic train scenes to calibrate on")
+    parser.add_argument("--eval-pairs", type=int, default=3, help="synthetic eval scenes to score")
+    parser.add_argument(
+        "--keep-float-modules",
+        default=",".join(KEEP_FLOAT_MODULES),
+        help="comma-separated regular expressions of module paths whose Conv/MatMul nodes stay float32",
+    )
+    parser.add_argument("--rounds", type=int, default=2, help="timed rounds after one warm-up round")
+    parser.add_argument("--threads", type=int, default=1, help="intra-op threads of each runtime")
+    parser.add_argument("--workdir", type=Path, default=Path("outputs/int8"), help="folder for the ONNX graphs")
+    return parser.parse_args()
+
+
+def graph_inputs(processor: ViTAStereoImageProcessor, left: np.ndarray, right: np.ndarray) -> dict[str, np.ndarray]:
+    """The graph's two float32 inputs `(1, 3, H, W)` for a uint8 pair `(h, w, 3)`, padded as the model pads."""
+    inputs = processor(left, right, return_tensors="np")
+    return {name: np.asarray(inputs[name], dtype=np.float32) for name in INPUT_NAMES}
+
+
+def module_paths(graph_path: Path) -> dict[str, str]:
+    """Each node's innermost module path (torch.onnx's `pkg.torch.onnx.name_scopes` metadata) by node name."""
+    paths = {}
+    for node in onnx.load(graph_path, load_external_data=False).graph.node:
+        metadata = {prop.key: prop.value for prop in node.metadata_props}
+        scopes = ast.literal_eval(metadata.get("pkg.torch.onnx.name_scopes", "[]"))
+        paths[node.name] = scopes[-2] if len(scopes) > 1 else ""
+    return paths
+
+
+def quantize(float_graph: Path, output: Path, calibration: list[dict[str, np.ndarray]], keep_float: list[str]) -> int:
+    """Writes the static int8 graph of `float_graph` to `output`; returns how many nodes were quantized."""
+    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.calibrate import CalibrationDataReader
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    class Reader(CalibrationDataReader):
+        def __init__(self):
+            self.feeds = iter(calibration)
+
+        def get_next(self):
+            return next(self.feeds, None)
+
+    prepared = output.with_name(output.stem + "_prepared.onnx")
+    quant_pre_process(str(float_graph), str(prepared), skip_symbolic_shape=True)
+    paths = module_paths(float_graph)  # quant_pre_process keeps node names, not their metadata
+    patterns = [re.compile(pattern) for pattern in keep_float]
+    nodes = [
+        node.name
+        for node in onnx.load(prepared, load_external_data=False).graph.node
+        if node.op_type in QUANTIZED_OPS and not any(p.search(paths.get(node.name, "")) for p in patterns)
+    ]
+    quantize_static(
+        str(prepared),
+        str(output),
+        Reader(),
+        quant_format=QuantFormat.QDQ,
+        op_types_to_quantize=list(QUANTIZED_OPS),
+        nodes_to_quantize=nodes,
+        per_channel=True,
+        activation_type=QuantType.QUInt8,
+        weight_type=QuantType.QInt8,
+        calibrate_method=CalibrationMethod.MinMax,
+    )
+    return len(nodes)
+
+
+def end_point_error(disparity: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) -> float:
+    """Mean |disparity - truth| over `valid` (default: where `truth` is finite and positive)."""
+    valid = np.isfinite(truth) & (truth > 0) if valid is None else valid
+    return float(np.abs(disparity[valid] - truth[valid]).mean())
+
+
+def main() -> None:
+    args = parse_args()
+    torch.set_num_threads(args.threads)
+    model = ViTAStereoModel.from_pretrained(args.model).eval()
+    processor = ViTAStereoImageProcessor.from_pretrained(args.model)
+    left, right = read_image(MOTORCYCLE / "im0.png"), read_image(MOTORCYCLE / "im1.png")
+    truth = read_pfm(MOTORCYCLE / "disp0GT.pfm")
+    height, width = truth.shape
+    motorcycle = graph_inputs(processor, left, right)
+    padded_height, padded_width = motorcycle[INPUT_NAMES[0]].shape[-2:]
+
+    args.workdir.mkdir(parents=True, exist_ok=True)
+    float_graph = args.workdir / f"float32_{padded_height}x{padded_width}_{args.num_iterations}it.onnx"
+    if not float_graph.exists():
+        export_onnx(
+            model,
+            float_graph,
+            height=padded_height,
+            width=padded_width,
+            num_iterations=args.num_iterations,
+            static_shapes=True,
+        )
+    keep_float = [pattern for pattern in args.keep_float_modules.split(",") if pattern]
+    scenes = lambda split, count: [  # noqa: E731
+        render_synthetic_record(record["synthetic_scene"])
+        for record in synthetic_records(None, split, count, height=height, width=width)
+    ]
+    calibration = [
+        graph_inputs(processor, scene.left, scene.right) for scene in scenes("train", args.calibration_pairs)
+    ]
+    int8_graph = args.workdir / "int8.onnx"
+    num_quantized = quantize(float_graph, int8_graph, calibration, keep_float)
+    print(f"quantized {num_quantized} Conv/MatMul nodes; float32 kept for: {keep_float or 'none'}")
+
+    sessions = {
+        name: onnxruntime_session(path, args.threads)
+        for name, path in (("onnx float32", float_graph), ("onnx int8", int8_graph))
+    }
+    eager = ViTAStereoForExport(model, args.num_iterations)
+
+    def run(name: str, feeds: dict[str, np.ndarray]) -> np.ndarray:
+        if name == "eager float32":
+            with torch.inference_mode():
+                return eager(*(torch.from_numpy(feeds[input_name]) for input_name in INPUT_NAMES))[0].numpy()
+        return sessions[name].run(None, feeds)[0][0]
+
+    names = ["eager float32", *sessions]
+    seconds = {name: [] for name in names}
+    outputs = {}
+    for round_index in range(1 + args.rounds):
+        for name in names:
+            start = time.perf_counter()
+            outputs[name] = run(name, motorcycle)[:height, :width]
+            if round_index:
+                seconds[name].append(time.perf_counter() - start)
+    eval_scenes = scenes("eval", args.eval_pairs)
+    eval_feeds = [graph_inputs(processor, scene.left, scene.right) for scene in eval_scenes]
+    reference = outputs["onnx float32"]
+    print(
+        f"\n{args.model}, Motorcycle {height}x{width} (padded {padded_height}x{padded_width}), "
+        f"{args.num_iterations} iterations, {args.threads} thread(s), {args.rounds} alternating rounds"
+    )
+    print(
+        "| | s / pair | speed-up over eager float32 | over ONNX float32 | mean abs change vs float32 (px) "
+        "| Motorcycle EPE (px) | synthetic eval EPE (px) |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for name in names:
+        mean = float(np.mean(seconds[name]))
+        synthetic = np.mean(
+            [
+                end_point_error(run(name, feeds)[:height, :width], scene.disparity, scene.valid)
+                for feeds, scene in zip(eval_feeds, eval_scenes, strict=True)
+            ]
+        )
+        print(
+            f"| {name} | {mean:.2f} | {np.mean(seconds['eager float32']) / mean:.2f}x "
+            f"| {np.mean(seconds['onnx float32']) / mean:.2f}x | {np.abs(outputs[name] - reference).mean():.3f} "
+            f"| {end_point_error(outputs[name], truth):.3f} | {synthetic:.3f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
