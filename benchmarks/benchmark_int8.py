@@ -14,7 +14,8 @@ output channel, activations uint8 per tensor, MinMax ranges) quantize its `Conv`
 evaluation pair or Motorcycle. The nodes of the modules matched by `--keep-float-modules` (regular expressions on
 the module path torch.onnx records for each node) stay float32; see docs/performance.md for why each default is
 there. Then float32 ONNX Runtime, int8 ONNX Runtime and eager PyTorch float32 run alternately in one process
-(`--rounds` rounds after a warm-up, `--threads` intra-op threads each), so that all three see the same load.
+(`--rounds` rounds after a warm-up, `--threads` intra-op threads each), so that all three see the same load; wall
+and CPU seconds per pair are both printed (on a loaded machine the CPU seconds compare better).
 
 Scores: mean |int8 - float32| (px, over the unpadded image) against the float32 graph; EPE against ground truth on
 Motorcycle (valid pixels) and on `--eval-pairs` scenes of the synthetic *eval* split at the same size.
@@ -34,7 +35,7 @@ import torch
 
 from vitas_hf import ViTAStereoImageProcessor, ViTAStereoModel
 from vitas_hf.data.io import read_image, read_pfm
-from vitas_hf.data.synthetic import render_synthetic_record, synthetic_records
+from vitas_hf.data.synthetic import SyntheticStereoScene, render_synthetic_record, synthetic_records
 from vitas_hf.export import INPUT_NAMES, ViTAStereoForExport, export_onnx, onnxruntime_session
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,7 +47,8 @@ KEEP_FLOAT_MODULES = (
     r"update_block\.disp_head\.conv2$",  # writes the disparity update added at every iteration
     r"backend\.classifier$",  # the cost logits of the initial disparity's soft-argmin (disparity regression)
     r"backend\.spx",  # the convex-upsampling logits (softmax weights)
-    r"backend\.(stem_2|stem_4|conv|desc)\.",  # the features the correlation volume is built from
+    r"backend\.(stem_2|stem_4|conv|desc)(\.|$)",  # the features the correlation volume is built from
+    r"backend\.(corr_stem|corr_feature_att|cost_agg)(\.|$)",  # the correlation volume's 3D aggregation
 )
 
 
@@ -126,6 +128,12 @@ def end_point_error(disparity: np.ndarray, truth: np.ndarray, valid: np.ndarray 
     return float(np.abs(disparity[valid] - truth[valid]).mean())
 
 
+def synthetic_scenes(split: str, count: int, height: int, width: int) -> list[SyntheticStereoScene]:
+    """The first `count` scenes of the library's synthetic `split` ("train" or "eval")."""
+    records = synthetic_records(None, split, count, height=height, width=width)
+    return [render_synthetic_record(record["synthetic_scene"]) for record in records]
+
+
 def main() -> None:
     args = parse_args()
     torch.set_num_threads(args.threads)
@@ -149,12 +157,9 @@ def main() -> None:
             static_shapes=True,
         )
     keep_float = [pattern for pattern in args.keep_float_modules.split(",") if pattern]
-    scenes = lambda split, count: [  # noqa: E731
-        render_synthetic_record(record["synthetic_scene"])
-        for record in synthetic_records(None, split, count, height=height, width=width)
-    ]
     calibration = [
-        graph_inputs(processor, scene.left, scene.right) for scene in scenes("train", args.calibration_pairs)
+        graph_inputs(processor, scene.left, scene.right)
+        for scene in synthetic_scenes("train", args.calibration_pairs, height, width)
     ]
     int8_graph = args.workdir / "int8.onnx"
     num_quantized = quantize(float_graph, int8_graph, calibration, keep_float)
@@ -174,14 +179,16 @@ def main() -> None:
 
     names = ["eager float32", *sessions]
     seconds = {name: [] for name in names}
+    cpu_seconds = {name: [] for name in names}
     outputs = {}
     for round_index in range(1 + args.rounds):
         for name in names:
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             outputs[name] = run(name, motorcycle)[:height, :width]
             if round_index:
                 seconds[name].append(time.perf_counter() - start)
-    eval_scenes = scenes("eval", args.eval_pairs)
+                cpu_seconds[name].append(time.process_time() - cpu_start)
+    eval_scenes = synthetic_scenes("eval", args.eval_pairs, height, width)
     eval_feeds = [graph_inputs(processor, scene.left, scene.right) for scene in eval_scenes]
     reference = outputs["onnx float32"]
     print(
@@ -189,10 +196,10 @@ def main() -> None:
         f"{args.num_iterations} iterations, {args.threads} thread(s), {args.rounds} alternating rounds"
     )
     print(
-        "| | s / pair | speed-up over eager float32 | over ONNX float32 | mean abs change vs float32 (px) "
+        "| | s / pair | CPU s / pair | speed-up over eager float32 | over ONNX float32 | mean abs change vs float32 (px) "
         "| Motorcycle EPE (px) | synthetic eval EPE (px) |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for name in names:
         mean = float(np.mean(seconds[name]))
         synthetic = np.mean(
@@ -202,7 +209,7 @@ def main() -> None:
             ]
         )
         print(
-            f"| {name} | {mean:.2f} | {np.mean(seconds['eager float32']) / mean:.2f}x "
+            f"| {name} | {mean:.2f} | {np.mean(cpu_seconds[name]):.2f} | {np.mean(seconds['eager float32']) / mean:.2f}x "
             f"| {np.mean(seconds['onnx float32']) / mean:.2f}x | {np.abs(outputs[name] - reference).mean():.3f} "
             f"| {end_point_error(outputs[name], truth):.3f} | {synthetic:.3f} |"
         )
