@@ -43,11 +43,11 @@ MOTORCYCLE = ROOT / "examples" / "data" / "motorcycle"
 SHIPPED_MODEL = ROOT / "models" / "vitastereo-small-synthetic"
 QUANTIZED_OPS = ("Conv", "MatMul")
 KEEP_FLOAT_MODULES = (
-    r"update_block\.encoder\.convd1$",  # reads the disparity itself (0 to ~200 px): a uint8 step of ~0.8 px
-    r"update_block\.disp_head\.conv2$",  # writes the disparity update added at every iteration
+    r"update_block\.encoder\.convd1$",  # reads the 1/4-resolution disparity: uint8 steps of ~0.5 full-size px
+    r"update_block\.disp_head\.conv2$",  # writes the update added at every iteration: the rounding accumulates
     r"backend\.classifier$",  # the cost logits of the initial disparity's soft-argmin (disparity regression)
     r"backend\.spx",  # the convex-upsampling logits (softmax weights)
-    r"backend\.(stem_2|stem_4|conv|desc)(\.|$)",  # the features the correlation volume is built from
+    r"backend\.(stem_2|stem_4|conv|desc)(\.|$)",  # image stems and the features the correlation is built from
     r"backend\.(corr_stem|corr_feature_att|cost_agg)(\.|$)",  # the correlation volume's 3D aggregation
 )
 
