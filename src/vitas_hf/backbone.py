@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
+from torch import nn
 from transformers import Dinov2Backbone, Dinov2Config
 from transformers.models.dinov2.modeling_dinov2 import Dinov2Embeddings
 
+from . import hardware
 from .interpolation import bicubic_interpolation_matrix
 
 ORIGINAL_INTERPOLATION_OFFSET = 0.1
@@ -41,6 +44,21 @@ class ViTAStereoDinov2Embeddings(Dinov2Embeddings):
         patch_embedding = column_weights @ patch_embedding  # (rows, columns, C)
         patch_embedding = patch_embedding.reshape(1, rows * columns, channels).to(self.position_embeddings.dtype)
         return torch.cat((class_embedding, patch_embedding), dim=1)
+
+
+class InPlaceGELU(nn.Module):
+    """
+    The exact (erf) GELU of DINOv2's MLP, computed in place on its input (the first linear layer's output, which
+    nothing else reads) where no gradient needs that input. The values are those of `F.gelu`; what is saved is the
+    new (B, tokens, 4 C) output: writing it into freshly allocated pages cost more than the GELU itself, about 2x its
+    in-place time per call at ViT-L sizes (docs/performance.md, "Where a bfloat16 pass goes"). Traced graphs keep
+    the plain operator.
+    """
+
+    def forward(self, hidden_state: torch.Tensor) -> torch.Tensor:
+        if hidden_state.requires_grad or hardware.is_tracing():
+            return F.gelu(hidden_state)
+        return torch.ops.aten.gelu_(hidden_state)
 
 
 def hooked_feature_maps(backbone: Dinov2Backbone, pixel_values: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -84,4 +102,7 @@ def build_dinov2_backbone(config: Dinov2Config, position_embedding_interpolation
     backbone = Dinov2Backbone(config)
     if position_embedding_interpolation == "original":
         backbone.embeddings = ViTAStereoDinov2Embeddings(config)
+    if config.hidden_act == "gelu" and not config.use_swiglu_ffn:
+        for layer in backbone.encoder.layer:
+            layer.mlp.activation_fn = InPlaceGELU()
     return backbone

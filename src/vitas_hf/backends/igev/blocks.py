@@ -48,6 +48,36 @@ class Conv3d(nn.Conv3d):
         return torch.mkldnn_convolution(input, weight, bias, self.padding, self.stride, self.dilation, self.groups)
 
 
+def convolve_and_normalize(conv: nn.Module, norm: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """
+    `norm(conv(x))`. At inference (no gradient) with a BatchNorm in eval mode after an `nn.Conv2d` / `nn.Conv3d`, the
+    norm is folded into the convolution: its weight scaled by `gamma / sqrt(running_var + eps)` per output channel,
+    its bias `beta - running_mean * scale` (plus the scaled conv bias), the same affine map in one pass over the
+    output instead of two. A BatchNorm on a bfloat16 channels-last map is one of the slowest steps of a pass on a
+    CPU with AVX-512 BF16 (docs/performance.md, "Where a bfloat16 pass goes"). Training, batch statistics, other
+    norms and transposed convolutions run as they are.
+    """
+    foldable = (
+        isinstance(norm, nn.modules.batchnorm._BatchNorm)
+        and not norm.training
+        and norm.running_var is not None
+        and isinstance(conv, (nn.Conv2d, nn.Conv3d))
+        and not torch.is_grad_enabled()
+    )
+    if not foldable:
+        return norm(conv(x))
+    scale = torch.rsqrt(norm.running_var + norm.eps)
+    if norm.weight is not None:
+        scale = scale * norm.weight
+    shift = -norm.running_mean * scale
+    if norm.bias is not None:
+        shift = shift + norm.bias
+    if conv.bias is not None:
+        shift = shift + conv.bias * scale
+    weight = conv.weight * scale.reshape(-1, *[1] * (conv.weight.dim() - 1))
+    return conv._conv_forward(x, weight, shift)
+
+
 class BasicConv(nn.Module):
     """
     A bias-free (transposed) 2D or 3D convolution, then a norm (BatchNorm, or InstanceNorm with `instance_norm`),
@@ -83,7 +113,7 @@ class BasicConv(nn.Module):
         self.relu = relu
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = self.norm(self.conv(x))
+        x = convolve_and_normalize(self.conv, self.norm, x)
         return F.leaky_relu(x) if self.relu else x
 
 
@@ -143,10 +173,8 @@ class ResidualBlock(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # ReLUs in place and each name rebound as soon as its map is consumed: at full resolution (the context
         # network's first stage) every map held at once is 64 x H x W floats
-        y = self.conv1(x)
-        y = F.relu(self.norm1(y), inplace=True)
-        y = self.conv2(y)
-        y = F.relu(self.norm2(y), inplace=True)
+        y = F.relu(convolve_and_normalize(self.conv1, self.norm1, x), inplace=True)
+        y = F.relu(convolve_and_normalize(self.conv2, self.norm2, y), inplace=True)
         if self.downsample is not None:
-            x = self.downsample(x)
+            x = convolve_and_normalize(*self.downsample, x)
         return F.relu(x + y, inplace=True)

@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .blocks import ResidualBlock
+from .blocks import ResidualBlock, convolve_and_normalize
 
 CONTEXT_CHANNELS = 64  # the width of the full-resolution stage, the network's largest maps
 
@@ -50,7 +50,7 @@ class MultiBasicEncoder(nn.Module):
 
     def forward(self, image: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
         """(B, 3, H, W) -> `num_levels` pairs (hidden, context), each (B, C_l, H / 2^(l+2), W / 2^(l+2))."""
-        x = F.relu(self.norm1(self.conv1(image)))
+        x = F.relu(convolve_and_normalize(self.conv1, self.norm1, image))
         x = self.layer3(self.layer2(self.layer1(x)))
         levels = [tuple(head(x) for head in self.outputs04)]
         if self.num_levels >= 2:
