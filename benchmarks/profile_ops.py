@@ -29,7 +29,7 @@ import torch.nn.functional as F
 from torch.profiler import ProfilerActivity, profile
 
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel, backbone, hardware
-from vitas_hf.backends.igev import blocks, context
+from vitas_hf.backends.igev import blocks, context, update
 
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
 PATHS = ("previous", "new")
@@ -48,7 +48,7 @@ def processor_name() -> str:
 
 
 def _cpu_family() -> str:
-    """", CPU family F model M" from /proc/cpuinfo (which AMD leaves out of the model name), or ""."""
+    """ ", CPU family F model M" from /proc/cpuinfo (which AMD leaves out of the model name), or ""."""
     fields = {}
     with contextlib.suppress(OSError):
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -62,11 +62,17 @@ def _norm_after_convolution(conv: torch.nn.Module, norm: torch.nn.Module, x: tor
     return norm(conv(x))
 
 
+def _plain_concatenation(tensors: tuple[torch.Tensor, ...], weight: torch.Tensor) -> torch.Tensor:
+    return torch.cat(tensors, dim=1)
+
+
 @contextlib.contextmanager
 def previous_inference_path() -> Iterator[None]:
-    """The inference path before BatchNorm folding and the in-place GELU: BatchNorms after their convolutions, and
-    DINOv2's GELU into a new tensor."""
+    """The inference path before BatchNorm folding, the in-place GELU and the GRU's concatenations in the
+    convolution's layout and dtype: BatchNorms after their convolutions, DINOv2's GELU into a new tensor, and
+    `torch.cat`'s own layout and dtype."""
     with (
+        mock.patch.object(update, "concatenate_for_convolution", _plain_concatenation),
         mock.patch.object(blocks, "convolve_and_normalize", _norm_after_convolution),
         mock.patch.object(context, "convolve_and_normalize", _norm_after_convolution),
         mock.patch.object(backbone.InPlaceGELU, "forward", lambda self, hidden_state: F.gelu(hidden_state)),

@@ -1,5 +1,6 @@
-"""The inference-only shortcuts of the forward pass: BatchNorms folded into their convolutions, and DINOv2's GELU in
-place. Each gives the values of the plain path and steps aside where a gradient or batch statistics are needed."""
+"""The inference shortcuts of the forward pass: BatchNorms folded into their convolutions, DINOv2's GELU in place,
+the GRU's concatenations made in their convolution's layout and dtype. Each gives the values of the plain path, and
+the first two step aside where a gradient or batch statistics are needed."""
 
 from __future__ import annotations
 
@@ -12,7 +13,12 @@ from torch import nn
 
 from tests.helpers import tiny_model
 from vitas_hf.backbone import InPlaceGELU
-from vitas_hf.backends.igev.blocks import BasicConv, ResidualBlock, convolve_and_normalize
+from vitas_hf.backends.igev.blocks import (
+    BasicConv,
+    ResidualBlock,
+    concatenate_for_convolution,
+    convolve_and_normalize,
+)
 
 
 def randomise_statistics(module: nn.Module) -> nn.Module:
@@ -88,3 +94,19 @@ def test_the_backbone_mlps_take_the_in_place_gelu():
     model = tiny_model()
     activations = [layer.mlp.activation_fn for layer in model.backbone.encoder.layer]
     assert activations and all(isinstance(activation, InPlaceGELU) for activation in activations)
+
+
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_concatenations_for_a_convolution_take_its_layout_and_compute_dtype(channels_last):
+    weight = torch.randn(4, 9, 3, 3)
+    if channels_last:
+        weight = weight.to(memory_format=torch.channels_last)
+    features = torch.randn(1, 8, 6, 10).to(memory_format=torch.channels_last).bfloat16()
+    disparity = torch.randn(1, 1, 6, 10)  # float32, both layouts at once
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        joined = concatenate_for_convolution((features, disparity), weight)
+    assert joined.dtype == torch.bfloat16
+    assert torch.equal(joined, torch.cat((features, disparity.bfloat16()), dim=1))
+    assert joined.is_contiguous(memory_format=torch.channels_last) == channels_last
+    plain = concatenate_for_convolution((features.float(), disparity), weight)  # no autocast: the promoted dtype
+    assert plain.dtype == torch.float32 and torch.equal(plain, torch.cat((features.float(), disparity), dim=1))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -46,6 +48,35 @@ class Conv3d(nn.Conv3d):
         if training or not (plain and onednn):
             return super()._conv_forward(input, weight, bias)
         return torch.mkldnn_convolution(input, weight, bias, self.padding, self.stride, self.dilation, self.groups)
+
+
+def concatenate_for_convolution(
+    tensors: tuple[torch.Tensor, ...] | list[torch.Tensor], weight: torch.Tensor
+) -> torch.Tensor:
+    """
+    `torch.cat(tensors, dim=1)` of (B, C_i, H, W) maps for a 2D convolution with `weight` to read: laid out as the
+    weight is (channels-last or contiguous) and in the dtype the convolution computes in (autocast's, else the
+    promoted dtype of the inputs). `torch.cat` gives a contiguous map when its inputs' layouts differ (a 1-channel
+    disparity, an interpolated state), which a channels-last convolution then converts whole, and a float32 one
+    where a float32 disparity joins bfloat16 features, which autocast then casts back: the same values, converted
+    and cast once here instead, at each GRU step (docs/performance.md, "Where a bfloat16 pass goes").
+    """
+    if hardware.is_tracing():
+        return torch.cat(tensors, dim=1)
+    first = tensors[0]
+    device_type = first.device.type
+    if torch.amp.is_autocast_available(device_type) and torch.is_autocast_enabled(device_type):
+        dtype = torch.get_autocast_dtype(device_type)
+    else:
+        dtype = functools.reduce(torch.promote_types, (tensor.dtype for tensor in tensors))
+    if not (weight.is_contiguous(memory_format=torch.channels_last) and not weight.is_contiguous()):
+        return torch.cat([tensor.to(dtype) for tensor in tensors], dim=1)
+    batch, _, height, width = first.shape
+    channels = sum(tensor.shape[1] for tensor in tensors)
+    output = torch.empty(
+        (batch, channels, height, width), dtype=dtype, device=first.device, memory_format=torch.channels_last
+    )
+    return torch.cat(tensors, dim=1, out=output)
 
 
 def convolve_and_normalize(conv: nn.Module, norm: nn.Module, x: torch.Tensor) -> torch.Tensor:

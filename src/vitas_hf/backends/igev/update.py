@@ -7,6 +7,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ...interpolation import resize_bilinear
+from .blocks import concatenate_for_convolution
 
 
 class ConvGRU(nn.Module):
@@ -45,9 +46,9 @@ class ConvGRU(nn.Module):
         Returns:
             The new (B, C_h, H, W) state.
         """
-        x = torch.cat(inputs, dim=1)
+        x = concatenate_for_convolution(inputs, self.convq.weight)
         z, r = self.update_and_reset_gates(hidden, context[0], gates, x)
-        q = torch.tanh(self.convq(torch.cat((r * hidden, x), dim=1)) + context[1])
+        q = torch.tanh(self.convq(concatenate_for_convolution((r * hidden, x), self.convq.weight)) + context[1])
         return (1 - z) * hidden + z * q
 
     def update_and_reset_gates(
@@ -56,7 +57,7 @@ class ConvGRU(nn.Module):
         """The update gate z and the reset gate r, (B, C_h, H, W) each in (0, 1), from the state, the stacked z/r
         context biases, `gate_parameters()` and the concatenated inputs `x` (B, C_in, H, W)."""
         weight, bias = gates
-        gate_inputs = F.conv2d(torch.cat((hidden, x), dim=1), weight, bias, padding=1) + context_zr
+        gate_inputs = F.conv2d(concatenate_for_convolution((hidden, x), weight), weight, bias, padding=1) + context_zr
         z, r = torch.sigmoid(gate_inputs).chunk(2, dim=1)
         return z, r
 
