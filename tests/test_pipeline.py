@@ -135,14 +135,15 @@ def test_num_iterations_dtype_and_layout_reach_the_model(stereo, native_bfloat16
         result = stereo((view, view), num_iterations=1, dtype="bfloat16")
         assert seen == {"num_iterations": 1, "dtype": torch.bfloat16}
         assert result["predicted_disparity"].dtype == torch.float32
-        # channels-last (oneDNN's bfloat16 layout) where bfloat16 is native, contiguous where it convolves in float32
+        # the layout `hardware.prefers_channels_last` picks for this class (channels-last for bfloat16 with AMX)
+        channels_last = hardware.prefers_channels_last("cpu", torch.bfloat16)
         assert not convolution.weight.is_inference()
-        assert convolution.weight.is_contiguous() != native_bfloat16
-        assert convolution.weight.is_contiguous(memory_format=torch.channels_last) == native_bfloat16
+        assert convolution.weight.is_contiguous() != channels_last
+        assert convolution.weight.is_contiguous(memory_format=torch.channels_last) == channels_last
         stereo((view, view))  # dtype "auto": bfloat16 where the CPU computes it natively, else float32
         auto = torch.bfloat16 if hardware.native_bfloat16("cpu") else torch.float32
         assert seen == {"num_iterations": None, "dtype": auto}
-        assert convolution.weight.is_contiguous() != (auto == torch.bfloat16)
+        assert convolution.weight.is_contiguous() != hardware.prefers_channels_last("cpu", auto)
     finally:
         for hook in hooks:
             hook.remove()
