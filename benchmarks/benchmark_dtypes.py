@@ -1,4 +1,4 @@
-"""The dtype table: seconds per pair in float32 and bfloat16 autocast, the speed-up over float32, for the library's
+r"""The dtype table: seconds per pair in float32 and bfloat16 autocast, the speed-up over float32, for the library's
 inference path ("new") against its previous one ("previous": BatchNorms after their convolutions, DINOv2's GELU into
 a new tensor, channels-last bfloat16 wherever bfloat16 is native; `profile_ops.previous_inference_path`), each in
 the layouts asked for, alternating pass by pass in one process so that every variant sees the same load.
