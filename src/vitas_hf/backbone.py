@@ -51,7 +51,7 @@ class InPlaceGELU(nn.Module):
     The exact (erf) GELU of DINOv2's MLP, computed in place on its input (the first linear layer's output, which
     nothing else reads) where no gradient needs that input. The values are those of `F.gelu`; what is saved is the
     new (B, tokens, 4 C) output: writing it into freshly allocated pages cost more than the GELU itself, about 2x its
-    in-place time per call at ViT-L sizes (docs/performance.md, "Where a bfloat16 pass goes"). Traced graphs keep
+    in-place time per call at ViT-L sizes (docs/performance.md, "Where a pass goes, per operator"). Traced graphs keep
     the plain operator.
     """
 

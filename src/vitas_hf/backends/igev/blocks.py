@@ -59,7 +59,7 @@ def concatenate_for_convolution(
     promoted dtype of the inputs). `torch.cat` gives a contiguous map when its inputs' layouts differ (a 1-channel
     disparity, an interpolated state), which a channels-last convolution then converts whole, and a float32 one
     where a float32 disparity joins bfloat16 features, which autocast then casts back: the same values, converted
-    and cast once here instead, at each GRU step (docs/performance.md, "Where a bfloat16 pass goes").
+    and cast once here instead, at each GRU step (docs/performance.md, "Where a pass goes, per operator").
     """
     if hardware.is_tracing():
         return torch.cat(tensors, dim=1)
@@ -84,9 +84,8 @@ def convolve_and_normalize(conv: nn.Module, norm: nn.Module, x: torch.Tensor) ->
     `norm(conv(x))`. At inference (no gradient) with a BatchNorm in eval mode after an `nn.Conv2d` / `nn.Conv3d`, the
     norm is folded into the convolution: its weight scaled by `gamma / sqrt(running_var + eps)` per output channel,
     its bias `beta - running_mean * scale` (plus the scaled conv bias), the same affine map in one pass over the
-    output instead of two. A BatchNorm on a bfloat16 channels-last map is one of the slowest steps of a pass on a
-    CPU with AVX-512 BF16 (docs/performance.md, "Where a bfloat16 pass goes"). Training, batch statistics, other
-    norms and transposed convolutions run as they are.
+    output instead of two (61 BatchNorm calls in a released-size pass; docs/performance.md, "Where a pass goes, per
+    operator"). Training, batch statistics, other norms and transposed convolutions run as they are.
     """
     foldable = (
         isinstance(norm, nn.modules.batchnorm._BatchNorm)
