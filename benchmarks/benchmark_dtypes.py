@@ -7,7 +7,9 @@ Variants are `path:layout`, the layout `fastest` (the path's own rule for the dt
 `channels-last`. Models are `released` (the released ViT-L sizes, `ViTAStereoConfig()`, random init) or a saved
 model's folder. Per model, size, dtype and variant: min and median seconds over `--repeats` rounds after `--warmup`
 rounds, the speed-up over the same variant's float32 and over the previous path's same dtype, and the max |difference|
-of the disparity to the previous path's float32 output (0 to rounding for new float32: the same sums).
+of the disparity to the previous path's float32 output (0 to rounding for new float32: the same sums). The CPU time
+of each pass (`time.process_time`, all threads) is given too: on a loaded machine it moves far less than the wall
+time.
 
     python benchmarks/benchmark_dtypes.py --models released models/vitastereo-small-synthetic \
         --sizes 256x512 384x1280 --iterations 32 --repeats 3 --threads 2 --output dtypes.json
@@ -44,6 +46,7 @@ def random_pair(height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
 def time_variants(model, pair, dtypes, variants, iterations, repeats, warmup) -> list[dict]:
     """Every (dtype, variant) timed once per round, rounds alternating; the disparity of the last round kept."""
     seconds = {(dtype, variant): [] for dtype in dtypes for variant in variants}
+    cpu_seconds = {key: [] for key in seconds}
     disparities, layouts = {}, {}
     for round_index in range(warmup + repeats):
         for dtype in dtypes:
@@ -51,11 +54,12 @@ def time_variants(model, pair, dtypes, variants, iterations, repeats, warmup) ->
                 path, layout = variant.split(":")
                 layouts[dtype, variant] = lay_out(model, path, DTYPES[dtype], layout)
                 with inference_path(path):
-                    start = time.perf_counter()
+                    start, cpu_start = time.perf_counter(), time.process_time()
                     disparities[dtype, variant] = run_pass(model, pair, DTYPES[dtype], iterations).float()
-                    elapsed = time.perf_counter() - start
+                    elapsed, cpu_elapsed = time.perf_counter() - start, time.process_time() - cpu_start
                 if round_index >= warmup:
                     seconds[dtype, variant].append(elapsed)
+                    cpu_seconds[dtype, variant].append(cpu_elapsed)
     reference = disparities.get(("float32", "previous:fastest"))
     rows = []
     for (dtype, variant), times in seconds.items():
@@ -70,6 +74,7 @@ def time_variants(model, pair, dtypes, variants, iterations, repeats, warmup) ->
                 "seconds_min": round(min(times), 3),
                 "seconds_median": round(statistics.median(times), 3),
                 "seconds_all": [round(t, 3) for t in times],
+                "cpu_seconds_min": round(min(cpu_seconds[dtype, variant]), 3),
                 "speedup_over_float32": round(min(float32) / min(times), 3) if float32 else None,
                 "speedup_over_previous": round(min(previous) / min(times), 3) if previous else None,
                 "max_abs_difference_to_previous_float32": difference,
@@ -79,15 +84,18 @@ def time_variants(model, pair, dtypes, variants, iterations, repeats, warmup) ->
 
 
 def print_rows(model_name: str, size: str, rows: list[dict]) -> None:
-    print(f"\n| {model_name}, {size} | layout | min / median s | over float32 | over previous | max abs diff px |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    print(
+        f"\n| {model_name}, {size} | layout | min / median s | CPU s (min) | over float32 | over previous | "
+        "max abs diff px |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     for row in rows:
         speedups = [row["speedup_over_float32"], row["speedup_over_previous"]]
         cells = [f"{value:.2f}x" if value else "-" for value in speedups]
         difference = row["max_abs_difference_to_previous_float32"]
         print(
             f"| {row['dtype']}, {row['variant']} | {row['layout']} | {row['seconds_min']:.2f} / "
-            f"{row['seconds_median']:.2f} | {cells[0]} | {cells[1]} | "
+            f"{row['seconds_median']:.2f} | {row['cpu_seconds_min']:.2f} | {cells[0]} | {cells[1]} | "
             f"{'-' if difference is None else f'{difference:.2g}'} |"
         )
 
