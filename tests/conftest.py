@@ -99,7 +99,6 @@ def native_bfloat16(request, monkeypatch) -> bool:
         pytest.skip(f"this CPU ({torch.backends.cpu.get_cpu_capability()}) has no oneDNN bfloat16 kernels")
     monkeypatch.setattr(hardware, "onednn_bfloat16", lambda: request.param)
     monkeypatch.setattr(hardware, "cpu_native_bfloat16", lambda: request.param)
-    monkeypatch.setattr(hardware, "cpu_amx", lambda: request.param)  # native taken as AMX: channels-last runs too
     return request.param
 
 

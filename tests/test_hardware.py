@@ -64,7 +64,7 @@ def test_auto_dtype_on_cuda_follows_the_device(monkeypatch, native):
 CPU_CLASSES = {
     # class: (AMX, AVX-512 BF16, oneDNN bfloat16), bfloat16 time / float32 time, bfloat16 channels-last
     "x86 with AMX (Intel Sapphire Rapids)": ((True, True, True), 1 / 3.0, True),
-    "x86 with AVX-512 BF16, no AMX (AMD Zen 5)": ((False, True, True), 1 / 2.0, False),
+    "x86 with AVX-512 BF16, no AMX (AMD Zen 5)": ((False, True, True), 1 / 2.0, True),
     "x86 with AVX-512, no BF16 (Intel Ice Lake)": ((False, False, True), 1.19, False),
     "x86 with AVX2 only (AMD Zen 1)": ((False, False, False), 1.25, False),
 }
@@ -73,8 +73,9 @@ CPU_CLASSES = {
 @pytest.mark.parametrize("name", CPU_CLASSES)
 def test_auto_and_the_layout_follow_the_measurements_of_each_cpu_class(monkeypatch, name):
     (amx, avx512_bf16, onednn), bfloat16_over_float32, channels_last = CPU_CLASSES[name]
-    monkeypatch.setattr(hardware, "cpu_amx", lambda: amx)
-    monkeypatch.setattr(hardware, "cpu_native_bfloat16", lambda: amx or avx512_bf16)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16)
+    monkeypatch.setattr(hardware, "cpu_native_bfloat16", hardware.cpu_native_bfloat16.__wrapped__)
     monkeypatch.setattr(hardware, "onednn_bfloat16", lambda: onednn)
     dtype = hardware.auto_dtype("cpu")[0]
     assert dtype == (torch.bfloat16 if bfloat16_over_float32 < 1 else torch.float32)  # never slower than float32

@@ -11,8 +11,7 @@ Three questions, each with PyTorch's own kernels as the answer where the hardwar
   route below too.
 - [`native_bfloat16`]: does the device compute bfloat16 natively, so that it is faster than float32 (CUDA with
   bfloat16, CPUs with AMX or AVX-512 BF16)? `dtype="auto"` picks bfloat16 only there.
-- [`prefers_channels_last`]: which weight layout runs a dtype's convolutions fastest: channels-last only for bfloat16
-  on a CPU with AMX tiles ([`cpu_amx`]); on AVX-512 BF16 without AMX (AMD Zen 4 and 5) contiguous is faster.
+- [`prefers_channels_last`]: which weight layout runs a dtype's convolutions fastest.
 
 Where bfloat16 is not native, [`bfloat16_fallbacks`] runs every bfloat16 convolution of a forward pass in float32
 and rounds its output to bfloat16 ([`Float32Convolutions`]): the sums oneDNN's bfloat16 kernels accumulate in float32,
@@ -55,13 +54,6 @@ def cpu_native_bfloat16() -> bool:
 
 
 @functools.cache
-def cpu_amx() -> bool:
-    """The CPU has AMX tiles (Intel Sapphire Rapids and newer), whose bfloat16 kernels oneDNN runs on blocked
-    channels-last data."""
-    return bool(torch.cpu._is_amx_tile_supported())
-
-
-@functools.cache
 def cuda_native_bfloat16() -> bool:
     """The current CUDA device computes bfloat16 natively (Ampere and newer), not by emulation."""
     return torch.cuda.is_available() and torch.cuda.is_bf16_supported(including_emulation=False)
@@ -82,12 +74,12 @@ def onednn_enabled() -> bool:
 
 def prefers_channels_last(device: torch.device | str, dtype: torch.dtype) -> bool:
     """
-    Channels-last convolution weights run faster: bfloat16 on a CPU with AMX (a whole pass about 1.2x faster). On
-    AVX-512 BF16 without AMX (AMD Zen 5) the layout changes around the convolutions cost more than they gain, and
-    contiguous is faster; float32 runs slower channels-last on every CPU measured, and where bfloat16 is not native
-    its convolutions run in float32 ([`bfloat16_fallbacks`]). Measured per machine class in docs/performance.md.
+    Channels-last convolution weights run faster: bfloat16 on a CPU that computes it natively, with AMX (a whole pass
+    about 1.2x faster) and with AVX-512 BF16 alone (AMD Zen 5: 4-9% less CPU time per pass since the GRU's
+    concatenations follow the weights' layout). float32 on CPU runs slower channels-last, and elsewhere bfloat16
+    convolutions run in float32 ([`bfloat16_fallbacks`]); measured per machine class in docs/performance.md.
     """
-    return torch.device(device).type == "cpu" and dtype == torch.bfloat16 and native_bfloat16(device) and cpu_amx()
+    return torch.device(device).type == "cpu" and dtype == torch.bfloat16 and native_bfloat16(device)
 
 
 def is_tracing() -> bool:
@@ -215,7 +207,6 @@ __all__ = [
     "autocast_off",
     "bfloat16_fallbacks",
     "compute_dtype",
-    "cpu_amx",
     "describe_auto_dtype",
     "is_tracing",
     "native_bfloat16",
