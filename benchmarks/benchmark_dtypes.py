@@ -1,9 +1,9 @@
 r"""The dtype table: seconds per pair in float32 and bfloat16 autocast, the speed-up over float32, for the library's
 inference path ("new") against its previous one ("previous": BatchNorms after their convolutions, DINOv2's GELU into
-a new tensor, channels-last bfloat16 wherever bfloat16 is native; `profile_ops.previous_inference_path`), each in
-the layouts asked for, alternating pass by pass in one process so that every variant sees the same load.
+a new tensor, the GRU's concatenations in `torch.cat`'s layout and dtype; `profile_ops.previous_inference_path`),
+each in the layouts asked for, alternating pass by pass in one process so that every variant sees the same load.
 
-Variants are `path:layout`, the layout `fastest` (the path's own rule for the dtype), `contiguous` or
+Variants are `path:layout`, the layout `fastest` (`to_fastest_layout`'s rule for the dtype), `contiguous` or
 `channels-last`. Models are `released` (the released ViT-L sizes, `ViTAStereoConfig()`, random init) or a saved
 model's folder. Per model, size, dtype and variant: min and median seconds over `--repeats` rounds after `--warmup`
 rounds, the speed-up over the same variant's float32 and over the previous path's same dtype, and the max |difference|
@@ -52,7 +52,7 @@ def time_variants(model, pair, dtypes, variants, iterations, repeats, warmup) ->
         for dtype in dtypes:
             for variant in variants:
                 path, layout = variant.split(":")
-                layouts[dtype, variant] = lay_out(model, path, DTYPES[dtype], layout)
+                layouts[dtype, variant] = lay_out(model, layout, DTYPES[dtype])
                 with inference_path(path):
                     start, cpu_start = time.perf_counter(), time.process_time()
                     disparities[dtype, variant] = run_pass(model, pair, DTYPES[dtype], iterations).float()

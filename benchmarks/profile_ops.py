@@ -1,8 +1,8 @@
 """Where a forward pass spends its time, per operator: `torch.profiler`'s self CPU time and call count of the top
 operators, for each dtype (float32, bfloat16 autocast) and weight layout (contiguous, channels-last), for the library
 as it is ("new") and for its previous inference path ("previous": BatchNorms applied after their convolutions, DINOv2's
-GELU into a new tensor, and the previous layout rule, channels-last for bfloat16 wherever bfloat16 is native), side by
-side in one process so that both see the same load.
+GELU into a new tensor, the GRU's concatenations in `torch.cat`'s own layout and dtype), side by side in one process
+so that both see the same load.
 
 Each profiled pass runs in its own `torch.autocast` region after one warm-up pass, as the pipeline runs it (autocast
 casts the float32 weights again in every region). The released ViT-L sizes (`ViTAStereoConfig()`, random init)
@@ -80,18 +80,11 @@ def previous_inference_path() -> Iterator[None]:
         yield
 
 
-def previous_channels_last(dtype: torch.dtype) -> bool:
-    """The previous layout rule: channels-last for bfloat16 wherever the CPU computes bfloat16 natively."""
-    return dtype == torch.bfloat16 and hardware.native_bfloat16("cpu")
-
-
-def lay_out(model: ViTAStereoModel, path: str, dtype: torch.dtype, layout: str) -> str:
-    """Lays out `model`'s convolution weights (`"fastest"`: as `path` chooses for `dtype`); returns the layout."""
+def lay_out(model: ViTAStereoModel, layout: str, dtype: torch.dtype) -> str:
+    """Lays out `model`'s convolution weights (`"fastest"`: as `to_fastest_layout` does for `dtype`, the rule of
+    both paths); returns the layout."""
     if layout == "fastest":
-        channels_last = (
-            previous_channels_last(dtype) if path == "previous" else hardware.prefers_channels_last("cpu", dtype)
-        )
-        layout = "channels-last" if channels_last else "contiguous"
+        layout = "channels-last" if hardware.prefers_channels_last("cpu", dtype) else "contiguous"
     model.to_channels_last(layout == "channels-last")
     return layout
 
@@ -165,7 +158,7 @@ def main() -> None:
     for dtype_name in args.dtypes:
         for layout_choice in args.layouts:
             for path in args.paths:  # the paths alternate within each dtype and layout
-                layout = lay_out(model, path, DTYPES[dtype_name], layout_choice)
+                layout = lay_out(model, layout_choice, DTYPES[dtype_name])
                 with inference_path(path):
                     result = profile_pass(model, pair, DTYPES[dtype_name], args.iterations, args.top)
                 result.update(path=path, dtype=dtype_name, layout=layout, layout_choice=layout_choice)
