@@ -74,9 +74,10 @@ def onednn_enabled() -> bool:
 
 def prefers_channels_last(device: torch.device | str, dtype: torch.dtype) -> bool:
     """
-    Channels-last convolution weights run faster: bfloat16 on a CPU that computes it natively. float32 on CPU runs
-    slower channels-last, and elsewhere bfloat16 convolutions run in float32 ([`bfloat16_fallbacks`]); measured in
-    docs/performance.md.
+    Channels-last convolution weights run faster: bfloat16 on a CPU that computes it natively, with AMX (a whole pass
+    about 1.2x faster) and with AVX-512 BF16 alone (AMD Zen 5: 4-9% less CPU time per pass since the GRU's
+    concatenations follow the weights' layout). float32 on CPU runs slower channels-last, and elsewhere bfloat16
+    convolutions run in float32 ([`bfloat16_fallbacks`]); measured per machine class in docs/performance.md.
     """
     return torch.device(device).type == "cpu" and dtype == torch.bfloat16 and native_bfloat16(device)
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -48,6 +50,64 @@ class Conv3d(nn.Conv3d):
         return torch.mkldnn_convolution(input, weight, bias, self.padding, self.stride, self.dilation, self.groups)
 
 
+def concatenate_for_convolution(
+    tensors: tuple[torch.Tensor, ...] | list[torch.Tensor], weight: torch.Tensor
+) -> torch.Tensor:
+    """
+    `torch.cat(tensors, dim=1)` of (B, C_i, H, W) maps for a 2D convolution with `weight` to read: laid out as the
+    weight is (channels-last or contiguous) and in the dtype the convolution computes in (autocast's, else the
+    promoted dtype of the inputs). `torch.cat` gives a contiguous map when its inputs' layouts differ (a 1-channel
+    disparity, an interpolated state), which a channels-last convolution then converts whole, and a float32 one
+    where a float32 disparity joins bfloat16 features, which autocast then casts back: the same values, converted
+    and cast once here instead, at each GRU step (docs/performance.md, "Where a pass goes, per operator").
+    """
+    if hardware.is_tracing():
+        return torch.cat(tensors, dim=1)
+    first = tensors[0]
+    device_type = first.device.type
+    if torch.amp.is_autocast_available(device_type) and torch.is_autocast_enabled(device_type):
+        dtype = torch.get_autocast_dtype(device_type)
+    else:
+        dtype = functools.reduce(torch.promote_types, (tensor.dtype for tensor in tensors))
+    if not (weight.is_contiguous(memory_format=torch.channels_last) and not weight.is_contiguous()):
+        return torch.cat([tensor.to(dtype) for tensor in tensors], dim=1)
+    batch, _, height, width = first.shape
+    channels = sum(tensor.shape[1] for tensor in tensors)
+    output = torch.empty(
+        (batch, channels, height, width), dtype=dtype, device=first.device, memory_format=torch.channels_last
+    )
+    return torch.cat(tensors, dim=1, out=output)
+
+
+def convolve_and_normalize(conv: nn.Module, norm: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """
+    `norm(conv(x))`. At inference (no gradient) with a BatchNorm in eval mode after an `nn.Conv2d` / `nn.Conv3d`, the
+    norm is folded into the convolution: its weight scaled by `gamma / sqrt(running_var + eps)` per output channel,
+    its bias `beta - running_mean * scale` (plus the scaled conv bias), the same affine map in one pass over the
+    output instead of two (61 BatchNorm calls in a released-size pass; docs/performance.md, "Where a pass goes, per
+    operator"). Training, batch statistics, other norms and transposed convolutions run as they are.
+    """
+    foldable = (
+        isinstance(norm, nn.modules.batchnorm._BatchNorm)
+        and not norm.training
+        and norm.running_var is not None
+        and isinstance(conv, (nn.Conv2d, nn.Conv3d))
+        and not torch.is_grad_enabled()
+    )
+    if not foldable:
+        return norm(conv(x))
+    scale = torch.rsqrt(norm.running_var + norm.eps)
+    if norm.weight is not None:
+        scale = scale * norm.weight
+    shift = -norm.running_mean * scale
+    if norm.bias is not None:
+        shift = shift + norm.bias
+    if conv.bias is not None:
+        shift = shift + conv.bias * scale
+    weight = conv.weight * scale.reshape(-1, *[1] * (conv.weight.dim() - 1))
+    return conv._conv_forward(x, weight, shift)
+
+
 class BasicConv(nn.Module):
     """
     A bias-free (transposed) 2D or 3D convolution, then a norm (BatchNorm, or InstanceNorm with `instance_norm`),
@@ -83,7 +143,7 @@ class BasicConv(nn.Module):
         self.relu = relu
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = self.norm(self.conv(x))
+        x = convolve_and_normalize(self.conv, self.norm, x)
         return F.leaky_relu(x) if self.relu else x
 
 
@@ -143,10 +203,8 @@ class ResidualBlock(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # ReLUs in place and each name rebound as soon as its map is consumed: at full resolution (the context
         # network's first stage) every map held at once is 64 x H x W floats
-        y = self.conv1(x)
-        y = F.relu(self.norm1(y), inplace=True)
-        y = self.conv2(y)
-        y = F.relu(self.norm2(y), inplace=True)
+        y = F.relu(convolve_and_normalize(self.conv1, self.norm1, x), inplace=True)
+        y = F.relu(convolve_and_normalize(self.conv2, self.norm2, y), inplace=True)
         if self.downsample is not None:
-            x = self.downsample(x)
+            x = convolve_and_normalize(*self.downsample, x)
         return F.relu(x + y, inplace=True)
