@@ -8,14 +8,22 @@ import torch
 
 from tests.helpers import random_pair, tiny_backend_model
 from vitas_hf import StereoMatchingPipeline, ViTAStereoImageProcessor
+from vitas_hf.backends.confidence_head import NUM_CONFIDENCE_FEATURES, confidence_features
 from vitas_hf.confidence import CONFIDENCE_PNG_SCALE, check_min_confidence, confidence_mask, save_confidence_png
 
-BACKENDS = ("igev", "gmstereo", "crestereo")
+MODELS = {
+    "igev": ("igev", {}),
+    "igev-learned-head": ("igev", {"igev_confidence_head": True}),
+    "gmstereo": ("gmstereo", {}),
+    "crestereo": ("crestereo", {}),
+}
+"""Each back end's confidence, and IGEV's learned head (random weights: the contract, not the quality)."""
 
 
-@pytest.fixture(scope="module", params=BACKENDS)
+@pytest.fixture(scope="module", params=MODELS.values(), ids=MODELS.keys())
 def backend_model(request):
-    return tiny_backend_model(request.param).eval()
+    backend, overrides = request.param
+    return tiny_backend_model(backend, **overrides).eval()
 
 
 def test_confidence_in_unit_range_and_disparity_unchanged(backend_model):
@@ -37,8 +45,9 @@ def test_confidence_with_auto_iterations(backend_model):
     assert output.confidence.shape == (2, 64, 128)
 
 
-def test_confidence_bfloat16():
-    model = tiny_backend_model("igev").eval().to(torch.bfloat16)
+@pytest.mark.parametrize("learned_head", [False, True])
+def test_confidence_bfloat16(learned_head):
+    model = tiny_backend_model("igev", igev_confidence_head=learned_head).eval().to(torch.bfloat16)
     left, right = random_pair(height=64, width=128)
     with torch.no_grad():
         output = model(left, right, num_iterations=1, output_confidence=True)
@@ -89,3 +98,26 @@ def test_confidence_png_is_8_bit_on_the_documented_scale(tmp_path):
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     assert image.dtype == np.uint8 and image.tolist() == [[0, 128], [255, 64]]
     np.testing.assert_allclose(image / CONFIDENCE_PNG_SCALE, confidence.numpy(), atol=1 / 510)
+
+
+def test_learned_head_is_off_by_default_and_its_weights_are_apart():
+    plain = tiny_backend_model("igev")
+    assert plain.backend.confidence_head is None  # released and converted checkpoints keep their keys
+    with_head = tiny_backend_model("igev", igev_confidence_head=True)
+    extra = set(with_head.state_dict()) - set(plain.state_dict())
+    assert extra and all(key.startswith("backend.confidence_head.") for key in extra)
+
+
+def test_confidence_features_see_a_wrong_disparity():
+    """The head's inputs respond to the final disparity: a match that falls off the image and a warp that does not
+    fit the views."""
+    left, right = random_pair(height=32, width=64)
+    probabilities = torch.softmax(torch.randn(1, 8, 8, 16), dim=1)
+    initial = torch.full((1, 1, 8, 16), 0.75)
+    right_disparity = torch.full((1, 32, 64), 3.0)  # random_pair shifts the right view by 3 px
+    features = confidence_features(probabilities, initial, right_disparity, left, right)
+    wrong = confidence_features(probabilities, initial, right_disparity + 9, left, right)
+    assert features.shape == (1, NUM_CONFIDENCE_FEATURES, 32, 64)
+    residual = NUM_CONFIDENCE_FEATURES - 3  # the photometric residual's channel
+    assert wrong[:, residual, :, 20:].mean() > 2 * features[:, residual, :, 20:].mean()
+    assert (wrong[:, -1, :, :5] < 0).all() and (features[:, -1, :, 5:] > 0).all()  # inside the right view

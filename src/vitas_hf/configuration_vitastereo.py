@@ -83,6 +83,10 @@ class ViTAStereoConfig(PreTrainedConfig):
         igev_num_gru_layers (`int`, *optional*, defaults to 3):
             ConvGRU levels (1/4 only, 1/4 + 1/8, or 1/4 + 1/8 + 1/16); only these levels' context stages, heads and
             GRUs are built.
+        igev_confidence_head (`bool`, *optional*, defaults to `False`):
+            IGEV: the confidence (`output_confidence=True`) comes from a small learned head
+            ([`~vitas_hf.backends.confidence_head.ConfidenceHead`], fitted by `scripts/train_confidence_head.py`)
+            instead of the geometry volume's spread; its weights are then part of the model.
         gmstereo_feature_channels (`int`, *optional*, defaults to 128):
             GMStereo: width the pyramid levels are projected to (1x1 convs) for matching and propagation.
         gmstereo_num_scales (`int`, *optional*, defaults to 2):
@@ -169,6 +173,7 @@ class ViTAStereoConfig(PreTrainedConfig):
     igev_correlation_levels: int = 2
     igev_correlation_radius: int = 4
     igev_num_gru_layers: int = 3
+    igev_confidence_head: bool = False
     gmstereo_feature_channels: int = 128
     gmstereo_num_scales: int = 2
     gmstereo_correlation_radius: int = 4

@@ -13,6 +13,7 @@ from ...configuration_vitastereo import ViTAStereoConfig
 from ...losses import sequence_loss
 from ..base import RefinementStop, StereoBackend, StereoBackendOutput, bytes_per_element, keep, warm_start_at
 from ..confidence import volume_confidence
+from ..confidence_head import ConfidenceHead, confidence_features
 from .blocks import BasicConv, Conv2x, Conv3d, FeatureAtt
 from .context import CONTEXT_CHANNELS, MultiBasicEncoder
 from .cost_volume import (
@@ -107,6 +108,7 @@ class IGEVBackend(StereoBackend):
         self.corr_feature_att = FeatureAtt(VOLUME_CHANNELS, channels_4)
         self.cost_agg = Hourglass(VOLUME_CHANNELS, config.sdm_channels[1:])
         self.classifier = Conv3d(VOLUME_CHANNELS, 1, 3, 1, 1, bias=False)
+        self.confidence_head = ConfidenceHead() if config.igev_confidence_head else None
 
     def refinement_modules(self) -> dict[str, nn.Module]:
         """The modules of the recurrent refinement, by attribute name: the context network and its gate biases, the
@@ -152,7 +154,8 @@ class IGEVBackend(StereoBackend):
         """[`StereoBackend.forward`]; with `output_all`, also the upsampled initial disparity (the geometry volume's
         soft-argmin) and every iteration. A warm start replaces the soft-argmin as the GRUs' first estimate (the
         geometry volume is still built: the iterations look it up). Its `confidence` is the sharpness of the geometry
-        volume's distribution ([`volume_confidence`])."""
+        volume's distribution ([`volume_confidence`]), or with `config.igev_confidence_head` the learned head's
+        probability that the final disparity is right ([`ConfidenceHead`])."""
         # the context network first: its full-resolution stage is the largest working set of the back end, and
         # run here it does not overlap the cost volumes
         context = self.cnet(image_left)
@@ -186,6 +189,7 @@ class IGEVBackend(StereoBackend):
             initial_disparity_upsampled = context_upsample(disparity * 4.0, weights)
         del features_4, features_left_4, left_pyramid, stems_4
 
+        soft_argmin = disparity
         if initial_disparity is not None:
             disparity = warm_start_at(initial_disparity, disparity.shape[-2:])
 
@@ -226,9 +230,15 @@ class IGEVBackend(StereoBackend):
             lookup.select(rows)
             columns = columns[: len(disparity) * height * width]
 
+        confidence = None
+        if output_confidence and self.confidence_head is None:
+            confidence = volume_confidence(probabilities, stop.final.shape[-2:])
+        elif output_confidence:
+            features = confidence_features(probabilities, soft_argmin, stop.final, image_left, image_right)
+            confidence = self.confidence_head(features)
         return StereoBackendOutput(
             predicted_disparity=stop.final,
-            confidence=volume_confidence(probabilities, stop.final.shape[-2:]) if output_confidence else None,
+            confidence=confidence,
             initial_disparity=initial_disparity_upsampled,
             disparity_predictions=tuple(predictions) if output_all else None,
             iterations_used=stop.iterations_used if tolerance is not None else None,
