@@ -5,11 +5,13 @@ How well the model's confidence (`result["confidence"]`) ranks its own errors, o
 sparsification curves (EPE and bad-2 of the pixels kept at each density, the least confident removed first) and
 their areas (AUC), beside the oracle's (pixels removed by their true error) and random removal's (the all-pixel
 value at every density, its expectation); and the left-right check's mask (`lr_check`, a second pass) scored at its
-own density, beside the confidence's best pixels at that density.
+own density, beside the confidence's best pixels at that density. `--motorcycle` scores Motorcycle (full size)
+the same way (never tuned on), and `--timing-repeats N` times the model's pass on it with and without the
+confidence, alternating N times in this process (so both see the same load).
 
     python benchmarks/evaluate_confidence.py --model models/vitastereo-small-synthetic \
         --scenes-per-kind 4 --height 224 --width 512 --max-disparity 112 --threads 2 \
-        --plot outputs/confidence_sparsification.png --output outputs/confidence.json
+        --motorcycle --timing-repeats 5 --plot outputs/confidence_sparsification.png --output outputs/confidence.json
 
 Pixels of every scene are pooled (each with ground truth). Float32, the model's evaluation iterations.
 """
@@ -18,16 +20,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
+from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
 from transformers import pipeline
 
-import vitas_hf  # noqa: F401  (registers the stereo-matching pipeline)
+from vitas_hf import ViTAStereoImageProcessor, ViTAStereoModel  # importing vitas_hf registers the pipeline
 from vitas_hf.confidence import sparsification_auc, sparsification_curve
+from vitas_hf.data.io import read_image, read_pfm
 from vitas_hf.data.synthetic import SCENE_KINDS, render_synthetic_record, synthetic_records
 
+MOTORCYCLE = Path(__file__).resolve().parents[1] / "examples" / "data" / "motorcycle"
 RANKINGS = ("confidence", "oracle", "random")
 COLOURS = {"confidence": (200, 90, 20), "oracle": (40, 160, 40), "random": (60, 60, 200)}  # BGR
 BAD_THRESHOLD = 2.0
@@ -67,42 +73,12 @@ def plot_curves(curves: dict[str, dict[str, list[float]]], path: str, size: tupl
         raise OSError(f"Could not write {path}")
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--model", required=True, help="a model folder (save_pretrained)")
-    parser.add_argument("--scenes-per-kind", type=int, default=4)
-    parser.add_argument("--height", type=int, default=224)
-    parser.add_argument("--width", type=int, default=512)
-    parser.add_argument("--max-disparity", type=float, default=112.0)
-    parser.add_argument("--num-iterations", type=int, help="the model's eval_iterations by default")
-    parser.add_argument("--no-lr-check", action="store_true", help="skip the left-right check's second pass")
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--device", default="cpu", help="the pipeline's device (e.g. cuda:0)")
-    parser.add_argument("--plot", help="write the bad-2 sparsification curves here (PNG)")
-    parser.add_argument("--output", help="write the curves and the table as JSON here")
-    args = parser.parse_args(argv)
-    if args.scenes_per_kind < 1:
-        parser.error("--scenes-per-kind must be at least 1")
-    torch.set_num_threads(args.threads)
-
-    count = args.scenes_per_kind * len(SCENE_KINDS)
-    records = synthetic_records(None, "eval", count, args.height, args.width, args.max_disparity, scene_mix="kinds")
-    stereo = pipeline("stereo-matching", model=args.model, device=args.device)
-    options = {"dtype": "float32", "lr_check": not args.no_lr_check}
-    if args.num_iterations is not None:
-        options["num_iterations"] = args.num_iterations
-    errors, confidences, lr_masks = [], [], []
-    for record in records:
-        scene = render_synthetic_record(record["synthetic_scene"])
-        result = stereo((scene.left, scene.right), **options)
-        target = torch.from_numpy(scene.disparity)
-        known = target > 0
-        errors.append((result["predicted_disparity"] - target).abs()[known])
-        confidences.append(result["confidence"][known])
-        if "valid_mask" in result:
-            lr_masks.append(result["valid_mask"][known])
+def score(
+    errors: list[torch.Tensor], confidences: list[torch.Tensor], lr_masks: list[torch.Tensor]
+) -> tuple[dict, dict]:
+    """The sparsification curves and the table (AUCs; the left-right check's density comparison when `lr_masks`) of
+    pooled per-pixel `errors` and `confidences` (the pixels with ground truth only)."""
     error, confidence = torch.cat(errors), torch.cat(confidences)
-
     curves = {
         "confidence": sparsification_curve(error, confidence, bad_threshold=BAD_THRESHOLD),
         "oracle": sparsification_curve(error, -error, bad_threshold=BAD_THRESHOLD),
@@ -112,7 +88,23 @@ def main(argv: list[str] | None = None) -> None:
         name: {"auc_bad_2": sparsification_auc(curve, "bad"), "auc_epe": sparsification_auc(curve, "epe")}
         for name, curve in curves.items()
     }
-    print(f"{len(records)} scenes, {len(error)} pixels; AUC over densities 0.05-1.0")
+    table["pixels"] = len(error)
+    if lr_masks:
+        kept = torch.cat(lr_masks)
+        top = torch.argsort(confidence, descending=True, stable=True)[: max(1, int(kept.sum()))]
+        table["at_lr_check_density"] = {"density": kept.double().mean().item()} | {
+            name: {
+                "epe": error[pixels].mean().item(),
+                "bad_2": 100 * (error[pixels] > BAD_THRESHOLD).double().mean().item(),
+            }
+            for name, pixels in (("lr_check", kept), ("confidence", top))
+        }
+    return curves, table
+
+
+def print_table(title: str, table: dict) -> None:
+    """Markdown tables of [`score`]'s `table`."""
+    print(f"\n{title}: {table['pixels']} pixels; AUC over densities 0.05-1.0")
     print("| ranking | bad-2 AUC | EPE AUC | bad-2 AUC / oracle's | bad-2 AUC vs random |")
     print("|---|---|---|---|---|")
     for name in RANKINGS:
@@ -120,33 +112,112 @@ def main(argv: list[str] | None = None) -> None:
         ratio = row["auc_bad_2"] / table["oracle"]["auc_bad_2"]
         below = 100 * (1 - row["auc_bad_2"] / table["random"]["auc_bad_2"])
         print(f"| {name} | {row['auc_bad_2']:.2f} | {row['auc_epe']:.3f} | {ratio:.2f}x | {below:.0f}% below |")
-
-    if lr_masks:
-        kept = torch.cat(lr_masks)
-        density = kept.double().mean().item()
-        top = torch.argsort(confidence, descending=True, stable=True)[: max(1, int(kept.sum()))]
-        comparison = {
-            "density": density,
-            "lr_check": {
-                "epe": error[kept].mean().item(),
-                "bad_2": 100 * (error[kept] > BAD_THRESHOLD).double().mean().item(),
-            },
-            "confidence": {
-                "epe": error[top].mean().item(),
-                "bad_2": 100 * (error[top] > BAD_THRESHOLD).double().mean().item(),
-            },
-        }
-        table["at_lr_check_density"] = comparison
-        print(f"\nAt the left-right check's density ({100 * density:.1f}% of pixels kept):")
+    if "at_lr_check_density" in table:
+        comparison = table["at_lr_check_density"]
+        print(f"\nAt the left-right check's density ({100 * comparison['density']:.1f}% of pixels kept):")
         print("| kept by | EPE | bad-2 (%) |\n|---|---|---|")
         for name in ("lr_check", "confidence"):
             print(f"| {name} | {comparison[name]['epe']:.3f} | {comparison[name]['bad_2']:.2f} |")
+
+
+def run_pairs(stereo, pairs, options: dict) -> tuple[list, list, list]:
+    """Per pair (left, right, ground truth with 0 or non-finite where unknown): the errors, confidences and
+    left-right masks of the pixels with ground truth."""
+    errors, confidences, lr_masks = [], [], []
+    for left, right, target in pairs:
+        result = stereo((left, right), **options)
+        target = torch.from_numpy(np.nan_to_num(target, nan=0.0, posinf=0.0))
+        known = target > 0
+        errors.append((result["predicted_disparity"] - target).abs()[known])
+        confidences.append(result["confidence"][known])
+        if "valid_mask" in result:
+            lr_masks.append(result["valid_mask"][known])
+    return errors, confidences, lr_masks
+
+
+def time_confidence(model_path: str, left, right, repeats: int, device: str) -> dict:
+    """The model's forward with and without `output_confidence`, alternated `repeats` times on one pair (after a
+    warm-up of each): the median times and the confidence's extra time as a fraction of a pass."""
+    processor = ViTAStereoImageProcessor.from_pretrained(model_path)
+    model = ViTAStereoModel.from_pretrained(model_path).eval().to(device)
+    inputs = processor(left, right, return_tensors="pt")
+    views = (inputs["pixel_values_left"].to(device), inputs["pixel_values_right"].to(device))
+    times = {False: [], True: []}
+    with torch.no_grad():
+        for repeat in range(repeats + 1):
+            for with_confidence in (False, True):
+                start = time.perf_counter()
+                model(*views, output_confidence=with_confidence)
+                if repeat:  # the first round warms up
+                    times[with_confidence].append(time.perf_counter() - start)
+    plain, with_confidence = (float(np.median(times[flag])) for flag in (False, True))
+    return {
+        "size": list(views[0].shape[-2:]),
+        "pass_s": plain,
+        "with_confidence_s": with_confidence,
+        "extra_fraction": with_confidence / plain - 1,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", required=True, help="a model folder (save_pretrained)")
+    parser.add_argument("--scenes-per-kind", type=int, default=4)
+    parser.add_argument("--height", type=int, default=224)
+    parser.add_argument("--width", type=int, default=512)
+    parser.add_argument("--max-disparity", type=float, default=112.0)
+    parser.add_argument("--num-iterations", type=int, help="the model's eval_iterations by default")
+    parser.add_argument("--no-lr-check", action="store_true", help="skip the left-right check's second pass")
+    parser.add_argument("--motorcycle", action="store_true", help="also score Motorcycle (full size)")
+    parser.add_argument(
+        "--timing-repeats", type=int, default=0, help="also time the confidence on Motorcycle, alternating N times"
+    )
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--device", default="cpu", help="the pipeline's device (e.g. cuda:0)")
+    parser.add_argument("--plot", help="write the synthetic split's bad-2 sparsification curves here (PNG)")
+    parser.add_argument("--output", help="write the curves and the tables as JSON here")
+    args = parser.parse_args(argv)
+    if args.scenes_per_kind < 1:
+        parser.error("--scenes-per-kind must be at least 1")
+    if args.timing_repeats < 0:
+        parser.error("--timing-repeats must be at least 0")
+    torch.set_num_threads(args.threads)
+
+    count = args.scenes_per_kind * len(SCENE_KINDS)
+    records = synthetic_records(None, "eval", count, args.height, args.width, args.max_disparity, scene_mix="kinds")
+    stereo = pipeline("stereo-matching", model=args.model, device=args.device)
+    options = {"dtype": "float32", "lr_check": not args.no_lr_check}
+    if args.num_iterations is not None:
+        options["num_iterations"] = args.num_iterations
+
+    def synthetic_pairs():
+        for record in records:
+            scene = render_synthetic_record(record["synthetic_scene"])
+            yield scene.left, scene.right, scene.disparity
+
+    curves, table = score(*run_pairs(stereo, synthetic_pairs(), options))
+    print_table(f"{len(records)} held-out synthetic scenes", table)
+    results = {"synthetic": {"table": table, "curves": curves}}
+    motorcycle = [read_image(MOTORCYCLE / name) for name in ("im0.png", "im1.png")]
+    if args.motorcycle:
+        ground_truth = read_pfm(MOTORCYCLE / "disp0GT.pfm")
+        motorcycle_curves, motorcycle_table = score(*run_pairs(stereo, [(*motorcycle, ground_truth)], options))
+        print_table("Motorcycle", motorcycle_table)
+        results["motorcycle"] = {"table": motorcycle_table, "curves": motorcycle_curves}
+    if args.timing_repeats:
+        timing = time_confidence(args.model, *motorcycle, args.timing_repeats, args.device)
+        results["timing"] = timing
+        print(
+            f"\nConfidence time on Motorcycle ({timing['size'][0]}x{timing['size'][1]} padded, medians of "
+            f"{args.timing_repeats} alternating runs): pass {timing['pass_s']:.3f} s, with the confidence "
+            f"{timing['with_confidence_s']:.3f} s: +{100 * timing['extra_fraction']:.1f}%"
+        )
 
     if args.plot:
         plot_curves(curves, args.plot)
     if args.output:
         with open(args.output, "w") as file:
-            json.dump({"table": table, "curves": curves}, file, indent=2)
+            json.dump(results, file, indent=2)
 
 
 if __name__ == "__main__":

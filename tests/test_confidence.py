@@ -8,7 +8,7 @@ import torch
 
 from tests.helpers import random_pair, tiny_backend_model
 from vitas_hf import StereoMatchingPipeline, ViTAStereoImageProcessor
-from vitas_hf.backends.confidence_head import NUM_CONFIDENCE_FEATURES, confidence_features
+from vitas_hf.backends.confidence_head import NUM_CONFIDENCE_FEATURES, confidence_features, occlusion_depth
 from vitas_hf.confidence import CONFIDENCE_PNG_SCALE, check_min_confidence, confidence_mask, save_confidence_png
 
 MODELS = {
@@ -115,9 +115,16 @@ def test_confidence_features_see_a_wrong_disparity():
     probabilities = torch.softmax(torch.randn(1, 8, 8, 16), dim=1)
     initial = torch.full((1, 1, 8, 16), 0.75)
     right_disparity = torch.full((1, 32, 64), 3.0)  # random_pair shifts the right view by 3 px
-    features = confidence_features(probabilities, initial, right_disparity, left, right)
-    wrong = confidence_features(probabilities, initial, right_disparity + 9, left, right)
+    matching = (torch.randn(1, 8, 8, 16), torch.randn(1, 8, 8, 16))
+    features = confidence_features(probabilities, initial, right_disparity, left, right, *matching)
+    wrong = confidence_features(probabilities, initial, right_disparity + 9, left, right, *matching)
     assert features.shape == (1, NUM_CONFIDENCE_FEATURES, 32, 64)
-    residual = NUM_CONFIDENCE_FEATURES - 3  # the photometric residual's channel
+    residual, inside = NUM_CONFIDENCE_FEATURES - 4, NUM_CONFIDENCE_FEATURES - 2
     assert wrong[:, residual, :, 20:].mean() > 2 * features[:, residual, :, 20:].mean()
-    assert (wrong[:, -1, :, :5] < 0).all() and (features[:, -1, :, 5:] > 0).all()  # inside the right view
+    assert (wrong[:, inside, :, :5] < 0).all() and (features[:, inside, :, 5:] > 0).all()
+
+
+def test_occlusion_depth_marks_the_background_a_nearer_object_hides():
+    disparity = torch.tensor([[[2.0, 2.0, 2.0, 2.0, 6.0, 6.0, 6.0, 2.0]]])  # matches -2 -1 0 1 | -2 -1 0 | 5
+    expected = torch.tensor([[[0.0, 1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.0]]])  # behind the object's first match, -2
+    assert torch.equal(occlusion_depth(disparity), expected)

@@ -13,14 +13,19 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .gmstereo.matching import matching_confidence
+
 CORRECT_THRESHOLD = 2.0
 """Full-resolution pixels: the head predicts the probability that a pixel's disparity error is below this."""
 
-NUM_CONFIDENCE_FEATURES = 11
+NUM_CONFIDENCE_FEATURES = 14
 """Channels of [`confidence_features`]."""
 
 HEAD_CHANNELS = 16
 """Width of [`ConfidenceHead`]'s hidden convolutions."""
+
+HEAD_DILATIONS = (1, 2, 4, 8, 1)
+"""Dilations of [`ConfidenceHead`]'s 3 x 3 convolutions, one each."""
 
 
 def _nearest_up(maps: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
@@ -48,23 +53,40 @@ def _warp_right(image_right: torch.Tensor, disparity: torch.Tensor) -> tuple[tor
     return warped, columns[:, None]
 
 
+def occlusion_depth(disparity: torch.Tensor) -> torch.Tensor:
+    """
+    (B, H, W) -> (B, H, W): how far, in pixels, each pixel's match `x - d(x)` in the right view lies behind the
+    nearest match of a pixel to its right (`min over x' > x of x' - d(x')`), 0 where none is nearer: the pixels that
+    the final disparity itself says are hidden in the right view (the uniqueness constraint, from one pass).
+    """
+    columns = torch.arange(disparity.shape[-1], device=disparity.device, dtype=torch.float32)
+    matches = columns - disparity.float()
+    nearest_right = torch.flip(torch.cummin(torch.flip(matches, dims=[-1]), dim=-1).values, dims=[-1])
+    beyond = torch.full_like(matches[..., :1], float("inf"))
+    return (matches - torch.cat((nearest_right[..., 1:], beyond), dim=-1)).clamp(min=0)
+
+
 def confidence_features(
     probabilities: torch.Tensor,
     initial_disparity: torch.Tensor,
     disparity: torch.Tensor,
     image_left: torch.Tensor,
     image_right: torch.Tensor,
+    match_left: torch.Tensor,
+    match_right: torch.Tensor,
 ) -> torch.Tensor:
     """
     The [`ConfidenceHead`]'s inputs, per full-resolution pixel, each scaled to about unit range:
 
     - from the geometry volume's distribution over its working-scale cell: its standard deviation, its peak
-      probability, its mass within 1 and within 2 working pixels of the final disparity, and the gap between the
-      final disparity and the distribution's mean in standard deviations;
+      probability, its mass within 1 and within 2 working pixels of the final disparity, the gap between the
+      final disparity and the distribution's mean in standard deviations, and the gap to its most likely disparity;
+    - the matching features' own verdict on the final disparity ([`matching_confidence`]);
     - the gap between the final and the (bilinearly upsampled) initial disparity;
     - the final disparity's roughness (standard deviation over 5 x 5 pixels) and its value over the volume's range;
     - the photometric residual of the right view warped by the final disparity (mean over colours, 3 x 3 average),
-      the left view's texture (its 3 x 3 standard deviation), and how far inside the right view the match falls.
+      the left view's texture (its 3 x 3 standard deviation), how far inside the right view the match falls, and
+      how deep it is hidden there ([`occlusion_depth`]).
 
     Args:
         probabilities: (B, D, h, w), the geometry volume's distribution over disparities `0..D-1` of the working
@@ -72,6 +94,7 @@ def confidence_features(
         initial_disparity: (B, 1, h, w), its soft-argmin, in working-scale pixels.
         disparity: (B, H, W), the final disparity in full-resolution pixels.
         image_left, image_right: (B, 3, H, W), the normalised views.
+        match_left, match_right: (B, C, h, w), the matching features of the two views at the working scale.
 
     Returns:
         (B, [`NUM_CONFIDENCE_FEATURES`], H, W) float32.
@@ -91,7 +114,8 @@ def confidence_features(
     near_2 = (probabilities * (distance <= 2)).sum(1, keepdim=True)
     peak = probabilities.amax(1, keepdim=True)
     offset = (final_working - mean).abs() / (spread + 0.5)
-    volume = torch.cat((torch.log1p(spread), peak, near_1, near_2, torch.log1p(offset)), dim=1)
+    mode = (final_working - probabilities.argmax(1, keepdim=True)).abs()
+    volume = torch.cat((torch.log1p(spread), peak, near_1, near_2, torch.log1p(offset), torch.log1p(mode)), dim=1)
 
     initial = F.interpolate(initial_disparity.float() * scale, size=size, mode="bilinear", align_corners=False)
     warped, inside = _warp_right(image_right, disparity[:, 0])
@@ -99,12 +123,14 @@ def confidence_features(
     texture = _local_std(image_left.float().mean(1, keepdim=True), 3)
     pixel = torch.cat(
         (
+            matching_confidence(match_left.float(), match_right.float(), disparity[:, 0])[:, None],
             torch.log1p((disparity - initial).abs()),
             torch.log1p(_local_std(disparity, 5)),
             disparity / (num_disparities * scale),
             torch.log1p(residual),
             torch.log1p(texture),
             (inside / 16).clamp(-1, 1),
+            torch.log1p(occlusion_depth(disparity[:, 0]))[:, None],
         ),
         dim=1,
     )
@@ -113,22 +139,18 @@ def confidence_features(
 
 class ConfidenceHead(nn.Module):
     """
-    Four convolutions (3 x 3, the second dilated by 2; ReLU between) from [`confidence_features`] to the logit of
-    a pixel's disparity being right within [`CORRECT_THRESHOLD`], at full resolution; `forward` returns its
-    sigmoid, (B, H, W) in [0, 1].
+    3 x 3 convolutions dilated by [`HEAD_DILATIONS`] (ReLU after each; a receptive field of 33 pixels) and a 1 x 1
+    one, from [`confidence_features`] to the logit of a pixel's disparity being right within
+    [`CORRECT_THRESHOLD`], at full resolution; `forward` returns its sigmoid, (B, H, W) in [0, 1].
     """
 
     def __init__(self, channels: int = HEAD_CHANNELS):
         super().__init__()
-        self.layers = nn.Sequential(
-            nn.Conv2d(NUM_CONFIDENCE_FEATURES, channels, 3, padding=1),
-            nn.ReLU(),
-            nn.Conv2d(channels, channels, 3, padding=2, dilation=2),
-            nn.ReLU(),
-            nn.Conv2d(channels, channels, 3, padding=1),
-            nn.ReLU(),
-            nn.Conv2d(channels, 1, 1),
-        )
+        layers, width = [], NUM_CONFIDENCE_FEATURES
+        for dilation in HEAD_DILATIONS:
+            layers += [nn.Conv2d(width, channels, 3, padding=dilation, dilation=dilation), nn.ReLU()]
+            width = channels
+        self.layers = nn.Sequential(*layers, nn.Conv2d(channels, 1, 1))
 
     def logits(self, features: torch.Tensor) -> torch.Tensor:
         """(B, [`NUM_CONFIDENCE_FEATURES`], H, W) -> (B, H, W) float32 logits."""
@@ -140,4 +162,12 @@ class ConfidenceHead(nn.Module):
         return torch.sigmoid(self.logits(features))
 
 
-__all__ = ["CORRECT_THRESHOLD", "ConfidenceHead", "NUM_CONFIDENCE_FEATURES", "confidence_features"]
+__all__ = [
+    "CORRECT_THRESHOLD",
+    "HEAD_CHANNELS",
+    "HEAD_DILATIONS",
+    "NUM_CONFIDENCE_FEATURES",
+    "ConfidenceHead",
+    "confidence_features",
+    "occlusion_depth",
+]

@@ -234,7 +234,9 @@ class IGEVBackend(StereoBackend):
         if output_confidence and self.confidence_head is None:
             confidence = volume_confidence(probabilities, stop.final.shape[-2:])
         elif output_confidence:
-            features = confidence_features(probabilities, soft_argmin, stop.final, image_left, image_right)
+            features = confidence_features(
+                probabilities, soft_argmin, stop.final, image_left, image_right, match_left, match_right
+            )
             confidence = self.confidence_head(features)
         return StereoBackendOutput(
             predicted_disparity=stop.final,
