@@ -10,7 +10,8 @@ weights are added to `model.safetensors` (every other tensor stays as it was) an
     python scripts/train_confidence_head.py --model models/vitastereo-small-synthetic \
         --scenes 40 --height 224 --width 512 --max-disparity 112 --threads 2
 
-A folder that already has a head is refused unless `--overwrite` is given. About 5 minutes on 2 CPU cores.
+A folder that already has a head is refused unless `--overwrite` is given. On a 2-core CPU shared with other work
+(2026-12-24, one thread) recording the 40 scenes took 4.5 minutes and the 600 steps 1.5 to 10 minutes by the load.
 """
 
 from __future__ import annotations
@@ -143,7 +144,6 @@ def main(argv: list[str] | None = None) -> None:
     if json.loads((folder / "config.json").read_text()).get("igev_confidence_head") and not args.overwrite:
         raise SystemExit(f"error: {folder} already has a confidence head; pass --overwrite to replace it")
     torch.set_num_threads(args.threads)
-    torch.manual_seed(args.seed)
 
     model = ViTAStereoModel.from_pretrained(folder, igev_confidence_head=True).eval()
     if model.config.backend != "igev":
@@ -153,6 +153,7 @@ def main(argv: list[str] | None = None) -> None:
         None, "train", args.scenes, args.height, args.width, args.max_disparity, scene_mix="kinds"
     )
     features, errors = record_features(model, processor, records)
+    torch.manual_seed(args.seed)  # the head's weights and windows depend on the seed only
     head = ConfidenceHead()
     loss = fit_head(head, features, errors, args.steps)
     write_head(folder, head)
