@@ -109,17 +109,21 @@ def fit_head(
 
 
 def write_head(folder: Path, head: ConfidenceHead) -> None:
-    """Adds `head`'s weights to `folder/model.safetensors` (in the file's dtype; the other tensors untouched) and sets
-    `igev_confidence_head` in `folder/config.json`."""
+    """Adds `head`'s weights to `folder/model.safetensors` (in the dtype of the file's weights; the other tensors
+    untouched) and sets `igev_confidence_head` in `folder/config.json`."""
     weights = {
         key: value for key, value in load_file(folder / "model.safetensors").items() if not key.startswith(HEAD_PREFIX)
     }
-    dtype = next(iter(weights.values())).dtype
+    dtype = next(value.dtype for value in weights.values() if value.is_floating_point())  # not a BatchNorm count's
     weights |= {HEAD_PREFIX + key: value.detach().to(dtype).contiguous() for key, value in head.state_dict().items()}
+    mode = (folder / "model.safetensors").stat().st_mode
     write_atomically(folder / "model.safetensors", lambda path: save_file(weights, path, metadata={"format": "pt"}))
+    (folder / "model.safetensors").chmod(mode)
     config = json.loads((folder / "config.json").read_text())
     config["igev_confidence_head"] = True
-    write_atomically(folder / "config.json", lambda path: path.write_text(json.dumps(config, indent=2) + "\n"))
+    write_atomically(
+        folder / "config.json", lambda path: path.write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
+    )
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -30,12 +30,13 @@ def test_writes_the_head_into_the_folder_and_keeps_the_rest(tmp_path, capsys):
     assert all(torch.equal(after[key], before[key]) for key in before)
     assert json.loads((folder / "config.json").read_text())["igev_confidence_head"] is True
     model = ViTAStereoModel.from_pretrained(folder).eval()
+    assert after["backend.confidence_head.layers.0.weight"].abs().max() > 0
     assert torch.equal(
         model.backend.confidence_head.layers[0].weight, after["backend.confidence_head.layers.0.weight"]
     )
     with torch.no_grad():
         output = model(*random_pair(), num_iterations=1, output_confidence=True)
-    assert output.confidence.shape == (1, 64, 128)
+    assert output.confidence.shape == (1, 64, 128) and output.confidence.std() > 0  # weights written, not zeroed
 
     with pytest.raises(SystemExit, match="already has a confidence head; pass --overwrite"):
         SCRIPT.main(["--model", str(folder), *ARGUMENTS])
