@@ -60,7 +60,8 @@ class ViTAStereoOutput(ModelOutput):
         confidence (`torch.FloatTensor` of shape `(batch_size, height, width)`, *optional*, returned with
             `output_confidence=True`):
             How much the back end's matching evidence supports `predicted_disparity` at each pixel, in [0, 1]
-            ([`~vitas_hf.backends.confidence`]; docs/inference.md, "Confidence").
+            ([`~vitas_hf.backends.confidence`], or IGEV's learned head [`~vitas_hf.backends.confidence_head`];
+            docs/inference.md, "Confidence").
     """
 
     loss: torch.FloatTensor | None = None

@@ -60,7 +60,8 @@ class StereoMatchingPipeline(Pipeline):
 
     - `"predicted_disparity"`: float32 tensor (H, W), disparity in pixels at the original image size;
     - `"confidence"`: float32 tensor (H, W) in [0, 1] at the same size: how much the model's matching evidence
-      supports each pixel's disparity, from the same pass (see docs/inference.md, "Confidence");
+      supports each pixel's disparity (with a learned head, its estimate of P(error < 2 px)), from the same pass
+      (see docs/inference.md, "Confidence");
     - `"disparity"`: a `PIL.Image` of it, colourised by [`colorize_disparity`];
     - `"depth"`: float32 tensor (H, W) in metres, only when `focal_length` and `baseline` are given (0 where the
       disparity is not positive, and outside `valid_mask` with `lr_check`);
