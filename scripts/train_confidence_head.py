@@ -11,7 +11,8 @@ weights are added to `model.safetensors` (every other tensor stays as it was) an
         --scenes 40 --height 224 --width 512 --max-disparity 112 --threads 2
 
 A folder that already has a head is refused unless `--overwrite` is given. On a 2-core CPU shared with other work
-(2026-12-24, one thread) recording the 40 scenes took 4.5 minutes and the 600 steps 1.5 to 10 minutes by the load.
+(2026-12-24, one thread) recording the 40 scenes took 4.5 minutes and the 1,200 steps 1.5 minutes under a light
+load (600 steps took up to 9 minutes under a heavy one).
 """
 
 from __future__ import annotations
@@ -135,7 +136,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--height", type=int, default=224)
     parser.add_argument("--width", type=int, default=512)
     parser.add_argument("--max-disparity", type=float, default=112.0)
-    parser.add_argument("--steps", type=int, default=600, help="optimiser steps")
+    parser.add_argument("--steps", type=int, default=1200, help="optimiser steps")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--overwrite", action="store_true", help="replace the head the folder already has")
