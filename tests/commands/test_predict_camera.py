@@ -10,6 +10,7 @@ import PIL.Image
 import pytest
 import torch
 
+from tests.helpers import tiny_model
 from tests.helpers.dataset_writers import write_image
 from vitas_hf.camera import read_calibration
 from vitas_hf.cli import main
@@ -29,6 +30,21 @@ def pair(tmp_path) -> tuple[Path, Path]:
     rng = np.random.default_rng(0)
     left = rng.integers(0, 256, (HEIGHT, WIDTH, 3), dtype=np.uint8)
     return write_image(tmp_path / "in" / "a.png", left), write_image(tmp_path / "in" / "b.png", np.roll(left, -3, 1))
+
+
+@pytest.fixture(scope="module")
+def confident_model_dir(tmp_path_factory) -> Path:
+    """The tiny model with its 3D cost aggregation and classifier Kaiming-initialised: with the released
+    initialisation a random model's geometry volume is flat, and so is the confidence read from it."""
+    model = tiny_model(seed=0)
+    torch.manual_seed(0)
+    with torch.no_grad():
+        for layer in (*model.backend.cost_agg.modules(), model.backend.classifier):
+            if isinstance(layer, (torch.nn.Conv3d, torch.nn.ConvTranspose3d)):
+                torch.nn.init.kaiming_normal_(layer.weight, mode="fan_out", nonlinearity="relu")
+    path = tmp_path_factory.mktemp("confident_model")
+    model.save_pretrained(path)
+    return path
 
 
 def middlebury(path: Path, width: int = WIDTH, height: int = HEIGHT) -> Path:
@@ -68,12 +84,14 @@ def test_calibration_lr_check_and_ply(model_dir, pair, tmp_path, capsys):
     assert "refusing to overwrite" in capsys.readouterr().err and (output / "a.ply").read_bytes() == b"mine"
 
 
-def test_confidence_is_saved_and_blanks_depth_points_and_colours_with_the_lr_check(model_dir, pair, tmp_path):
+def test_confidence_is_saved_and_blanks_depth_points_and_colours_with_the_lr_check(
+    confident_model_dir, pair, tmp_path
+):
     """`--save-confidence` writes the 8-bit map (and .npy with --save-npy); `--min-confidence` keeps in depth, the
     PLY and the coloured disparity only the pixels at or above it, and with `--lr-check` only those both keep."""
     calibration = middlebury(tmp_path / "calib.txt")
     flags = ("--left", pair[0], "--right", pair[1], "--calibration", calibration, "--no-pair-check", "--save-npy")
-    assert predict(model_dir, *flags, "--save-confidence", "--output", tmp_path / "first") == 0
+    assert predict(confident_model_dir, *flags, "--save-confidence", "--output", tmp_path / "first") == 0
     confidence = np.load(tmp_path / "first" / "a_confidence.npy")
     picture = np.asarray(PIL.Image.open(tmp_path / "first" / "a_confidence.png"))
     assert picture.dtype == np.uint8 and picture.shape == confidence.shape == (HEIGHT, WIDTH)
@@ -82,7 +100,10 @@ def test_confidence_is_saved_and_blanks_depth_points_and_colours_with_the_lr_che
     for lr_check in ((), ("--lr-check",)):
         output = tmp_path / f"out{len(lr_check)}"
         assert (
-            predict(model_dir, *flags, "--min-confidence", threshold, "--save-ply", *lr_check, "--output", output) == 0
+            predict(
+                confident_model_dir, *flags, "--min-confidence", threshold, "--save-ply", *lr_check, "--output", output
+            )
+            == 0
         )
         kept = confidence >= threshold
         if lr_check:
