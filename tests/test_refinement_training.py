@@ -14,6 +14,7 @@ from tests.helpers.training import FINETUNE, run
 from vitas_hf import ViTAStereoConfig, ViTAStereoImageProcessor, ViTAStereoModel
 from vitas_hf.data.synthetic import render_synthetic_record, synthetic_records
 from vitas_hf.shipped_model import SHIPPED_MODEL
+from vitas_hf.training import at_initial_statistics, batch_norms_of, calibrate_batch_norm
 
 HEIGHT, WIDTH, MAX_DISPARITY = 64, 128, 24
 TRAIN_ITERATIONS = 4
@@ -94,3 +95,46 @@ def test_a_randomly_initialised_model_starts_with_gru_gates_that_can_learn(confi
     left, right = random_pair(height=128, width=256)
     shares = open_update_gates(model, left, right)
     assert shares["gru04"] > 0.25, shares  # the 1/4 GRU, whose state gives the update
+
+
+def test_calibrating_measures_the_statistics_of_that_part_only():
+    model = tiny_model_with_backend_batch_norm()
+    left, right = random_pair(height=64, width=128)
+    before = {name: buffer.clone() for name, buffer in model.named_buffers()}
+    pairs = calibrate_batch_norm(
+        model, model.backend.cnet, iter([{"pixel_values_left": left, "pixel_values_right": right}])
+    )
+    assert pairs == 1 and not model.training
+    context_norms = batch_norms_of(model.backend.cnet)
+    assert context_norms and not any(at_initial_statistics(norm) for norm in context_norms)
+    assert all(norm.momentum == 0.1 for norm in context_norms)  # restored
+    changed = {name for name, buffer in model.named_buffers() if not torch.equal(buffer, before[name])}
+    assert changed and all(name.startswith("backend.cnet.") for name in changed)
+    with pytest.raises(ValueError, match="has no BatchNorm"):
+        calibrate_batch_norm(model, model.backend.update_block, iter([]))
+
+
+def tiny_model_with_backend_batch_norm() -> ViTAStereoModel:
+    torch.manual_seed(0)
+    return ViTAStereoModel(tiny_config()).eval()
+
+
+def test_a_fresh_refinement_keeps_the_initial_estimate_and_trains_alone():
+    model = tiny_model_with_backend_batch_norm()
+    left, right = random_pair(height=64, width=128)
+    with torch.no_grad():
+        before = model(left, right, num_iterations=2, output_disparity_predictions=True)
+    update_weight = model.backend.update_block.gru04.convq.weight.clone()
+    model.backend.reset_refinement()
+    with torch.no_grad():
+        after = model(left, right, num_iterations=2, output_disparity_predictions=True)
+    torch.testing.assert_close(after.initial_disparity, before.initial_disparity, rtol=0, atol=0)
+    assert not torch.equal(model.backend.update_block.gru04.convq.weight, update_weight)
+    assert not torch.equal(after.predicted_disparity, before.predicted_disparity)
+
+    model.freeze_initial_estimate()
+    trainable = {name for name, parameter in model.named_parameters() if parameter.requires_grad}
+    refinement = tuple(f"backend.{name}." for name in model.backend.refinement_modules())
+    assert trainable and all(name.startswith(refinement) for name in trainable)
+    assert any(name.startswith("backend.cnet.") for name in trainable)
+    assert not any(name.startswith(("backbone.", "adapter.", "backend.cost_agg.")) for name in trainable)

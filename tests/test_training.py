@@ -405,3 +405,17 @@ def test_a_bad_positive_flag_is_one_line_before_anything_runs(tmp_path, tiny_mod
         .err.splitlines()[-1]
         .endswith(f"error: argument {flag}: must be a positive number, got {value!r}")
     )
+
+
+def test_train_refinement_only_gives_the_optimiser_the_refinement_alone(tmp_path, tiny_model_dir):
+    script = load_finetune_script()
+    arguments = finetune_args(tmp_path, tiny_model_dir, tmp_path / "out")
+    model, optimizer, _ = script.build_model_and_optimizer(script.parse_args(arguments), max_steps=2)
+    everything = sum(len(group["params"]) for group in optimizer.param_groups)
+    model, optimizer, _ = script.build_model_and_optimizer(
+        script.parse_args([*arguments, "--train_refinement_only"]), max_steps=2
+    )
+    optimised = {id(parameter) for group in optimizer.param_groups for parameter in group["params"]}
+    refinement = {id(p) for module in model.backend.refinement_modules().values() for p in module.parameters()}
+    assert optimised == refinement and len(optimised) < everything
+    assert model.training and not model.backend.cnet.norm1.training  # BatchNorm stays frozen
