@@ -78,9 +78,10 @@ def error_rates(errors: list[torch.Tensor]) -> dict[str, float]:
     }
 
 
-def scenes_of(split: str, count: int, height: int, width: int, max_disparity: float, skip: int = 0) -> list:
-    records = synthetic_records(None, split, skip + count, height, width, max_disparity, scene_mix="kinds")
-    return [render_synthetic_record(record["synthetic_scene"]) for record in records[skip:]]
+def scenes_of(split: str, count: int, height: int, width: int, max_disparity: float) -> list:
+    """The first `count` rendered scenes of `split` of the `kinds` mix."""
+    records = synthetic_records(None, split, count, height, width, max_disparity, scene_mix="kinds")
+    return [render_synthetic_record(record["synthetic_scene"]) for record in records]
 
 
 def as_inputs(processor: ViTAStereoImageProcessor, scene) -> dict[str, torch.Tensor]:
