@@ -126,9 +126,12 @@ def test_a_fresh_refinement_keeps_the_initial_estimate_and_trains_alone():
         before = model(left, right, num_iterations=2, output_disparity_predictions=True)
     update_weight = model.backend.update_block.gru04.convq.weight.clone()
     model.backend.reset_refinement()
+    updates = []
+    model.backend.update_block.disp_head.register_forward_hook(lambda module, inputs, output: updates.append(output))
     with torch.no_grad():
         after = model(left, right, num_iterations=2, output_disparity_predictions=True)
     torch.testing.assert_close(after.initial_disparity, before.initial_disparity, rtol=0, atol=0)
+    assert len(updates) == 2 and all(not update.any() for update in updates)  # starts from the initial estimate
     assert not torch.equal(model.backend.update_block.gru04.convq.weight, update_weight)
     assert not torch.equal(after.predicted_disparity, before.predicted_disparity)
 

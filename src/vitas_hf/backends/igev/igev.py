@@ -141,15 +141,20 @@ class IGEVBackend(StereoBackend):
     def reset_refinement(self) -> None:
         """
         Initialises the [`refinement_modules`] afresh, as the released IGEV-Stereo initialises them
-        ([`initialize_as_released`]), the context network's running statistics back to 0 / 1. For a model whose
-        refinement has to be trained again (docs/training.md, "Does the refinement learn?"); the initial estimate is
-        untouched.
+        ([`initialize_as_released`]), the context network's running statistics back to 0 / 1, except the disparity
+        head's last convolution, which starts at zero: each update then adds nothing until training teaches it to,
+        so the fresh refinement starts from the initial estimate instead of adding random updates to it (a
+        zero-initialised residual branch). For a model whose refinement has to be trained again (docs/training.md,
+        "Does the refinement learn?"); the initial estimate is untouched.
         """
         for name, module in self.refinement_modules().items():
             initialize_as_released(module, kaiming=name in KAIMING_INITIALIZED)
             for norm in module.modules():
                 if isinstance(norm, nn.modules.batchnorm._BatchNorm):
                     norm.reset_parameters()  # weight 1, bias 0, running statistics 0 / 1
+        last = self.update_block.disp_head.conv2
+        nn.init.zeros_(last.weight)
+        nn.init.zeros_(last.bias)
 
     def init_weights_as_released(self) -> None:
         """[`StereoBackend.init_weights_as_released`]: PyTorch's default initialisation for every layer but the
