@@ -37,8 +37,9 @@ import torch
 import torch.nn.functional as F
 
 from vitas_hf import ViTAStereoImageProcessor, ViTAStereoModel
+from vitas_hf.backends.igev.update import recording_open_update_gates
 from vitas_hf.data.synthetic import render_synthetic_record, synthetic_records
-from vitas_hf.losses import robust_error, structure_weights
+from vitas_hf.losses import config_loss_options, sequence_loss_terms
 from vitas_hf.training import at_initial_statistics, batch_norms_of
 
 PARTS = {
@@ -115,48 +116,34 @@ def iteration_errors(model: ViTAStereoModel, scenes: list, num_iterations: int) 
         saturation.append([(torch.tanh(hidden).abs() > 0.99).float().mean().item() for hidden, _ in outputs])
         return outputs
 
-    open_gates = defaultdict(list)  # per GRU: the share of update-gate units in (0.05, 0.95), i.e. not saturated
-    grus = {name: module for name, module in backend.update_block.named_children() if name.startswith("gru")}
-
-    def recording_gru(name, forward):
-        def record(hidden, context, gates, *inputs):
-            z, _ = grus[name].update_and_reset_gates(hidden, context[0], gates, torch.cat(inputs, dim=1))
-            open_gates[name].append(((z > 0.05) & (z < 0.95)).float().mean().item())
-            return forward(hidden, context, gates, *inputs)
-
-        return record
-
     backend.upsample_disparity, backend.cnet.forward = recording_upsample, recording_context
-    for name, gru in grus.items():
-        gru.forward = recording_gru(name, gru.forward)
     errors: dict[tuple, list[torch.Tensor]] = defaultdict(list)
     changes = defaultdict(list)
     try:
-        for scene in scenes:
-            quarter_maps.clear()
-            output = model(
-                **as_inputs(processor, scene), num_iterations=num_iterations, output_disparity_predictions=True
-            )
-            target = torch.from_numpy(scene.disparity)
-            size = target.shape
-            regions = {"all": target > 0, "thin": torch.from_numpy(scene.thin_structure) & (target > 0)}
-            maps = {"initial": cropped(output.initial_disparity[0], size)}
-            for i, prediction in enumerate(output.disparity_predictions):
-                maps[f"update {i + 1}"] = cropped(prediction[0], size)
-                previous = maps["initial"] if i == 0 else maps[f"update {i}"]
-                changes[f"update {i + 1}"].append((maps[f"update {i + 1}"] - previous).abs().mean().item())
-            final_quarter = quarter_maps[-1]
-            bilinear = F.interpolate(final_quarter, scale_factor=4, mode="bilinear", align_corners=False)[0, 0]
-            nearest = F.interpolate(final_quarter, scale_factor=4, mode="nearest")[0, 0]
-            maps["last update, bilinear upsampling"] = cropped(bilinear, size)
-            maps["last update, nearest upsampling"] = cropped(nearest, size)
-            for name, prediction in maps.items():
-                for region, mask in regions.items():
-                    errors[(name, region)].append((prediction - target).abs()[mask])
+        with recording_open_update_gates(backend.update_block) as open_gates:
+            for scene in scenes:
+                quarter_maps.clear()
+                output = model(
+                    **as_inputs(processor, scene), num_iterations=num_iterations, output_disparity_predictions=True
+                )
+                target = torch.from_numpy(scene.disparity)
+                size = target.shape
+                regions = {"all": target > 0, "thin": torch.from_numpy(scene.thin_structure) & (target > 0)}
+                maps = {"initial": cropped(output.initial_disparity[0], size)}
+                for i, prediction in enumerate(output.disparity_predictions):
+                    maps[f"update {i + 1}"] = cropped(prediction[0], size)
+                    previous = maps["initial"] if i == 0 else maps[f"update {i}"]
+                    changes[f"update {i + 1}"].append((maps[f"update {i + 1}"] - previous).abs().mean().item())
+                final_quarter = quarter_maps[-1]
+                bilinear = F.interpolate(final_quarter, scale_factor=4, mode="bilinear", align_corners=False)[0, 0]
+                nearest = F.interpolate(final_quarter, scale_factor=4, mode="nearest")[0, 0]
+                maps["last update, bilinear upsampling"] = cropped(bilinear, size)
+                maps["last update, nearest upsampling"] = cropped(nearest, size)
+                for name, prediction in maps.items():
+                    for region, mask in regions.items():
+                        errors[(name, region)].append((prediction - target).abs()[mask])
     finally:
         del backend.upsample_disparity, backend.cnet.forward  # back to the classes' methods
-        for gru in grus.values():
-            del gru.forward
 
     return {
         "errors": {f"{name} / {region}": error_rates(maps) for (name, region), maps in errors.items()},
@@ -173,24 +160,18 @@ def batch_norm_statistics(model: ViTAStereoModel) -> dict:
 
 
 def loss_terms(model: ViTAStereoModel, output, labels: torch.Tensor) -> dict[str, torch.Tensor]:
-    """The terms of the released sequence loss (with the config's structure weights and robust scale) one by one:
-    the initial estimate's smooth-L1 and each update's weighted L1; their sum is `vitas_hf.losses.sequence_loss`."""
+    """The terms of the model's sequence loss one by one, by name: the initial estimate's, then each update's."""
     config = model.config
-    valid = (labels > 0) & (labels < config.max_disparity)
-    weights = structure_weights(labels, config.loss_edge_weight, config.loss_thin_weight)
-    weights = valid.float() if weights is None else weights * valid
-    target = torch.where(valid, labels, torch.zeros_like(labels))
-
-    def mean(error: torch.Tensor) -> torch.Tensor:
-        return (robust_error(error * valid, config.loss_robust_scale) * weights).sum() / weights.sum()
-
-    predictions = output.disparity_predictions
-    n = len(predictions)
-    decay = config.loss_gamma ** (15 / (n - 1)) if n > 1 else 1.0
-    terms = {"initial estimate": mean(F.smooth_l1_loss(output.initial_disparity, target, reduction="none"))}
-    for i, prediction in enumerate(predictions):
-        terms[f"update {i + 1}"] = decay ** (n - i - 1) * mean((prediction - target).abs())
-    return terms
+    terms = sequence_loss_terms(
+        output.initial_disparity,
+        output.disparity_predictions,
+        labels,
+        max_disparity=config.max_disparity,
+        gamma=config.loss_gamma,
+        **config_loss_options(config),
+    )
+    names = ["initial estimate"] + [f"update {i + 1}" for i in range(len(terms) - 1)]
+    return dict(zip(names, terms, strict=True))
 
 
 def gradient_norms(model: ViTAStereoModel, scenes: list, crop_size: tuple[int, int]) -> dict:

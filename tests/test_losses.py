@@ -8,7 +8,14 @@ import math
 import pytest
 import torch
 
-from vitas_hf.losses import flow_sequence_loss, robust_error, sequence_loss, smooth_l1_sequence_loss, structure_weights
+from vitas_hf.losses import (
+    flow_sequence_loss,
+    robust_error,
+    sequence_loss,
+    sequence_loss_terms,
+    smooth_l1_sequence_loss,
+    structure_weights,
+)
 
 from .helpers import tiny_backend_model
 
@@ -146,3 +153,19 @@ def test_the_robust_scale_shifts_the_pull_from_gross_errors_to_near_misses():
         sequence_loss(target, [prediction], target, robust_scale=scale).backward()
         near, gross = prediction.grad[0, :, :20].mean(), prediction.grad[0, :, 20:].mean()
         assert (near / gross).item() == pytest.approx(ratio, rel=1e-9), scale
+
+
+def test_the_sequence_loss_is_its_terms_added_in_order():
+    torch.manual_seed(0)
+    target = torch.rand(2, 12, 20) * 30
+    initial = target + torch.randn_like(target) * 4
+    predictions = [target + torch.randn_like(target) * (3 - i) for i in range(3)]
+    options = {"edge_weight": 2.0, "thin_weight": 5.0, "robust_scale": 2.0}
+    terms = sequence_loss_terms(initial, predictions, target, **options)
+    assert len(terms) == 4
+    assert torch.equal(sum(terms[1:], terms[0]), sequence_loss(initial, predictions, target, **options))
+    # the last update weighs 1, the first gamma ** 15 (the released weights, whatever the count)
+    last_alone = sequence_loss_terms(initial, [predictions[-1]], target, **options)[1]
+    torch.testing.assert_close(terms[-1], last_alone)
+    first_weight = terms[1] / sequence_loss_terms(initial, [predictions[0]], target, **options)[1]
+    torch.testing.assert_close(first_weight, torch.tensor(0.9**15))

@@ -12,6 +12,7 @@ import torch
 from tests.helpers import random_pair, tiny_config
 from tests.helpers.training import FINETUNE, run
 from vitas_hf import ViTAStereoConfig, ViTAStereoImageProcessor, ViTAStereoModel
+from vitas_hf.backends.igev.update import recording_open_update_gates
 from vitas_hf.data.synthetic import render_synthetic_record, synthetic_records
 from vitas_hf.shipped_model import SHIPPED_MODEL
 from vitas_hf.training import at_initial_statistics, batch_norms_of, calibrate_batch_norm
@@ -66,19 +67,8 @@ def test_a_short_run_from_random_weights_teaches_the_updates_to_refine(tmp_path)
 
 
 def open_update_gates(model: ViTAStereoModel, left: torch.Tensor, right: torch.Tensor) -> dict[str, float]:
-    """Per ConvGRU of the IGEV update block, the share of update-gate units in (0.05, 0.95) over one pass: the units
-    through which a gradient can still teach the gate."""
-    shares: dict[str, list[float]] = {}
-    grus = {name: gru for name, gru in model.backend.update_block.named_children() if name.startswith("gru")}
-    for name, gru in grus.items():
-
-        def record(hidden, context, gates, *inputs, name=name, gru=gru, forward=gru.forward):
-            z, _ = gru.update_and_reset_gates(hidden, context[0], gates, torch.cat(inputs, dim=1))
-            shares.setdefault(name, []).append(((z > 0.05) & (z < 0.95)).float().mean().item())
-            return forward(hidden, context, gates, *inputs)
-
-        gru.forward = record
-    with torch.no_grad():
+    """Per ConvGRU of the IGEV update block, the mean share of update-gate units in (0.05, 0.95) over one pass."""
+    with recording_open_update_gates(model.backend.update_block) as shares, torch.no_grad():
         model(left, right, num_iterations=2)
     return {name: sum(values) / len(values) for name, values in shares.items()}
 

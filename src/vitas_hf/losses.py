@@ -98,6 +98,35 @@ def _masked_target_and_mean(
     return target, masked_mean
 
 
+def sequence_loss_terms(
+    initial_disparity: torch.Tensor,
+    disparity_predictions: Sequence[torch.Tensor],
+    target: torch.Tensor,
+    max_disparity: float = 192,
+    gamma: float = 0.9,
+    valid_mask: torch.Tensor | None = None,
+    edge_weight: float = 1.0,
+    thin_weight: float = 1.0,
+    robust_scale: float | None = None,
+) -> list[torch.Tensor]:
+    """
+    The terms of [`sequence_loss`], one scalar each, in its order: the initial disparity's smooth-L1 mean, then each
+    iteration's weighted L1 mean. Their sum, first to last, is the loss; apart, they show what each iteration is
+    taught (`benchmarks/diagnose_refinement.py`). Arguments as [`sequence_loss`]'s.
+    """
+    _check_label_shape(initial_disparity, target)
+    if len(disparity_predictions) == 0:
+        raise ValueError("sequence_loss needs at least one disparity prediction")
+    weights = structure_weights(target, edge_weight, thin_weight)
+    target, masked_mean = _masked_target_and_mean(target, max_disparity, valid_mask, weights, robust_scale)
+    terms = [masked_mean(F.smooth_l1_loss(initial_disparity, target, reduction="none"))]
+    n = len(disparity_predictions)
+    decay = gamma ** (15 / (n - 1)) if n > 1 else 1.0
+    for i, prediction in enumerate(disparity_predictions):
+        terms.append(decay ** (n - i - 1) * masked_mean((prediction - target).abs()))
+    return terms
+
+
 def sequence_loss(
     initial_disparity: torch.Tensor,
     disparity_predictions: Sequence[torch.Tensor],
@@ -131,17 +160,11 @@ def sequence_loss(
         from, and a loss of 0 would pass for a perfect prediction. Leave those samples out (as
         `vitas_hf.training.GuardedOptimizationStep` does) or skip non-finite losses.
     """
-    _check_label_shape(initial_disparity, target)
-    if len(disparity_predictions) == 0:
-        raise ValueError("sequence_loss needs at least one disparity prediction")
-    weights = structure_weights(target, edge_weight, thin_weight)
-    target, masked_mean = _masked_target_and_mean(target, max_disparity, valid_mask, weights, robust_scale)
-    loss = masked_mean(F.smooth_l1_loss(initial_disparity, target, reduction="none"))
-    n = len(disparity_predictions)
-    decay = gamma ** (15 / (n - 1)) if n > 1 else 1.0
-    for i, prediction in enumerate(disparity_predictions):
-        loss = loss + decay ** (n - i - 1) * masked_mean((prediction - target).abs())
-    return loss
+    terms = sequence_loss_terms(
+        initial_disparity, disparity_predictions, target, max_disparity, gamma, valid_mask, edge_weight, thin_weight,
+        robust_scale,
+    )
+    return sum(terms[1:], terms[0])
 
 
 def smooth_l1_sequence_loss(
@@ -236,6 +259,7 @@ __all__ = [
     "flow_sequence_loss",
     "robust_error",
     "sequence_loss",
+    "sequence_loss_terms",
     "smooth_l1_sequence_loss",
     "structure_weights",
 ]

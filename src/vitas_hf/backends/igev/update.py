@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -159,3 +162,29 @@ class BasicMultiUpdateBlock(nn.Module):
         coarser = (interp(hidden[1], hidden[0]),) if self.num_levels > 1 else ()
         hidden[0] = self.gru04(hidden[0], context[0], gates[0], motion, *coarser)
         return hidden, self.disp_head(hidden[0])
+
+
+@contextmanager
+def recording_open_update_gates(
+    update_block: BasicMultiUpdateBlock, low: float = 0.05, high: float = 0.95
+) -> Iterator[dict[str, list[float]]]:
+    """
+    While open, records for every call of each ConvGRU of `update_block` the share of its update-gate units z in
+    (`low`, `high`): the units not saturated, through which a gradient can still teach the gate (docs/training.md,
+    "Does the refinement learn?"). Yields {GRU name ("gru04", ...): [share per call]}, filled as passes run.
+    """
+    shares: dict[str, list[float]] = {}
+    grus = {name: module for name, module in update_block.named_children() if isinstance(module, ConvGRU)}
+    for name, gru in grus.items():
+
+        def record(*args, name=name, compute=gru.update_and_reset_gates):
+            z, r = compute(*args)
+            shares.setdefault(name, []).append(((z > low) & (z < high)).float().mean().item())
+            return z, r
+
+        gru.update_and_reset_gates = record
+    try:
+        yield shares
+    finally:
+        for gru in grus.values():
+            del gru.update_and_reset_gates  # back to the class's method
