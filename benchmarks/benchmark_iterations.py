@@ -6,7 +6,7 @@ save, on held-out synthetic scenes with exact ground truth from the library's ow
     python benchmarks/benchmark_iterations.py --model models/vitastereo-small-synthetic \
         --scenes-per-kind 4 --height 224 --width 512 --max-disparity 112 --output outputs/iterations
 
-Four parts, each printed as a Markdown table and written to `--output` (`results.json`, `results.md`, `tradeoff.png`):
+Five parts, each printed as a Markdown table and written to `--output` (`results.json`, `results.md`, `tradeoff.png`):
 
 1. **Fixed counts and auto**: on the `kinds` evaluation split (`synthetic_records(scene_mix="kinds")`, the scenes
    `benchmarks/evaluate_synthetic_kinds.py` scores), the model through the `stereo-matching` pipeline, batch 1,
@@ -27,6 +27,10 @@ Four parts, each printed as a Markdown table and written to `--output` (`results
    ground truth did not change.
 4. **Scene cuts**: each warm frame's `first_update` against the first frame after a cut (the moving sequence after
    the static one), the numbers the guard's threshold `vitas_hf.warm_start.DEFAULT_SCENE_CUT` was chosen from.
+5. **Coarse to fine** (`--parts coarse`, not run by default: minutes per pass): `--large-scenes` held-out scenes at
+   `--large-size`, the fixed default and `auto` from a cold start against both started from a pass at
+   `--coarse-scale` (the pipeline's `coarse_to_fine`; its seconds include the coarse pass, its iterations are the
+   full-size pass's).
 
 Iteration counts and errors do not depend on the machine; the seconds do: run it on an otherwise quiet machine and
 give its processor with the numbers (docs/performance.md).
@@ -86,10 +90,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--parts",
         nargs="+",
-        choices=("synthetic", "statistics", "video"),
+        choices=("synthetic", "statistics", "video", "coarse"),
         default=["synthetic", "statistics", "video"],
-        help="which parts to run (statistics: the stop statistics compared; video: parts 3 and 4)",
+        help="which parts to run (statistics: the stop statistics compared; video: parts 3 and 4; coarse: part 5)",
     )
+    parser.add_argument(
+        "--large-size", type=int, nargs=2, default=[1024, 1536], metavar=("H", "W"), help="part 5's scene size"
+    )
+    parser.add_argument("--large-scenes", type=int, default=2, help="part 5's held-out scenes")
+    parser.add_argument("--large-max-disparity", type=float, default=160.0, help="part 5's largest disparity")
+    parser.add_argument("--coarse-scale", type=float, default=0.5, help="part 5's coarse pass scale")
     parser.add_argument("--frames", type=int, default=12, help="frames per video sequence (0: no video part)")
     parser.add_argument("--repeats", type=int, default=1, help="timed passes per pair (the minimum counts)")
     parser.add_argument("--threads", type=int, default=2)
@@ -130,18 +140,44 @@ def fixed_and_auto(stereo: StereoMatchingPipeline, scenes, args) -> list[dict]:
         )
         for tolerance in args.tolerances
     ]
+    return scored_settings(stereo, scenes, settings, args.repeats)
+
+
+def coarse_to_fine(stereo: StereoMatchingPipeline, args) -> list[dict]:
+    """Part 5: at `--large-size`, the fixed default and `auto` from a cold start against both warm-started from a
+    pass at `--coarse-scale` (the pipeline's `coarse_to_fine`, whose seconds include the coarse pass)."""
+    height, width = args.large_size
+    records = synthetic_records(
+        None, "eval", args.large_scenes, height, width, args.large_max_disparity, scene_mix="kinds"
+    )
+    scenes = [render_synthetic_record(record["synthetic_scene"]) for record in records]
+    auto = {"num_iterations": "auto", "max_iterations": args.max_iterations}
+    scale = {"coarse_to_fine": args.coarse_scale}
+    settings = [
+        ("fixed default", {}),
+        (f"auto {DEFAULT_TOLERANCE:g} px", auto),
+        (f"coarse {args.coarse_scale:g}, then fixed default", scale),
+        (f"coarse {args.coarse_scale:g}, then auto {DEFAULT_TOLERANCE:g} px", scale | auto),
+    ]
+    print(f"{len(scenes)} held-out scenes, {height}x{width} (coarse to fine)", flush=True)
+    return scored_settings(stereo, scenes, settings, args.repeats)
+
+
+def scored_settings(stereo: StereoMatchingPipeline, scenes, settings: list[tuple[str, dict]], repeats: int) -> list:
+    """One row per (name, pipeline options) setting: the scenes' mean EPE, bad-2, iterations and seconds."""
     stereo(scenes[0].left, scenes[0].right)  # warm-up
     rows = []
     for name, options in settings:
         epe, bad, iterations, seconds = [], [], [], []
         for scene in scenes:
             result, elapsed = timed(
-                lambda scene=scene, options=options: stereo((scene.left, scene.right), **options), args.repeats
+                lambda scene=scene, options=options: stereo((scene.left, scene.right), **options), repeats
             )
             scene_epe, scene_bad = scores(result["predicted_disparity"], scene.disparity)
             epe.append(scene_epe)
             bad.append(scene_bad)
-            iterations.append(result.get("iterations_used", options.get("num_iterations")))
+            default = stereo.model.config.eval_iterations
+            iterations.append(result.get("iterations_used", options.get("num_iterations", default)))
             seconds.append(elapsed)
         rows.append(
             {
@@ -327,12 +363,16 @@ def plot(rows: list[dict], path: Path) -> None:
 
 
 def markdown(results: dict) -> str:
-    lines = ["| setting | EPE (px) | bad-2 (%) | mean iterations | s / pair |", "|---|---|---|---|---|"]
-    for row in results.get("synthetic", []):
-        lines.append(
-            f"| {row['setting']} | {row['epe']:.3f} | {row['bad_2']:.2f} | {row['iterations']:.2f} | "
-            f"{row['seconds']:.3f} |"
-        )
+    lines = []
+    for part in ("synthetic", "coarse_to_fine"):
+        if part not in results:
+            continue
+        lines += ["", "| setting | EPE (px) | bad-2 (%) | mean iterations | s / pair |", "|---|---|---|---|---|"]
+        for row in results[part]:
+            lines.append(
+                f"| {row['setting']} | {row['epe']:.3f} | {row['bad_2']:.2f} | {row['iterations']:.2f} | "
+                f"{row['seconds']:.3f} |"
+            )
     if "statistics" in results:
         lines += ["", "| statistic | spend | mean iterations | mean EPE excess | max EPE excess | threshold |"]
         lines.append("|---|---|---|---|---|---|")
@@ -359,7 +399,7 @@ def markdown(results: dict) -> str:
             f"first_update of warm frames: median {np.median(warm):.3f} px, max {warm.max():.3f} px; "
             f"after the scene cut: {', '.join(f'{value:.3f}' for value in updates['cut'])} px",
         ]
-    return "\n".join(lines)
+    return "\n".join(lines).strip()
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -383,6 +423,8 @@ def main(argv: list[str] | None = None) -> None:
         results["video"], results["first_updates"] = video(
             stereo, render_sequences(args), args.max_iterations, DEFAULT_TOLERANCE
         )
+    if "coarse" in args.parts:
+        results["coarse_to_fine"] = coarse_to_fine(stereo, args)
     table = markdown(results)
     print(table)
     if args.output:

@@ -175,6 +175,28 @@ def test_pipeline_takes_auto_and_a_warm_start_at_the_original_size(model):
         stereo([(left, right)] * 2, initial_disparity=[previous])
 
 
+def test_coarse_to_fine_warm_starts_the_full_size_pass_from_the_coarse_answer(model):
+    stereo = StereoMatchingPipeline(model=model, dtype="float32")
+    left, right = _images(2, height=96, width=160)
+    coarse = stereo((left, right), resize_scale=0.5)["predicted_disparity"]
+    expected = stereo((left, right), initial_disparity=coarse, num_iterations="auto", max_iterations=2)
+    result = stereo((left, right), coarse_to_fine=0.5, num_iterations="auto", max_iterations=2)
+    assert result["predicted_disparity"].shape == (96, 160)
+    assert torch.equal(result["predicted_disparity"], expected["predicted_disparity"])
+    assert result["iterations_used"] == expected["iterations_used"]
+    batch = stereo([(left, right), _images(3, height=64, width=128)], coarse_to_fine=0.5, batch_size=2)
+    assert [tuple(result["predicted_disparity"].shape) for result in batch] == [(96, 160), (64, 128)]
+    assert all("first_update" in result for result in batch)  # both warm-started
+    for options, message in (
+        ({"coarse_to_fine": 1.0}, "coarse_to_fine must be a scale between 0 and 1"),
+        ({"coarse_to_fine": 0.5, "initial_disparity": coarse}, "coarse_to_fine and initial_disparity"),
+        ({"coarse_to_fine": 0.5, "lr_check": True}, "coarse_to_fine and lr_check"),
+        ({"coarse_to_fine": 0.5, "max_size": 64}, "coarse_to_fine does not go with max_size"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            stereo((left, right), **options)
+
+
 def test_video_warm_start_falls_back_to_a_cold_start_on_a_scene_cut(model):
     stereo = StereoMatchingPipeline(model=model, dtype="float32")
     frame, cut = _images(0), _images(1)

@@ -82,6 +82,9 @@ class StereoMatchingPipeline(Pipeline):
             ([`~vitas_hf.warm_start.VideoWarmStart`] adds a scene-cut guard); not with `lr_check`.
         resize_scale (`float`) or max_size (`int`): resize pairs before the model; disparity is brought back to the
             original size and scale.
+        coarse_to_fine (`float` in (0, 1), per call): predict each pair at this scale first, then warm-start the
+            original-size pass from that answer (as `initial_disparity`; not with it, `resize_scale`, `max_size` or
+            `lr_check`); the result is the original-size pass's. See docs/inference.md for when it pays.
         dtype (`"auto"`, `"float32"`, `"bfloat16"`, `"float16"` or `torch.dtype`): autocast the forward pass to this
             dtype. `"auto"` (the default) is bfloat16 where the device computes it natively (CUDA with bfloat16, CPUs
             with AMX or AVX-512 BF16) and float32 elsewhere ([`vitas_hf.hardware.auto_dtype`]); bfloat16 asked for
@@ -192,12 +195,15 @@ class StereoMatchingPipeline(Pipeline):
         """
         pairs, is_single_pair = self._as_pairs(inputs, right_images)
         initial_disparity = kwargs.pop("initial_disparity", None)
+        coarse_scale = kwargs.pop("coarse_to_fine", None)
+        if coarse_scale is not None:
+            initial_disparity = self._coarse_pass(pairs, coarse_scale, initial_disparity, batch_size, kwargs)
+            initial_disparity = initial_disparity[0] if is_single_pair else initial_disparity
         if initial_disparity is not None:
             initial_disparity = [initial_disparity] if is_single_pair else list(initial_disparity)
             if len(initial_disparity) != len(pairs):
                 raise ValueError(f"Got {len(initial_disparity)} initial_disparity maps for {len(pairs)} pairs")
-            lr_check = kwargs.get("lr_check")
-            if self._preprocess_params.get("with_flipped") if lr_check is None else lr_check is not False:
+            if self._checks_left_right(kwargs):
                 raise ValueError("initial_disparity and lr_check do not go together: a warm start has no right view")
         batch_size = batch_size or self._batch_size or 1
         batches = [
@@ -211,6 +217,28 @@ class StereoMatchingPipeline(Pipeline):
         ]
         results = [result for batch in super().__call__(batches, batch_size=1, **kwargs) for result in batch]
         return results[0] if is_single_pair else results
+
+    def _coarse_pass(
+        self, pairs: list, scale: float, initial_disparity: Any, batch_size: int | None, options: dict[str, Any]
+    ) -> list[torch.Tensor]:
+        """The `predicted_disparity` of each pair at `scale` of its size (brought back to the original size), which
+        `coarse_to_fine` warm-starts the full-size pass from; refuses the options it does not go with."""
+        if isinstance(scale, bool) or not isinstance(scale, int | float) or not 0 < scale < 1:
+            raise ValueError(f"coarse_to_fine must be a scale between 0 and 1 (e.g. 0.5), got {scale!r}")
+        if initial_disparity is not None:
+            raise ValueError("coarse_to_fine and initial_disparity do not go together: the coarse pass is the start")
+        if self._checks_left_right(options):
+            raise ValueError("coarse_to_fine and lr_check do not go together: the fine pass has no right view")
+        for name in ("resize_scale", "max_size"):
+            if options.get(name, self._preprocess_params.get(name)) is not None:
+                raise ValueError(f"coarse_to_fine does not go with {name}: the fine pass runs at the original size")
+        coarse = self(pairs, batch_size=batch_size, resize_scale=scale, **options)
+        return [result["predicted_disparity"] for result in coarse]
+
+    def _checks_left_right(self, options: dict[str, Any]) -> bool:
+        """Whether a call with `options` runs the left-right check (per call, or set at construction)."""
+        lr_check = options.get("lr_check")
+        return bool(self._preprocess_params.get("with_flipped")) if lr_check is None else lr_check is not False
 
     @staticmethod
     def _as_pairs(inputs: Any, right_images: Any) -> tuple[list[tuple[ImageSource, ImageSource]], bool]:

@@ -52,6 +52,8 @@ class PredictOptions:
             ([`~vitas_hf.warm_start.VideoWarmStart`]), frames one at a time.
         scene_cut: with `warm_start`, the first update (pixels) above which a frame is predicted again cold.
         max_size, resize_scale: shrink pairs whose longer side is larger / resize pairs by this factor.
+        coarse_to_fine: predict each pair at this scale first and warm-start the full-size pass from it (the
+            pipeline's `coarse_to_fine`).
         focal_length, baseline: the camera (pixels, metres) for depth, or None.
         max_disparity: the top of the colour scale (None: the 99th percentile).
         memory_limit: GiB a forward pass may need (None: the memory available at that time).
@@ -66,6 +68,7 @@ class PredictOptions:
     scene_cut: float = DEFAULT_SCENE_CUT
     max_size: int | None = None
     resize_scale: float | None = None
+    coarse_to_fine: float | None = None
     focal_length: float | None = None
     baseline: float | None = None
     max_disparity: float | None = None
@@ -81,6 +84,7 @@ class PredictOptions:
             "tolerance",
             "max_size",
             "resize_scale",
+            "coarse_to_fine",
             "focal_length",
             "baseline",
             "max_disparity",

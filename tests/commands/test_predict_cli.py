@@ -54,6 +54,16 @@ def test_single_pair_writes_all_formats_at_the_input_size(model, model_dir, pair
     assert read_image(output / "scene_L_color.png").shape == (HEIGHT, WIDTH, 3)
 
 
+def test_coarse_to_fine_writes_the_pipelines_coarse_to_fine_answer(model, model_dir, pair, tmp_path):
+    output = tmp_path / "out"
+    flags = ("--left", pair[0], "--right", pair[1], "--output", output, "--coarse-to-fine", "0.5")
+    assert predict(model_dir, *flags, "--num-iterations", "2") == 0
+    stereo = StereoMatchingPipeline(model=model, device="cpu")
+    expected = stereo(pair, coarse_to_fine=0.5, num_iterations=2)["predicted_disparity"].numpy()
+    np.testing.assert_array_equal(read_pfm(output / "scene_L_disp.pfm"), expected)
+    assert not np.array_equal(expected, stereo(pair, num_iterations=2)["predicted_disparity"].numpy())
+
+
 def test_depth_is_written_with_focal_length_and_baseline(model_dir, pair, tmp_path):
     output = tmp_path / "out"
     flags = ("--left", pair[0], "--right", pair[1], "--output", output, "--focal-length", 200, "--baseline", 0.5)
@@ -188,6 +198,15 @@ def test_globs_with_repeated_file_names_get_distinct_names(model_dir, tmp_path):
         (
             ("--left", "{left}", "--right", "{right}", "--num-iterations", "auto", "--tolerance", "0"),
             "--tolerance: must be positive",
+        ),
+        (("--left", "{left}", "--right", "{right}", "--coarse-to-fine", "1.5"), "--coarse-to-fine must be a scale below 1"),
+        (
+            ("--left", "{left}", "--right", "{right}", "--coarse-to-fine", "0.5", "--lr-check", "1"),
+            "--coarse-to-fine does not go with --lr-check",
+        ),
+        (
+            ("--left", "{left}", "--right", "{right}", "--coarse-to-fine", "0.5", "--max-size", "640"),
+            "argument --max-size: not allowed with argument --coarse-to-fine",
         ),
     ],
 )

@@ -100,6 +100,13 @@ def predict_command_parser(subparsers: argparse._SubParsersAction) -> argparse.A
     resize = parser.add_mutually_exclusive_group()
     resize.add_argument("--max-size", type=positive_int, help="shrink pairs whose longer side is larger than this")
     resize.add_argument("--resize-scale", type=positive_float, help="resize pairs by this factor before the model")
+    resize.add_argument(
+        "--coarse-to-fine",
+        type=positive_float,
+        metavar="SCALE",
+        help="predict each pair at SCALE (in (0, 1), e.g. 0.5) first, then start the full-size refinement from that "
+        "answer; best with --num-iterations auto (docs/inference.md)",
+    )
     parser.add_argument("--device", help="torch device, e.g. cpu or cuda:0 (default: the first GPU, else CPU)")
     add_dtype_argument(
         parser,
@@ -247,6 +254,12 @@ def predict_options(args: argparse.Namespace) -> PredictOptions:
         raise UsageError("--scene-cut goes with --warm-start")
     if args.warm_start and args.lr_check is not None:
         raise UsageError("--warm-start does not go with --lr-check (it has no right-view disparity to start from)")
+    if args.coarse_to_fine is not None:
+        if not args.coarse_to_fine < 1:
+            raise UsageError(f"--coarse-to-fine must be a scale below 1 (e.g. 0.5), got {args.coarse_to_fine:g}")
+        for flag, given in (("--warm-start", args.warm_start), ("--lr-check", args.lr_check is not None)):
+            if given:
+                raise UsageError(f"--coarse-to-fine does not go with {flag} (each sets where the refinement starts)")
     return PredictOptions(
         num_iterations=args.num_iterations,
         tolerance=args.tolerance,
@@ -254,6 +267,7 @@ def predict_options(args: argparse.Namespace) -> PredictOptions:
         scene_cut=DEFAULT_SCENE_CUT if args.scene_cut is None else args.scene_cut,
         max_size=args.max_size,
         resize_scale=args.resize_scale,
+        coarse_to_fine=args.coarse_to_fine,
         focal_length=args.focal_length,
         baseline=args.baseline,
         max_disparity=args.max_disparity,
