@@ -59,6 +59,7 @@ from vitas_hf.training import (
     any_process,
     checkpoint_dirs,
     epoch_batches,
+    parameter_groups,
     prune_checkpoints,
     resolve_checkpoint,
     save_checkpoint,
@@ -84,6 +85,14 @@ def positive_number(text: str) -> float:
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
     return value
+
+
+def prefix_and_scale(text: str) -> tuple[str, float]:
+    """--learning_rate_scale's PREFIX=S: a parameter-name prefix and a positive factor."""
+    prefix, _, scale = text.rpartition("=")
+    if not prefix:
+        raise argparse.ArgumentTypeError(f"must be PREFIX=SCALE (e.g. backend.cnet.=0.02), got {text!r}")
+    return prefix, positive_number(scale)
 
 
 def robust_scale_argument(text: str) -> float | str:
@@ -217,6 +226,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     optimization.add_argument("--per_device_train_batch_size", type=int, default=2)
     optimization.add_argument("--gradient_accumulation_steps", type=int, default=1)
     optimization.add_argument("--learning_rate", type=float, default=2e-4, help="peak of the one-cycle schedule")
+    optimization.add_argument(
+        "--learning_rate_scale",
+        nargs="+",
+        type=prefix_and_scale,
+        default=[],
+        metavar="PREFIX=S",
+        help="parameters whose name starts with PREFIX learn at S x --learning_rate (the first matching PREFIX "
+        "counts), e.g. backend.cnet.=0.02; a resume needs the run's own scales",
+    )
     optimization.add_argument("--weight_decay", type=float, default=1e-5)
     optimization.add_argument("--adam_epsilon", type=float, default=1e-8)
     optimization.add_argument("--warmup_fraction", type=float, default=0.01, help="OneCycleLR pct_start")
@@ -515,15 +533,12 @@ def build_model_and_optimizer(args: argparse.Namespace, max_steps: int):
     model.train()
     if args.channels_last:
         model.to_channels_last()
-    optimizer = torch.optim.AdamW(
-        [p for p in model.parameters() if p.requires_grad],
-        lr=args.learning_rate,
-        weight_decay=args.weight_decay,
-        eps=args.adam_epsilon,
-    )
+    with refused_input():  # a prefix that names no trainable parameter
+        groups = parameter_groups(model, args.learning_rate, dict(args.learning_rate_scale))
+    optimizer = torch.optim.AdamW(groups, lr=args.learning_rate, weight_decay=args.weight_decay, eps=args.adam_epsilon)
     scheduler = torch.optim.lr_scheduler.OneCycleLR(
         optimizer,
-        max_lr=args.learning_rate,
+        max_lr=[group["lr"] for group in groups],
         total_steps=max_steps,
         pct_start=args.warmup_fraction,
         cycle_momentum=False,

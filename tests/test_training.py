@@ -407,6 +407,32 @@ def test_a_bad_positive_flag_is_one_line_before_anything_runs(tmp_path, tiny_mod
     )
 
 
+def test_learning_rate_scales_give_a_part_its_own_peak_rate(tmp_path, tiny_model_dir, capsys):
+    script = load_finetune_script()
+    arguments = finetune_args(tmp_path, tiny_model_dir, tmp_path / "out")
+    scales = ["--learning_rate", "1e-3", "--learning_rate_scale", "backend.cnet.=0.02", "backend.update_block.=0.5"]
+    model, optimizer, scheduler = script.build_model_and_optimizer(script.parse_args([*arguments, *scales]), 10)
+    groups = {group["name"]: group for group in optimizer.param_groups}
+    assert set(groups) == {"backend.cnet.", "backend.update_block.", "rest"}
+    names = {id(p): name for name, p in model.named_parameters()}
+    assert all(names[id(p)].startswith("backend.cnet.") for p in groups["backend.cnet."]["params"])
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    assert sum(len(group["params"]) for group in optimizer.param_groups) == len(trainable)
+    for _ in range(3):  # past the warm-up: each group at its own share of the schedule
+        optimizer.step()
+        scheduler.step()
+    rates = {name: group["lr"] for name, group in groups.items()}
+    assert rates["backend.cnet."] == pytest.approx(0.02 * rates["rest"])
+    assert rates["backend.update_block."] == pytest.approx(0.5 * rates["rest"])
+    with pytest.raises(UsageError, match="no trainable parameter's name starts with 'backbone.nothing'"):
+        script.build_model_and_optimizer(
+            script.parse_args([*arguments, "--learning_rate_scale", "backbone.nothing=2"]), 10
+        )
+    with pytest.raises(SystemExit):
+        script.parse_args([*arguments, "--learning_rate_scale", "backend.cnet.=-1"])
+    assert "must be a positive number, got '-1'" in capsys.readouterr().err
+
+
 def test_train_refinement_only_gives_the_optimiser_the_refinement_alone(tmp_path, tiny_model_dir):
     script = load_finetune_script()
     arguments = finetune_args(tmp_path, tiny_model_dir, tmp_path / "out")

@@ -27,6 +27,7 @@ Why not Accelerate's own pieces:
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import shutil
@@ -280,6 +281,40 @@ def calibrate_batch_norm(model: torch.nn.Module, part: torch.nn.Module, batches:
     return pairs
 
 
+def parameter_groups(
+    model: torch.nn.Module, learning_rate: float, scales: dict[str, float] | None = None
+) -> list[dict[str, Any]]:
+    """
+    The optimiser's parameter groups of `model`'s trainable parameters: those whose name starts with a prefix of
+    `scales` (the first that matches, in order) learn at `learning_rate * scales[prefix]`, the others at
+    `learning_rate`. A learning rate per part: for instance `{"backend.cnet.": 0.02,
+    "backend.context_zqr_convs.": 0.02}` keeps IGEV's context network from saturating the GRU gates through its
+    gate biases while the rest of the refinement learns (docs/training.md, "Does the refinement learn?").
+
+    Returns:
+        Groups `{"params": [...], "lr": ..., "name": prefix or "rest"}`, those with no parameter left out.
+
+    Raises:
+        ValueError: a prefix matches no trainable parameter, or a scale is not a positive number.
+    """
+    scales = dict(scales or {})
+    for prefix, scale in scales.items():
+        if not (math.isfinite(scale) and scale > 0):
+            raise ValueError(f"the learning-rate scale of {prefix!r} must be a positive number, got {scale}")
+    members: dict[str, list[torch.nn.Parameter]] = {prefix: [] for prefix in scales} | {"rest": []}
+    for name, parameter in model.named_parameters():
+        if parameter.requires_grad:
+            members[next((prefix for prefix in scales if name.startswith(prefix)), "rest")].append(parameter)
+    for prefix in scales:
+        if not members[prefix]:
+            raise ValueError(f"no trainable parameter's name starts with {prefix!r}")
+    return [
+        {"params": parameters, "lr": learning_rate * scales.get(name, 1.0), "name": name}
+        for name, parameters in members.items()
+        if parameters
+    ]
+
+
 def any_process(accelerator: Accelerator, flag: bool) -> bool:
     """Whether `flag` is True on at least one process (a collective: call it on every process)."""
     flags = accelerator.gather(torch.tensor([int(flag)], device=accelerator.device))
@@ -432,6 +467,7 @@ __all__ = [
     "checkpoint_dirs",
     "epoch_batches",
     "find_latest_checkpoint",
+    "parameter_groups",
     "prune_checkpoints",
     "resolve_checkpoint",
     "save_checkpoint",
