@@ -13,8 +13,9 @@ the training distribution, seeds a run trains on):
    upsampling of the same map (and against the 1/4-scale map's own error, bilinear at full size): whether the
    upsampling learned anything beyond bilinear.
 3. **The context network and the gates**: how saturated the GRU's initial hidden state is (share of |tanh| > 0.99),
-   the share of each GRU's update-gate units that are not saturated (z in (0.05, 0.95)), and the statistics of every
-   BatchNorm (running statistics still at their initial 0 / 1, i.e. never updated).
+   the share of each GRU's update-gate units that are not saturated (z in (0.05, 0.95)), the mean magnitudes of the
+   gate's two pre-activation terms (from the state and inputs, from the context network's biases), and the
+   statistics of every BatchNorm (running statistics still at their initial 0 / 1, i.e. never updated).
 4. **Gradients** (`--gradient-steps N`): N training-mode forward / backward passes of the released loss on training
    scenes at `--crop` with the paper's freeze (as `examples/finetune_kitti.py` does by default), the gradient norm of
    each part of the model, and the gradient each loss term (the initial estimate's, each iteration's) sends to the
@@ -37,7 +38,7 @@ import torch
 import torch.nn.functional as F
 
 from vitas_hf import ViTAStereoImageProcessor, ViTAStereoModel
-from vitas_hf.backends.igev.update import recording_open_update_gates
+from vitas_hf.backends.igev.update import recording_update_gates
 from vitas_hf.data.synthetic import render_synthetic_record, synthetic_records
 from vitas_hf.losses import config_loss_options, sequence_loss_terms
 from vitas_hf.training import at_initial_statistics, batch_norms_of
@@ -120,7 +121,7 @@ def iteration_errors(model: ViTAStereoModel, scenes: list, num_iterations: int) 
     errors: dict[tuple, list[torch.Tensor]] = defaultdict(list)
     changes = defaultdict(list)
     try:
-        with recording_open_update_gates(backend.update_block) as open_gates:
+        with recording_update_gates(backend.update_block) as gate_records:
             for scene in scenes:
                 quarter_maps.clear()
                 output = model(
@@ -149,7 +150,10 @@ def iteration_errors(model: ViTAStereoModel, scenes: list, num_iterations: int) 
         "errors": {f"{name} / {region}": error_rates(maps) for (name, region), maps in errors.items()},
         "mean_change": {name: sum(values) / len(values) for name, values in changes.items()},
         "hidden_saturation_per_level": [sum(level) / len(saturation) for level in zip(*saturation, strict=True)],
-        "open_update_gates": {name: sum(values) / len(values) for name, values in open_gates.items()},
+        "update_gates": {
+            name: {key: sum(call[key] for call in calls) / len(calls) for key in calls[0]}
+            for name, calls in gate_records.items()
+        },
     }
 
 
@@ -252,7 +256,11 @@ def main(argv: list[str] | None = None) -> None:
         print(f"\n{folder} ({args.split} split, {len(scenes)} scenes, {iterations} iterations)")
         print(f"  BatchNorms at their initial statistics: {result['batch_norm']}")
         print(f"  hidden-state saturation per GRU level: {result['hidden_saturation_per_level']}")
-        print(f"  update gates not saturated, per GRU: {result['open_update_gates']}")
+        for name, gate in result["update_gates"].items():
+            print(
+                f"  {name} update gate: {100 * gate['open']:.1f}% of units not saturated; mean |pre-activation| from "
+                f"the state and inputs {gate['own']:.3f}, from the context biases {gate['context']:.3f}"
+            )
         print(f"  {'':40s} {'EPE':>7s} {'bad-1':>7s} {'bad-2':>7s} {'thin EPE':>9s} {'|change|':>9s}")
         for name in [key[: -len(" / all")] for key in result["errors"] if key.endswith(" / all")]:
             row, thin = result["errors"][f"{name} / all"], result["errors"][f"{name} / thin"]

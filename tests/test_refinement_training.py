@@ -12,7 +12,7 @@ import torch
 from tests.helpers import random_pair, tiny_config
 from tests.helpers.training import FINETUNE, run
 from vitas_hf import ViTAStereoConfig, ViTAStereoImageProcessor, ViTAStereoModel
-from vitas_hf.backends.igev.update import recording_open_update_gates
+from vitas_hf.backends.igev.update import recording_update_gates
 from vitas_hf.data.synthetic import render_synthetic_record, synthetic_records
 from vitas_hf.shipped_model import SHIPPED_MODEL
 from vitas_hf.training import at_initial_statistics, batch_norms_of, calibrate_batch_norm
@@ -68,9 +68,9 @@ def test_a_short_run_from_random_weights_teaches_the_updates_to_refine(tmp_path)
 
 def open_update_gates(model: ViTAStereoModel, left: torch.Tensor, right: torch.Tensor) -> dict[str, float]:
     """Per ConvGRU of the IGEV update block, the mean share of update-gate units in (0.05, 0.95) over one pass."""
-    with recording_open_update_gates(model.backend.update_block) as shares, torch.no_grad():
+    with recording_update_gates(model.backend.update_block) as records, torch.no_grad():
         model(left, right, num_iterations=2)
-    return {name: sum(values) / len(values) for name, values in shares.items()}
+    return {name: sum(call["open"] for call in calls) / len(calls) for name, calls in records.items()}
 
 
 @pytest.mark.parametrize("config", ["tiny", "shipped architecture"])

@@ -59,10 +59,16 @@ class ConvGRU(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The update gate z and the reset gate r, (B, C_h, H, W) each in (0, 1), from the state, the stacked z/r
         context biases, `gate_parameters()` and the concatenated inputs `x` (B, C_in, H, W)."""
-        weight, bias = gates
-        gate_inputs = F.conv2d(concatenate_for_convolution((hidden, x), weight), weight, bias, padding=1) + context_zr
-        z, r = torch.sigmoid(gate_inputs).chunk(2, dim=1)
+        z, r = torch.sigmoid(self.gate_inputs(hidden, gates, x) + context_zr).chunk(2, dim=1)
         return z, r
+
+    def gate_inputs(
+        self, hidden: torch.Tensor, gates: tuple[torch.Tensor, torch.Tensor], x: torch.Tensor
+    ) -> torch.Tensor:
+        """The z and r gates' pre-activations from the state and the inputs alone, (B, 2 C_h, H, W): the gates add the
+        context network's biases to them ([`update_and_reset_gates`])."""
+        weight, bias = gates
+        return F.conv2d(concatenate_for_convolution((hidden, x), weight), weight, bias, padding=1)
 
 
 class BasicMotionEncoder(nn.Module):
@@ -165,26 +171,37 @@ class BasicMultiUpdateBlock(nn.Module):
 
 
 @contextmanager
-def recording_open_update_gates(
+def recording_update_gates(
     update_block: BasicMultiUpdateBlock, low: float = 0.05, high: float = 0.95
-) -> Iterator[dict[str, list[float]]]:
+) -> Iterator[dict[str, list[dict[str, float]]]]:
     """
-    While open, records for every call of each ConvGRU of `update_block` the share of its update-gate units z in
-    (`low`, `high`): the units not saturated, through which a gradient can still teach the gate (docs/training.md,
-    "Does the refinement learn?"). Yields {GRU name ("gru04", ...): [share per call]}, filled as passes run.
+    While open, records every call of each ConvGRU of `update_block`'s update gate z: `"open"`, the share of its
+    units in (`low`, `high`) (not saturated: a gradient can still teach them), and the mean magnitudes of its two
+    pre-activation terms, `"own"` from the state and the inputs ([`ConvGRU.gate_inputs`]) and `"context"`, the
+    context network's bias (docs/training.md, "Does the refinement learn?": a context term far above the own one
+    saturates the gates whatever the inputs). Yields {GRU name ("gru04", ...): [record per call]}, filled as passes
+    run.
     """
-    shares: dict[str, list[float]] = {}
+    records: dict[str, list[dict[str, float]]] = {}
     grus = {name: module for name, module in update_block.named_children() if isinstance(module, ConvGRU)}
     for name, gru in grus.items():
 
-        def record(*args, name=name, compute=gru.update_and_reset_gates):
-            z, r = compute(*args)
-            shares.setdefault(name, []).append(((z > low) & (z < high)).float().mean().item())
+        def record(hidden, context_zr, gates, x, name=name, gru=gru):
+            own = gru.gate_inputs(hidden, gates, x)
+            z, r = torch.sigmoid(own + context_zr).chunk(2, dim=1)
+            units = z.shape[1]
+            records.setdefault(name, []).append(
+                {
+                    "open": ((z > low) & (z < high)).float().mean().item(),
+                    "own": own[:, :units].abs().mean().item(),
+                    "context": context_zr[:, :units].abs().mean().item(),
+                }
+            )
             return z, r
 
         gru.update_and_reset_gates = record
     try:
-        yield shares
+        yield records
     finally:
         for gru in grus.values():
             del gru.update_and_reset_gates  # back to the class's method
