@@ -413,7 +413,7 @@ def test_learning_rate_scales_give_a_part_its_own_peak_rate(tmp_path, tiny_model
     scales = ["--learning_rate", "1e-3", "--learning_rate_scale", "backend.cnet.=0.02", "backend.update_block.=0.5"]
     model, optimizer, scheduler = script.build_model_and_optimizer(script.parse_args([*arguments, *scales]), 10)
     groups = {group["name"]: group for group in optimizer.param_groups}
-    assert set(groups) == {"backend.cnet.", "backend.update_block.", "rest"}
+    assert list(groups) == ["rest", "backend.cnet.", "backend.update_block."]  # the reported rate is the first's
     names = {id(p): name for name, p in model.named_parameters()}
     assert all(names[id(p)].startswith("backend.cnet.") for p in groups["backend.cnet."]["params"])
     trainable = [p for p in model.parameters() if p.requires_grad]

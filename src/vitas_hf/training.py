@@ -292,7 +292,8 @@ def parameter_groups(
     gate biases while the rest of the refinement learns (docs/training.md, "Does the refinement learn?").
 
     Returns:
-        Groups `{"params": [...], "lr": ..., "name": prefix or "rest"}`, those with no parameter left out.
+        Groups `{"params": [...], "lr": ..., "name": prefix or "rest"}`, "rest" (at `learning_rate`, the rate a
+        training step reports) first, those with no parameter left out.
 
     Raises:
         ValueError: a prefix matches no trainable parameter, or a scale is not a positive number.
@@ -301,7 +302,7 @@ def parameter_groups(
     for prefix, scale in scales.items():
         if not (math.isfinite(scale) and scale > 0):
             raise ValueError(f"the learning-rate scale of {prefix!r} must be a positive number, got {scale}")
-    members: dict[str, list[torch.nn.Parameter]] = {prefix: [] for prefix in scales} | {"rest": []}
+    members: dict[str, list[torch.nn.Parameter]] = {"rest": []} | {prefix: [] for prefix in scales}
     for name, parameter in model.named_parameters():
         if parameter.requires_grad:
             members[next((prefix for prefix in scales if name.startswith(prefix)), "rest")].append(parameter)
