@@ -9,6 +9,7 @@ from transformers import Dinov2Backbone, Dinov2Config
 from transformers.models.dinov2.modeling_dinov2 import Dinov2Embeddings
 
 from . import hardware
+from .attention import ATTENTION_IMPLEMENTATION
 from .interpolation import bicubic_interpolation_matrix
 
 ORIGINAL_INTERPOLATION_OFFSET = 0.1
@@ -100,6 +101,8 @@ def hooked_feature_maps(backbone: Dinov2Backbone, pixel_values: torch.Tensor) ->
 def build_dinov2_backbone(config: Dinov2Config, position_embedding_interpolation: str) -> Dinov2Backbone:
     """A `Dinov2Backbone` whose embeddings interpolate positions by the named rule ("original" or "transformers")."""
     backbone = Dinov2Backbone(config)
+    if backbone.config._attn_implementation == "sdpa":  # the same kernel, with its CPU route (vitas_hf.attention)
+        backbone.config._attn_implementation = ATTENTION_IMPLEMENTATION
     if position_embedding_interpolation == "original":
         backbone.embeddings = ViTAStereoDinov2Embeddings(config)
     if config.hidden_act == "gelu" and not config.use_swiglu_ffn:

@@ -2,7 +2,7 @@
 What this process's devices compute natively, asked once per process: every kernel route that depends on the
 hardware, and `dtype="auto"`, decide here.
 
-Three questions, each with PyTorch's own kernels as the answer where the hardware says no:
+Four questions, each with PyTorch's own kernels as the answer where the hardware says no:
 
 - [`onednn_bfloat16`]: does oneDNN run bfloat16 convolutions on this CPU (AVX-512 BW/VL/DQ, AVX-NE-CONVERT or
   AMX)? Where it does not, `torch.mkldnn_convolution` raises for bfloat16, and PyTorch emulates bfloat16 in its own
@@ -12,6 +12,7 @@ Three questions, each with PyTorch's own kernels as the answer where the hardwar
 - [`native_bfloat16`]: does the device compute bfloat16 natively, so that it is faster than float32 (CUDA with
   bfloat16, CPUs with AMX or AVX-512 BF16)? `dtype="auto"` picks bfloat16 only there.
 - [`prefers_channels_last`]: which weight layout runs a dtype's convolutions fastest.
+- [`blocked_attention_is_faster`]: whether attention runs faster outside PyTorch's fused kernel.
 
 Where bfloat16 is not native, [`bfloat16_fallbacks`] runs every bfloat16 convolution of a forward pass in float32
 and rounds its output to bfloat16 ([`Float32Convolutions`]): the sums oneDNN's bfloat16 kernels accumulate in float32,
@@ -80,6 +81,23 @@ def prefers_channels_last(device: torch.device | str, dtype: torch.dtype) -> boo
     convolutions run in float32 ([`bfloat16_fallbacks`]); measured per machine class in docs/performance.md.
     """
     return torch.device(device).type == "cpu" and dtype == torch.bfloat16 and native_bfloat16(device)
+
+
+def blocked_attention_is_faster(device: torch.device | str, dtype: torch.dtype) -> bool:
+    """
+    Attention runs faster as matrix products and a softmax over blocks of queries ([`vitas_hf.attention`]) than in
+    PyTorch's fused CPU kernel: bfloat16 on a CPU with AVX-512 BF16 but no AMX. There the fused (flash) kernel
+    computes bfloat16 no faster than float32, while oneDNN's bfloat16 matrix products run natively: AMD Zen 5, DINOv2's
+    attention at 256 x 512 (2 x 16 heads x 513 tokens x 64), 1 thread, 52 ms fused (float32: 50 ms) against 21 ms
+    blocked (docs/performance.md, "Against the released code, per operator"). With AMX the fused kernel takes its
+    tiles; float32 runs fastest fused.
+    """
+    return (
+        torch.device(device).type == "cpu"
+        and dtype == torch.bfloat16
+        and native_bfloat16(device)
+        and not torch.cpu._is_amx_tile_supported()
+    )
 
 
 def is_tracing() -> bool:
@@ -206,6 +224,7 @@ __all__ = [
     "auto_dtype",
     "autocast_off",
     "bfloat16_fallbacks",
+    "blocked_attention_is_faster",
     "compute_dtype",
     "describe_auto_dtype",
     "is_tracing",

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
+from ..attention import scaled_dot_product_attention
 from .position import sine_position_embedding
 from .pyramid import split_views
 
@@ -96,7 +96,7 @@ def _shifted_window_attention(
             if last_row or last_col:
                 mask = _last_window_mask(*window_size, *shift, last_row, last_col, query.device)
                 mask = mask.to(query.dtype)[None, None]
-            out = F.scaled_dot_product_attention(*(t.flatten(1, 2) for t in part), attn_mask=mask)
+            out = scaled_dot_product_attention(*(t.flatten(1, 2) for t in part), attn_mask=mask)
             out_cols.append(out.view(part[0].shape))
         out_rows.append(torch.cat(out_cols, dim=2) if len(out_cols) > 1 else out_cols[0])
     return torch.cat(out_rows, dim=1) if len(out_rows) > 1 else out_rows[0]
@@ -137,7 +137,7 @@ def window_attention(
     if shift_h or shift_w:
         out = _shifted_window_attention(windows, (window_height, window_width), (shift_h, shift_w))
     else:
-        out = F.scaled_dot_product_attention(*(t.flatten(1, 2) for t in windows))
+        out = scaled_dot_product_attention(*(t.flatten(1, 2) for t in windows))
     out = out.reshape(batch, rows, cols, window_height, window_width, channels).transpose(2, 3)
     out = out.reshape(batch, height, width, channels)
     if shift_h or shift_w:
