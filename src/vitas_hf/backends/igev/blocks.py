@@ -50,6 +50,14 @@ class Conv3d(nn.Conv3d):
         return torch.mkldnn_convolution(input, weight, bias, self.padding, self.stride, self.dilation, self.groups)
 
 
+def convolution_memory_format(weight: torch.Tensor) -> torch.memory_format:
+    """The layout a 2D convolution with `weight` computes in: channels-last if the weight is laid out so (and is not
+    also contiguous, as a 1x1 or single-channel weight can be), else contiguous."""
+    if weight.is_contiguous(memory_format=torch.channels_last) and not weight.is_contiguous():
+        return torch.channels_last
+    return torch.contiguous_format
+
+
 def concatenate_for_convolution(
     tensors: tuple[torch.Tensor, ...] | list[torch.Tensor], weight: torch.Tensor
 ) -> torch.Tensor:
@@ -69,8 +77,11 @@ def concatenate_for_convolution(
         dtype = torch.get_autocast_dtype(device_type)
     else:
         dtype = functools.reduce(torch.promote_types, (tensor.dtype for tensor in tensors))
-    if not (weight.is_contiguous(memory_format=torch.channels_last) and not weight.is_contiguous()):
+    if convolution_memory_format(weight) != torch.channels_last:
         return torch.cat([tensor.to(dtype) for tensor in tensors], dim=1)
+    if torch.is_grad_enabled() and any(tensor.requires_grad for tensor in tensors):  # `out=` is not differentiable
+        joined = torch.cat([tensor.to(dtype) for tensor in tensors], dim=1)
+        return joined.contiguous(memory_format=torch.channels_last)
     batch, _, height, width = first.shape
     channels = sum(tensor.shape[1] for tensor in tensors)
     output = torch.empty(

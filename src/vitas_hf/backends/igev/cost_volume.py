@@ -163,7 +163,8 @@ class CombinedGeoEncodingVolume:
             columns: (B*H*W, 1) x coordinate of every pixel.
 
         Returns:
-            (B, num_levels * (2 r + 1) * (C_g + 1), H, W) geometry features.
+            (B, num_levels * (2 r + 1) * (C_g + 1), H, W) geometry features, channels-last in memory (as they are
+            gathered): the caller lays them out for the convolution that reads them.
         """
         batch, height, width = self.shape
         offsets = torch.arange(-self.radius, self.radius + 1, device=disparity.device, dtype=torch.float32)
@@ -173,7 +174,7 @@ class CombinedGeoEncodingVolume:
             scale = 2**level
             features.append(linear_sample(volume, disparity / scale + offsets).flatten(1))
             features.append(linear_sample(correlation, columns / scale - disparity / scale + offsets).flatten(1))
-        return torch.cat(features, dim=1).view(batch, height, width, -1).permute(0, 3, 1, 2).contiguous()
+        return torch.cat(features, dim=1).view(batch, height, width, -1).permute(0, 3, 1, 2)
 
     def select(self, rows: torch.Tensor) -> None:
         """Keeps only the pairs that `rows` (B,) bool marks (the finished pairs of an adaptive stop leave)."""

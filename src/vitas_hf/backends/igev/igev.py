@@ -14,7 +14,7 @@ from ...losses import sequence_loss
 from ..base import RefinementStop, StereoBackend, StereoBackendOutput, bytes_per_element, keep, warm_start_at
 from ..confidence import volume_confidence
 from ..confidence_head import ConfidenceHead, confidence_features
-from .blocks import BasicConv, Conv2x, Conv3d, FeatureAtt
+from .blocks import BasicConv, Conv2x, Conv3d, FeatureAtt, convolution_memory_format
 from .context import CONTEXT_CHANNELS, MultiBasicEncoder
 from .cost_volume import (
     CombinedGeoEncodingVolume,
@@ -226,10 +226,13 @@ class IGEVBackend(StereoBackend):
         columns = columns.view(1, 1, width).expand(batch, height, width).reshape(-1, 1)
         predictions = []
         compute_dtype = hidden[0].dtype
+        # the layout of the motion encoder's convolutions (its first, 1x1, weight is both layouts at once)
+        geometry_format = convolution_memory_format(self.update_block.encoder.convc2.weight)
         stop = RefinementStop(batch, num_iterations, tolerance, measure=initial_disparity is not None)
         for iteration in range(num_iterations):
             disparity = disparity.detach()
-            geometry = lookup(disparity, columns).to(compute_dtype)
+            # cast and laid out for the motion encoder's first convolution in one copy
+            geometry = lookup(disparity, columns).to(compute_dtype, memory_format=geometry_format)
             hidden, delta = self.update_block(hidden, context, gates, geometry, disparity.to(compute_dtype))
             disparity = disparity + delta.float()
             stopping = stop.step(iteration, delta, 4.0)
