@@ -1,8 +1,8 @@
 """Where a forward pass spends its time, per operator: `torch.profiler`'s self CPU time and call count of the top
 operators, for each dtype (float32, bfloat16 autocast) and weight layout (contiguous, channels-last), for the library
 as it is ("new") and for its previous inference path ("previous": BatchNorms applied after their convolutions, DINOv2's
-GELU into a new tensor, the GRU's concatenations in `torch.cat`'s own layout and dtype), side by side in one process
-so that both see the same load.
+GELU into a new tensor, the GRU's concatenations in `torch.cat`'s own layout and dtype, PyTorch's fused attention on
+every CPU), side by side in one process so that both see the same load.
 
 Each profiled pass runs in its own `torch.autocast` region after one warm-up pass, as the pipeline runs it (autocast
 casts the float32 weights again in every region). The released ViT-L sizes (`ViTAStereoConfig()`, random init)
@@ -33,7 +33,15 @@ from vitas_hf.backends.igev import blocks, context, update
 
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
 PATHS = ("previous", "new")
-WATCHED = ("aten::copy_", "aten::gelu", "aten::gelu_", "aten::native_batch_norm", "aten::mkldnn_convolution")
+WATCHED = (
+    "aten::copy_",
+    "aten::gelu",
+    "aten::gelu_",
+    "aten::native_batch_norm",
+    "aten::mkldnn_convolution",
+    "aten::_scaled_dot_product_flash_attention_for_cpu",
+    "aten::bmm",
+)
 
 
 def processor_name() -> str:
@@ -68,10 +76,11 @@ def _plain_concatenation(tensors: tuple[torch.Tensor, ...], weight: torch.Tensor
 
 @contextlib.contextmanager
 def previous_inference_path() -> Iterator[None]:
-    """The inference path before BatchNorm folding, the in-place GELU and the GRU's concatenations in the
-    convolution's layout and dtype: BatchNorms after their convolutions, DINOv2's GELU into a new tensor, and
-    `torch.cat`'s own layout and dtype."""
+    """The inference path before BatchNorm folding, the in-place GELU, the GRU's concatenations in the
+    convolution's layout and dtype and the blocked bfloat16 attention: BatchNorms after their convolutions, DINOv2's
+    GELU into a new tensor, `torch.cat`'s own layout and dtype, and PyTorch's fused attention on every CPU."""
     with (
+        mock.patch.object(hardware, "blocked_attention_is_faster", lambda device, dtype: False),
         mock.patch.object(update, "concatenate_for_convolution", _plain_concatenation),
         mock.patch.object(blocks, "convolve_and_normalize", _norm_after_convolution),
         mock.patch.object(context, "convolve_and_normalize", _norm_after_convolution),
@@ -166,7 +175,7 @@ def main() -> None:
                 print_table(f"{path}, {dtype_name}, {layout} ({layout_choice})", result)
 
     print("\nside by side (self ms / calls):")
-    print(f"  {'dtype, layout choice, path':46s} {'seconds':>8s} " + " ".join(f"{op[6:]:>20s}" for op in WATCHED))
+    print(f"  {'dtype, layout choice, path':46s} {'seconds':>8s} " + " ".join(f"{op[6:][:20]:>20s}" for op in WATCHED))
     for result in results:
         cells = []
         for op in WATCHED:
