@@ -19,7 +19,6 @@ from vitas_hf.backends.igev.blocks import (
     concatenate_for_convolution,
     convolve_and_normalize,
 )
-from vitas_hf.backends.igev.update import ConvGRU
 
 
 def randomise_statistics(module: nn.Module) -> nn.Module:
@@ -111,38 +110,6 @@ def test_concatenations_for_a_convolution_take_its_layout_and_compute_dtype(chan
     assert joined.is_contiguous(memory_format=torch.channels_last) == channels_last
     plain = concatenate_for_convolution((features.float(), disparity), weight)  # no autocast: the promoted dtype
     assert plain.dtype == torch.float32 and torch.equal(plain, torch.cat((features.float(), disparity), dim=1))
-
-
-def _gru_step_by_concatenation(gru: ConvGRU, hidden, context, gates, *inputs) -> torch.Tensor:
-    """The ConvGRU step written with a concatenation per convolution, as IGEV-Stereo writes it."""
-    x = torch.cat(inputs, dim=1)
-    z, r = torch.sigmoid(F.conv2d(torch.cat((hidden, x), dim=1), *gates, padding=1) + context[0]).chunk(2, dim=1)
-    q = torch.tanh(gru.convq(torch.cat((r * hidden, x), dim=1)) + context[1])
-    return (1 - z) * hidden + z * q
-
-
-@pytest.mark.parametrize("channels_last", [False, True])
-@pytest.mark.parametrize("autocast", [False, True])
-def test_the_gru_writes_its_reset_state_over_its_gate_input_for_the_same_values(channels_last, autocast):
-    torch.manual_seed(0)
-    gru = ConvGRU(8, 6)
-    memory_format = torch.channels_last if channels_last else torch.contiguous_format
-    gru.to(memory_format=memory_format)
-    hidden = torch.tanh(torch.randn(1, 8, 6, 10)).contiguous(memory_format=memory_format)
-    inputs = (torch.randn(1, 4, 6, 10), torch.randn(1, 2, 6, 10))
-    context = (torch.randn(1, 16, 6, 10), torch.randn(1, 8, 6, 10))
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
-        with torch.no_grad():
-            gates = gru.gate_parameters()
-            expected = _gru_step_by_concatenation(gru, hidden, context, gates, *inputs)
-            with mock.patch.object(torch, "cat", wraps=torch.cat) as cat:
-                output = gru(hidden, context, gates, *inputs)
-        assert cat.call_count == 1  # the inputs joined once, for both convolutions
-        assert torch.equal(output, expected)
-        trained = gru(hidden, context, gru.gate_parameters(), *inputs)  # with gradients: a second concatenation
-    assert torch.equal(trained.detach(), expected)
-    trained.float().sum().backward()
-    assert gru.convq.weight.grad is not None and gru.convz.weight.grad is not None
 
 
 def test_channels_last_concatenations_stay_differentiable():

@@ -6,7 +6,6 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ... import hardware
 from ...interpolation import resize_bilinear
 from .blocks import concatenate_for_convolution
 
@@ -47,37 +46,20 @@ class ConvGRU(nn.Module):
         Returns:
             The new (B, C_h, H, W) state.
         """
-        joined = concatenate_for_convolution((hidden, *inputs), self.convq.weight)  # (B, C_h + C_in, H, W)
-        z, r = self.update_and_reset_gates(joined, context[0], gates)
-        joined = with_reset_state(joined, r, hidden, self.convq.weight)
-        q = torch.tanh(self.convq(joined) + context[1])
+        x = concatenate_for_convolution(inputs, self.convq.weight)
+        z, r = self.update_and_reset_gates(hidden, context[0], gates, x)
+        q = torch.tanh(self.convq(concatenate_for_convolution((r * hidden, x), self.convq.weight)) + context[1])
         return (1 - z) * hidden + z * q
 
     def update_and_reset_gates(
-        self, joined: torch.Tensor, context_zr: torch.Tensor, gates: tuple[torch.Tensor, torch.Tensor]
+        self, hidden: torch.Tensor, context_zr: torch.Tensor, gates: tuple[torch.Tensor, torch.Tensor], x: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """The update gate z and the reset gate r, (B, C_h, H, W) each in (0, 1), from the state and the inputs
-        concatenated (B, C_h + C_in, H, W), the stacked z/r context biases and `gate_parameters()`."""
+        """The update gate z and the reset gate r, (B, C_h, H, W) each in (0, 1), from the state, the stacked z/r
+        context biases, `gate_parameters()` and the concatenated inputs `x` (B, C_in, H, W)."""
         weight, bias = gates
-        gate_inputs = F.conv2d(joined, weight, bias, padding=1) + context_zr
+        gate_inputs = F.conv2d(concatenate_for_convolution((hidden, x), weight), weight, bias, padding=1) + context_zr
         z, r = torch.sigmoid(gate_inputs).chunk(2, dim=1)
         return z, r
-
-
-def with_reset_state(
-    joined: torch.Tensor, reset: torch.Tensor, hidden: torch.Tensor, weight: torch.Tensor
-) -> torch.Tensor:
-    """
-    The candidate convolution's input: `joined` (B, C_h + C_in, H, W), the state and the inputs that the gates read,
-    with the state replaced by `reset * hidden` (both (B, C_h, H, W)). At inference the product is written over the
-    state in place (the gate convolution has read it), so the inputs are not concatenated a second time; the same
-    values as a new concatenation, which autograd and traced graphs keep.
-    """
-    channels = hidden.shape[1]
-    if hardware.is_tracing() or (torch.is_grad_enabled() and (joined.requires_grad or reset.requires_grad)):
-        return concatenate_for_convolution((reset * hidden, joined[:, channels:]), weight)
-    torch.mul(reset, hidden, out=joined[:, :channels])
-    return joined
 
 
 class BasicMotionEncoder(nn.Module):
