@@ -110,3 +110,13 @@ def test_concatenations_for_a_convolution_take_its_layout_and_compute_dtype(chan
     assert joined.is_contiguous(memory_format=torch.channels_last) == channels_last
     plain = concatenate_for_convolution((features.float(), disparity), weight)  # no autocast: the promoted dtype
     assert plain.dtype == torch.float32 and torch.equal(plain, torch.cat((features.float(), disparity), dim=1))
+
+
+def test_channels_last_concatenations_stay_differentiable():
+    """Fine-tuning with channels-last weights (`finetune_kitti.py --channels_last`) back-propagates through them."""
+    weight = torch.randn(4, 9, 3, 3).to(memory_format=torch.channels_last)
+    features = torch.randn(1, 8, 6, 10, requires_grad=True)
+    joined = concatenate_for_convolution((features, torch.randn(1, 1, 6, 10)), weight)
+    assert joined.is_contiguous(memory_format=torch.channels_last)
+    joined.sum().backward()
+    assert torch.equal(features.grad, torch.ones_like(features))
