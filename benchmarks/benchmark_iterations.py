@@ -130,6 +130,12 @@ def timed(call, repeats: int):
     return result, best
 
 
+def held_out_scenes(count: int, height: int, width: int, max_disparity: float) -> list:
+    """The first `count` scenes of the `kinds` mix's evaluation split at `height` x `width`, rendered."""
+    records = synthetic_records(None, "eval", count, height, width, max_disparity, scene_mix="kinds")
+    return [render_synthetic_record(record["synthetic_scene"]) for record in records]
+
+
 def fixed_and_auto(stereo: StereoMatchingPipeline, scenes, args) -> list[dict]:
     """Part 1: one row per setting."""
     settings = [(f"fixed {count}", {"num_iterations": count}) for count in args.counts]
@@ -147,10 +153,7 @@ def coarse_to_fine(stereo: StereoMatchingPipeline, args) -> list[dict]:
     """Part 5: at `--large-size`, the fixed default and `auto` from a cold start against both warm-started from a
     pass at `--coarse-scale` (the pipeline's `coarse_to_fine`, whose seconds include the coarse pass)."""
     height, width = args.large_size
-    records = synthetic_records(
-        None, "eval", args.large_scenes, height, width, args.large_max_disparity, scene_mix="kinds"
-    )
-    scenes = [render_synthetic_record(record["synthetic_scene"]) for record in records]
+    scenes = held_out_scenes(args.large_scenes, height, width, args.large_max_disparity)
     auto = {"num_iterations": "auto", "max_iterations": args.max_iterations}
     scale = {"coarse_to_fine": args.coarse_scale}
     settings = [
@@ -407,13 +410,12 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     model = ViTAStereoModel.from_pretrained(args.model).eval().to(args.device)
     stereo = StereoMatchingPipeline(model=model, device=args.device, dtype="float32")
-    count = args.scenes_per_kind * len(SCENE_KINDS)
-    records = synthetic_records(None, "eval", count, args.height, args.width, args.max_disparity, scene_mix="kinds")
-    scenes = [render_synthetic_record(record["synthetic_scene"]) for record in records]
-
     args.max_iterations = args.max_iterations or model.config.eval_iterations
-    print(f"{len(scenes)} held-out scenes, {args.height}x{args.width}", flush=True)
     results = {}
+    if {"synthetic", "statistics"} & set(args.parts):  # the parts that read the split
+        count = args.scenes_per_kind * len(SCENE_KINDS)
+        scenes = held_out_scenes(count, args.height, args.width, args.max_disparity)
+        print(f"{len(scenes)} held-out scenes, {args.height}x{args.width}", flush=True)
     if "synthetic" in args.parts:
         results["synthetic"] = fixed_and_auto(stereo, scenes, args)
     if "statistics" in args.parts:
