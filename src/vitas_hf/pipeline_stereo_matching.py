@@ -196,10 +196,9 @@ class StereoMatchingPipeline(Pipeline):
         pairs, is_single_pair = self._as_pairs(inputs, right_images)
         initial_disparity = kwargs.pop("initial_disparity", None)
         coarse_scale = kwargs.pop("coarse_to_fine", None)
-        if coarse_scale is not None:
+        if coarse_scale is not None:  # one map per pair, at each pair's original size
             initial_disparity = self._coarse_pass(pairs, coarse_scale, initial_disparity, batch_size, kwargs)
-            initial_disparity = initial_disparity[0] if is_single_pair else initial_disparity
-        if initial_disparity is not None:
+        elif initial_disparity is not None:
             initial_disparity = [initial_disparity] if is_single_pair else list(initial_disparity)
             if len(initial_disparity) != len(pairs):
                 raise ValueError(f"Got {len(initial_disparity)} initial_disparity maps for {len(pairs)} pairs")
