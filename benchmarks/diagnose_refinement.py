@@ -9,9 +9,13 @@ the training distribution, seeds a run trains on):
 1. **Per-iteration error**: EPE and bad-1 / bad-2 over all pixels and on thin-structure pixels, for the initial
    estimate (the geometry volume's soft-argmin, upsampled by its own superpixel weights) and after each GRU update,
    and the mean |change| each update makes.
-2. **The upsampling**: the final 1/4-scale disparity upsampled by the learned convex weights against plain bilinear
-   upsampling of the same map (and against the 1/4-scale map's own error, bilinear at full size): whether the
-   upsampling learned anything beyond bilinear.
+2. **The upsampling, and the 1/4 map apart from it**: the final 1/4-scale disparity upsampled by the learned convex
+   weights against plain bilinear and nearest upsampling of the same map: whether the upsampling learned anything
+   beyond bilinear. Since the initial estimate and the updates are upsampled by different weights (the initial
+   estimate's from the features, each update's from the GRU state), every 1/4 map is also upsampled by the initial
+   estimate's weights, and compared with the area-averaged truth at 1/4 scale (in 1/4-scale pixels; 4x4 windows
+   fully known): whether the recurrence moves the 1/4 map toward the truth, whatever its upsampling does. The
+   truth's own 1/4 map, upsampled both ways, bounds what any 1/4 map can reach.
 3. **The context network and the gates**: how saturated the GRU's initial hidden state is (share of |tanh| > 0.99),
    the share of each GRU's update-gate units that are not saturated (z in (0.05, 0.95)), the mean magnitudes of the
    gate's two pre-activation terms (from the state and inputs, from the context network's biases), and the
@@ -38,6 +42,7 @@ import torch
 import torch.nn.functional as F
 
 from vitas_hf import ViTAStereoImageProcessor, ViTAStereoModel
+from vitas_hf.backends.igev.cost_volume import context_upsample
 from vitas_hf.backends.igev.update import recording_update_gates
 from vitas_hf.data.synthetic import render_synthetic_record, synthetic_records
 from vitas_hf.losses import config_loss_options, sequence_loss_terms
@@ -102,12 +107,23 @@ def iteration_errors(model: ViTAStereoModel, scenes: list, num_iterations: int) 
     `scenes`."""
     processor = ViTAStereoImageProcessor.for_model(model.config)
     backend = model.backend
-    quarter_maps: list[torch.Tensor] = []
-    upsample = backend.upsample_disparity
+    quarter_maps: list[torch.Tensor] = []  # the start and each update's 1/4 map, in full-resolution pixels
+    initial_weights: list[torch.Tensor] = []
+    upsample, initial_upsampling_weights = backend.upsample_disparity, backend.initial_upsampling_weights
+    encoder_forward = backend.update_block.encoder.forward
 
     def recording_upsample(disparity, mask_features, stem_2x):  # keeps the 1/4-scale map each update upsamples
         quarter_maps.append(disparity.detach() * 4.0)
         return upsample(disparity, mask_features, stem_2x)
+
+    def recording_encoder(disparity, geometry):  # its first call of a pass sees the start of the recurrence
+        if not quarter_maps:
+            quarter_maps.append(disparity.detach().float() * 4.0)
+        return encoder_forward(disparity, geometry)
+
+    def recording_initial_weights(features_left_4, stem_2x):
+        initial_weights.append(initial_upsampling_weights(features_left_4, stem_2x))
+        return initial_weights[-1]
 
     saturation = []
     context_forward = backend.cnet.forward
@@ -118,12 +134,18 @@ def iteration_errors(model: ViTAStereoModel, scenes: list, num_iterations: int) 
         return outputs
 
     backend.upsample_disparity, backend.cnet.forward = recording_upsample, recording_context
+    backend.initial_upsampling_weights, backend.update_block.encoder.forward = (
+        recording_initial_weights,
+        recording_encoder,
+    )
     errors: dict[tuple, list[torch.Tensor]] = defaultdict(list)
+    quarter_errors: dict[str, list[torch.Tensor]] = defaultdict(list)
     changes = defaultdict(list)
     try:
         with recording_update_gates(backend.update_block) as gate_records:
             for scene in scenes:
                 quarter_maps.clear()
+                initial_weights.clear()
                 output = model(
                     **as_inputs(processor, scene), num_iterations=num_iterations, output_disparity_predictions=True
                 )
@@ -136,18 +158,30 @@ def iteration_errors(model: ViTAStereoModel, scenes: list, num_iterations: int) 
                     previous = maps["initial"] if i == 0 else maps[f"update {i}"]
                     changes[f"update {i + 1}"].append((maps[f"update {i + 1}"] - previous).abs().mean().item())
                 final_quarter = quarter_maps[-1]
-                bilinear = F.interpolate(final_quarter, scale_factor=4, mode="bilinear", align_corners=False)[0, 0]
+                maps["last update, bilinear upsampling"] = cropped(bilinear_by_4(final_quarter), size)
                 nearest = F.interpolate(final_quarter, scale_factor=4, mode="nearest")[0, 0]
-                maps["last update, bilinear upsampling"] = cropped(bilinear, size)
                 maps["last update, nearest upsampling"] = cropped(nearest, size)
+                truth, known = quarter_truth(target, final_quarter.shape[-2:])
+                for step, quarter in enumerate(quarter_maps):
+                    if step & (step - 1) and step != len(quarter_maps) - 1:
+                        continue  # the start, the powers of 2 and the last
+                    name = "initial" if step == 0 else f"update {step}"
+                    maps[f"{name}, initial weights"] = cropped(context_upsample(quarter, initial_weights[0])[0], size)
+                    quarter_errors[name].append((quarter[0, 0] - truth)[known].abs() / 4.0)
+                maps["true 1/4 map, initial weights"] = cropped(
+                    context_upsample(truth[None, None], initial_weights[0])[0], size
+                )
+                maps["true 1/4 map, bilinear upsampling"] = cropped(bilinear_by_4(truth[None, None]), size)
                 for name, prediction in maps.items():
                     for region, mask in regions.items():
                         errors[(name, region)].append((prediction - target).abs()[mask])
-    finally:
-        del backend.upsample_disparity, backend.cnet.forward  # back to the classes' methods
+    finally:  # back to the classes' methods
+        del backend.upsample_disparity, backend.cnet.forward, backend.initial_upsampling_weights
+        del backend.update_block.encoder.forward
 
     return {
         "errors": {f"{name} / {region}": error_rates(maps) for (name, region), maps in errors.items()},
+        "quarter_map_errors": {name: error_rates(maps) for name, maps in quarter_errors.items()},
         "mean_change": {name: sum(values) / len(values) for name, values in changes.items()},
         "hidden_saturation_per_level": [sum(level) / len(saturation) for level in zip(*saturation, strict=True)],
         "update_gates": {
@@ -155,6 +189,24 @@ def iteration_errors(model: ViTAStereoModel, scenes: list, num_iterations: int) 
             for name, calls in gate_records.items()
         },
     }
+
+
+def bilinear_by_4(quarter: torch.Tensor) -> torch.Tensor:
+    """(1, 1, h, w) -> (4h, 4w), bilinear."""
+    return F.interpolate(quarter, scale_factor=4, mode="bilinear", align_corners=False)[0, 0]
+
+
+def quarter_truth(target: torch.Tensor, size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """
+    (H, W) ground truth (0 unknown) -> its (h, w) = `size` map at 1/4 scale, each pixel the mean of the known truth
+    in its 4x4 window (the processor's padding, at the bottom and the right, unknown), and where all 16 are known.
+    """
+    padded = target.new_zeros(1, 1, 4 * size[0], 4 * size[1])
+    padded[0, 0, : target.shape[0], : target.shape[1]] = target
+    known = (padded > 0).float()
+    share = F.avg_pool2d(known, 4)
+    mean = F.avg_pool2d(padded * known, 4) / share.clamp_min(1e-6)
+    return mean[0, 0], share[0, 0] == 1
 
 
 def batch_norm_statistics(model: ViTAStereoModel) -> dict:
@@ -269,6 +321,11 @@ def main(argv: list[str] | None = None) -> None:
                 f"  {name:40s} {row['epe']:7.3f} {row['bad1']:7.2f} {row['bad2']:7.2f} {thin['epe']:9.3f}"
                 + (f" {change:9.3f}" if change is not None else "")
             )
+        print(
+            f"  the 1/4 map against the area-averaged truth, in 1/4-scale pixels {'EPE':>7s} {'bad-1':>7s} {'bad-2':>7s}"
+        )
+        for name, row in result["quarter_map_errors"].items():
+            print(f"  {name:64s} {row['epe']:7.3f} {row['bad1']:7.2f} {row['bad2']:7.2f}")
         if training_scenes:
             print("  gradient norm per part:", json.dumps(result["gradients"]["per_part"], indent=None))
             for key, value in result["gradients"]["per_term"].items():

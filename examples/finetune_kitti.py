@@ -73,6 +73,8 @@ TRACKER_PROJECT = "vitastereo"  # the trackers' run folder in --output_dir
 RUN_LOGS = (TRAIN_LOG_NAME, TRAINING_ARGS_NAME, TRACKER_PROJECT)
 NO_ROBUST_SCALE = "none"  # --loss_robust_scale none: the released L1, whatever the model's config says
 LOSS_FLAGS = ("loss_edge_weight", "loss_thin_weight", "loss_robust_scale")
+CONFIG_FLAGS = (*LOSS_FLAGS, "igev_refinement_start_noise")
+"""The flags that set fields of the model's config (the training objective): a resumed run needs its own."""
 RUN_MODELS = ("best", "final")
 
 
@@ -132,6 +134,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         metavar="S",
         help="count each pixel's loss term l as S * log(1 + l / S), S in px, so that gross errors pull less than near "
         "misses; 'none': the released L1 (default: the config's, none as released)",
+    )
+    model.add_argument(
+        "--igev_refinement_start_noise",
+        type=positive_number,
+        metavar="PX",
+        help="IGEV: start the refinement of half the training pairs from the initial estimate plus a smooth random "
+        "offset of this standard deviation (full-resolution px), so that the updates learn to correct large errors "
+        "(default: the config's, 0: none, as released)",
     )
     model.add_argument(
         "--channels_last", action="store_true", help="channels-last memory format (faster convolutions on CPU)"
@@ -335,23 +345,26 @@ def training_augmentation(args: argparse.Namespace) -> StereoAugmentation:
 
 
 def config_overrides(args: argparse.Namespace) -> dict:
-    """The config fields the command line sets (the loss's options), over the model's or the config file's."""
-    options = {name: getattr(args, name) for name in LOSS_FLAGS if getattr(args, name) is not None}
+    """The config fields the command line sets ([`CONFIG_FLAGS`]), over the model's or the config file's."""
+    options = {name: getattr(args, name) for name in CONFIG_FLAGS if getattr(args, name) is not None}
     if options.get("loss_robust_scale") == NO_ROBUST_SCALE:
         options["loss_robust_scale"] = None
     return options
 
 
 def check_resumed_loss(checkpoint: Path, args: argparse.Namespace) -> None:
-    """A resumed run must train the loss it started with: its loss flags must be those in its training_args.json."""
+    """A resumed run must train the objective it started with: its [`CONFIG_FLAGS`] must be those in its
+    training_args.json."""
     saved_args = checkpoint.parent / TRAINING_ARGS_NAME
     if not saved_args.is_file():
         return
     saved = json.loads(saved_args.read_text())
-    changed = [name for name in LOSS_FLAGS if saved.get(name) != getattr(args, name)]
+    changed = [name for name in CONFIG_FLAGS if saved.get(name) != getattr(args, name)]
     if changed:
         given = ", ".join(f"--{name} {saved.get(name)} (now {getattr(args, name)})" for name in changed)
-        raise UsageError(f"{checkpoint} was trained with {given}; resume with the loss flags of that run")
+        raise UsageError(
+            f"{checkpoint} was trained with {given}; resume with the loss and refinement flags of that run"
+        )
 
 
 def load_config(args: argparse.Namespace) -> ViTAStereoConfig:

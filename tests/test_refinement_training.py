@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import pytest
 import torch
+from huggingface_hub.errors import StrictDataclassClassValidationError
 
 from tests.helpers import random_pair, tiny_config
 from tests.helpers.training import FINETUNE, run
 from vitas_hf import ViTAStereoConfig, ViTAStereoImageProcessor, ViTAStereoModel
+from vitas_hf.backends.igev.igev import perturbed_start
 from vitas_hf.backends.igev.update import recording_update_gates
 from vitas_hf.data.synthetic import render_synthetic_record, synthetic_records
 from vitas_hf.shipped_model import SHIPPED_MODEL
@@ -131,3 +133,62 @@ def test_a_fresh_refinement_keeps_the_initial_estimate_and_trains_alone():
     assert trainable and all(name.startswith(refinement) for name in trainable)
     assert any(name.startswith("backend.cnet.") for name in trainable)
     assert not any(name.startswith(("backbone.", "adapter.", "backend.cost_agg.")) for name in trainable)
+
+
+def test_a_perturbed_start_is_smooth_non_negative_and_leaves_about_half_the_pairs_alone():
+    torch.manual_seed(0)
+    disparity = torch.full((64, 1, 40, 96), 30.0)
+    perturbed = perturbed_start(disparity, 2.0)
+    offsets = (perturbed - disparity).flatten(1)
+    moved = offsets.abs().amax(dim=1) > 0
+    assert 16 < moved.sum() < 48  # each pair with probability 1/2
+    spread = offsets[moved].std(dim=1)
+    assert ((spread > 0.8) & (spread < 2.2)).all()  # the grid's std 2, smoothed by the bilinear upsampling
+    steps = (perturbed[moved][..., 1:] - perturbed[moved][..., :-1]).abs().mean()
+    assert steps < 0.4 * spread.mean()  # smooth: independent noise would step about 1.1x its spread
+    assert (perturbed_start(torch.zeros(8, 1, 5, 7), 10.0) >= 0).all()
+
+
+def refinement_starts(model: ViTAStereoModel, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+    """The disparity the first update of one pass starts from, (B, 1, h, w)."""
+    starts = []
+    handle = model.backend.update_block.encoder.register_forward_hook(
+        lambda module, inputs, output: starts.append(inputs[0].detach())
+    )
+    try:
+        model(left, right, num_iterations=1, output_disparity_predictions=True)
+    finally:
+        handle.remove()
+    return starts[0]
+
+
+def test_the_start_noise_perturbs_training_passes_only():
+    torch.manual_seed(0)
+    released = ViTAStereoModel(tiny_config()).eval()
+    noisy = ViTAStereoModel(tiny_config(igev_refinement_start_noise=8.0)).eval()
+    noisy.load_state_dict(released.state_dict())
+    left, right = random_pair(batch_size=8, height=64, width=128)
+    with torch.no_grad():  # inference: bit for bit the released pass
+        expected = released(left, right, num_iterations=2).predicted_disparity
+        torch.testing.assert_close(noisy(left, right, num_iterations=2).predicted_disparity, expected, rtol=0, atol=0)
+        released.train(), noisy.train()
+        torch.manual_seed(1)
+        start = refinement_starts(released, left, right)
+        torch.manual_seed(1)
+        perturbed = refinement_starts(noisy, left, right)
+    moved = (perturbed - start).flatten(1).abs().amax(dim=1) > 0
+    assert 0 < moved.sum() < 8  # some pairs of the batch start from the initial estimate itself
+    torch.testing.assert_close(perturbed[~moved], start[~moved], rtol=0, atol=0)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        ({"igev_refinement_start_noise": -1.0}, "igev_refinement_start_noise must be a non-negative number"),
+        ({"igev_refinement_start_noise": float("nan")}, "igev_refinement_start_noise must be a non-negative number"),
+        ({"backend": "gmstereo", "igev_refinement_start_noise": 2.0}, "is an IGEV option; the gmstereo back end"),
+    ],
+)
+def test_a_bad_start_noise_is_refused_in_one_line(overrides, message):
+    with pytest.raises(StrictDataclassClassValidationError, match=message):
+        tiny_config(**overrides)

@@ -363,7 +363,8 @@ def test_resume_latest_without_a_checkpoint_starts_afresh(tmp_path, tiny_model_d
 
     # a resume must train the loss the run started with
     with pytest.raises(
-        UsageError, match=r"trained with --loss_robust_scale None \(now 3.0\); resume with the loss flags"
+        UsageError,
+        match=r"trained with --loss_robust_scale None \(now 3.0\); resume with the loss and refinement flags",
     ):
         script.main([*arguments, "--resume_from_checkpoint", "latest", "--loss_robust_scale", "3"])
 
@@ -390,10 +391,21 @@ def test_loss_flags_reach_the_model_and_the_config_it_saves(tmp_path, tiny_model
     assert released.backend.loss_options == {"edge_weight": 2.0, "thin_weight": 5.0, "robust_scale": None}
 
 
+def test_the_refinement_start_noise_flag_reaches_the_back_end_and_the_saved_config(tmp_path, tiny_model_dir):
+    script = load_finetune_script()
+    arguments = finetune_args(tmp_path, tiny_model_dir, tmp_path / "out")
+    assert script.load_model(script.parse_args(arguments)).backend.start_noise == 0.0  # released
+    noisy = script.load_model(script.parse_args([*arguments, "--igev_refinement_start_noise", "6"]))
+    assert noisy.backend.start_noise == 6.0
+    noisy.save_pretrained(tmp_path / "saved")
+    assert json.loads((tmp_path / "saved" / "config.json").read_text())["igev_refinement_start_noise"] == 6.0
+
+
 @pytest.mark.parametrize(
     ("flag", "value"),
     [("--loss_robust_scale", "0"), ("--loss_robust_scale", "inf"), ("--loss_robust_scale", "px"),
-     ("--loss_edge_weight", "-1"), ("--loss_thin_weight", "nan"), ("--max_train_minutes", "0")],
+     ("--loss_edge_weight", "-1"), ("--loss_thin_weight", "nan"), ("--max_train_minutes", "0"),
+     ("--igev_refinement_start_noise", "-2")],
 )  # fmt: skip
 def test_a_bad_positive_flag_is_one_line_before_anything_runs(tmp_path, tiny_model_dir, capsys, flag, value):
     script = load_finetune_script()

@@ -87,6 +87,11 @@ class ViTAStereoConfig(PreTrainedConfig):
             IGEV: the confidence (`output_confidence=True`) comes from a small learned head
             ([`~vitas_hf.backends.confidence_head.ConfidenceHead`], fitted by `scripts/train_confidence_head.py`)
             instead of the geometry volume's spread; its weights are then part of the model.
+        igev_refinement_start_noise (`float`, *optional*, defaults to 0.0):
+            IGEV, training only: the standard deviation, in full-resolution pixels, of a smooth random offset added
+            to the initial estimate of half the pairs of each training batch before the first update, so that the
+            refinement learns to correct errors larger than the initial estimate's own (docs/training.md, "Does the
+            refinement learn?"). 0 is the released training; inference never adds it.
         gmstereo_feature_channels (`int`, *optional*, defaults to 128):
             GMStereo: width the pyramid levels are projected to (1x1 convs) for matching and propagation.
         gmstereo_num_scales (`int`, *optional*, defaults to 2):
@@ -174,6 +179,7 @@ class ViTAStereoConfig(PreTrainedConfig):
     igev_correlation_radius: int = 4
     igev_num_gru_layers: int = 3
     igev_confidence_head: bool = False
+    igev_refinement_start_noise: float = 0.0
     gmstereo_feature_channels: int = 128
     gmstereo_num_scales: int = 2
     gmstereo_correlation_radius: int = 4
@@ -266,6 +272,8 @@ class ViTAStereoConfig(PreTrainedConfig):
             problems.append(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         elif self.backend == "igev":
             problems.extend(self._igev_problems())
+        elif self.igev_refinement_start_noise:
+            problems.append(f"igev_refinement_start_noise is an IGEV option; the {self.backend} back end has none")
         elif self.backend == "gmstereo":
             problems.extend(self._gmstereo_problems())
         elif self.backend == "crestereo" and min(self.train_iterations, self.eval_iterations) < 2:
@@ -293,6 +301,11 @@ class ViTAStereoConfig(PreTrainedConfig):
     def _igev_problems(self) -> list[str]:
         """What is wrong with the IGEV-Stereo sizes."""
         problems = []
+        if not (math.isfinite(self.igev_refinement_start_noise) and self.igev_refinement_start_noise >= 0):
+            problems.append(
+                f"igev_refinement_start_noise must be a non-negative number of pixels, got "
+                f"{self.igev_refinement_start_noise}"
+            )
         if self.max_disparity % 32 or self.max_disparity // 4 < 2 ** (self.igev_correlation_levels - 1):
             problems.append(
                 f"max_disparity={self.max_disparity} must be a multiple of 32 (the 1/4-scale volume is halved three "

@@ -70,6 +70,21 @@ def _stem(in_channels: int, out_channels: int) -> nn.Sequential:
     )
 
 
+def perturbed_start(disparity: torch.Tensor, std: float) -> torch.Tensor:
+    """
+    (B, 1, h, w) 1/4-scale disparity with a smooth random offset (in 1/4-scale pixels) added to each pair with
+    probability 1/2, kept non-negative: a training start for
+    the refinement that is wrong by more than the initial estimate usually is. The offset is Gaussian noise of
+    standard deviation `std` on a grid 4x coarser than the map, upsampled bilinearly (smooth over about 16
+    full-resolution pixels).
+    """
+    batch, _, height, width = disparity.shape
+    coarse = torch.randn(batch, 1, max(1, height // 4), max(1, width // 4), device=disparity.device)
+    offset = F.interpolate(coarse, size=(height, width), mode="bilinear", align_corners=False)
+    chosen = (torch.rand(batch, 1, 1, 1, device=disparity.device) < 0.5).to(disparity.dtype)
+    return (disparity + chosen * std * offset.to(disparity.dtype)).clamp_min(0.0)
+
+
 class IGEVBackend(StereoBackend):
     """
     Iterative Geometry Encoding Volume back end (Xu et al., CVPR 2023) on the ViTAS feature pyramid.
@@ -90,6 +105,7 @@ class IGEVBackend(StereoBackend):
         self.num_levels = config.igev_correlation_levels
         self.radius = config.igev_correlation_radius
         self.num_gru_layers = config.igev_num_gru_layers
+        self.start_noise = config.igev_refinement_start_noise
         # weights of levels not in use load without an "unexpected keys" warning (transformers' `post_init` collects
         # this list from the model's children)
         self._keys_to_ignore_on_load_unexpected = [
@@ -164,6 +180,11 @@ class IGEVBackend(StereoBackend):
             if name not in KAIMING_INITIALIZED:
                 initialize_as_released(module, kaiming=False)
 
+    def initial_upsampling_weights(self, features_left_4: torch.Tensor, stem_2x: torch.Tensor) -> torch.Tensor:
+        """(B, 9, H, W) convex-upsampling weights of the initial estimate, from the left view's 1/4 features and 1/2
+        stem (not from the GRU state, as [`upsample_disparity`]'s are)."""
+        return F.softmax(self.spx(self.spx_2(self.spx_4(features_left_4), stem_2x)).float(), dim=1)
+
     def upsample_disparity(self, disparity: torch.Tensor, mask_features: torch.Tensor, stem_2x: torch.Tensor):
         """(B, 1, H/4, W/4) disparity at 1/4 scale -> (B, H, W) in full-resolution pixels, guided by the GRU state."""
         weights = F.softmax(self.spx_gru(self.spx_2_gru(mask_features, stem_2x)).float(), dim=1)
@@ -214,13 +235,15 @@ class IGEVBackend(StereoBackend):
             del probabilities
         initial_disparity_upsampled = None
         if output_all:
-            weights = F.softmax(self.spx(self.spx_2(self.spx_4(features_left_4), stem_2x)).float(), dim=1)
+            weights = self.initial_upsampling_weights(features_left_4, stem_2x)
             initial_disparity_upsampled = context_upsample(disparity * 4.0, weights)
         del features_4, features_left_4, left_pyramid, stems_4
 
         soft_argmin = disparity
         if initial_disparity is not None:
             disparity = warm_start_at(initial_disparity, disparity.shape[-2:])
+        if self.training and self.start_noise > 0:
+            disparity = perturbed_start(disparity, self.start_noise / 4.0)
 
         lookup = CombinedGeoEncodingVolume(
             match_left.float(), match_right.float(), geometry_volume.float(), self.num_levels, self.radius
