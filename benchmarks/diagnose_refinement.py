@@ -15,7 +15,8 @@ the training distribution, seeds a run trains on):
    estimate's from the features, each update's from the GRU state), every 1/4 map is also upsampled by the initial
    estimate's weights, and compared with the area-averaged truth at 1/4 scale (in 1/4-scale pixels; 4x4 windows
    fully known): whether the recurrence moves the 1/4 map toward the truth, whatever its upsampling does. The
-   truth's own 1/4 map, upsampled both ways, bounds what any 1/4 map can reach.
+   truth's own 1/4 map, upsampled both ways, bounds what any 1/4 map can reach. And per scene, the initial and the
+   final error: where the updates help and where they do not.
 3. **The context network and the gates**: how saturated the GRU's initial hidden state is (share of |tanh| > 0.99),
    the share of each GRU's update-gate units that are not saturated (z in (0.05, 0.95)), the mean magnitudes of the
    gate's two pre-activation terms (from the state and inputs, from the context network's biases), and the
@@ -140,6 +141,7 @@ def iteration_errors(model: ViTAStereoModel, scenes: list, num_iterations: int) 
     )
     errors: dict[tuple, list[torch.Tensor]] = defaultdict(list)
     quarter_errors: dict[str, list[torch.Tensor]] = defaultdict(list)
+    per_scene: list[dict] = []
     changes = defaultdict(list)
     try:
         with recording_update_gates(backend.update_block) as gate_records:
@@ -175,6 +177,11 @@ def iteration_errors(model: ViTAStereoModel, scenes: list, num_iterations: int) 
                 for name, prediction in maps.items():
                     for region, mask in regions.items():
                         errors[(name, region)].append((prediction - target).abs()[mask])
+                last = f"update {len(output.disparity_predictions)}"
+                per_scene.append(
+                    {"kind": scene.kind}
+                    | {name: error_rates([(maps[name] - target).abs()[regions["all"]]]) for name in ("initial", last)}
+                )
     finally:  # back to the classes' methods
         del backend.upsample_disparity, backend.cnet.forward, backend.initial_upsampling_weights
         del backend.update_block.encoder.forward
@@ -182,6 +189,7 @@ def iteration_errors(model: ViTAStereoModel, scenes: list, num_iterations: int) 
     return {
         "errors": {f"{name} / {region}": error_rates(maps) for (name, region), maps in errors.items()},
         "quarter_map_errors": {name: error_rates(maps) for name, maps in quarter_errors.items()},
+        "per_scene": per_scene,
         "mean_change": {name: sum(values) / len(values) for name, values in changes.items()},
         "hidden_saturation_per_level": [sum(level) / len(saturation) for level in zip(*saturation, strict=True)],
         "update_gates": {
@@ -326,6 +334,12 @@ def main(argv: list[str] | None = None) -> None:
         )
         for name, row in result["quarter_map_errors"].items():
             print(f"  {name:64s} {row['epe']:7.3f} {row['bad1']:7.2f} {row['bad2']:7.2f}")
+        print("  per scene, EPE / bad-1 all pixels: initial -> last update")
+        for row in result["per_scene"]:
+            start, end = (row[key] for key in row if key != "kind")
+            print(
+                f"    {row['kind']:12s} {start['epe']:7.3f} / {start['bad1']:6.2f} -> {end['epe']:7.3f} / {end['bad1']:6.2f}"
+            )
         if training_scenes:
             print("  gradient norm per part:", json.dumps(result["gradients"]["per_part"], indent=None))
             for key, value in result["gradients"]["per_term"].items():

@@ -35,6 +35,11 @@ def test_the_diagnosis_scores_the_recurrence_start_and_leaves_the_model_as_it_wa
     assert errors["initial / all"] != errors["update 3, initial weights / all"]
     assert list(result["quarter_map_errors"]) == ["initial", "update 1", "update 2", "update 3"]
     assert errors["true 1/4 map, bilinear upsampling / all"]["epe"] < errors["initial / all"]["epe"]
+    assert [row["kind"] for row in result["per_scene"]] == [scene.kind for scene in scenes]
+    # the scenes' errors, pixel-weighted, are the split's (every scene has as many known pixels here: all of them)
+    torch.testing.assert_close(
+        sum(row["update 3"]["epe"] for row in result["per_scene"]) / 2, errors["update 3 / all"]["epe"]
+    )
     backend = model.backend
     assert not {"upsample_disparity", "initial_upsampling_weights"} & set(vars(backend))
     assert "forward" not in vars(backend.update_block.encoder) and "forward" not in vars(backend.cnet)
