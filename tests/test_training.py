@@ -32,6 +32,7 @@ from vitas_hf.training import (
     NonFiniteLossError,
     TrainingState,
     find_latest_checkpoint,
+    parameter_groups,
     resolve_checkpoint,
     save_checkpoint,
     save_pretrained_atomically,
@@ -443,6 +444,16 @@ def test_learning_rate_scales_give_a_part_its_own_peak_rate(tmp_path, tiny_model
     with pytest.raises(SystemExit):
         script.parse_args([*arguments, "--learning_rate_scale", "backend.cnet.=-1"])
     assert "must be a positive number, got '-1'" in capsys.readouterr().err
+
+
+def test_a_prefix_named_like_the_unscaled_group_gets_its_own_rate():
+    module = torch.nn.ModuleDict({"rest": torch.nn.Linear(2, 2), "other": torch.nn.Linear(2, 2)})
+    groups = parameter_groups(module, 1e-3, {"rest": 0.1})
+    assert [(group["name"], group["lr"], len(group["params"])) for group in groups] == [
+        ("rest", 1e-3, 2),  # the unscaled group: other.weight, other.bias
+        ("rest", pytest.approx(1e-4), 2),
+    ]
+    assert groups[1]["params"][0] is module["rest"].weight
 
 
 def test_train_refinement_only_gives_the_optimiser_the_refinement_alone(tmp_path, tiny_model_dir):

@@ -116,7 +116,7 @@ def sequence_loss_terms(
     """
     _check_label_shape(initial_disparity, target)
     if len(disparity_predictions) == 0:
-        raise ValueError("sequence_loss needs at least one disparity prediction")
+        raise ValueError("the sequence loss needs at least one disparity prediction")
     weights = structure_weights(target, edge_weight, thin_weight)
     target, masked_mean = _masked_target_and_mean(target, max_disparity, valid_mask, weights, robust_scale)
     terms = [masked_mean(F.smooth_l1_loss(initial_disparity, target, reduction="none"))]

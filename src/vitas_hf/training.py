@@ -302,16 +302,21 @@ def parameter_groups(
     for prefix, scale in scales.items():
         if not (math.isfinite(scale) and scale > 0):
             raise ValueError(f"the learning-rate scale of {prefix!r} must be a positive number, got {scale}")
-    members: dict[str, list[torch.nn.Parameter]] = {"rest": []} | {prefix: [] for prefix in scales}
+    # keyed by prefix, None for the unscaled rest: a prefix may be any string, "rest" too
+    members: dict[str | None, list[torch.nn.Parameter]] = {None: []} | {prefix: [] for prefix in scales}
     for name, parameter in model.named_parameters():
         if parameter.requires_grad:
-            members[next((prefix for prefix in scales if name.startswith(prefix)), "rest")].append(parameter)
+            members[next((prefix for prefix in scales if name.startswith(prefix)), None)].append(parameter)
     for prefix in scales:
         if not members[prefix]:
             raise ValueError(f"no trainable parameter's name starts with {prefix!r}")
     return [
-        {"params": parameters, "lr": learning_rate * scales.get(name, 1.0), "name": name}
-        for name, parameters in members.items()
+        {
+            "params": parameters,
+            "lr": learning_rate * scales.get(prefix, 1.0),
+            "name": "rest" if prefix is None else prefix,
+        }
+        for prefix, parameters in members.items()
         if parameters
     ]
 
