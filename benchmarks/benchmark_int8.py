@@ -8,12 +8,12 @@ Static int8 (ONNX Runtime, calibrated) against float32 for the shipped model: se
     python benchmarks/benchmark_int8.py --workdir int8_work       # keep the graphs; a second run reuses them
 
 Steps: `vitas_hf.export.export_onnx` writes the float32 graph (static shapes, `--num-iterations` unrolled) at the
-padded size of the Motorcycle pair; ONNX Runtime's `quant_pre_process` and `quantize_static` (QDQ, weights int8 per
-output channel, activations uint8 per tensor, MinMax ranges) quantize its `Conv` and `MatMul` nodes, calibrated on
-`--calibration-pairs` scenes of the library's synthetic *train* split (`synthetic_records(None, "train")`), never an
-evaluation pair or Motorcycle. The nodes of the modules matched by `--keep-float-modules` (regular expressions on
-the module path torch.onnx records for each node) stay float32; see docs/performance.md for why each default is
-there. Then float32 ONNX Runtime, int8 ONNX Runtime and eager PyTorch float32 run alternately in one process
+padded size of the Motorcycle pair; `vitas_hf.quantization.quantize_onnx_int8` (the recipe of `vitas-hf export
+--quantize int8`: ONNX Runtime's static QDQ quantization of the `Conv` and `MatMul` nodes) calibrates it on
+`--calibration-pairs` scenes of the library's synthetic *train* split rendered at the graph's size
+(`vitas_hf.quantization.calibration_feeds`), never an evaluation pair or Motorcycle. The nodes of the modules matched by `--keep-float-modules` (regular expressions on the module path
+torch.onnx records for each node; default `vitas_hf.quantization.KEEP_FLOAT_MODULES`) stay float32; see
+docs/deployment.md for why each default is there. Then float32 ONNX Runtime, int8 ONNX Runtime and eager PyTorch float32 run alternately in one process
 (`--rounds` rounds after a warm-up, `--threads` intra-op threads each), so that all three see the same load; wall
 and CPU seconds per pair are both printed (on a loaded machine the CPU seconds compare better).
 
@@ -24,34 +24,21 @@ Motorcycle (valid pixels) and on `--eval-pairs` scenes of the synthetic *eval* s
 from __future__ import annotations
 
 import argparse
-import ast
-import re
 import time
 from pathlib import Path
 
 import numpy as np
-import onnx
 import torch
 
 from vitas_hf import ViTAStereoImageProcessor, ViTAStereoModel
 from vitas_hf.data.io import read_image, read_pfm
 from vitas_hf.data.synthetic import SyntheticStereoScene, render_synthetic_record, synthetic_records
 from vitas_hf.export import INPUT_NAMES, ViTAStereoForExport, export_onnx, onnxruntime_session
+from vitas_hf.quantization import KEEP_FLOAT_MODULES, calibration_feeds, quantize_onnx_int8
 
 ROOT = Path(__file__).resolve().parents[1]
 MOTORCYCLE = ROOT / "examples" / "data" / "motorcycle"
 SHIPPED_MODEL = ROOT / "models" / "vitastereo-small-synthetic"
-QUANTIZED_OPS = ("Conv", "MatMul")
-KEEP_FLOAT_MODULES = (
-    r"update_block\.encoder\.convd1$",  # reads the 1/4-resolution disparity: uint8 steps of ~0.5 full-size px
-    r"update_block\.disp_head\.conv2$",  # writes the update added at every iteration: the rounding accumulates
-    r"backend\.classifier$",  # the cost logits of the initial disparity's soft-argmin (disparity regression)
-    r"backend\.spx",  # the convex-upsampling logits (softmax weights)
-    r"backend\.(stem_2|stem_4|conv|desc)(\.|$)",  # image stems and the features the correlation is built from
-    r"backend\.(corr_stem|corr_feature_att|cost_agg)(\.|$)",  # the correlation volume's 3D aggregation
-)
-
-
 def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", default=str(SHIPPED_MODEL), help="a saved ViTAStereo folder (default: shipped)")
@@ -73,53 +60,6 @@ def graph_inputs(processor: ViTAStereoImageProcessor, left: np.ndarray, right: n
     """The graph's two float32 inputs `(1, 3, H, W)` for a uint8 pair `(h, w, 3)`, padded as the model pads."""
     inputs = processor(left, right, return_tensors="np")
     return {name: np.asarray(inputs[name], dtype=np.float32) for name in INPUT_NAMES}
-
-
-def module_paths(graph_path: Path) -> dict[str, str]:
-    """Each node's innermost module path (torch.onnx's `pkg.torch.onnx.name_scopes` metadata) by node name."""
-    paths = {}
-    for node in onnx.load(graph_path, load_external_data=False).graph.node:
-        metadata = {prop.key: prop.value for prop in node.metadata_props}
-        scopes = ast.literal_eval(metadata.get("pkg.torch.onnx.name_scopes", "[]"))
-        paths[node.name] = scopes[-2] if len(scopes) > 1 else ""
-    return paths
-
-
-def quantize(float_graph: Path, output: Path, calibration: list[dict[str, np.ndarray]], keep_float: list[str]) -> int:
-    """Writes the static int8 graph of `float_graph` to `output`; returns how many nodes were quantized."""
-    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
-    from onnxruntime.quantization.calibrate import CalibrationDataReader
-    from onnxruntime.quantization.shape_inference import quant_pre_process
-
-    class Reader(CalibrationDataReader):
-        def __init__(self):
-            self.feeds = iter(calibration)
-
-        def get_next(self):
-            return next(self.feeds, None)
-
-    prepared = output.with_name(output.stem + "_prepared.onnx")
-    quant_pre_process(str(float_graph), str(prepared), skip_symbolic_shape=True)
-    paths = module_paths(float_graph)  # quant_pre_process keeps node names, not their metadata
-    patterns = [re.compile(pattern) for pattern in keep_float]
-    nodes = [
-        node.name
-        for node in onnx.load(prepared, load_external_data=False).graph.node
-        if node.op_type in QUANTIZED_OPS and not any(p.search(paths.get(node.name, "")) for p in patterns)
-    ]
-    quantize_static(
-        str(prepared),
-        str(output),
-        Reader(),
-        quant_format=QuantFormat.QDQ,
-        op_types_to_quantize=list(QUANTIZED_OPS),
-        nodes_to_quantize=nodes,
-        per_channel=True,
-        activation_type=QuantType.QUInt8,
-        weight_type=QuantType.QInt8,
-        calibrate_method=CalibrationMethod.MinMax,
-    )
-    return len(nodes)
 
 
 def end_point_error(disparity: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) -> float:
@@ -157,12 +97,9 @@ def main() -> None:
             static_shapes=True,
         )
     keep_float = [pattern for pattern in args.keep_float_modules.split(",") if pattern]
-    calibration = [
-        graph_inputs(processor, scene.left, scene.right)
-        for scene in synthetic_scenes("train", args.calibration_pairs, height, width)
-    ]
+    calibration = calibration_feeds(model, args.calibration_pairs, 1, padded_height, padded_width)
     int8_graph = args.workdir / "int8.onnx"
-    num_quantized = quantize(float_graph, int8_graph, calibration, keep_float)
+    num_quantized = quantize_onnx_int8(float_graph, int8_graph, calibration, keep_float)
     print(f"quantized {num_quantized} Conv/MatMul nodes; float32 kept for: {keep_float or 'none'}")
 
     sessions = {

@@ -29,6 +29,7 @@ from vitas_hf.export import (
     check_against_eager,
     check_sizes,
     export_program,
+    onnxruntime_session,
     run_onnx,
     scene_inputs,
 )
@@ -169,3 +170,30 @@ def test_shifted_window_mask_separates_the_swin_regions():
     windows = region.view(2, 4, 2, 2).permute(0, 2, 1, 3).reshape(4, 8)
     expected = (windows[:, :, None] != windows[:, None, :]).float() * -100.0
     torch.testing.assert_close(shifted_window_mask(8, 4, 2, 2, torch.device("cpu")), expected)
+
+
+def test_int8_quantization_keeps_the_sensitive_modules_float32_and_serves_every_size(export, tmp_path):
+    """The default selection leaves the Conv / MatMul nodes of `KEEP_FLOAT_MODULES` unquantized (an empty one
+    quantizes them all), and the int8 graph of the dynamic program, calibrated at the traced size, stays within the
+    check's bound of eager float32 there and at a smaller size."""
+    from vitas_hf.quantization import (
+        KEEP_FLOAT_MODULES,
+        MAX_MEAN_CHANGE,
+        QUANTIZED_OPS,
+        calibration_feeds,
+        check_quantized,
+        module_paths,
+        quantize_onnx_int8,
+    )
+
+    model, float_graph = export.model, export.onnx_path
+    feeds = calibration_feeds(model, 1, 1, *TRACED)
+    paths = module_paths(float_graph)
+    nodes = [node.name for node in onnx.load(str(float_graph)).graph.node if node.op_type in QUANTIZED_OPS]
+    kept = [name for name in nodes if any(re.search(pattern, paths[name]) for pattern in KEEP_FLOAT_MODULES)]
+    assert kept and len(kept) < len(nodes)
+    assert quantize_onnx_int8(float_graph, tmp_path / "default.onnx", feeds) == len(nodes) - len(kept)
+    assert quantize_onnx_int8(float_graph, tmp_path / "all.onnx", feeds, keep_float=()) == len(nodes)
+    run_int8 = partial(run_onnx, onnxruntime_session(tmp_path / "default.onnx"))
+    checks = check_quantized(run_int8, model, [TRACED, (128, 256)], num_iterations=NUM_ITERATIONS)
+    assert all(check.passed and 0 < check.mean_change < MAX_MEAN_CHANGE for _, check in checks), checks

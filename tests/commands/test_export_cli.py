@@ -76,3 +76,39 @@ def test_cli_refuses_auto_iterations_saying_why(model_dir, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "runs a fixed number of refinement iterations" in err and "pass a number" in err
     assert not output.exists()
+
+
+@pytest.mark.slow  # traces the float32 graph, calibrates and checks the int8 one
+def test_cli_writes_a_checked_static_int8_onnx_graph(model_dir, tmp_path, capsys):
+    import onnx
+
+    output = tmp_path / "tiny_int8.onnx"
+    argv = ["export", "--model", str(model_dir), "--format", "onnx", "--output", str(output), "--quantize", "int8"]
+    argv += ["--height", "64", "--width", "128", "--num-iterations", str(NUM_ITERATIONS), "--static-shapes"]
+    assert main([*argv, "--calibration-pairs", "2", "--check"]) == 0
+    printed = capsys.readouterr().out
+    assert "onnx, int8 (" in printed and "mean |int8 - eager float32| = " in printed
+    assert printed.rstrip().endswith("check at 1 size(s): PASSED")
+    graph = onnx.load(str(output)).graph
+    operators = {node.op_type for node in graph.node}
+    assert {"QuantizeLinear", "DequantizeLinear", "Conv", "MatMul"} <= operators
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["tiny_int8.onnx"]  # no work files left
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (
+            ["--format", "torch-export", "--quantize", "int8"],
+            "--quantize int8 writes an ONNX graph: pass --format onnx",
+        ),
+        (["--format", "onnx", "--quantize", "int8", "--dtype", "bf16"], "quantizes the float32 graph"),
+        (["--format", "onnx", "--quantize", "int8", "--max-mean-change", "0"], "--max-mean-change must be a positive"),
+    ],
+)
+def test_cli_refuses_an_int8_export_it_cannot_make_in_one_line(model_dir, tmp_path, capsys, flags, message):
+    output = tmp_path / "tiny.onnx"
+    assert main(["export", "--model", str(model_dir), "--output", str(output), *flags]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err
+    assert not output.exists()

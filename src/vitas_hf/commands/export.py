@@ -16,7 +16,12 @@ digits ([`check_against_eager`]). The export passes when its difference is withi
 output by rounding alone, and the refinement iterations amplify rounding as much for one as for the other; a real fault (a
 wrong operation or weight) moves it by far more.
 
-ONNX export needs `pip install vitas-hf[export]` (onnx, onnxscript; onnxruntime for `--check`). Existing files are
+`--quantize int8` (ONNX only, float32 weights) writes a static int8 graph instead ([`~vitas_hf.quantization`]): the float32
+graph is traced, then ONNX Runtime quantizes its convolutions and matrix products, calibrated on
+`--calibration-pairs` synthetic training scenes at the traced size, the sensitive modules left float32; its
+`--check` passes when the mean |int8 - eager float32| is at most `--max-mean-change` pixels at each size.
+
+ONNX export needs `pip install vitas-hf[export]` (onnx, onnxscript; onnxruntime for `--check` and `--quantize`). Existing files are
 never replaced without `--overwrite`. Exit code: 0 when written (and, with `--check`, passed), 1 when the check
 failed, 2 when nothing was written (one line `vitas-hf export: error: ...`).
 """
@@ -25,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import tempfile
 from functools import partial
 from pathlib import Path
 
@@ -46,6 +52,14 @@ from ..export import (
 from ..hardware import DTYPE_NAMES
 from ..modeling_vitastereo import AUTO_ITERATIONS, ViTAStereoModel
 from ..outputs import check_writable
+from ..quantization import (
+    DEFAULT_CALIBRATION_PAIRS,
+    MAX_MEAN_CHANGE,
+    QUANTIZATIONS,
+    calibration_feeds,
+    check_quantized,
+    quantize_onnx_int8,
+)
 from .arguments import add_dtype_argument, add_num_iterations_argument, positive_int, refused_input
 
 logger = logging.getLogger(__name__)
@@ -80,6 +94,23 @@ def export_command_parser(subparsers: argparse._SubParsersAction) -> argparse.Ar
         default=NOISE_MULTIPLE,
         help="--check difference accepted as a multiple of eager's noise floor (0: the tolerance only)",
     )
+    parser.add_argument(
+        "--quantize",
+        choices=QUANTIZATIONS,
+        help="write a static int8 ONNX graph, calibrated on synthetic training scenes (sensitive modules float32)",
+    )
+    parser.add_argument(
+        "--calibration-pairs",
+        type=positive_int,
+        default=DEFAULT_CALIBRATION_PAIRS,
+        help="--quantize: synthetic training scenes (batches of --batch-size) the int8 ranges are calibrated on",
+    )
+    parser.add_argument(
+        "--max-mean-change",
+        type=float,
+        default=MAX_MEAN_CHANGE,
+        help="--quantize --check: mean |int8 - eager float32| accepted at each size, in pixels",
+    )
     parser.set_defaults(run=export_command)
     return parser
 
@@ -100,11 +131,27 @@ def check_arguments(args: argparse.Namespace) -> None:
             "--check runs ONNX Runtime's CPU provider, which has no bfloat16 Conv and refuses the graph; check an fp32 "
             "or fp16 export, or run the bf16 file where bfloat16 kernels exist (TensorRT)"
         )
+    if args.quantize and args.format != "onnx":
+        raise UsageError(f"--quantize {args.quantize} writes an ONNX graph: pass --format onnx")
+    if args.quantize and args.dtype != "float32":
+        raise UsageError(f"--quantize {args.quantize} quantizes the float32 graph: leave --dtype at float32")
+    if not args.max_mean_change > 0:
+        raise UsageError(f"--max-mean-change must be a positive number of pixels, got {args.max_mean_change}")
     check_writable(args.output.parent)
-    needed = ONNX_PACKAGES + (CHECK_PACKAGES if args.check else ()) if args.format == "onnx" else ()
+    runs_graph = args.check or args.quantize
+    needed = ONNX_PACKAGES + (CHECK_PACKAGES if runs_graph else ()) if args.format == "onnx" else ()
     missing = missing_packages(needed)
     if missing:
         raise UsageError(f"--format onnx needs {', '.join(missing)}: pip install 'vitas-hf[export]'")
+
+
+def write_int8_graph(model: ViTAStereoModel, args: argparse.Namespace, options: dict) -> int:
+    """Traces the float32 graph in a temporary folder and writes its static int8 graph to `args.output`, calibrated
+    at the traced size; returns how many nodes were quantized."""
+    with tempfile.TemporaryDirectory(prefix="vitas-export-", dir=args.output.parent) as work:
+        float_graph = export_onnx(model, Path(work) / "float32.onnx", opset_version=args.opset, **options)
+        feeds = calibration_feeds(model, args.calibration_pairs, args.batch_size, args.height, args.width)
+        return quantize_onnx_int8(float_graph, args.output, feeds)
 
 
 def export_command(args: argparse.Namespace) -> int:
@@ -131,31 +178,46 @@ def export_command(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
     )
     args.output.parent.mkdir(parents=True, exist_ok=True)
-    if args.format == "onnx":
-        export_onnx(model, args.output, opset_version=args.opset, **options)
-    else:
-        program = export_torch_program(model, args.output, **options)
     shapes = (
         f"{args.batch_size}x3x{args.height}x{args.width}" if args.static_shapes else "dynamic batch, height, width"
     )
-    print(f"wrote {args.output}: {args.format}, {args.dtype}, {shapes}")
+    if args.quantize:
+        num_quantized = write_int8_graph(model, args, options)
+        print(
+            f"wrote {args.output}: onnx, int8 ({num_quantized} Conv/MatMul nodes; the sensitive modules float32), {shapes}"
+        )
+    elif args.format == "onnx":
+        export_onnx(model, args.output, opset_version=args.opset, **options)
+        print(f"wrote {args.output}: onnx, {args.dtype}, {shapes}")
+    else:
+        program = export_torch_program(model, args.output, **options)
+        print(f"wrote {args.output}: {args.format}, {args.dtype}, {shapes}")
     if not args.check:
         return 0
     run_export = partial(run_onnx, onnxruntime_session(args.output)) if args.format == "onnx" else program.module()
     sizes = check_sizes(args.height, args.width, multiple, args.static_shapes)
-    checks = check_export(
-        run_export, model, sizes, args.batch_size, args.num_iterations, args.tolerance, args.noise_multiple
-    )
-    for (height, width), check in checks:
-        print(
-            f"check on a synthetic scene at {args.batch_size}x3x{height}x{width}: "
-            f"max |export - eager| = {check.difference:.3g} px; eager's noise floor {check.noise_floor:.3g} px; "
-            f"accepted up to max({check.tolerance:g}, {check.noise_multiple:g} x floor) = {check.bound:.3g} px: "
-            + ("PASSED" if check.passed else "FAILED")
+    if args.quantize:
+        checks = check_quantized(run_export, model, sizes, args.batch_size, args.num_iterations, args.max_mean_change)
+        for (height, width), check in checks:
+            print(
+                f"check on a synthetic scene at {args.batch_size}x3x{height}x{width}: mean |int8 - eager float32| = "
+                f"{check.mean_change:.3g} px (max {check.max_change:.3g} px); accepted up to {check.bound:g} px: "
+                + ("PASSED" if check.passed else "FAILED")
+            )
+    else:
+        checks = check_export(
+            run_export, model, sizes, args.batch_size, args.num_iterations, args.tolerance, args.noise_multiple
         )
+        for (height, width), check in checks:
+            print(
+                f"check on a synthetic scene at {args.batch_size}x3x{height}x{width}: "
+                f"max |export - eager| = {check.difference:.3g} px; eager's noise floor {check.noise_floor:.3g} px; "
+                f"accepted up to max({check.tolerance:g}, {check.noise_multiple:g} x floor) = {check.bound:.3g} px: "
+                + ("PASSED" if check.passed else "FAILED")
+            )
     passed = all(check.passed for _, check in checks)
     print(f"check at {len(checks)} size(s): " + ("PASSED" if passed else "FAILED"))
     return 0 if passed else 1
 
 
-__all__ = ["check_arguments", "export_command", "export_command_parser"]
+__all__ = ["check_arguments", "export_command", "export_command_parser", "write_int8_graph"]
