@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import logging
 import math
 import re
 from collections.abc import Callable, Iterator
@@ -35,6 +36,13 @@ class ArgumentParser(argparse.ArgumentParser):
 
     def error(self, message: str):
         raise UsageError(message, self.prog)
+
+
+def log_progress() -> None:
+    """Prints the library's INFO messages (what a long command is doing), one per line; other packages' only from
+    WARNING up (ONNX's passes log thousands of INFO lines)."""
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    logging.getLogger("vitas_hf").setLevel(logging.INFO)
 
 
 def positive(kind: type[int] | type[float]) -> Callable[[str], int | float]:

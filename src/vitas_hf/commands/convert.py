@@ -8,11 +8,10 @@ the mapping are in [`~vitas_hf.conversion`].
 from __future__ import annotations
 
 import argparse
-import logging
 
 from ..configuration_vitastereo import ViTAStereoConfig
 from ..conversion import check_output_folder, convert_checkpoint, load_source_state_dict
-from .arguments import refused_input
+from .arguments import log_progress, refused_input
 
 
 def convert_command_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -41,7 +40,7 @@ def convert_command(args: argparse.Namespace) -> int:
         UsageError, InputError: the checkpoint, the config or the output folder was refused; nothing was written
             (`vitas-hf` exits 2).
     """
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    log_progress()
     with refused_input():  # the user's files: the output folder, the config, the checkpoint
         check_output_folder(args.output, args.overwrite)
         config = None if args.config is None else ViTAStereoConfig.from_pretrained(args.config)

@@ -60,7 +60,7 @@ from ..quantization import (
     check_quantized,
     quantize_onnx_int8,
 )
-from .arguments import add_dtype_argument, add_num_iterations_argument, positive_int, refused_input
+from .arguments import add_dtype_argument, add_num_iterations_argument, log_progress, positive_int, refused_input
 
 logger = logging.getLogger(__name__)
 
@@ -162,7 +162,7 @@ def export_command(args: argparse.Namespace) -> int:
         UsageError: the arguments or the model were refused, or the model cannot be exported at that size; nothing
             was written (`vitas-hf` exits 2).
     """
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    log_progress()
     check_arguments(args)
     logger.info("loading %s (%s)", args.model, args.dtype)
     with refused_input(f"cannot load a model from {args.model}: "):
