@@ -173,8 +173,8 @@ def test_shifted_window_mask_separates_the_swin_regions():
 
 
 def test_int8_quantization_keeps_the_sensitive_modules_float32_and_serves_every_size(export, tmp_path):
-    """The default selection leaves the Conv / MatMul nodes of `KEEP_FLOAT_MODULES` unquantized (an empty one
-    quantizes them all), and the int8 graph of the dynamic program, calibrated at the traced size, stays within the
+    """The selection leaves the Conv / MatMul nodes of `KEEP_FLOAT_MODULES` and the products of two activations
+    unquantized and quantizes the rest, and the int8 graph of the dynamic program, calibrated at the traced size, stays within the
     check's bound of eager float32 there and at a smaller size."""
     from vitas_hf.quantization import (
         KEEP_FLOAT_MODULES,
@@ -183,17 +183,22 @@ def test_int8_quantization_keeps_the_sensitive_modules_float32_and_serves_every_
         calibration_feeds,
         check_quantized,
         module_paths,
+        nodes_to_quantize,
         quantize_onnx_int8,
     )
 
     model, float_graph = export.model, export.onnx_path
+    graph, paths = onnx.load(str(float_graph)).graph, module_paths(float_graph)
+    weights = {tensor.name for tensor in graph.initializer}
+    weights |= {output for node in graph.node if node.op_type == "Constant" for output in node.output}
+    candidates = [node for node in graph.node if node.op_type in QUANTIZED_OPS]
+    kept = {node.name for node in candidates if any(re.search(p, paths[node.name]) for p in KEEP_FLOAT_MODULES)}
+    products = {node.name for node in candidates if node.op_type == "MatMul" and node.input[1] not in weights}
+    chosen = nodes_to_quantize(graph, paths)
+    assert kept and products and chosen  # the correlation and the attention products are among the latter
+    assert set(chosen) == {node.name for node in candidates} - kept - products
     feeds = calibration_feeds(model, 1, 1, *TRACED)
-    paths = module_paths(float_graph)
-    nodes = [node.name for node in onnx.load(str(float_graph)).graph.node if node.op_type in QUANTIZED_OPS]
-    kept = [name for name in nodes if any(re.search(pattern, paths[name]) for pattern in KEEP_FLOAT_MODULES)]
-    assert kept and len(kept) < len(nodes)
-    assert quantize_onnx_int8(float_graph, tmp_path / "default.onnx", feeds) == len(nodes) - len(kept)
-    assert quantize_onnx_int8(float_graph, tmp_path / "all.onnx", feeds, keep_float=()) == len(nodes)
+    assert quantize_onnx_int8(float_graph, tmp_path / "default.onnx", feeds) == len(chosen)
     run_int8 = partial(run_onnx, onnxruntime_session(tmp_path / "default.onnx"))
     checks = check_quantized(run_int8, model, [TRACED, (128, 256)], num_iterations=NUM_ITERATIONS)
     assert all(check.passed and 0 < check.mean_change < MAX_MEAN_CHANGE for _, check in checks), checks

@@ -6,7 +6,7 @@ ONNX Runtime's `quant_pre_process` and `quantize_static` put quantize / dequanti
 `Conv` and `MatMul` nodes: weights int8 per output channel, activations uint8 per tensor, their ranges the MinMax of
 [`calibration_feeds`] (scenes of the synthetic *train* split at the graph's size, never an evaluation pair). The
 nodes of the modules in [`KEEP_FLOAT_MODULES`] stay float32: each moves the disparity by far more than the rest
-when quantized alone (docs/deployment.md, "int8"). [`check_quantized`] scores a quantized graph by its mean |change|
+when quantized alone (docs/deployment.md, "int8"); so do the products of two activations ([`nodes_to_quantize`]). [`check_quantized`] scores a quantized graph by its mean |change|
 from eager float32 PyTorch, [`MAX_MEAN_CHANGE`] at most: int8 rounding is not an export's rounding, so the noise-floor
 check of [`~vitas_hf.export.check_export`] does not apply.
 
@@ -84,6 +84,26 @@ def calibration_feeds(
     return feeds
 
 
+def nodes_to_quantize(graph, paths: dict[str, str], keep_float: Sequence[str] = KEEP_FLOAT_MODULES) -> list[str]:
+    """
+    The names of the `Conv` and `MatMul` nodes of an ONNX `graph` to quantize: all but those of the modules matching
+    `keep_float` (by `paths`, [`module_paths`]) and the `MatMul`s of two activations (attention scores and their
+    weighted sums, the all-pairs correlation), whose second input is computed rather than a weight: both sides would
+    be quantized per tensor, and the softmax ONNX Runtime fuses after a quantized product is slower than float32's
+    (measured: docs/deployment.md, "int8").
+    """
+    constants = {tensor.name for tensor in graph.initializer}
+    constants |= {output for node in graph.node if node.op_type == "Constant" for output in node.output}
+    patterns = [re.compile(pattern) for pattern in keep_float]
+    return [
+        node.name
+        for node in graph.node
+        if node.op_type in QUANTIZED_OPS
+        and not any(pattern.search(paths.get(node.name, "")) for pattern in patterns)
+        and not (node.op_type == "MatMul" and node.input[1] not in constants)
+    ]
+
+
 def quantize_onnx_int8(
     float_graph: str | Path,
     output: str | Path,
@@ -92,8 +112,8 @@ def quantize_onnx_int8(
 ) -> int:
     """
     Writes the static int8 graph of `float_graph` to `output` (atomically), calibrated on `feeds` (see
-    [`calibration_feeds`]), the `Conv` / `MatMul` nodes of modules matching `keep_float` left float32. Returns how many
-    nodes were quantized.
+    [`calibration_feeds`]), the nodes of [`nodes_to_quantize`] in int8 (the modules matching `keep_float` and the
+    products of two activations float32). Returns how many nodes were quantized.
     """
     import onnx
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
@@ -108,15 +128,10 @@ def quantize_onnx_int8(
             return next(self.feeds, None)
 
     paths = module_paths(float_graph)  # quant_pre_process keeps the node names, not their metadata
-    patterns = [re.compile(pattern) for pattern in keep_float]
     with tempfile.TemporaryDirectory(prefix="vitas-int8-") as work:
         prepared = Path(work) / "prepared.onnx"
         quant_pre_process(str(float_graph), str(prepared), skip_symbolic_shape=True)
-        nodes = [
-            node.name
-            for node in onnx.load(str(prepared), load_external_data=False).graph.node
-            if node.op_type in QUANTIZED_OPS and not any(p.search(paths.get(node.name, "")) for p in patterns)
-        ]
+        nodes = nodes_to_quantize(onnx.load(str(prepared), load_external_data=False).graph, paths, keep_float)
         logger.info("calibrating %d Conv/MatMul nodes on %d synthetic feed(s)", len(nodes), len(feeds))
         with quiet_root_logger():  # ONNX Runtime's quantizer logs a line per copied bias on the root logger
             write_atomically(
@@ -203,5 +218,6 @@ __all__ = [
     "calibration_feeds",
     "check_quantized",
     "module_paths",
+    "nodes_to_quantize",
     "quantize_onnx_int8",
 ]

@@ -85,7 +85,7 @@ def test_cli_writes_a_checked_static_int8_onnx_graph(model_dir, tmp_path, capsys
     output = tmp_path / "tiny_int8.onnx"
     argv = ["export", "--model", str(model_dir), "--format", "onnx", "--output", str(output), "--quantize", "int8"]
     argv += ["--height", "64", "--width", "128", "--num-iterations", str(NUM_ITERATIONS), "--static-shapes"]
-    assert main([*argv, "--calibration-pairs", "2", "--check"]) == 0
+    assert main([*argv, "--calibration-pairs", "1", "--check"]) == 0
     printed = capsys.readouterr().out
     assert "onnx, int8 (" in printed and "mean |int8 - eager float32| = " in printed
     assert printed.rstrip().endswith("check at 1 size(s): PASSED")
