@@ -4,7 +4,7 @@ Static int8 (ONNX Runtime, calibrated) against float32 for the shipped model: se
 |disparity change| against float32 and EPE, on Motorcycle and on held-out synthetic scenes.
 
     python benchmarks/benchmark_int8.py                     # shipped model, Motorcycle size (512 x 768 padded), 16 it.
-    python benchmarks/benchmark_int8.py --keep-float-modules ""   # every Conv and MatMul in int8
+    python benchmarks/benchmark_int8.py --keep-float-modules ""   # every Conv and weight MatMul in int8
     python benchmarks/benchmark_int8.py --workdir int8_work       # keep the graphs; a second run reuses them
 
 Steps: `vitas_hf.export.export_onnx` writes the float32 graph (static shapes, `--num-iterations` unrolled) at the
