@@ -88,10 +88,11 @@ class ViTAStereoConfig(PreTrainedConfig):
             ([`~vitas_hf.backends.confidence_head.ConfidenceHead`], fitted by `scripts/train_confidence_head.py`)
             instead of the geometry volume's spread; its weights are then part of the model.
         igev_refinement_start_noise (`float`, *optional*, defaults to 0.0):
-            IGEV, training only: the standard deviation, in full-resolution pixels, of a smooth random offset added
-            to the initial estimate of half the pairs of each training batch before the first update, so that the
-            refinement learns to correct errors larger than the initial estimate's own (docs/training.md, "Does the
-            refinement learn?"). 0 is the released training; inference never adds it.
+            IGEV, training only: a smooth random offset is added to the initial estimate of each training pair with
+            probability 1/2 before the first update, so that the refinement learns to correct errors larger than
+            the initial estimate's own; this is the standard deviation, in full-resolution pixels, of the coarse
+            Gaussian grid it is upsampled from (the offset's own spread is about 0.7x that; docs/training.md, "Does
+            the refinement learn?"). 0 is the released training; inference never adds it.
         gmstereo_feature_channels (`int`, *optional*, defaults to 128):
             GMStereo: width the pyramid levels are projected to (1x1 convs) for matching and propagation.
         gmstereo_num_scales (`int`, *optional*, defaults to 2):

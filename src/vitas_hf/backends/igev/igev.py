@@ -72,11 +72,10 @@ def _stem(in_channels: int, out_channels: int) -> nn.Sequential:
 
 def perturbed_start(disparity: torch.Tensor, std: float) -> torch.Tensor:
     """
-    (B, 1, h, w) 1/4-scale disparity with a smooth random offset (in 1/4-scale pixels) added to each pair with
-    probability 1/2, kept non-negative: a training start for
-    the refinement that is wrong by more than the initial estimate usually is. The offset is Gaussian noise of
-    standard deviation `std` on a grid 4x coarser than the map, upsampled bilinearly (smooth over about 16
-    full-resolution pixels).
+    (B, 1, h, w) 1/4-scale disparity with a smooth random offset added to each pair with probability 1/2, kept
+    non-negative: a training start for the refinement that is wrong by more than the initial estimate usually is.
+    The offset is Gaussian noise of standard deviation `std` (1/4-scale pixels) on a grid 4x coarser than the map,
+    upsampled bilinearly: smooth over about 16 full-resolution pixels, its spread about 0.7 x `std`.
     """
     batch, _, height, width = disparity.shape
     coarse = torch.randn(batch, 1, max(1, height // 4), max(1, width // 4), device=disparity.device)
