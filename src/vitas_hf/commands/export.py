@@ -183,15 +183,14 @@ def export_command(args: argparse.Namespace) -> int:
     )
     if args.quantize:
         num_quantized = write_int8_graph(model, args, options)
-        print(
-            f"wrote {args.output}: onnx, int8 ({num_quantized} Conv/MatMul nodes; the sensitive modules float32), {shapes}"
-        )
+        written = f"onnx, int8 ({num_quantized} Conv/MatMul nodes; the sensitive modules float32)"
     elif args.format == "onnx":
         export_onnx(model, args.output, opset_version=args.opset, **options)
-        print(f"wrote {args.output}: onnx, {args.dtype}, {shapes}")
+        written = f"onnx, {args.dtype}"
     else:
         program = export_torch_program(model, args.output, **options)
-        print(f"wrote {args.output}: {args.format}, {args.dtype}, {shapes}")
+        written = f"{args.format}, {args.dtype}"
+    print(f"wrote {args.output}: {written}, {shapes}")
     if not args.check:
         return 0
     run_export = partial(run_onnx, onnxruntime_session(args.output)) if args.format == "onnx" else program.module()
