@@ -1,7 +1,7 @@
 r"""The dtype table: seconds per pair in float32 and bfloat16 autocast, the speed-up over float32, for the library's
 inference path ("new") against its previous one ("previous": BatchNorms after their convolutions, DINOv2's GELU into
-a new tensor, the GRU's concatenations in `torch.cat`'s layout and dtype, PyTorch's fused attention on every CPU;
-`profile_ops.previous_inference_path`),
+a new tensor, the GRU's concatenations in `torch.cat`'s layout and dtype, PyTorch's fused attention on every CPU,
+autocast's cast of every weight at every pass; `profile_ops.previous_inference_path`),
 each in the layouts asked for, alternating pass by pass in one process so that every variant sees the same load.
 
 Variants are `path:layout`, the layout `fastest` (`to_fastest_layout`'s rule for the dtype), `contiguous` or
