@@ -33,7 +33,7 @@ from vitas_hf import ViTAStereoConfig, ViTAStereoModel, autocast_weights, backbo
 from vitas_hf.backends.igev import blocks, context, update
 
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
-PATHS = ("previous", "new")
+PATHS = ("previous", "new", "no-weight-copies")
 WATCHED = (
     "aten::copy_",
     "aten::gelu",
@@ -102,7 +102,13 @@ def lay_out(model: ViTAStereoModel, layout: str, dtype: torch.dtype) -> str:
 
 
 def inference_path(path: str) -> contextlib.AbstractContextManager:
-    return previous_inference_path() if path == "previous" else contextlib.nullcontext()
+    """`previous` ([`previous_inference_path`]), `new` (the library as it is), or `no-weight-copies` (the library
+    with autocast's per-pass cast of every weight, as before `vitas_hf.autocast_weights`)."""
+    if path == "previous":
+        return previous_inference_path()
+    if path == "no-weight-copies":
+        return mock.patch.object(autocast_weights, "applies", lambda device: False)
+    return contextlib.nullcontext()
 
 
 def run_pass(model: ViTAStereoModel, pair: tuple[torch.Tensor, torch.Tensor], dtype: torch.dtype, iterations: int):
@@ -146,7 +152,7 @@ def main() -> None:
     parser.add_argument(
         "--layouts", nargs="+", choices=["contiguous", "channels-last", "fastest"], default=["contiguous", "fastest"]
     )
-    parser.add_argument("--paths", nargs="+", choices=PATHS, default=list(PATHS))
+    parser.add_argument("--paths", nargs="+", choices=PATHS, default=["previous", "new"])
     parser.add_argument("--top", type=int, default=15)
     parser.add_argument("--threads", type=int, help="torch.set_num_threads")
     parser.add_argument("--output", type=Path, help="write the results as JSON")

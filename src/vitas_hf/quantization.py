@@ -3,8 +3,10 @@ Static int8 for CPU inference: an exported float32 ONNX graph ([`~vitas_hf.expor
 Runtime, calibrated on the library's own synthetic scenes.
 
 ONNX Runtime's `quant_pre_process` and `quantize_static` put quantize / dequantize pairs (QDQ) around the graph's
-`Conv` and `MatMul` nodes: weights int8 per output channel, activations uint8 per tensor, their ranges the MinMax of
-[`calibration_feeds`] (scenes of the synthetic *train* split at the graph's size, never an evaluation pair). The
+`Conv` and `MatMul` nodes: weights int8 per output channel, activations uint8 per tensor, each range the mean over
+[`calibration_feeds`] (scenes of the synthetic *train* split at the graph's size, never an evaluation pair) of each
+scene's min and max (ONNX Runtime's `CalibMovingAverage`): the union of the scenes' ranges spends the 256 steps on
+extremes that one scene reaches, and moved the disparity more (docs/deployment.md, "int8"). The
 nodes of the modules in [`KEEP_FLOAT_MODULES`] stay float32: each moves the disparity by far more than the rest
 when quantized alone (docs/deployment.md, "int8"); so do the products of two activations ([`nodes_to_quantize`]). [`check_quantized`] scores a quantized graph by its mean |change|
 from eager float32 PyTorch, [`MAX_MEAN_CHANGE`] at most: int8 rounding is not an export's rounding, so the noise-floor
@@ -39,6 +41,7 @@ QUANTIZATIONS = ("int8",)
 QUANTIZED_OPS = ("Conv", "MatMul")
 KEEP_FLOAT_MODULES = (
     r"update_block\.encoder\.convd1$",  # reads the 1/4-resolution disparity: uint8 steps of ~0.5 full-size px
+    r"update_block\.encoder\.convc[12]$",  # read the geometry and correlation lookup at every iteration
     r"update_block\.disp_head\.conv2$",  # writes the update added at every iteration: the rounding accumulates
     r"backend\.classifier$",  # the cost logits of the initial disparity's soft-argmin (disparity regression)
     r"backend\.spx",  # the convex-upsampling logits (softmax weights)
@@ -147,6 +150,7 @@ def quantize_onnx_int8(
                     activation_type=QuantType.QUInt8,
                     weight_type=QuantType.QInt8,
                     calibrate_method=CalibrationMethod.MinMax,
+                    extra_options={"CalibMovingAverage": True},  # each range: the mean of the feeds' min and max
                 ),
             )
     return len(nodes)
