@@ -1,11 +1,10 @@
 r"""The dtype table: seconds per pair in float32 and bfloat16 autocast, the speed-up over float32, for the library's
 inference path ("new") against its previous one ("previous": BatchNorms after their convolutions, DINOv2's GELU into
-a new tensor, the GRU's concatenations in `torch.cat`'s layout and dtype, PyTorch's fused attention on every CPU,
-autocast's cast of every weight at every pass; `profile_ops.previous_inference_path`),
+a new tensor, the GRU's concatenations in `torch.cat`'s layout and dtype, PyTorch's fused attention on every CPU;
+`profile_ops.previous_inference_path`),
 each in the layouts asked for, alternating pass by pass in one process so that every variant sees the same load.
 
-Variants are `path:layout` (path `previous`, `new`, or `no-weight-copies`: the library as it is but with autocast's
-per-pass cast of every weight), the layout `fastest` (`to_fastest_layout`'s rule for the dtype), `contiguous` or
+Variants are `path:layout`, the layout `fastest` (`to_fastest_layout`'s rule for the dtype), `contiguous` or
 `channels-last`. Models are `released` (the released ViT-L sizes, `ViTAStereoConfig()`, random init) or a saved
 model's folder. Per model, size, dtype and variant: min and median seconds over `--repeats` rounds after `--warmup`
 rounds, the speed-up over the same variant's float32 and over the previous path's same dtype, and the max |difference|
@@ -26,7 +25,7 @@ import time
 from pathlib import Path
 
 import torch
-from profile_ops import DTYPES, PATHS, inference_path, lay_out, processor_name, run_pass
+from profile_ops import DTYPES, inference_path, lay_out, processor_name, run_pass
 
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel, hardware
 
@@ -116,9 +115,9 @@ def main() -> None:
     args = parser.parse_args()
     for variant in args.variants:
         path, _, layout = variant.partition(":")
-        if path not in PATHS or layout not in ("fastest", "contiguous", "channels-last"):
+        if path not in ("previous", "new") or layout not in ("fastest", "contiguous", "channels-last"):
             parser.error(
-                f"--variants takes path:layout, path {', '.join(PATHS)}, layout fastest, contiguous or "
+                f"--variants takes path:layout, path previous or new, layout fastest, contiguous or "
                 f"channels-last; got {variant!r}"
             )
     if args.threads:

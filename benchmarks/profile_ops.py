@@ -2,11 +2,10 @@
 operators, for each dtype (float32, bfloat16 autocast) and weight layout (contiguous, channels-last), for the library
 as it is ("new") and for its previous inference path ("previous": BatchNorms applied after their convolutions, DINOv2's
 GELU into a new tensor, the GRU's concatenations in `torch.cat`'s own layout and dtype, PyTorch's fused attention on
-every CPU, autocast's cast of every weight at every pass), side by side in one process so that both see the same load.
+every CPU), side by side in one process so that both see the same load.
 
-Each profiled pass runs in its own `torch.autocast` region after one warm-up pass, as the pipeline runs it (the
-previous path casts the float32 weights again in every region; the new one keeps the backbone's and adapter's bfloat16
-copies between passes, `vitas_hf.autocast_weights`). The released ViT-L sizes (`ViTAStereoConfig()`, random init)
+Each profiled pass runs in its own `torch.autocast` region after one warm-up pass, as the pipeline runs it (autocast
+casts the float32 weights again in every region). The released ViT-L sizes (`ViTAStereoConfig()`, random init)
 unless `--model` or `--config` says otherwise. Prints one table per (path, dtype, layout) and a side-by-side table of
 the operators the paths differ in; `--output` writes every number as JSON.
 
@@ -29,11 +28,11 @@ import torch
 import torch.nn.functional as F
 from torch.profiler import ProfilerActivity, profile
 
-from vitas_hf import ViTAStereoConfig, ViTAStereoModel, autocast_weights, backbone, hardware
+from vitas_hf import ViTAStereoConfig, ViTAStereoModel, backbone, hardware
 from vitas_hf.backends.igev import blocks, context, update
 
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
-PATHS = ("previous", "new", "no-weight-copies")
+PATHS = ("previous", "new")
 WATCHED = (
     "aten::copy_",
     "aten::gelu",
@@ -78,11 +77,9 @@ def _plain_concatenation(tensors: tuple[torch.Tensor, ...], weight: torch.Tensor
 @contextlib.contextmanager
 def previous_inference_path() -> Iterator[None]:
     """The inference path before BatchNorm folding, the in-place GELU, the GRU's concatenations in the
-    convolution's layout and dtype, the blocked bfloat16 attention and the bfloat16 weight copies kept between
-    autocast passes: BatchNorms after their convolutions, DINOv2's GELU into a new tensor, `torch.cat`'s own layout
-    and dtype, PyTorch's fused attention on every CPU, and autocast's cast of every weight at every pass."""
+    convolution's layout and dtype and the blocked bfloat16 attention: BatchNorms after their convolutions, DINOv2's
+    GELU into a new tensor, `torch.cat`'s own layout and dtype, and PyTorch's fused attention on every CPU."""
     with (
-        mock.patch.object(autocast_weights, "applies", lambda device: False),
         mock.patch.object(hardware, "blocked_attention_is_faster", lambda device, dtype: False),
         mock.patch.object(update, "concatenate_for_convolution", _plain_concatenation),
         mock.patch.object(blocks, "convolve_and_normalize", _norm_after_convolution),
@@ -102,13 +99,7 @@ def lay_out(model: ViTAStereoModel, layout: str, dtype: torch.dtype) -> str:
 
 
 def inference_path(path: str) -> contextlib.AbstractContextManager:
-    """`previous` ([`previous_inference_path`]), `new` (the library as it is), or `no-weight-copies` (the library
-    with autocast's per-pass cast of every weight, as before `vitas_hf.autocast_weights`)."""
-    if path == "previous":
-        return previous_inference_path()
-    if path == "no-weight-copies":
-        return mock.patch.object(autocast_weights, "applies", lambda device: False)
-    return contextlib.nullcontext()
+    return previous_inference_path() if path == "previous" else contextlib.nullcontext()
 
 
 def run_pass(model: ViTAStereoModel, pair: tuple[torch.Tensor, torch.Tensor], dtype: torch.dtype, iterations: int):
@@ -152,7 +143,7 @@ def main() -> None:
     parser.add_argument(
         "--layouts", nargs="+", choices=["contiguous", "channels-last", "fastest"], default=["contiguous", "fastest"]
     )
-    parser.add_argument("--paths", nargs="+", choices=PATHS, default=["previous", "new"])
+    parser.add_argument("--paths", nargs="+", choices=PATHS, default=list(PATHS))
     parser.add_argument("--top", type=int, default=15)
     parser.add_argument("--threads", type=int, help="torch.set_num_threads")
     parser.add_argument("--output", type=Path, help="write the results as JSON")

@@ -14,7 +14,6 @@ from transformers.utils import ModelOutput, auto_docstring, can_return_tuple
 
 from . import hardware
 from .adapter import ViTASAdapter
-from .autocast_weights import AutocastWeightCache
 from .backbone import build_dinov2_backbone, hooked_feature_maps
 from .backends import build_backend
 from .configuration_vitastereo import BACKBONE_STRIDE, ViTAStereoConfig
@@ -188,7 +187,6 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         self.adapter = ViTASAdapter(config)
         self.backend = build_backend(config)
         self._batch_norm_frozen = False
-        self._autocast_weights = AutocastWeightCache()
         self.post_init()
 
     def freeze_backbone(self, num_trainable_layers: int | None = None) -> None:
@@ -265,8 +263,6 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
 
     def train(self, mode: bool = True) -> "ViTAStereoModel":
         super().train(mode)
-        if mode:
-            self._autocast_weights.clear()  # inference's bfloat16 weight copies, stale once training moves the weights
         if self._batch_norm_frozen:
             for module in self.modules():
                 if isinstance(module, nn.modules.batchnorm._BatchNorm):
@@ -398,11 +394,8 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         tokens = (height // BACKBONE_STRIDE, width // BACKBONE_STRIDE)
         images = resize_bilinear(images, (tokens[0] * patch_size, tokens[1] * patch_size))
         with hardware.bfloat16_fallbacks(images.device, self.dtype):  # CPUs without native bfloat16
-            # bfloat16 copies of the backbone's and adapter's weights kept between CPU autocast passes (bit for bit
-            # autocast's own casts); not the back end's: IGEV folds BatchNorms into its weights in float32 first
-            with self._autocast_weights.swapped_in((self.backbone, self.adapter), images.device):
-                backbone_maps = hooked_feature_maps(self.backbone, images)
-                pyramid = self.adapter(list(backbone_maps))
+            backbone_maps = hooked_feature_maps(self.backbone, images)
+            pyramid = self.adapter(list(backbone_maps))
             if not output_hidden_states:
                 backbone_maps = None  # four (2B, C_vit, H/16, W/16) maps, not needed by the back end
             result = self.backend(
