@@ -13,8 +13,10 @@ padded size of the Motorcycle pair; `vitas_hf.quantization.quantize_onnx_int8` (
 `--calibration-pairs` scenes of the library's synthetic *train* split rendered at the graph's size
 (`vitas_hf.quantization.calibration_feeds`), never an evaluation pair or Motorcycle. The nodes of the modules matched by `--keep-float-modules` (regular expressions on the module path
 torch.onnx records for each node; default `vitas_hf.quantization.KEEP_FLOAT_MODULES`) stay float32; see
-docs/deployment.md for why each default is there. Then float32 ONNX Runtime, int8 ONNX Runtime and eager PyTorch float32 run alternately in one process
-(`--rounds` rounds after a warm-up, `--threads` intra-op threads each), so that all three see the same load; wall
+docs/deployment.md for why each default is there. Then float32 ONNX Runtime, int8 ONNX Runtime, eager PyTorch float32
+and, on a CPU with native bfloat16 (where `dtype="auto"` picks it), eager PyTorch under bfloat16 autocast run
+alternately in one process (`--rounds` rounds after a warm-up, `--threads` intra-op threads each, the eager model laid
+out by `to_fastest_layout` for its dtype), so that all see the same load; wall
 and CPU seconds per pair are both printed (on a loaded machine the CPU seconds compare better).
 
 Scores: mean |int8 - float32| (px, over the unpadded image) against the float32 graph; EPE against ground truth on
@@ -30,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vitas_hf import ViTAStereoImageProcessor, ViTAStereoModel
+from vitas_hf import ViTAStereoImageProcessor, ViTAStereoModel, hardware
 from vitas_hf.data.io import read_image, read_pfm
 from vitas_hf.data.synthetic import SyntheticStereoScene, render_synthetic_record, synthetic_records
 from vitas_hf.export import INPUT_NAMES, ViTAStereoForExport, export_onnx, onnxruntime_session
@@ -107,19 +109,25 @@ def main() -> None:
         for name, path in (("onnx float32", float_graph), ("onnx int8", int8_graph))
     }
     eager = ViTAStereoForExport(model, args.num_iterations)
+    eager_dtypes = {"eager float32": torch.float32}
+    if hardware.native_bfloat16("cpu"):  # elsewhere bfloat16 is slower than float32 and `auto` picks float32
+        eager_dtypes["eager bfloat16"] = torch.bfloat16
 
     def run(name: str, feeds: dict[str, np.ndarray]) -> np.ndarray:
-        if name == "eager float32":
-            with torch.inference_mode():
-                return eager(*(torch.from_numpy(feeds[input_name]) for input_name in INPUT_NAMES))[0].numpy()
+        if name in eager_dtypes:
+            dtype = eager_dtypes[name]
+            with torch.inference_mode(), torch.autocast("cpu", dtype, enabled=dtype != torch.float32):
+                disparity = eager(*(torch.from_numpy(feeds[input_name]) for input_name in INPUT_NAMES))[0]
+            return disparity.float().numpy()
         return sessions[name].run(None, feeds)[0][0]
 
-    names = ["eager float32", *sessions]
+    names = [*eager_dtypes, *sessions]
     seconds = {name: [] for name in names}
     cpu_seconds = {name: [] for name in names}
     outputs = {}
     for round_index in range(1 + args.rounds):
         for name in names:
+            model.to_fastest_layout(eager_dtypes.get(name, torch.float32))  # as the pipeline lays it out, untimed
             start, cpu_start = time.perf_counter(), time.process_time()
             outputs[name] = run(name, motorcycle)[:height, :width]
             if round_index:
@@ -138,6 +146,7 @@ def main() -> None:
     )
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for name in names:
+        model.to_fastest_layout(eager_dtypes.get(name, torch.float32))
         mean = float(np.mean(seconds[name]))
         synthetic = np.mean(
             [
