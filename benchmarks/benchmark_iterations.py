@@ -63,7 +63,7 @@ SHIPPED_MODEL = ROOT / "models" / "vitastereo-small-synthetic"
 BAD_THRESHOLD = 2.0
 VIDEO_SEED = 9_000_001  # far from the generator's training and evaluation seeds
 MOVING_SHIFT = 3  # pixels the camera pans per frame
-MOVER_SIZE = 48
+MOVER_SIZE = 48  # the moving object's side in pixels, at most half the frame's height
 STATISTICS = {
     "mean": lambda moved: moved.mean(dim=1),
     "p90": lambda moved: torch.quantile(moved, 0.9, dim=1),
@@ -142,7 +142,7 @@ def fixed_and_auto(stereo: StereoMatchingPipeline, scenes, args) -> list[dict]:
     settings += [
         (
             f"auto {tolerance:g} px",
-            {"num_iterations": "auto", "max_iterations": max(args.counts), "tolerance": tolerance},
+            {"num_iterations": "auto", "max_iterations": args.max_iterations, "tolerance": tolerance},
         )
         for tolerance in args.tolerances
     ]
@@ -271,7 +271,8 @@ def render_sequences(args) -> dict[str, list[tuple[np.ndarray, np.ndarray, np.nd
         static.append((*(view.astype(np.uint8) for view in views), still.disparity[:, : args.width]))
 
     wide = generator.render(VIDEO_SEED + 1, photometric=False)
-    mover = rng.integers(0, 256, (MOVER_SIZE, MOVER_SIZE, 3), dtype=np.uint8)
+    mover_size = min(MOVER_SIZE, args.height // 2)
+    mover = rng.integers(0, 256, (mover_size, mover_size, 3), dtype=np.uint8)
     mover_disparity = 0.8 * args.max_disparity
     moving = []
     for frame in range(args.frames):
@@ -280,10 +281,10 @@ def render_sequences(args) -> dict[str, list[tuple[np.ndarray, np.ndarray, np.nd
         disparity = wide.disparity[:, start : start + args.width].copy()
         top = args.height // 3
         x = int(mover_disparity) + 4 * frame  # slides right, 4 px per frame, always inside both views
-        left[top : top + MOVER_SIZE, x : x + MOVER_SIZE] = mover
+        left[top : top + mover_size, x : x + mover_size] = mover
         right_x = x - int(mover_disparity)
-        right[top : top + MOVER_SIZE, right_x : right_x + MOVER_SIZE] = mover
-        disparity[top : top + MOVER_SIZE, x : x + MOVER_SIZE] = int(mover_disparity)
+        right[top : top + mover_size, right_x : right_x + mover_size] = mover
+        disparity[top : top + mover_size, x : x + mover_size] = int(mover_disparity)
         moving.append((left, right, disparity))
     return {"static": static, "moving": moving}
 
