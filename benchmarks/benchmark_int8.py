@@ -41,6 +41,8 @@ from vitas_hf.quantization import KEEP_FLOAT_MODULES, calibration_feeds, quantiz
 ROOT = Path(__file__).resolve().parents[1]
 MOTORCYCLE = ROOT / "examples" / "data" / "motorcycle"
 SHIPPED_MODEL = ROOT / "models" / "vitastereo-small-synthetic"
+
+
 def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", default=str(SHIPPED_MODEL), help="a saved ViTAStereo folder (default: shipped)")
