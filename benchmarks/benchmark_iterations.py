@@ -10,7 +10,7 @@ Five parts, each printed as a Markdown table and written to `--output` (`results
 
 1. **Fixed counts and auto**: on the `kinds` evaluation split (`synthetic_records(scene_mix="kinds")`, the scenes
    `benchmarks/evaluate_synthetic_kinds.py` scores), the model through the `stereo-matching` pipeline, batch 1,
-   float32, with each of `--counts` and `auto` at each of `--tolerances` (`max_iterations` the model's
+   `--dtype` (float32 unless said), with each of `--counts` and `auto` at each of `--tolerances` (`max_iterations` the model's
    `eval_iterations`, its fixed default, unless `--max-iterations`): EPE,
    bad-2 (in %), mean iterations, seconds per pair (the minimum of `--repeats` timed passes after a warm-up), and
    the plot `tradeoff.png`: seconds per pair against EPE.
@@ -47,7 +47,7 @@ import cv2
 import numpy as np
 import torch
 
-from vitas_hf import StereoMatchingPipeline, VideoWarmStart, ViTAStereoModel
+from vitas_hf import StereoMatchingPipeline, VideoWarmStart, ViTAStereoModel, hardware
 from vitas_hf.backends import base
 from vitas_hf.data.synthetic import (
     SCENE_KINDS,
@@ -104,6 +104,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--repeats", type=int, default=1, help="timed passes per pair (the minimum counts)")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument(
+        "--dtype",
+        choices=("float32", "bfloat16", "auto"),
+        default="float32",
+        help="the pipeline's dtype (default float32, whose iterations and errors do not depend on the machine; auto: "
+        "what the pipeline runs by default, bfloat16 autocast on a CPU that computes it natively)",
+    )
     parser.add_argument("--output", type=Path, help="write results.json, results.md and tradeoff.png here")
     args = parser.parse_args(argv)
     if args.scenes_per_kind < 1 or args.frames < 0 or args.repeats < 1 or min(args.counts) < 1:
@@ -410,7 +417,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
     model = ViTAStereoModel.from_pretrained(args.model).eval().to(args.device)
-    stereo = StereoMatchingPipeline(model=model, device=args.device, dtype="float32")
+    stereo = StereoMatchingPipeline(model=model, device=args.device, dtype=args.dtype)
+    print(f"dtype: {hardware.resolve_dtype(args.dtype, stereo.device)}", flush=True)
     args.max_iterations = args.max_iterations or model.config.eval_iterations
     results = {}
     if {"synthetic", "statistics"} & set(args.parts):  # the parts that read the split
