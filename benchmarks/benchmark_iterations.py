@@ -365,12 +365,39 @@ def plot(rows: list[dict], path: Path) -> None:
     cv2.line(image, (margin, margin), (margin, size[1] - margin), (0, 0, 0), 1)
     cv2.putText(image, f"s/pair {seconds.min():.2f}-{seconds.max():.2f}", (margin, size[1] - 20), 0, 0.5, (0, 0, 0))
     cv2.putText(image, f"EPE {epe.min():.3f}-{epe.max():.3f} px", (5, margin - 20), 0, 0.5, (0, 0, 0))
+    taken = []  # the placed labels' boxes (x0, y0, x1, y1)
     for row in rows:
         point = place(row["seconds"], row["epe"])
         colour = (200, 60, 0) if row["setting"].startswith("auto") else (0, 0, 200)
         cv2.circle(image, point, 5, colour, -1)
-        cv2.putText(image, row["setting"], (point[0] + 6, point[1] - 6), 0, 0.4, colour)
+        origin = _label_origin(point, cv2.getTextSize(row["setting"], 0, 0.4, 1)[0], taken, size)
+        cv2.putText(image, row["setting"], origin, 0, 0.4, colour)
     cv2.imwrite(str(path), image)
+
+
+def _label_origin(
+    point: tuple[int, int], text: tuple[int, int], taken: list, size: tuple[int, int]
+) -> tuple[int, int]:
+    """Where a label of `text` (width, height) pixels goes beside `point`: the first of a few places around it whose box
+    overlaps no box in `taken` and stays inside the image of `size` (the up-right one if none is free); its box is
+    added to `taken`."""
+    width, height = text
+    places = [
+        (6, -6),
+        (6, height + 6),
+        (-width - 6, -6),
+        (-width - 6, height + 6),
+        (6, -height - 12),
+        (6, 2 * height + 12),
+    ]
+    for dx, dy in [*places, places[0]]:
+        x, y = point[0] + dx, point[1] + dy
+        box = (x, y - height, x + width, y + 2)
+        inside = box[0] >= 0 and box[1] >= 0 and box[2] < size[0] and box[3] < size[1]
+        if inside and not any(box[0] < b[2] and b[0] < box[2] and box[1] < b[3] and b[1] < box[3] for b in taken):
+            break
+    taken.append(box)
+    return x, y
 
 
 def markdown(results: dict) -> str:
