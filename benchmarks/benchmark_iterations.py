@@ -46,6 +46,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from vitas_hf import StereoMatchingPipeline, VideoWarmStart, ViTAStereoModel, hardware
 from vitas_hf.backends import base
@@ -177,6 +178,7 @@ def scored_settings(stereo: StereoMatchingPipeline, scenes, settings: list[tuple
     """One row per (name, pipeline options) setting: the scenes' mean EPE, bad-2, iterations and seconds."""
     stereo(scenes[0].left, scenes[0].right)  # warm-up
     rows = []
+    progress = tqdm(total=len(settings) * len(scenes), desc="settings x scenes", unit="pair")
     for name, options in settings:
         epe, bad, iterations, seconds = [], [], [], []
         for scene in scenes:
@@ -189,6 +191,7 @@ def scored_settings(stereo: StereoMatchingPipeline, scenes, settings: list[tuple
             default = stereo.model.config.eval_iterations
             iterations.append(result.get("iterations_used", options.get("num_iterations", default)))
             seconds.append(elapsed)
+            progress.update()
         rows.append(
             {
                 "setting": name,
@@ -198,7 +201,8 @@ def scored_settings(stereo: StereoMatchingPipeline, scenes, settings: list[tuple
                 "seconds": float(np.mean(seconds)),
             }
         )
-        print(f"  {name}: EPE {rows[-1]['epe']:.3f}, {rows[-1]['iterations']:.1f} iterations", flush=True)
+        progress.write(f"  {name}: EPE {rows[-1]['epe']:.3f}, {rows[-1]['iterations']:.1f} iterations")
+    progress.close()
     return rows
 
 
