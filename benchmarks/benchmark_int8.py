@@ -112,7 +112,7 @@ def main() -> None:
     }
     eager = ViTAStereoForExport(model, args.num_iterations)
     eager_dtypes = {"eager float32": torch.float32}
-    if hardware.native_bfloat16("cpu"):  # elsewhere bfloat16 is slower than float32 and `auto` picks float32
+    if hardware.auto_dtype("cpu")[0] == torch.bfloat16:  # elsewhere bfloat16 is slower than float32
         eager_dtypes["eager bfloat16"] = torch.bfloat16
 
     def run(name: str, feeds: dict[str, np.ndarray]) -> np.ndarray:

@@ -449,7 +449,7 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(args.threads)
     model = ViTAStereoModel.from_pretrained(args.model).eval().to(args.device)
     stereo = StereoMatchingPipeline(model=model, device=args.device, dtype=args.dtype)
-    print(f"dtype: {hardware.resolve_dtype(args.dtype, stereo.device)}", flush=True)
+    print(hardware.describe_auto_dtype(stereo.device) if args.dtype == "auto" else f"dtype: {args.dtype}", flush=True)
     args.max_iterations = args.max_iterations or model.config.eval_iterations
     results = {}
     if {"synthetic", "statistics"} & set(args.parts):  # the parts that read the split
