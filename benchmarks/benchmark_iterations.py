@@ -22,11 +22,12 @@ Five parts, each printed as a Markdown table and written to `--output` (`results
    the iterations. The statistic with the smaller excess at the same spend wins.
 3. **Video**: two rendered sequences of `--frames` frames: `static` (one scene, fresh sensor noise and exposure on
    every frame, so any change of the prediction is flicker) and `moving` (a camera panning across a wider scene, a
-   textured object sliding in front). Per sequence, at the default tolerance, cold `auto`, warm `auto` ([`vitas_hf.VideoWarmStart`]) and the
-   fixed default: EPE, iterations and seconds per frame, and flicker, the mean |d_t - d_(t-1)| over the pixels whose
-   ground truth did not change.
-4. **Scene cuts**: each warm frame's `first_update` against the first frame after a cut (the moving sequence after
-   the static one), the numbers the guard's threshold `vitas_hf.warm_start.DEFAULT_SCENE_CUT` was chosen from.
+   textured object sliding in front). Per sequence, at the default tolerance, cold `auto`, warm `auto`
+   ([`vitas_hf.VideoWarmStart`]) without its guard and with its default one, and the fixed default: EPE, iterations
+   and seconds per frame, and flicker, the mean |d_t - d_(t-1)| over the pixels whose ground truth did not change.
+4. **The guard**: each sequence's guard-free warm frames' `first_update` against the first frame after a cut (the
+   moving sequence after the static one), the numbers the guard's threshold `vitas_hf.warm_start.DEFAULT_SCENE_CUT`
+   was chosen from.
 5. **Coarse to fine** (`--parts coarse`, not run by default: minutes per pass): `--large-scenes` held-out scenes at
    `--large-size`, the fixed default and `auto` from a cold start against both started from a pass at
    `--coarse-scale` (the pipeline's `coarse_to_fine`; its seconds include the coarse pass, its iterations are the
@@ -58,6 +59,7 @@ from vitas_hf.data.synthetic import (
     synthetic_records,
 )
 from vitas_hf.modeling_vitastereo import DEFAULT_TOLERANCE
+from vitas_hf.warm_start import DEFAULT_SCENE_CUT
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED_MODEL = ROOT / "models" / "vitastereo-small-synthetic"
@@ -304,8 +306,15 @@ def video(stereo: StereoMatchingPipeline, sequences, max_iterations: int, tolera
     """Parts 3 and 4: per sequence and mode the per-frame means and the flicker; the warm frames' first updates and
     the cut's."""
     auto = {"num_iterations": "auto", "max_iterations": max_iterations, "tolerance": tolerance}
-    modes = {"fixed default": None, "cold auto": None, "warm auto": VideoWarmStart(scene_cut=None)}
-    table, first_updates = {}, {"warm frames": [], "cut": []}
+    # the guard-free warm start shows what the warm start itself does (and gives the first updates the guard's
+    # default was chosen from); the guarded one is what `VideoWarmStart()` gives a user
+    modes = {
+        "fixed default": None,
+        "cold auto": None,
+        "warm auto, no guard": VideoWarmStart(scene_cut=None),
+        "warm auto": VideoWarmStart(),
+    }
+    table, first_updates = {}, {**{f"{name} warm frames": [] for name in sequences}, "cut": []}
 
     def predict_frame(mode: str, warm_start: VideoWarmStart | None, left: np.ndarray, right: np.ndarray) -> dict:
         if mode == "fixed default":
@@ -330,8 +339,8 @@ def video(stereo: StereoMatchingPipeline, sequences, max_iterations: int, tolera
                 if previous is not None:
                     unchanged = torch.from_numpy(previous[1] == target)
                     flicker = (prediction - previous[0]).abs()[unchanged].mean().item()
-                if mode == "warm auto" and result["warm_start"]:
-                    first_updates["warm frames"].append(result["first_update"])
+                if mode == "warm auto, no guard" and result["warm_start"]:
+                    first_updates[f"{name} warm frames"].append(result["first_update"])
                 rows.append(
                     (epe, result.get("iterations_used", stereo.model.config.eval_iterations), seconds, flicker)
                 )
@@ -344,12 +353,14 @@ def video(stereo: StereoMatchingPipeline, sequences, max_iterations: int, tolera
                 "flicker": float(np.mean(flickers)) if flickers else float("nan"),
             }
             print(f"  {name}/{mode}: {table[f'{name}/{mode}']}", flush=True)
-        if isinstance(modes["warm auto"], VideoWarmStart) and name == "static":
+        if name == "static":
             # the cut: the moving sequence's first frame, warm-started from the static sequence's last
             left, right, _ = sequences["moving"][0]
-            cut = modes["warm auto"](stereo, left, right, **auto)
+            cut = modes["warm auto, no guard"](stereo, left, right, **auto)
             first_updates["cut"].append(cut["first_update"])
-            modes["warm auto"].reset()
+        for warm_start in modes.values():
+            if warm_start is not None:
+                warm_start.reset()
     return table, first_updates
 
 
@@ -435,11 +446,16 @@ def markdown(results: dict) -> str:
                 f"| {name} | {row['epe']:.3f} | {row['iterations']:.2f} | {row['seconds']:.3f} | {row['flicker']:.4f} |"
             )
         updates = results["first_updates"]
-        warm = np.array(updates["warm frames"])
+        summaries = [
+            f"{key.split()[0]} median {np.median(values):.3f} px, max {np.max(values):.3f} px"
+            for key, values in updates.items()
+            if key != "cut" and values
+        ]
         lines += [
             "",
-            f"first_update of warm frames: median {np.median(warm):.3f} px, max {warm.max():.3f} px; "
-            f"after the scene cut: {', '.join(f'{value:.3f}' for value in updates['cut'])} px",
+            f"first_update of the warm frames without a guard: {'; '.join(summaries)}; after the scene cut: "
+            f"{', '.join(f'{value:.3f}' for value in updates['cut'])} px (the guard's default: "
+            f"{DEFAULT_SCENE_CUT:g} px)",
         ]
     return "\n".join(lines).strip()
 

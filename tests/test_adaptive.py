@@ -41,6 +41,8 @@ def test_update_size_is_a_high_percentile_of_the_larger_component():
 def test_warm_start_at_scales_to_the_working_resolution():
     disparity = torch.full((1, 64, 128), 20.0)
     assert torch.equal(warm_start_at(disparity, (16, 32)), torch.full((1, 1, 16, 32), 5.0))
+    working = torch.rand(2, 16, 32) * 8  # a map of the working size comes back as it is
+    assert torch.equal(warm_start_at(working, (16, 32)), working[:, None])
 
 
 def test_refinement_stop_drops_converged_pairs_and_counts_steps():
@@ -48,16 +50,17 @@ def test_refinement_stop_drops_converged_pairs_and_counts_steps():
     small, large = torch.full((1, 1, 4, 4), 0.1), torch.full((1, 1, 4, 4), 2.0)
     stopping = stop.step(0, torch.cat((large, small, large)), scale=4.0)  # 8, 0.4, 8 px
     assert stopping.tolist() == [False, True, False]
-    stop.finish(stopping, torch.full((1, 8, 8), 1.0))
+    stop.finish(stopping, torch.full((1, 8, 8), 1.0), torch.full((1, 2, 2), 0.1))
     assert stop.active.tolist() == [0, 2]
     assert stop.step(1, torch.cat((large, large)), scale=4.0) is None
     stopping = stop.step(2, torch.cat((small, large)), scale=4.0)
-    stop.finish(stopping, torch.full((1, 8, 8), 2.0))
+    stop.finish(stopping, torch.full((1, 8, 8), 2.0), torch.full((1, 2, 2), 0.2))
     stopping = stop.step(3, large, scale=4.0)  # the last step stops the rest
-    stop.finish(stopping, torch.full((1, 8, 8), 3.0))
+    stop.finish(stopping, torch.full((1, 8, 8), 3.0), torch.full((1, 2, 2), 0.3))
     assert stop.done
     assert stop.iterations_used.tolist() == [3, 1, 4]
     assert stop.final[:, 0, 0].tolist() == [2.0, 1.0, 3.0]
+    assert stop.final_working[:, 0, 0].tolist() == pytest.approx([0.2, 0.1, 0.3])
     assert stop.first_update.tolist() == pytest.approx([8.0, 0.4, 8.0])
     assert torch.equal(keep(torch.arange(3), torch.tensor([True, False, True])), torch.tensor([0, 2]))
 
@@ -104,6 +107,32 @@ def test_pairs_of_a_batch_stop_at_their_own_iteration(backend):
         )
         assert alone.iterations_used.item() == auto.iterations_used[index].item()
         torch.testing.assert_close(alone.predicted_disparity[0], auto.predicted_disparity[index], rtol=1e-3, atol=0.1)
+        # each pair's working-scale map is its own too, a quarter of the input's size
+        assert auto.working_disparity.shape == (2, 16, 32)
+        torch.testing.assert_close(alone.working_disparity[0], auto.working_disparity[index], rtol=1e-3, atol=0.1)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@torch.no_grad()
+def test_a_warm_start_from_the_working_disparity_continues_at_the_working_scale(backend):
+    model = _model(backend)
+    left, right = _two_different_pairs()
+    first = model(left, right, num_iterations=MAX_ITERATIONS[backend])
+    assert model(left, right, output_disparity_predictions=True).working_disparity is None  # the training path's
+    working = first.working_disparity
+    assert working.shape == (2, 64 // model.backend.working_scale, 128 // model.backend.working_scale)
+    # at the working scale in its own pixels, or repeated over the input pixels it stands for: the same start
+    from_working = model(left, right, initial_disparity=working)
+    repeated = working.repeat_interleave(4, 1).repeat_interleave(4, 2) * 4
+    torch.testing.assert_close(  # up to the rounding of the two averages (GMStereo, CREStereo start coarser)
+        from_working.predicted_disparity,
+        model(left, right, initial_disparity=repeated).predicted_disparity,
+        rtol=1e-3,
+        atol=0.1,
+    )
+    assert not torch.allclose(from_working.predicted_disparity, model(left, right).predicted_disparity)
+    with pytest.raises(ValueError, match=r"or \(2, 16, 32\) at the back end's working scale 1/4"):
+        model(left, right, initial_disparity=working[:, :8])
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -169,6 +198,18 @@ def test_pipeline_takes_auto_and_a_warm_start_at_the_original_size(model):
     assert not torch.allclose(warm[0]["predicted_disparity"], warm[1]["predicted_disparity"])
     with pytest.raises(ValueError, match="initial_disparity 0 has shape"):
         stereo((left, right), initial_disparity=previous[:10])
+    # the working-scale map of a 60 x 120 pair (padded to 64 x 128): 15 x 30 of the 16 x 32 cells, each repeated
+    # over its 4 x 4 input pixels, so that the back end's average gives it back
+    working = auto["working_disparity"]
+    assert working.shape == (15, 30)
+    inputs = stereo.preprocess({"pairs": [(left, right)], "initial_disparity": [working]})
+    assert inputs["initial_disparity"].shape == (1, 64, 128)
+    restored = warm_start_at(inputs["initial_disparity"], (16, 32))[0, 0, :15, :30]
+    torch.testing.assert_close(restored, working)
+    resumed = stereo((left, right), initial_disparity=working, num_iterations="auto", max_iterations=3)
+    assert resumed["predicted_disparity"].shape == (60, 120) and "first_update" in resumed
+    with pytest.raises(ValueError, match=r"its pair is 60x120, or 15x30 \(a previous working_disparity\)"):
+        stereo((left, right), initial_disparity=working[:10])
     with pytest.raises(ValueError, match="initial_disparity and lr_check do not go together"):
         stereo((left, right), initial_disparity=previous, lr_check=True)
     with pytest.raises(ValueError, match="Got 1 initial_disparity maps for 2 pairs"):
@@ -206,6 +247,7 @@ def test_video_warm_start_falls_back_to_a_cold_start_on_a_scene_cut(model):
     assert unguarded(stereo, *frame)["warm_start"] is False  # the first frame has nothing to start from
     kept = unguarded(stereo, *cut)
     assert kept["warm_start"] is True and not torch.allclose(kept["predicted_disparity"], cold_cut)
+    assert unguarded.previous is kept["working_disparity"]  # the next frame continues at the working scale
 
     guarded = VideoWarmStart(scene_cut=0.0)  # every first update is larger: every warm start counts as a cut
     guarded(stereo, *frame)

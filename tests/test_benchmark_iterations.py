@@ -28,7 +28,7 @@ def test_the_benchmark_runs_on_a_tiny_model_and_caps_auto_at_its_eval_iterations
     assert set(results["video"]) == {
         f"{sequence}/{mode}"
         for sequence in ("static", "moving")
-        for mode in ("fixed default", "cold auto", "warm auto")
+        for mode in ("fixed default", "cold auto", "warm auto, no guard", "warm auto")
     }
     assert all(row["iterations"] <= 3 for row in results["video"].values())
     assert (tmp_path / "out" / "tradeoff.png").stat().st_size > 0

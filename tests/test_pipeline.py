@@ -64,7 +64,7 @@ def test_pipeline_factory_loads_the_task_from_a_folder(model_dir, pair_files):
     assert isinstance(stereo, StereoMatchingPipeline)
     assert isinstance(stereo.image_processor, ViTAStereoImageProcessor)
     result = stereo(pair_files[:2])
-    assert set(result) == {"predicted_disparity", "confidence", "disparity"}
+    assert set(result) == {"predicted_disparity", "confidence", "disparity", "working_disparity"}
     assert result["predicted_disparity"].shape == SIZE and result["predicted_disparity"].dtype == torch.float32
     assert result["disparity"].mode == "RGB" and result["disparity"].size == SIZE[::-1]
 

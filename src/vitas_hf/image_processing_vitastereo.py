@@ -385,17 +385,22 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
         original_sizes: torch.Tensor | Sequence[Sequence[int]],
         resized_sizes: torch.Tensor | Sequence[Sequence[int]],
         pad_size: tuple[int, int],
+        working_scale: int | None = None,
     ) -> torch.Tensor:
         """
         The inverse of [`~ViTAStereoImageProcessor.post_process_disparity`] for a warm start: disparity maps at the
         original image sizes, resized as [`~ViTAStereoImageProcessor.preprocess`] resized their pairs (values scaled
         by the change of width) and padded by repeating their last row and column, as the model's
-        `initial_disparity` takes them.
+        `initial_disparity` takes them. With `working_scale` s, a map may instead be a previous pass's
+        `working_disparity` of the same resized size, (ceil(h / s), ceil(w / s)) in pixels of that scale: each of its
+        pixels is repeated over the s x s input pixels it stands for (values times s), so that the back end's
+        average over them gives it back unchanged.
 
         Args:
-            disparities: per pair, an (H, W) map in pixels of the original image.
+            disparities: per pair, an (H, W) map in pixels of the original image, or a working-scale map.
             original_sizes, resized_sizes: `preprocess`'s sizes of the batch.
             pad_size: (Hp, Wp) of its `pixel_values_left`.
+            working_scale: the back end's `working_scale`, to take working-scale maps; `None`: original sizes only.
 
         Returns:
             (B, Hp, Wp) float32.
@@ -405,12 +410,19 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
         maps = []
         for index, (disparity, original, size) in enumerate(zip(disparities, originals, resized, strict=True)):
             disparity = torch.as_tensor(disparity, dtype=torch.float32)
-            if tuple(disparity.shape) != original:
+            working = None if working_scale is None else tuple(-(-side // working_scale) for side in size)
+            if tuple(disparity.shape) == original:
+                disparity = _resize(disparity[None, None], size, "bilinear") * (size[1] / original[1])
+            elif tuple(disparity.shape) == working:
+                disparity = disparity.repeat_interleave(working_scale, 0).repeat_interleave(working_scale, 1)
+                disparity = disparity[None, None, : pad_size[0], : pad_size[1]] * working_scale
+            else:
+                also = "" if working is None else f", or {working[0]}x{working[1]} (a previous working_disparity)"
                 raise ValueError(
-                    f"initial_disparity {index} has shape {tuple(disparity.shape)}, its pair is {original[0]}x{original[1]}"
+                    f"initial_disparity {index} has shape {tuple(disparity.shape)}, its pair is "
+                    f"{original[0]}x{original[1]}{also}"
                 )
-            disparity = _resize(disparity[None, None], size, "bilinear") * (size[1] / original[1])
-            padding = (0, pad_size[1] - size[1], 0, pad_size[0] - size[0])
+            padding = (0, pad_size[1] - disparity.shape[-1], 0, pad_size[0] - disparity.shape[-2])
             maps.append(F.pad(disparity, padding, mode="replicate")[0, 0])
         return torch.stack(maps)
 

@@ -62,6 +62,12 @@ class ViTAStereoOutput(ModelOutput):
             How much the back end's matching evidence supports `predicted_disparity` at each pixel, in [0, 1]
             ([`~vitas_hf.backends.confidence`], or IGEV's learned head [`~vitas_hf.backends.confidence_head`];
             docs/inference.md, "Confidence").
+        working_disparity (`torch.FloatTensor` of shape `(batch_size, height / s, width / s)`, *optional*, not
+            returned with `output_disparity_predictions`, in training or with `labels`):
+            The final disparity at the back end's working scale (s = `model.backend.working_scale`, 4 for every back
+            end here), before its upsampling, in pixels of that scale. `initial_disparity=working_disparity` on the
+            next video frame continues the refinement from where this one ended
+            ([`~vitas_hf.warm_start.VideoWarmStart`] does).
     """
 
     loss: torch.FloatTensor | None = None
@@ -74,6 +80,7 @@ class ViTAStereoOutput(ModelOutput):
     iterations_used: torch.LongTensor | None = None
     first_update: torch.FloatTensor | None = None
     confidence: torch.FloatTensor | None = None
+    working_disparity: torch.FloatTensor | None = None
 
 
 def _outliving_graph_replays(call):
@@ -291,12 +298,18 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
                 f"input height and width must be multiples of {multiple} (config.padding_multiple), got "
                 f"{height}x{width}; ViTAStereoImageProcessor pads images to it"
             )
-        for name, disparity in (("labels", labels), ("initial_disparity", initial_disparity)):
-            if disparity is not None and disparity.shape != (left.shape[0], height, width):
-                raise ValueError(
-                    f"{name} must have shape (batch_size, height, width) = {(left.shape[0], height, width)}, "
-                    f"got {tuple(disparity.shape)}"
-                )
+        if labels is not None and labels.shape != (left.shape[0], height, width):
+            raise ValueError(
+                f"labels must have shape (batch_size, height, width) = {(left.shape[0], height, width)}, "
+                f"got {tuple(labels.shape)}"
+            )
+        scale = self.backend.working_scale
+        working = (left.shape[0], height // scale, width // scale)
+        if initial_disparity is not None and initial_disparity.shape not in ((left.shape[0], height, width), working):
+            raise ValueError(
+                f"initial_disparity must have shape (batch_size, height, width) = {(left.shape[0], height, width)}, "
+                f"or {working} at the back end's working scale 1/{scale}, got {tuple(initial_disparity.shape)}"
+            )
         if initial_disparity is not None and not torch.isfinite(initial_disparity).all():
             raise ValueError("initial_disparity must be finite everywhere (fill unknown pixels before a warm start)")
         for name, value in sizes.items():
@@ -359,7 +372,10 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
             `DEFAULT_TOLERANCE`.
         initial_disparity (`torch.FloatTensor` of shape `(batch_size, height, width)`, *optional*):
             A warm start in pixels of these inputs (e.g. the previous video frame's disparity, padded as the images
-            are): the back end's recurrence starts from it instead of its own first estimate.
+            are): the back end's recurrence starts from it instead of its own first estimate. Also taken at the
+            back end's working scale, `(batch_size, height / s, width / s)` in pixels of that scale (s =
+            `model.backend.working_scale`): a previous output's `working_disparity`, from which the recurrence
+            continues where it ended.
         output_confidence (`bool`, *optional*):
             Also return `confidence`, from the same pass (the disparity is unchanged).
 
@@ -420,6 +436,7 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
             iterations_used=result.iterations_used,
             first_update=result.first_update,
             confidence=result.confidence,
+            working_disparity=result.working_disparity,
         )
         return output
 

@@ -69,7 +69,11 @@ class StereoMatchingPipeline(Pipeline):
       lies inside the right image (see [`~vitas_hf.consistency.left_right_consistency`]);
     - `"iterations_used"`: `int`, only with `num_iterations="auto"`: the refinement steps the pair ran;
     - `"first_update"`: `float`, with `"auto"` or an `initial_disparity`: how far the first step moved the pair, in
-      pixels of the model's input ([`~vitas_hf.backends.base.update_size`]; a scene-cut guard reads it).
+      pixels of the model's input ([`~vitas_hf.backends.base.update_size`]; a scene-cut guard reads it);
+    - `"working_disparity"`: float32 tensor (ceil(h / 4), ceil(w / 4)) for the model's input of h x w (the resized
+      pair): the final disparity at the back end's working scale, before its upsampling, in pixels of that scale;
+      the warm start of the next video frame of the same size ([`~vitas_hf.warm_start.VideoWarmStart`] passes it
+      as `initial_disparity`).
 
     Options (at construction or per call):
         batch_size (`int`): pairs per forward pass (pairs of different sizes are padded to a shared size).
@@ -78,8 +82,9 @@ class StereoMatchingPipeline(Pipeline):
             `vitas_hf.modeling_vitastereo.DEFAULT_TOLERANCE`), after `max_iterations` steps at most (default
             `eval_iterations`).
         initial_disparity (per call: an (H, W) tensor or array for one pair, a list of them for a list of pairs):
-            a warm start at the original image size, e.g. the previous video frame's `predicted_disparity`
-            ([`~vitas_hf.warm_start.VideoWarmStart`] adds a scene-cut guard); not with `lr_check`.
+            a warm start at the original image size, e.g. the previous video frame's `predicted_disparity`, or
+            that frame's `"working_disparity"`, from which the refinement continues where it ended
+            ([`~vitas_hf.warm_start.VideoWarmStart`] passes it and adds a scene-cut guard); not with `lr_check`.
         resize_scale (`float`) or max_size (`int`): resize pairs before the model; disparity is brought back to the
             original size and scale.
         coarse_to_fine (`float` in (0, 1), per call): predict each pair at this scale first, then warm-start the
@@ -286,6 +291,7 @@ class StereoMatchingPipeline(Pipeline):
                 inputs["original_sizes"],
                 inputs["resized_sizes"],
                 tuple(inputs["pixel_values_left"].shape[-2:]),
+                self.model.backend.working_scale,
             )
         return inputs
 
@@ -333,6 +339,7 @@ class StereoMatchingPipeline(Pipeline):
             "resized_sizes": model_inputs["resized_sizes"],
             "iterations_used": outputs.iterations_used,
             "first_update": outputs.first_update,
+            "working_disparity": outputs.working_disparity,
         }
 
     def postprocess(
@@ -361,6 +368,11 @@ class StereoMatchingPipeline(Pipeline):
                 # with lr_check the outputs hold the flip-and-swap passes after the pairs: zip stops at the pairs
                 for result, value in zip(results, model_outputs[name].tolist(), strict=False):
                     result[name] = value
+        if model_outputs["working_disparity"] is not None:
+            scale = self.model.backend.working_scale
+            maps, sizes = model_outputs["working_disparity"], model_outputs["resized_sizes"].tolist()
+            for result, working, (height, width) in zip(results, maps, sizes, strict=False):
+                result["working_disparity"] = working[: -(-height // scale), : -(-width // scale)].float()
         for result in results:
             disparity = result["predicted_disparity"]
             result["disparity"] = colorize_disparity(disparity, max_disparity=max_disparity, colormap=colormap)

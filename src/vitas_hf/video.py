@@ -241,7 +241,7 @@ def run_video(plan: VideoPlan, stereo, camera: PredictCamera, options: PredictOp
         line += f", iterations per frame {sum(iterations) / len(iterations):.1f} (auto)"
     if started_warm:  # the first frame predicted has no frame before it to start from
         cuts = len(started_warm) - 1 - sum(started_warm)
-        line += f", {sum(started_warm)} frames started warm, {cuts} scene cut(s) started cold"
+        line += f", {sum(started_warm)} frames started warm, {cuts} scene change(s) started cold"
     print(line)
     return 0 if written == count else 1
 

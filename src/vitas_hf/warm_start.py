@@ -8,22 +8,27 @@ from typing import Any
 import PIL.Image
 import torch
 
-DEFAULT_SCENE_CUT = 4.0
+DEFAULT_SCENE_CUT = 0.25
 """[`VideoWarmStart`]'s default guard, in pixels: a warm start whose first refinement step moves the frame by more
-than this (its `first_update`, [`~vitas_hf.backends.base.update_size`]) is taken for a scene cut and the frame is
-predicted again from a cold start (docs/performance.md, "Adaptive iterations and warm starts", gives the first
-updates it was chosen from)."""
+than this (its `first_update`, [`~vitas_hf.backends.base.update_size`]) is taken for a change of scene (a cut, or
+motion that moved the depths the previous answer holds) and the frame is predicted again from a cold start. A frame
+that did not change starts at its answer, since the warm start carries the refinement's own working-scale state:
+on the shipped model its first updates stayed at or below 0.10 px on a static sequence under sensor noise, and
+were 0.46 px and more on a camera panning 3 px per frame (docs/performance.md, "Adaptive iterations and warm
+starts")."""
 
 
 class VideoWarmStart:
     """
-    Predicts a video's frames one after another, each warm-started from the previous frame's disparity.
+    Predicts a video's frames one after another, each warm-started from the previous frame's disparity (at the
+    model's working scale, as the refinement left it, so that a frame that did not change starts at its answer).
 
     A warm start helps where consecutive frames see nearly the same depths (a static or slowly moving camera): the
     refinement starts close to its answer, so `num_iterations="auto"` stops sooner, and the answer flickers less
-    because each frame starts where the last one ended. It hurts after a scene cut, where the previous disparity
-    belongs to another scene: the guard catches that as a first refinement step larger than `scene_cut` pixels and
-    predicts the frame again from a cold start (the frame then costs two passes).
+    because each frame starts where the last one ended. It hurts where the previous disparity no longer fits: after a
+    scene cut, and where the camera or objects moved (the shipped model's refinement does not undo a start several
+    pixels off); the guard catches both as a first refinement step larger than `scene_cut` pixels and predicts the
+    frame again from a cold start (the frame then costs two passes).
 
     ```python
     >>> warm_start = VideoWarmStart()
@@ -41,15 +46,17 @@ class VideoWarmStart:
             raise ValueError(f"scene_cut must be a non-negative number of pixels or None, got {scene_cut}")
         self.scene_cut = scene_cut
         self.previous: torch.Tensor | None = None
+        self.previous_size: tuple[int, int] | None = None
 
     def reset(self) -> None:
         """Forgets the previous frame: the next one starts cold."""
-        self.previous = None
+        self.previous = self.previous_size = None
 
     def initial_disparity(self, size: tuple[int, int]) -> torch.Tensor | None:
-        """The warm start for a frame of `size` (H, W): the previous frame's disparity, or `None` (the first frame,
-        or a frame of another size)."""
-        if self.previous is None or tuple(self.previous.shape) != tuple(size):
+        """The warm start for a frame of `size` (H, W): the previous frame's disparity at the model's working scale
+        (the pipeline's `"working_disparity"`, from which the refinement continues where it ended), or `None` (the
+        first frame, or a frame of another size)."""
+        if self.previous is None or self.previous_size != tuple(size):
             return None
         return self.previous
 
@@ -74,7 +81,8 @@ class VideoWarmStart:
         if warm and self.is_scene_cut(result):
             result, warm = stereo((left, right), **options), False
         result["warm_start"] = warm
-        self.previous = result["predicted_disparity"]
+        self.previous = result["working_disparity"]
+        self.previous_size = tuple(size)
         return result
 
 

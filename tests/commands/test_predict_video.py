@@ -77,10 +77,10 @@ def test_a_warm_started_auto_video_starts_each_frame_from_the_one_before(model_d
     assert predict(model_dir, *flags, *warm, "--output", tmp_path / "warm") == 0
     line = capsys.readouterr().out.strip().splitlines()[-1]
     assert "3 of 3 frames written" in line and "iterations per frame" in line
-    assert "2 frames started warm, 0 scene cut(s) started cold" in line
+    assert "2 frames started warm, 0 scene change(s) started cold" in line
     assert len(list((tmp_path / "warm").glob("*_disp.pfm"))) == 3
     assert predict(model_dir, *flags, "--warm-start", "--scene-cut", 1e-6, "--output", tmp_path / "cuts") == 0
-    assert "0 frames started warm, 2 scene cut(s) started cold" in capsys.readouterr().out
+    assert "0 frames started warm, 2 scene change(s) started cold" in capsys.readouterr().out
 
     assert predict(model_dir, *flags, "--output", tmp_path / "cold") == 0
     assert "started warm" not in capsys.readouterr().out

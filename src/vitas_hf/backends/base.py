@@ -36,6 +36,11 @@ class StereoBackendOutput:
         confidence: (B, H, W) float32 in [0, 1], how much the back end's matching evidence supports
             `predicted_disparity` at each pixel ([`~vitas_hf.backends.confidence`]); when asked for
             (`output_confidence`).
+        working_disparity: (B, H / s, W / s) float32, s = the back end's `working_scale`: the final disparity at
+            the scale its last recurrence ran at, before the upsampling, in pixels of that scale; set by the
+            inference path (not with `output_all`). A warm start from it ([`warm_start_at`] leaves a map of the
+            working size as it is) continues the recurrence from where it ended, where the upsampled
+            `predicted_disparity`, averaged back down, starts it off its own fixed point.
     """
 
     predicted_disparity: torch.Tensor
@@ -45,6 +50,7 @@ class StereoBackendOutput:
     iterations_used: torch.Tensor | None = None
     first_update: torch.Tensor | None = None
     confidence: torch.Tensor | None = None
+    working_disparity: torch.Tensor | None = None
 
 
 UPDATE_PERCENTILE = 0.9
@@ -66,8 +72,9 @@ def update_size(delta: torch.Tensor) -> torch.Tensor:
 
 
 def warm_start_at(initial_disparity: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    """(B, H, W) full-resolution disparity -> (B, 1, h, w) in pixels of the working scale `size`, float32 (the mean of
-    the full-resolution pixels each working pixel covers, scaled by w / W)."""
+    """(B, H', W') disparity in pixels of its own width -> (B, 1, h, w) in pixels of the working scale `size`, float32
+    (the mean of the pixels each working pixel covers, scaled by w / W'; a map of the working size comes back
+    unchanged)."""
     height, width = size
     scaled = F.adaptive_avg_pool2d(initial_disparity.detach().float()[:, None], (height, width))
     return scaled * (width / initial_disparity.shape[-1])
@@ -106,6 +113,7 @@ class RefinementStop:
         self.iterations_used = torch.zeros(batch_size, dtype=torch.long)
         self.first_update = torch.zeros(batch_size) if self.measure else None
         self.final: torch.Tensor | None = None
+        self.final_working: torch.Tensor | None = None
 
     def step(self, iteration: int, delta: torch.Tensor, scale: float) -> torch.Tensor | bool | None:
         """
@@ -127,18 +135,27 @@ class RefinementStop:
             return ALL_ACTIVE
         return stopping if stopping.any() else None
 
-    def finish(self, stopping: torch.Tensor | bool, prediction: torch.Tensor) -> None:
+    def finish(
+        self, stopping: torch.Tensor | bool, prediction: torch.Tensor, working: torch.Tensor | None = None
+    ) -> None:
         """Stores the final `prediction` (N, ...) of the `N` pairs `stopping` marks ([`ALL_ACTIVE`]: every active
-        pair), then drops them from the active ones."""
-        if stopping is ALL_ACTIVE and self.final is None:
-            self.final = prediction  # the whole batch at once: as the fixed-count loop always returned it
-            self.active = self.active[:0]
-            return
-        if self.final is None:
-            self.final = prediction.new_zeros((len(self.iterations_used), *prediction.shape[1:]))
+        pair), and their `working` map (N, ...) at the working scale when given ([`final_working`]), then drops them
+        from the active ones."""
         stopped = self.active if stopping is ALL_ACTIVE else self.active[stopping]
-        self.final[stopped.to(prediction.device)] = prediction
+        self.final = self._stored(self.final, stopped, prediction)
+        if working is not None:
+            self.final_working = self._stored(self.final_working, stopped, working)
         self.active = self.active[:0] if stopping is ALL_ACTIVE else self.active[~stopping]
+
+    def _stored(self, store: torch.Tensor | None, stopped: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+        """`store` (B, ...) with the rows `stopped` set to `values`; the whole batch at once is `values` itself, as
+        the fixed-count loop always returned it."""
+        if store is None and len(stopped) == len(self.iterations_used):
+            return values
+        if store is None:
+            store = values.new_zeros((len(self.iterations_used), *values.shape[1:]))
+        store[stopped.to(values.device)] = values
+        return store
 
     @property
     def done(self) -> bool:
@@ -172,17 +189,21 @@ class StereoBackend(nn.Module, ABC):
       field its loss needs. With a `tolerance` (full-resolution pixels; never with `output_all`) `num_iterations`
       is the most steps: each pair stops once its [`update_size`] is at most `tolerance`, its finished rows dropped
       from the per-pair state (so they cost nothing more), and `iterations_used` and `first_update` are set; a
-      [`RefinementStop`] per scale keeps that account. `initial_disparity`, (B, H, W) full-resolution pixels, is a
-      warm start: the recurrence starts from it ([`warm_start_at`] its working scale) instead of the back end's own
-      first estimate, and `first_update` is set. Without either, the fixed count runs exactly as it always did.
-      With `output_confidence`, `confidence` is set too, from the matching evidence of the same pass (no second
-      pass; the disparity is the same with or without it).
+      [`RefinementStop`] per scale keeps that account. `initial_disparity`, (B, H, W) full-resolution pixels or
+      (B, H / s, W / s) at the `working_scale` s in pixels of that scale, is a warm start: the recurrence starts
+      from it ([`warm_start_at`] its working scale) instead of the back end's own first estimate, and
+      `first_update` is set. Without either, the fixed count runs exactly as it always did. With
+      `output_confidence`, `confidence` is set too, from the matching evidence of the same pass (no second pass;
+      the disparity is the same with or without it). The inference path also sets `working_disparity`, the final
+      disparity at the working scale (what a warm start of the next video frame continues from).
     - `loss(output, target)` -> scalar: its own training loss of `forward(..., output_all=True)`'s output against
       (B, H, W) ground-truth disparity (0 where unknown; the valid pixels are those of
       [`~vitas_hf.disparity.valid_disparity_mask`] below `config.max_disparity`); NaN when no pixel is valid.
     - `init_weights_as_released()`: optional, the released code's initialisation where it differs from the
       library's (IGEV: PyTorch's default outside the context network, so that the GRUs' gates do not start
       saturated).
+    - `working_scale`: the factor between the input and the scale of its last recurrence (4 for the three back
+      ends here), the size of its `working_disparity`.
     - `_repeated_blocks`: the class names of its blocks that run once per iteration with the same shapes, which
       [`~vitas_hf.ViTAStereoModel.compile_repeated_blocks`] compiles (as diffusers declares them on the class
       that owns the blocks).
@@ -193,6 +214,7 @@ class StereoBackend(nn.Module, ABC):
     """
 
     _repeated_blocks: ClassVar[tuple[str, ...]] = ()
+    working_scale: ClassVar[int] = 4
 
     def __init__(self, config: ViTAStereoConfig):
         super().__init__()

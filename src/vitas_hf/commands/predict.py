@@ -187,14 +187,14 @@ def add_video_arguments(parser: argparse.ArgumentParser) -> None:
         "--warm-start",
         action="store_true",
         help="start each frame's refinement from the previous frame's disparity (frames one at a time; a frame whose "
-        "first update is a scene cut is predicted again cold); best with --num-iterations auto",
+        "first update says the scene changed is predicted again cold); for a static camera, with --num-iterations auto",
     )
     video.add_argument(
         "--scene-cut",
         type=positive_float,
         metavar="PX",
-        help=f"with --warm-start: a first update larger than PX pixels is taken for a scene cut (default "
-        f"{DEFAULT_SCENE_CUT:g})",
+        help=f"with --warm-start: a first update larger than PX pixels is taken for a change of scene, a cut or "
+        f"motion (default {DEFAULT_SCENE_CUT:g})",
     )
 
 

@@ -120,7 +120,7 @@ class CREStereoBackend(StereoBackend):
                     continue
                 if not output_all:
                     upsampled = convex_upsample(keep(flow, stopping), keep(mask, stopping), UPSAMPLE_FACTOR)
-                stop.finish(stopping, upsampled)
+                stop.finish(stopping, upsampled, keep(flow, stopping))
                 if stop.done:
                     break
                 rows = ~stopping  # the finished pairs leave the batch
@@ -169,6 +169,7 @@ class CREStereoBackend(StereoBackend):
             iterations_used=stop.iterations_used if tolerance is not None else None,
             first_update=first_update,
             confidence=matching_confidence(left[0], right[0], -final[:, 0]) if output_confidence else None,
+            working_disparity=None if output_all else -stop.final_working[:, 0],
         )
 
     def loss(self, output: StereoBackendOutput, target: torch.Tensor) -> torch.Tensor:

@@ -128,7 +128,7 @@ class GMStereoBackend(StereoBackend):
         if not self.regression_refinement:
             predictions.append(self.upsample_with_features(disparity, left))
             iterations_used = None if tolerance is None else torch.zeros(batch, dtype=torch.long)
-            output = self._output(predictions, output_all, iterations_used)
+            output = self._output(predictions, output_all, iterations_used, disparity[:, 0])
             if output_confidence:
                 output.confidence = matching_confidence(left, right, output.predicted_disparity)
             return output
@@ -152,8 +152,9 @@ class GMStereoBackend(StereoBackend):
             if output_all:
                 stop.finish(stopping, predictions[-1])
             else:
-                final = convex_upsample(keep(disparity, stopping), keep(mask, stopping), UPSAMPLE_FACTOR)
-                stop.finish(stopping, final[:, 0])
+                working = keep(disparity, stopping)
+                final = convex_upsample(working, keep(mask, stopping), UPSAMPLE_FACTOR)
+                stop.finish(stopping, final[:, 0], working[:, 0])
             if stop.done:
                 break
             rows = ~stopping  # the finished pairs leave the batch
@@ -164,6 +165,7 @@ class GMStereoBackend(StereoBackend):
             predictions if output_all else [stop.final],
             output_all,
             stop.iterations_used if tolerance is not None else None,
+            stop.final_working,
         )
         output.first_update = stop.first_update
         if output_confidence:
@@ -172,13 +174,17 @@ class GMStereoBackend(StereoBackend):
 
     @staticmethod
     def _output(
-        predictions: list[torch.Tensor], output_all: bool, iterations_used: torch.Tensor | None = None
+        predictions: list[torch.Tensor],
+        output_all: bool,
+        iterations_used: torch.Tensor | None = None,
+        working_disparity: torch.Tensor | None = None,
     ) -> StereoBackendOutput:
         return StereoBackendOutput(
             predicted_disparity=predictions[-1],
             initial_disparity=predictions[0] if output_all else None,
             disparity_predictions=tuple(predictions) if output_all else None,
             iterations_used=iterations_used,
+            working_disparity=None if output_all else working_disparity,
         )
 
     def loss(self, output: StereoBackendOutput, target: torch.Tensor) -> torch.Tensor:

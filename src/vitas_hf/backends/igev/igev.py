@@ -272,8 +272,9 @@ class IGEVBackend(StereoBackend):
                 stop.finish(stopping, predictions[-1])
             else:
                 mask_features = self.update_block.mask_feat_4(keep(hidden[0], stopping))
-                final = self.upsample_disparity(keep(disparity, stopping), mask_features, keep(stem_2x, stopping))
-                stop.finish(stopping, final)
+                working = keep(disparity, stopping)
+                final = self.upsample_disparity(working, mask_features, keep(stem_2x, stopping))
+                stop.finish(stopping, final, working[:, 0])
             if stop.done:
                 break
             # the finished pairs leave the batch: the next steps run on the others only
@@ -299,6 +300,7 @@ class IGEVBackend(StereoBackend):
             disparity_predictions=tuple(predictions) if output_all else None,
             iterations_used=stop.iterations_used if tolerance is not None else None,
             first_update=stop.first_update,
+            working_disparity=stop.final_working,
         )
 
     def loss(self, output: StereoBackendOutput, target: torch.Tensor) -> torch.Tensor:
