@@ -21,7 +21,14 @@ the training distribution, seeds a run trains on):
    the share of each GRU's update-gate units that are not saturated (z in (0.05, 0.95)), the mean magnitudes of the
    gate's two pre-activation terms (from the state and inputs, from the context network's biases), and the
    statistics of every BatchNorm (running statistics still at their initial 0 / 1, i.e. never updated).
-4. **Gradients** (`--gradient-steps N`): N training-mode forward / backward passes of the released loss on training
+4. **What the lookup offers**: on the 1/4 cells whose initial estimate is off by more than 1 and at most the lookup
+   radius (in 1/4-scale pixels, against the area-averaged truth), so that the truth lies inside the window every GRU
+   step reads, the candidate each of the lookup's two sources would pick in that window (the largest all-pairs
+   correlation of the matching features, the geometry volume's most likely disparity) and the 1/4 map the updates
+   end on (`working_disparity`): how often each lies more than half a 1/4-scale pixel nearer the truth than the
+   start, or farther. Evidence for the truth that the updates do not follow is a refinement that did not learn to
+   read it, not one that had nothing to read.
+5. **Gradients** (`--gradient-steps N`): N training-mode forward / backward passes of the released loss on training
    scenes at `--crop` with the paper's freeze (as `examples/finetune_kitti.py` does by default), the gradient norm of
    each part of the model, and the gradient each loss term (the initial estimate's, each iteration's) sends to the
    update block and to the context network.
@@ -38,12 +45,14 @@ from __future__ import annotations
 import argparse
 import json
 from collections import defaultdict
+from unittest import mock
 
 import torch
 import torch.nn.functional as F
 
 from vitas_hf import ViTAStereoImageProcessor, ViTAStereoModel
-from vitas_hf.backends.igev.cost_volume import context_upsample
+from vitas_hf.backends.igev import igev
+from vitas_hf.backends.igev.cost_volume import all_pairs_row_correlation, context_upsample, disparity_regression
 from vitas_hf.backends.igev.update import recording_update_gates
 from vitas_hf.data.synthetic import render_synthetic_record, synthetic_records
 from vitas_hf.losses import config_loss_options, sequence_loss_terms
@@ -199,6 +208,80 @@ def iteration_errors(model: ViTAStereoModel, scenes: list, num_iterations: int) 
     }
 
 
+def best_in_window(scores: torch.Tensor, candidates: torch.Tensor, allowed: torch.Tensor) -> torch.Tensor:
+    """(h, w, K) `scores` of the (h, w, K) `candidates` disparities -> (h, w) float, the candidate of the highest score
+    among the `allowed` ones."""
+    best = scores.masked_fill(~allowed, float("-inf")).argmax(-1, keepdim=True)
+    return candidates.gather(-1, best)[..., 0].float()
+
+
+@torch.no_grad()
+def lookup_evidence(model: ViTAStereoModel, scenes: list, num_iterations: int) -> dict:
+    """Part 4: over the cells whose start is off by (1, radius] 1/4-scale pixels, the share (%) where the
+    correlation's, the geometry volume's and the updates' answer lies more than 0.5 nearer to the truth than the
+    start or farther, and the mean error of each there."""
+    processor = ViTAStereoImageProcessor.for_model(model.config)
+    radius = model.backend.radius
+    captured = {}
+
+    def recording_lookup(left, right, geometry_volume, *args):
+        captured["left"], captured["right"] = left[:1].float(), right[:1].float()
+        return volume_class(left, right, geometry_volume, *args)
+
+    def recording_regression(probabilities):
+        captured["probabilities"] = probabilities[0]
+        return disparity_regression(probabilities)
+
+    volume_class = igev.CombinedGeoEncodingVolume
+    sums = defaultdict(float)
+    with (
+        mock.patch.object(igev, "CombinedGeoEncodingVolume", recording_lookup),
+        mock.patch.object(igev, "disparity_regression", recording_regression),
+    ):
+        for scene in scenes:
+            output = model(**as_inputs(processor, scene), num_iterations=num_iterations)
+            probabilities = captured["probabilities"].float()  # (D, h, w)
+            start = disparity_regression(probabilities[None])[0, 0]
+            truth, known = quarter_truth(torch.from_numpy(scene.disparity), start.shape)
+            truth = truth / 4.0  # in 1/4-scale pixels
+            error = (start - truth).abs()
+            cells = known & (error > 1) & (error <= radius)
+            width = start.shape[-1]
+            candidates = start.round().long()[..., None] + torch.arange(-radius, radius + 1)  # (h, w, K)
+            matched = torch.arange(width).view(1, width, 1) - candidates  # the right view's columns
+            inside = (candidates >= 0) & (matched >= 0)
+            correlation = all_pairs_row_correlation(captured["left"], captured["right"])[0]  # (h, w, w)
+            answers = {
+                "correlation": best_in_window(correlation.gather(2, matched.clamp(0, width - 1)), candidates, inside),
+                "geometry volume": best_in_window(
+                    probabilities.permute(1, 2, 0).gather(2, candidates.clamp(0, len(probabilities) - 1)),
+                    candidates,
+                    inside & (candidates < len(probabilities)),
+                ),
+                "after the updates": output.working_disparity[0],
+            }
+            sums["cells"] += cells.sum().item()
+            sums["start error"] += error[cells].sum().item()
+            for name, answer in answers.items():
+                moved = (answer - truth).abs()
+                sums[f"{name} nearer"] += (cells & (moved < error - 0.5)).sum().item()
+                sums[f"{name} farther"] += (cells & (moved > error + 0.5)).sum().item()
+                sums[f"{name} error"] += moved[cells].sum().item()
+    count = max(sums["cells"], 1)
+    return {
+        "cells": int(sums["cells"]),
+        "start error": sums["start error"] / count,
+        **{
+            name: {
+                "nearer": 100 * sums[f"{name} nearer"] / count,
+                "farther": 100 * sums[f"{name} farther"] / count,
+                "error": sums[f"{name} error"] / count,
+            }
+            for name in ("correlation", "geometry volume", "after the updates")
+        },
+    }
+
+
 def bilinear_by_4(quarter: torch.Tensor) -> torch.Tensor:
     """(1, 1, h, w) -> (4h, 4w), bilinear."""
     return F.interpolate(quarter, scale_factor=4, mode="bilinear", align_corners=False)[0, 0]
@@ -310,6 +393,7 @@ def main(argv: list[str] | None = None) -> None:
         iterations = args.num_iterations or model.config.eval_iterations
         result = {"batch_norm": batch_norm_statistics(model)}
         result |= iteration_errors(model, scenes, iterations)
+        result["lookup_evidence"] = lookup_evidence(model, scenes, iterations)
         if training_scenes:
             result["gradients"] = gradient_norms(model, training_scenes, tuple(args.crop))
         results[folder] = result
@@ -334,6 +418,14 @@ def main(argv: list[str] | None = None) -> None:
         )
         for name, row in result["quarter_map_errors"].items():
             print(f"  {name:64s} {row['epe']:7.3f} {row['bad1']:7.2f} {row['bad2']:7.2f}")
+        evidence = result["lookup_evidence"]
+        print(
+            f"  the {evidence['cells']} 1/4 cells whose start is off by (1, {model.backend.radius}] 1/4-scale pixels "
+            f"(mean {evidence['start error']:.3f}): nearer the truth / farther (%), mean error"
+        )
+        for name in ("correlation", "geometry volume", "after the updates"):
+            row = evidence[name]
+            print(f"    {name:20s} {row['nearer']:6.1f} / {row['farther']:5.1f}  {row['error']:.3f}")
         print("  per scene, EPE / bad-1 all pixels: initial -> last update")
         for row in result["per_scene"]:
             start, end = (row[key] for key in row if key != "kind")

@@ -10,6 +10,7 @@ import torch
 
 from tests.helpers import load_script, tiny_config
 from vitas_hf import ViTAStereoModel
+from vitas_hf.backends.igev.cost_volume import CombinedGeoEncodingVolume, disparity_regression
 
 DIAGNOSIS = load_script(Path(__file__).resolve().parents[1] / "benchmarks" / "diagnose_refinement.py")
 
@@ -43,3 +44,22 @@ def test_the_diagnosis_scores_the_recurrence_start_and_leaves_the_model_as_it_wa
     backend = model.backend
     assert not {"upsample_disparity", "initial_upsampling_weights"} & set(vars(backend))
     assert "forward" not in vars(backend.update_block.encoder) and "forward" not in vars(backend.cnet)
+
+
+def test_the_lookup_evidence_scores_the_cells_whose_start_the_window_can_correct():
+    torch.manual_seed(0)
+    model = ViTAStereoModel(tiny_config()).eval()
+    scenes = DIAGNOSIS.scenes_of("eval", 2, 64, 128, 24.0)
+    evidence = DIAGNOSIS.lookup_evidence(model, scenes, num_iterations=2)
+    assert evidence["cells"] > 0
+    assert 1 < evidence["start error"] <= model.backend.radius  # the cells are those the window reaches
+    for name in ("correlation", "geometry volume", "after the updates"):
+        assert 0 <= evidence[name]["nearer"] + evidence[name]["farther"] <= 100
+    # the window's best candidate is an integer disparity within the radius of the rounded start
+    scores = torch.tensor([[[0.0, 3.0, 1.0]]])
+    candidates = torch.tensor([[[4, 5, 6]]])
+    assert DIAGNOSIS.best_in_window(scores, candidates, torch.tensor([[[True, True, True]]])).item() == 5
+    assert DIAGNOSIS.best_in_window(scores, candidates, torch.tensor([[[True, False, True]]])).item() == 6
+    # the back end builds its lookup and regresses its start as before once the diagnosis is done
+    assert DIAGNOSIS.igev.CombinedGeoEncodingVolume is CombinedGeoEncodingVolume
+    assert DIAGNOSIS.igev.disparity_regression is disparity_regression
