@@ -73,7 +73,7 @@ TRACKER_PROJECT = "vitastereo"  # the trackers' run folder in --output_dir
 RUN_LOGS = (TRAIN_LOG_NAME, TRAINING_ARGS_NAME, TRACKER_PROJECT)
 NO_ROBUST_SCALE = "none"  # --loss_robust_scale none: the released L1, whatever the model's config says
 LOSS_FLAGS = ("loss_edge_weight", "loss_thin_weight", "loss_robust_scale")
-CONFIG_FLAGS = (*LOSS_FLAGS, "igev_refinement_start_noise")
+CONFIG_FLAGS = (*LOSS_FLAGS, "igev_refinement_start_noise", "igev_lookup_volume_dropout")
 """The flags that set fields of the model's config (the training objective): a resumed run needs its own."""
 RUN_MODELS = ("best", "final")
 
@@ -86,6 +86,17 @@ def positive_number(text: str) -> float:
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}") from None
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return value
+
+
+def probability_below_one(text: str) -> float:
+    """An argument that must be a number in [0, 1)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a probability in [0, 1), got {text!r}") from None
+    if not 0 <= value < 1:
+        raise argparse.ArgumentTypeError(f"must be a probability in [0, 1), got {text!r}")
     return value
 
 
@@ -142,6 +153,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="IGEV: start the refinement of half the training pairs from the initial estimate plus a smooth random "
         "offset of this standard deviation (full-resolution px), so that the updates learn to correct large errors "
         "(default: the config's, 0: none, as released)",
+    )
+    model.add_argument(
+        "--igev_lookup_volume_dropout",
+        type=probability_below_one,
+        metavar="P",
+        help="IGEV: with probability P per training pair and step, the GRUs' lookup gives the all-pairs correlation "
+        "alone (the geometry volume's channels zeroed), so that the updates learn to read it (default: the config's, "
+        "0: never, as released)",
     )
     model.add_argument(
         "--channels_last", action="store_true", help="channels-last memory format (faster convolutions on CPU)"

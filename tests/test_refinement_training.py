@@ -181,9 +181,41 @@ def test_the_start_noise_perturbs_training_passes_only():
     torch.testing.assert_close(perturbed[~moved], start[~moved], rtol=0, atol=0)
 
 
+def test_the_lookup_volume_dropout_hides_the_volume_from_some_pairs_of_training_passes_only():
+    torch.manual_seed(0)
+    released = ViTAStereoModel(tiny_config()).eval()
+    dropping = ViTAStereoModel(tiny_config(igev_lookup_volume_dropout=0.5)).eval()
+    dropping.load_state_dict(released.state_dict())
+    left, right = random_pair(batch_size=8, height=64, width=128)
+    lookups = []
+    handle = dropping.backend.update_block.encoder.register_forward_hook(
+        lambda module, inputs, output: lookups.append(inputs[1].detach())
+    )
+    try:
+        with torch.no_grad():  # inference: bit for bit the released pass, every channel looked up
+            expected = released(left, right, num_iterations=2).predicted_disparity
+            output = dropping(left, right, num_iterations=2).predicted_disparity
+            torch.testing.assert_close(output, expected, rtol=0, atol=0)
+            lookups.clear()
+            dropping.train()
+            dropping(left, right, num_iterations=2, output_disparity_predictions=True)
+    finally:
+        handle.remove()
+    radius, levels = dropping.backend.radius, dropping.config.igev_correlation_levels
+    volume = torch.tensor(([True] * 8 * (2 * radius + 1) + [False] * (2 * radius + 1)) * levels)
+    for lookup in lookups:  # per pair: the volume's channels all zero, or none of them; the correlation always read
+        hidden = (lookup[:, volume] == 0).flatten(1).all(1)
+        assert 0 < hidden.sum() < 8
+        assert (lookup[~hidden][:, volume] != 0).any() and (lookup[:, ~volume] != 0).flatten(1).any(1).all()
+    assert torch.equal((lookups[0][:, volume] == 0).flatten(1).all(1), hidden)  # the same pairs at every iteration
+
+
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
+        ({"igev_lookup_volume_dropout": 1.0}, r"igev_lookup_volume_dropout must be a probability in \[0, 1\)"),
+        ({"igev_lookup_volume_dropout": -0.1}, r"igev_lookup_volume_dropout must be a probability in \[0, 1\)"),
+        ({"backend": "crestereo", "igev_lookup_volume_dropout": 0.5}, "igev_lookup_volume_dropout is an IGEV option"),
         ({"igev_refinement_start_noise": -1.0}, "igev_refinement_start_noise must be a non-negative number"),
         ({"igev_refinement_start_noise": float("nan")}, "igev_refinement_start_noise must be a non-negative number"),
         ({"backend": "gmstereo", "igev_refinement_start_noise": 2.0}, "is an IGEV option; the gmstereo back end"),

@@ -400,6 +400,9 @@ def test_the_refinement_start_noise_flag_reaches_the_back_end_and_the_saved_conf
     assert noisy.backend.start_noise == 6.0
     noisy.save_pretrained(tmp_path / "saved")
     assert json.loads((tmp_path / "saved" / "config.json").read_text())["igev_refinement_start_noise"] == 6.0
+    assert script.load_model(script.parse_args(arguments)).backend.volume_dropout == 0.0  # released
+    dropping = script.load_model(script.parse_args([*arguments, "--igev_lookup_volume_dropout", "0.5"]))
+    assert dropping.backend.volume_dropout == 0.5 and dropping.config.igev_lookup_volume_dropout == 0.5
 
 
 @pytest.mark.parametrize(
@@ -418,6 +421,17 @@ def test_a_bad_positive_flag_is_one_line_before_anything_runs(tmp_path, tiny_mod
         .err.splitlines()[-1]
         .endswith(f"error: argument {flag}: must be a positive number, got {value!r}")
     )
+
+
+@pytest.mark.parametrize("value", ["1", "-0.5", "half"])
+def test_a_bad_lookup_volume_dropout_is_one_line(tmp_path, tiny_model_dir, capsys, value):
+    script = load_finetune_script()
+    with pytest.raises(SystemExit):
+        script.parse_args(
+            [*finetune_args(tmp_path, tiny_model_dir, tmp_path / "out"), "--igev_lookup_volume_dropout", value]
+        )
+    expected = f"error: argument --igev_lookup_volume_dropout: must be a probability in [0, 1), got {value!r}"
+    assert capsys.readouterr().err.splitlines()[-1].endswith(expected)
 
 
 def test_learning_rate_scales_give_a_part_its_own_peak_rate(tmp_path, tiny_model_dir, capsys):

@@ -93,6 +93,11 @@ class ViTAStereoConfig(PreTrainedConfig):
             the initial estimate's own; this is the standard deviation, in full-resolution pixels, of the coarse
             Gaussian grid it is upsampled from (the offset's own spread is about 0.7x that; docs/training.md, "Does
             the refinement learn?"). 0 is the released training; inference never adds it.
+        igev_lookup_volume_dropout (`float`, *optional*, defaults to 0.0):
+            IGEV, training only: the probability that a training pair's lookup gives its GRUs the all-pairs
+            correlation alone for a step, its geometry-volume channels zeroed at every iteration, so that the
+            refinement learns to read the correlation (which the trained update block otherwise leaves unread;
+            docs/training.md, "Does the refinement learn?"). 0 is the released training; inference never drops.
         gmstereo_feature_channels (`int`, *optional*, defaults to 128):
             GMStereo: width the pyramid levels are projected to (1x1 convs) for matching and propagation.
         gmstereo_num_scales (`int`, *optional*, defaults to 2):
@@ -181,6 +186,7 @@ class ViTAStereoConfig(PreTrainedConfig):
     igev_num_gru_layers: int = 3
     igev_confidence_head: bool = False
     igev_refinement_start_noise: float = 0.0
+    igev_lookup_volume_dropout: float = 0.0
     gmstereo_feature_channels: int = 128
     gmstereo_num_scales: int = 2
     gmstereo_correlation_radius: int = 4
@@ -273,8 +279,9 @@ class ViTAStereoConfig(PreTrainedConfig):
             problems.append(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         elif self.backend == "igev":
             problems.extend(self._igev_problems())
-        elif self.igev_refinement_start_noise:
-            problems.append(f"igev_refinement_start_noise is an IGEV option; the {self.backend} back end has none")
+        elif self.igev_refinement_start_noise or self.igev_lookup_volume_dropout:
+            name = "igev_refinement_start_noise" if self.igev_refinement_start_noise else "igev_lookup_volume_dropout"
+            problems.append(f"{name} is an IGEV option; the {self.backend} back end has none")
         elif self.backend == "gmstereo":
             problems.extend(self._gmstereo_problems())
         elif self.backend == "crestereo" and min(self.train_iterations, self.eval_iterations) < 2:
@@ -306,6 +313,10 @@ class ViTAStereoConfig(PreTrainedConfig):
             problems.append(
                 f"igev_refinement_start_noise must be a non-negative number of pixels, got "
                 f"{self.igev_refinement_start_noise}"
+            )
+        if not 0 <= self.igev_lookup_volume_dropout < 1:
+            problems.append(
+                f"igev_lookup_volume_dropout must be a probability in [0, 1), got {self.igev_lookup_volume_dropout}"
             )
         if self.max_disparity % 32 or self.max_disparity // 4 < 2 ** (self.igev_correlation_levels - 1):
             problems.append(

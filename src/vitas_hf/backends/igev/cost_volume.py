@@ -176,6 +176,13 @@ class CombinedGeoEncodingVolume:
             features.append(linear_sample(correlation, columns / scale - disparity / scale + offsets).flatten(1))
         return torch.cat(features, dim=1).view(batch, height, width, -1).permute(0, 3, 1, 2)
 
+    def volume_channels(self, volume_channels: int) -> torch.Tensor:
+        """(C,) bool over the channels [`__call__`] returns: True where they sample the geometry volume (of
+        `volume_channels` channels), False where they sample the all-pairs correlation."""
+        window = 2 * self.radius + 1
+        level = [True] * (volume_channels * window) + [False] * window
+        return torch.tensor(level * len(self.volume_pyramid))
+
     def select(self, rows: torch.Tensor) -> None:
         """Keeps only the pairs that `rows` (B,) bool marks (the finished pairs of an adaptive stop leave)."""
         batch, height, width = self.shape

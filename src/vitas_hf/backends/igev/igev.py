@@ -105,6 +105,7 @@ class IGEVBackend(StereoBackend):
         self.radius = config.igev_correlation_radius
         self.num_gru_layers = config.igev_num_gru_layers
         self.start_noise = config.igev_refinement_start_noise
+        self.volume_dropout = config.igev_lookup_volume_dropout
         # weights of levels not in use load without an "unexpected keys" warning (transformers' `post_init` collects
         # this list from the model's children)
         self._keys_to_ignore_on_load_unexpected = [
@@ -256,10 +257,17 @@ class IGEVBackend(StereoBackend):
         # the layout of the motion encoder's convolutions (its first, 1x1, weight is both layouts at once)
         geometry_format = convolution_memory_format(self.update_block.encoder.convc2.weight)
         stop = RefinementStop(batch, num_iterations, tolerance, measure=initial_disparity is not None)
+        kept_channels = None
+        if self.training and self.volume_dropout > 0:  # per pair, for every iteration of this step
+            dropped = torch.rand(batch, 1, 1, 1, device=match_left.device) < self.volume_dropout
+            volume = lookup.volume_channels(VOLUME_CHANNELS).to(match_left.device).view(1, -1, 1, 1)
+            kept_channels = (~(dropped & volume)).to(compute_dtype)
         for iteration in range(num_iterations):
             disparity = disparity.detach()
             # cast and laid out for the motion encoder's first convolution in one copy
             geometry = lookup(disparity, columns).to(compute_dtype, memory_format=geometry_format)
+            if kept_channels is not None:
+                geometry = geometry * kept_channels
             hidden, delta = self.update_block(hidden, context, gates, geometry, disparity.to(compute_dtype))
             disparity = disparity + delta.float()
             stopping = stop.step(iteration, delta, 4.0)
