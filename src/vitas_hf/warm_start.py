@@ -13,8 +13,8 @@ DEFAULT_SCENE_CUT = 0.25
 than this (its `first_update`, [`~vitas_hf.backends.base.update_size`]) is taken for a change of scene (a cut, or
 motion that moved the depths the previous answer holds) and the frame is predicted again from a cold start. A frame
 that did not change starts at its answer, since the warm start carries the refinement's own working-scale state:
-on the shipped model its first updates stayed at or below 0.10 px on a static sequence under sensor noise, and
-were 0.46 px and more on a camera panning 3 px per frame (docs/performance.md, "Adaptive iterations and warm
+on the shipped model its first updates stayed below 0.1 px on a static sequence under sensor noise, and were
+0.46 px and more on a camera panning 3 px per frame (docs/performance.md, "Adaptive iterations and warm
 starts")."""
 
 
@@ -23,7 +23,7 @@ class VideoWarmStart:
     Predicts a video's frames one after another, each warm-started from the previous frame's disparity (at the
     model's working scale, as the refinement left it, so that a frame that did not change starts at its answer).
 
-    A warm start helps where consecutive frames see nearly the same depths (a static or slowly moving camera): the
+    A warm start helps where consecutive frames see nearly the same depths (a static camera): the
     refinement starts close to its answer, so `num_iterations="auto"` stops sooner, and the answer flickers less
     because each frame starts where the last one ended. It hurts where the previous disparity no longer fits: after a
     scene cut, and where the camera or objects moved (the shipped model's refinement does not undo a start several
