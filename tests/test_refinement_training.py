@@ -162,15 +162,23 @@ def refinement_starts(model: ViTAStereoModel, left: torch.Tensor, right: torch.T
     return starts[0]
 
 
-def test_the_start_noise_perturbs_training_passes_only():
+def released_and_with(**option) -> tuple[ViTAStereoModel, ViTAStereoModel, torch.Tensor, torch.Tensor]:
+    """A tiny released model, the same weights with a training-only `option`, and a batch of 8 pairs; checks that
+    inference is bit for bit the released pass with the option."""
     torch.manual_seed(0)
     released = ViTAStereoModel(tiny_config()).eval()
-    noisy = ViTAStereoModel(tiny_config(igev_refinement_start_noise=8.0)).eval()
-    noisy.load_state_dict(released.state_dict())
+    variant = ViTAStereoModel(tiny_config(**option)).eval()
+    variant.load_state_dict(released.state_dict())
     left, right = random_pair(batch_size=8, height=64, width=128)
-    with torch.no_grad():  # inference: bit for bit the released pass
+    with torch.no_grad():
         expected = released(left, right, num_iterations=2).predicted_disparity
-        torch.testing.assert_close(noisy(left, right, num_iterations=2).predicted_disparity, expected, rtol=0, atol=0)
+        torch.testing.assert_close(variant(left, right, num_iterations=2).predicted_disparity, expected, rtol=0, atol=0)
+    return released, variant, left, right
+
+
+def test_the_start_noise_perturbs_training_passes_only():
+    released, noisy, left, right = released_and_with(igev_refinement_start_noise=8.0)
+    with torch.no_grad():
         released.train(), noisy.train()
         torch.manual_seed(1)
         start = refinement_starts(released, left, right)
@@ -182,21 +190,13 @@ def test_the_start_noise_perturbs_training_passes_only():
 
 
 def test_the_lookup_volume_dropout_hides_the_volume_from_some_pairs_of_training_passes_only():
-    torch.manual_seed(0)
-    released = ViTAStereoModel(tiny_config()).eval()
-    dropping = ViTAStereoModel(tiny_config(igev_lookup_volume_dropout=0.5)).eval()
-    dropping.load_state_dict(released.state_dict())
-    left, right = random_pair(batch_size=8, height=64, width=128)
+    _, dropping, left, right = released_and_with(igev_lookup_volume_dropout=0.5)
     lookups = []
     handle = dropping.backend.update_block.encoder.register_forward_hook(
         lambda module, inputs, output: lookups.append(inputs[1].detach())
     )
     try:
-        with torch.no_grad():  # inference: bit for bit the released pass, every channel looked up
-            expected = released(left, right, num_iterations=2).predicted_disparity
-            output = dropping(left, right, num_iterations=2).predicted_disparity
-            torch.testing.assert_close(output, expected, rtol=0, atol=0)
-            lookups.clear()
+        with torch.no_grad():
             dropping.train()
             dropping(left, right, num_iterations=2, output_disparity_predictions=True)
     finally:
