@@ -141,16 +141,20 @@ class RefinementStop:
         """Stores the final `prediction` (N, ...) of the `N` pairs `stopping` marks ([`ALL_ACTIVE`]: every active
         pair), and their `working` map (N, ...) at the working scale when given ([`final_working`]), then drops them
         from the active ones."""
+        # the whole batch at once, decided without comparing sizes (a traced batch size stays symbolic)
+        whole_batch = stopping is ALL_ACTIVE and self.final is None
         stopped = self.active if stopping is ALL_ACTIVE else self.active[stopping]
-        self.final = self._stored(self.final, stopped, prediction)
+        self.final = self._stored(self.final, stopped, prediction, whole_batch)
         if working is not None:
-            self.final_working = self._stored(self.final_working, stopped, working)
+            self.final_working = self._stored(self.final_working, stopped, working, whole_batch)
         self.active = self.active[:0] if stopping is ALL_ACTIVE else self.active[~stopping]
 
-    def _stored(self, store: torch.Tensor | None, stopped: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
-        """`store` (B, ...) with the rows `stopped` set to `values`; the whole batch at once is `values` itself, as
-        the fixed-count loop always returned it."""
-        if store is None and len(stopped) == len(self.iterations_used):
+    def _stored(
+        self, store: torch.Tensor | None, stopped: torch.Tensor, values: torch.Tensor, whole_batch: bool
+    ) -> torch.Tensor:
+        """`store` (B, ...) with the rows `stopped` set to `values`; the `whole_batch` at once is `values` itself,
+        as the fixed-count loop always returned it."""
+        if whole_batch:
             return values
         if store is None:
             store = values.new_zeros((len(self.iterations_used), *values.shape[1:]))
