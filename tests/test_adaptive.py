@@ -65,6 +65,27 @@ def test_refinement_stop_drops_converged_pairs_and_counts_steps():
     assert torch.equal(keep(torch.arange(3), torch.tensor([True, False, True])), torch.tensor([0, 2]))
 
 
+class _FixedCountLoop(torch.nn.Module):
+    """The fixed-count bookkeeping of a back end's loop alone: (B, 1, h, w) -> the final and working maps."""
+
+    def forward(self, disparity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        stop = RefinementStop(disparity.shape[0], num_iterations=2)
+        for iteration in range(2):
+            disparity = disparity + 1
+            stopping = stop.step(iteration, disparity, scale=4.0)
+            if stopping is not None:
+                stop.finish(stopping, disparity.repeat_interleave(4, -1).repeat_interleave(4, -2), disparity[:, 0])
+        return stop.final, stop.final_working
+
+
+def test_the_fixed_count_loop_exports_with_a_dynamic_batch():
+    """The bookkeeping decides without comparing sizes, so a traced batch stays symbolic (torch.export)."""
+    batch = torch.export.Dim("batch", min=1, max=8)
+    program = torch.export.export(_FixedCountLoop(), (torch.zeros(2, 1, 4, 4),), dynamic_shapes=({0: batch},))
+    final, working = program.module()(torch.zeros(3, 1, 4, 4))
+    assert final.shape == (3, 1, 16, 16) and torch.equal(working, torch.full((3, 4, 4), 2.0))
+
+
 @pytest.mark.parametrize("backend", BACKENDS)
 @torch.no_grad()
 def test_auto_at_zero_tolerance_is_the_fixed_count(backend):
