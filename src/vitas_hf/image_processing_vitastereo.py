@@ -16,6 +16,7 @@ from transformers.image_utils import IMAGENET_DEFAULT_MEAN, IMAGENET_DEFAULT_STD
 from transformers.processing_utils import Unpack
 from transformers.utils import ModelOutput, TensorType, logging
 
+from .backends.base import working_size
 from .configuration_vitastereo import BACKBONE_STRIDE, ViTAStereoConfig
 
 logger = logging.get_logger(__name__)
@@ -410,7 +411,7 @@ class ViTAStereoImageProcessor(BaseImageProcessor):
         maps = []
         for index, (disparity, original, size) in enumerate(zip(disparities, originals, resized, strict=True)):
             disparity = torch.as_tensor(disparity, dtype=torch.float32)
-            working = None if working_scale is None else tuple(-(-side // working_scale) for side in size)
+            working = None if working_scale is None else working_size(size, working_scale)
             if tuple(disparity.shape) == original:
                 disparity = _resize(disparity[None, None], size, "bilinear") * (size[1] / original[1])
             elif tuple(disparity.shape) == working:

@@ -14,6 +14,7 @@ from transformers import Pipeline, PreTrainedModel
 from transformers.utils import logging
 
 from . import hardware
+from .backends.base import working_size
 from .configuration_vitastereo import ViTAStereoConfig
 from .consistency import DEFAULT_LR_THRESHOLD, flip_view, left_right_consistency
 from .data.io import read_image
@@ -371,8 +372,9 @@ class StereoMatchingPipeline(Pipeline):
         if model_outputs["working_disparity"] is not None:
             scale = self.model.backend.working_scale
             maps, sizes = model_outputs["working_disparity"], model_outputs["resized_sizes"].tolist()
-            for result, working, (height, width) in zip(results, maps, sizes, strict=False):
-                result["working_disparity"] = working[: -(-height // scale), : -(-width // scale)].float()
+            for result, working, size in zip(results, maps, sizes, strict=False):
+                height, width = working_size(size, scale)
+                result["working_disparity"] = working[:height, :width].float()
         for result in results:
             disparity = result["predicted_disparity"]
             result["disparity"] = colorize_disparity(disparity, max_disparity=max_disparity, colormap=colormap)

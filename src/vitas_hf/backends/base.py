@@ -80,6 +80,12 @@ def warm_start_at(initial_disparity: torch.Tensor, size: tuple[int, int]) -> tor
     return scaled * (width / initial_disparity.shape[-1])
 
 
+def working_size(size: tuple[int, int], working_scale: int) -> tuple[int, int]:
+    """The size (ceil(h / s), ceil(w / s)) at working scale s of an (h, w) image: the part of a padded input's
+    `working_disparity` that covers it."""
+    return tuple(-(-side // working_scale) for side in size)
+
+
 ALL_ACTIVE = True
 """What [`RefinementStop.step`] returns when every active pair stops (always so after the last step)."""
 
@@ -277,4 +283,5 @@ __all__ = [
     "keep",
     "update_size",
     "warm_start_at",
+    "working_size",
 ]
