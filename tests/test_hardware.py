@@ -60,20 +60,23 @@ def test_auto_dtype_on_cuda_follows_the_device(monkeypatch, native):
 
 # Every CPU class the library tells apart, by what PyTorch reports on it, with the whole-pass time of bfloat16 over
 # float32 measured there (docs/performance.md, "What runs where"; for classes where `auto` is float32, the time of an
-# asked-for bfloat16), the layout measured fastest for bfloat16, and whether bfloat16 attention runs faster blocked
-# than in PyTorch's fused kernel (measured on the AMD Zen 5; elsewhere the fused kernel is kept).
+# asked-for bfloat16), the layouts measured fastest for bfloat16 and for float32, and whether bfloat16 attention runs
+# faster blocked than in PyTorch's fused kernel (measured on the AMD Zen 5; elsewhere the fused kernel is kept).
 CPU_CLASSES = {
-    # class: (AMX, AVX-512 BF16, oneDNN bfloat16), bfloat16 time / float32 time, bfloat16 channels-last, blocked
-    "x86 with AMX (Intel Sapphire Rapids)": ((True, True, True), 1 / 3.0, True, False),
-    "x86 with AVX-512 BF16, no AMX (AMD Zen 5)": ((False, True, True), 1 / 2.0, True, True),
-    "x86 with AVX-512, no BF16 (Intel Ice Lake)": ((False, False, True), 1.19, False, False),
-    "x86 with AVX2 only (AMD Zen 1)": ((False, False, False), 1.25, False, False),
+    # class: (AMX, AVX-512 BF16, oneDNN bfloat16), bfloat16 time / float32 time, channels-last (bfloat16, float32),
+    # blocked attention
+    "x86 with AMX (Intel Sapphire Rapids)": ((True, True, True), 1 / 3.0, (True, False), False),
+    "x86 with AVX-512 BF16, no AMX (AMD Zen 5)": ((False, True, True), 1 / 2.0, (True, True), True),
+    "x86 with AVX-512, no BF16 (Intel Ice Lake)": ((False, False, True), 1.19, (False, False), False),
+    "x86 with AVX2 only (AMD Zen 1)": ((False, False, False), 1.25, (False, False), False),
 }
 
 
 @pytest.mark.parametrize("name", CPU_CLASSES)
 def test_auto_and_the_layout_follow_the_measurements_of_each_cpu_class(monkeypatch, name):
-    (amx, avx512_bf16, onednn), bfloat16_over_float32, channels_last, blocked_attention = CPU_CLASSES[name]
+    (amx, avx512_bf16, onednn), bfloat16_over_float32, (channels_last, float32_channels_last), blocked_attention = (
+        CPU_CLASSES[name]
+    )
     monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx)
     monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16)
     monkeypatch.setattr(hardware, "cpu_native_bfloat16", hardware.cpu_native_bfloat16.__wrapped__)
@@ -81,13 +84,14 @@ def test_auto_and_the_layout_follow_the_measurements_of_each_cpu_class(monkeypat
     dtype = hardware.auto_dtype("cpu")[0]
     assert dtype == (torch.bfloat16 if bfloat16_over_float32 < 1 else torch.float32)  # never slower than float32
     assert hardware.prefers_channels_last("cpu", torch.bfloat16) == channels_last
-    assert not hardware.prefers_channels_last("cpu", torch.float32)
+    assert hardware.prefers_channels_last("cpu", torch.float32) == float32_channels_last
     assert hardware.blocked_attention_is_faster("cpu", torch.bfloat16) == blocked_attention
     assert not hardware.blocked_attention_is_faster("cpu", torch.float32)
     model = tiny_model().to_fastest_layout(torch.bfloat16)
     weight = next(m.weight for m in model.modules() if isinstance(m, torch.nn.Conv2d) and m.kernel_size == (3, 3))
     assert weight.is_contiguous(memory_format=torch.channels_last) == channels_last
-    assert model.to_fastest_layout(torch.float32) and weight.is_contiguous()
+    model.to_fastest_layout(torch.float32)
+    assert weight.is_contiguous(memory_format=torch.channels_last) == float32_channels_last
 
 
 def test_unknown_dtypes_are_refused():

@@ -232,6 +232,7 @@ def test_auto_classes_from_one_folder_in_the_transformers_idiom(model_dir, stere
         AutoConfig.from_pretrained(model_dir), ViTAStereoConfig
     )
     inputs = processor(left, right, return_tensors="pt")
+    model.to_fastest_layout(torch.float32)  # the pipeline's weight layout, which float32 rounds by on some CPUs
     with torch.no_grad():
         outputs = model(**inputs)
     (result,) = processor.post_process_disparity(

@@ -36,6 +36,7 @@ def test_dataset_evaluation_and_pipeline_feed_and_crop_the_model_alike(tmp_path,
         model.register_forward_hook(lambda module, args, output: outputs.append(output.predicted_disparity)),
     ]
     try:
+        model.to_fastest_layout(torch.float32)  # the pipeline's weight layout, which float32 rounds by on some CPUs
         evaluate_stereo(model, loader, accelerator, metrics)
         # in float32 as evaluation computes, where "auto" would pick bfloat16 on a CPU with native bfloat16
         stereo = StereoMatchingPipeline(model=model, device="cpu", dtype="float32")

@@ -73,14 +73,25 @@ def onednn_enabled() -> bool:
     return torch.backends.mkldnn.is_available() and torch.backends.mkldnn.enabled
 
 
+def avx512_bfloat16_without_amx() -> bool:
+    """The CPU class of AMD Zen 4 and Zen 5: AVX-512 BF16 instructions, no AMX tiles."""
+    return bool(torch.cpu._is_avx512_bf16_supported() and not torch.cpu._is_amx_tile_supported())
+
+
 def prefers_channels_last(device: torch.device | str, dtype: torch.dtype) -> bool:
     """
     Channels-last convolution weights run faster: bfloat16 on a CPU that computes it natively, with AMX (a whole pass
     about 1.2x faster) and with AVX-512 BF16 alone (AMD Zen 5: 4-9% less CPU time per pass since the GRU's
-    concatenations follow the weights' layout). float32 on CPU runs slower channels-last, and elsewhere bfloat16
-    convolutions run in float32 ([`bfloat16_fallbacks`]); measured per machine class in docs/performance.md.
+    concatenations follow the weights' layout); float32 on AVX-512 BF16 without AMX (AMD Zen 5, 2 threads: 1.12x
+    for a released-size pass at 384 x 1280, 1.22x for the shipped model at 256 x 512). float32 stays contiguous on
+    the other CPU classes, where it was last measured slower channels-last (AMX 3%, Zen 1 2.3%), and so do bfloat16
+    convolutions that run in float32 ([`bfloat16_fallbacks`]); measured per machine class in docs/performance.md.
     """
-    return torch.device(device).type == "cpu" and dtype == torch.bfloat16 and native_bfloat16(device)
+    if torch.device(device).type != "cpu":
+        return False
+    if dtype == torch.bfloat16:
+        return native_bfloat16(device)
+    return dtype == torch.float32 and avx512_bfloat16_without_amx()
 
 
 def blocked_attention_is_faster(device: torch.device | str, dtype: torch.dtype) -> bool:
@@ -96,7 +107,7 @@ def blocked_attention_is_faster(device: torch.device | str, dtype: torch.dtype) 
         torch.device(device).type == "cpu"
         and dtype == torch.bfloat16
         and native_bfloat16(device)
-        and not torch.cpu._is_amx_tile_supported()
+        and avx512_bfloat16_without_amx()
     )
 
 
@@ -220,6 +231,7 @@ def _device_name(device: torch.device) -> str:
 
 
 __all__ = [
+    "avx512_bfloat16_without_amx",
     "Float32Convolutions",
     "auto_dtype",
     "autocast_off",

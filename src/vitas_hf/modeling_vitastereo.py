@@ -239,7 +239,8 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         """
         Stores the convolution weights in the layout that runs inference fastest in `dtype` on the model's device, as
         [`vitas_hf.hardware.prefers_channels_last`] decides: channels-last for bfloat16 on a CPU that computes bfloat16
-        natively, contiguous otherwise. Values are unchanged; the stereo-matching pipeline calls it before each pass.
+        natively and for float32 on one with AVX-512 BF16 but no AMX (AMD Zen 4 / Zen 5), contiguous otherwise. Values
+        are unchanged; the stereo-matching pipeline calls it before each pass.
         """
         with torch.inference_mode(False), torch.no_grad():  # new weights stay normal tensors under inference_mode
             return self.to_channels_last(hardware.prefers_channels_last(self.device, dtype))
