@@ -12,7 +12,8 @@ Five parts, each printed as a Markdown table and written to `--output` (`results
    `benchmarks/evaluate_synthetic_kinds.py` scores), the model through the `stereo-matching` pipeline, batch 1,
    `--dtype` (float32 unless said), with each of `--counts` and `auto` at each of `--tolerances` (`max_iterations` the model's
    `eval_iterations`, its fixed default, unless `--max-iterations`): EPE,
-   bad-2 (in %), mean iterations, seconds per pair (the minimum of `--repeats` timed passes after a warm-up), and
+   bad-2 (in %), mean iterations, seconds per pair (the minimum of `--repeats` timed passes after a warm-up; the
+   settings take turns scene by scene, so that all see the same load), and
    the plot `tradeoff.png`: seconds per pair against EPE.
 2. **Stop statistics**: which per-pair statistic of an update tracks the error left best. For every
    scene the per-iteration EPE (auto's `max_iterations` as a fixed count, every step) and each candidate statistic of every step's
@@ -177,33 +178,26 @@ def coarse_to_fine(stereo: StereoMatchingPipeline, args) -> list[dict]:
 
 
 def scored_settings(stereo: StereoMatchingPipeline, scenes, settings: list[tuple[str, dict]], repeats: int) -> list:
-    """One row per (name, pipeline options) setting: the scenes' mean EPE, bad-2, iterations and seconds."""
+    """One row per (name, pipeline options) setting: the scenes' mean EPE, bad-2, iterations and seconds. The settings
+    take turns on each scene, in an order that flips from scene to scene, so that all of them see the same load (a
+    host whose speed drifts during the run moves every row alike)."""
     stereo(scenes[0].left, scenes[0].right)  # warm-up
-    rows = []
-    progress = tqdm(total=len(settings) * len(scenes), desc="settings x scenes", unit="pair")
-    for name, options in settings:
-        epe, bad, iterations, seconds = [], [], [], []
-        for scene in scenes:
+    default = stereo.model.config.eval_iterations
+    measured = {name: [] for name, _ in settings}
+    progress = tqdm(total=len(settings) * len(scenes), desc="scenes x settings", unit="pair")
+    for index, scene in enumerate(scenes):
+        for name, options in settings if index % 2 == 0 else settings[::-1]:
             result, elapsed = timed(
                 lambda scene=scene, options=options: stereo((scene.left, scene.right), **options), repeats
             )
-            scene_epe, scene_bad = scores(result["predicted_disparity"], scene.disparity)
-            epe.append(scene_epe)
-            bad.append(scene_bad)
-            default = stereo.model.config.eval_iterations
-            iterations.append(result.get("iterations_used", options.get("num_iterations", default)))
-            seconds.append(elapsed)
+            iterations = result.get("iterations_used", options.get("num_iterations", default))
+            measured[name].append((*scores(result["predicted_disparity"], scene.disparity), iterations, elapsed))
             progress.update()
-        rows.append(
-            {
-                "setting": name,
-                "epe": float(np.mean(epe)),
-                "bad_2": float(np.mean(bad)),
-                "iterations": float(np.mean(iterations)),
-                "seconds": float(np.mean(seconds)),
-            }
-        )
-        progress.write(f"  {name}: EPE {rows[-1]['epe']:.3f}, {rows[-1]['iterations']:.1f} iterations")
+    rows = []
+    for name, _ in settings:
+        epe, bad, iterations, seconds = (float(np.mean(column)) for column in zip(*measured[name], strict=True))
+        rows.append({"setting": name, "epe": epe, "bad_2": bad, "iterations": iterations, "seconds": seconds})
+        progress.write(f"  {name}: EPE {epe:.3f}, {iterations:.1f} iterations, {seconds:.3f} s per pair")
     progress.close()
     return rows
 
