@@ -82,10 +82,11 @@ def prefers_channels_last(device: torch.device | str, dtype: torch.dtype) -> boo
     """
     Channels-last convolution weights run faster: bfloat16 on a CPU that computes it natively, with AMX (a whole pass
     about 1.2x faster) and with AVX-512 BF16 alone (AMD Zen 5: 4-9% less CPU time per pass since the GRU's
-    concatenations follow the weights' layout); float32 on AVX-512 BF16 without AMX (AMD Zen 5, 2 threads: 1.12x
-    for a released-size pass at 384 x 1280, 1.22x for the shipped model at 256 x 512). float32 stays contiguous on
-    the other CPU classes, where it was last measured slower channels-last (AMX 3%, Zen 1 2.3%), and so do bfloat16
-    convolutions that run in float32 ([`bfloat16_fallbacks`]); measured per machine class in docs/performance.md.
+    concatenations follow the weights' layout); float32 on AVX-512 BF16 without AMX (AMD Zen 5, 2 threads: a
+    released-size pass 1.19x / 1.27x faster at 256 x 512 / 384 x 1280, the shipped model 1.14-1.22x at 256 x 512).
+    float32 stays contiguous on the other CPU classes, where it was last measured slower channels-last (AMX 3%, Zen 1
+    2.3%), and so do bfloat16 convolutions that run in float32 ([`bfloat16_fallbacks`]); measured per machine class
+    in docs/performance.md.
     """
     if torch.device(device).type != "cpu":
         return False
