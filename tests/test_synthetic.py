@@ -17,6 +17,7 @@ from vitas_hf.data.synthetic import (
     SCENE_MIXES,
     SyntheticSceneConfig,
     SyntheticStereoGenerator,
+    _photo_texture,
     load_texture_photos,
     synthetic_iterable_dataset,
     synthetic_records,
@@ -251,6 +252,17 @@ def test_texture_folder_adds_photographs(tmp_path):
     assert photos[-1].shape == (40, 50, 3)
     with pytest.raises(ValueError, match="does not exist"):
         load_texture_photos(str(tmp_path / "missing"))
+
+
+def test_gray_photos_are_found_once_per_generator_and_always_tinted():
+    rng = np.random.default_rng(0)
+    gray = np.repeat(rng.integers(0, 256, (40, 50, 1), dtype=np.uint8), 3, axis=2)
+    colour = rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)
+    generator = SyntheticStereoGenerator(texture_photos=(gray, colour))
+    assert generator.gray_photos == (True, False)  # measured when the generator is built, not for every texture
+    for seed in range(5):
+        texture = _photo_texture(np.random.default_rng(seed), gray, (16, 16), gray=True)
+        assert not np.allclose(texture[..., 0], texture[..., 1])  # each channel scaled by its own factor
 
 
 def test_config_refuses_impossible_scenes():

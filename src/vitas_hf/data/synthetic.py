@@ -249,6 +249,7 @@ class SyntheticStereoGenerator:
     ):
         self.config = config or SyntheticSceneConfig()
         self.photos = load_texture_photos() if texture_photos is None else tuple(texture_photos)
+        self.gray_photos = tuple(_is_gray(photo) for photo in self.photos)  # once: a photo's std is ~16 ms
 
     def render(self, seed: int | tuple[int, ...], photometric: bool | None = None) -> SyntheticStereoScene:
         """
@@ -574,7 +575,8 @@ class SyntheticStereoGenerator:
             kind = "noise"
         height, width = shape
         if kind == "photo":
-            texture = _photo_texture(rng, self.photos[rng.integers(len(self.photos))], shape)
+            index = rng.integers(len(self.photos))
+            texture = _photo_texture(rng, self.photos[index], shape, self.gray_photos[index])
         elif kind == "noise":
             texture = _noise_texture(rng, shape)
         elif kind in ("stripes", "checkers"):
@@ -653,8 +655,14 @@ class SyntheticStereoGenerator:
         return image, layer_index
 
 
-def _photo_texture(rng: np.random.Generator, photo: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """A random crop of `photo`, rescaled (and tiled when needed) to `shape`, with a random tint for gray ones."""
+def _is_gray(photo: np.ndarray) -> bool:
+    """The (H, W, 3) photo's channels spread alike: a gray photo, which [`_photo_texture`] always tints."""
+    return bool(np.ptp(photo.reshape(-1, 3).std(0)) < 1e-3)
+
+
+def _photo_texture(rng: np.random.Generator, photo: np.ndarray, shape: tuple[int, int], gray: bool) -> np.ndarray:
+    """A random crop of `photo`, rescaled (and tiled when needed) to `shape`, with a random tint for `gray` ones
+    ([`_is_gray`]) and for some others."""
     height, width = shape
     scale = 2.0 ** rng.uniform(-1.5, 1.0)
     crop_h = max(2, min(photo.shape[0], round(height / scale)))
@@ -665,7 +673,7 @@ def _photo_texture(rng: np.random.Generator, photo: np.ndarray, shape: tuple[int
     if rng.random() < 0.5:
         crop = crop[:, ::-1]
     texture = cv2.resize(np.ascontiguousarray(crop), (width, height), interpolation=cv2.INTER_LINEAR)
-    if np.ptp(photo.reshape(-1, 3).std(0)) < 1e-3 or rng.random() < 0.3:  # gray photo, or a tint for variety
+    if gray or rng.random() < 0.3:  # a gray photo, or a tint for variety
         texture = texture * rng.uniform(0.5, 1.3, size=3).astype(np.float32)
     return texture.reshape(height, width, 3)
 
