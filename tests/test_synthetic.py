@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from vitas_hf.data import synthetic
 from vitas_hf.data.augmentation import StereoAugmentation
 from vitas_hf.data.datasets import StereoTransform, load_stereo_records, with_stereo_transform
 from vitas_hf.data.synthetic import (
@@ -254,12 +255,18 @@ def test_texture_folder_adds_photographs(tmp_path):
         load_texture_photos(str(tmp_path / "missing"))
 
 
-def test_gray_photos_are_found_once_per_generator_and_always_tinted():
+def test_gray_photos_are_found_once_per_generator_and_always_tinted(monkeypatch):
     rng = np.random.default_rng(0)
     gray = np.repeat(rng.integers(0, 256, (40, 50, 1), dtype=np.uint8), 3, axis=2)
     colour = rng.integers(0, 256, (40, 50, 3), dtype=np.uint8)
-    generator = SyntheticStereoGenerator(texture_photos=(gray, colour))
-    assert generator.gray_photos == (True, False)  # measured when the generator is built, not for every texture
+    measured, is_gray = [], synthetic._is_gray
+    monkeypatch.setattr(synthetic, "_is_gray", lambda photo: measured.append(photo) or is_gray(photo))
+    generator = SyntheticStereoGenerator(SyntheticSceneConfig(height=64, width=128), texture_photos=(gray, colour))
+    assert not measured  # building the generator measures nothing
+    for seed in range(4):
+        generator.render(seed)
+    assert 1 <= len(measured) <= 2 and len({id(photo) for photo in measured}) == len(measured)  # each photo once
+    assert generator._photo_is_gray(0) and not generator._photo_is_gray(1)
     for seed in range(5):
         texture = _photo_texture(np.random.default_rng(seed), gray, (16, 16), gray=True)
         assert not np.allclose(texture[..., 0], texture[..., 1])  # each channel scaled by its own factor

@@ -249,7 +249,14 @@ class SyntheticStereoGenerator:
     ):
         self.config = config or SyntheticSceneConfig()
         self.photos = load_texture_photos() if texture_photos is None else tuple(texture_photos)
-        self.gray_photos = tuple(_is_gray(photo) for photo in self.photos)  # once: a photo's std is ~16 ms
+        self._gray_photos: dict[int, bool] = {}  # photo index -> _is_gray, measured the first time it is drawn
+
+    def _photo_is_gray(self, index: int) -> bool:
+        """[`_is_gray`] of photo `index`, measured once, when it is first drawn (a whole photo's std takes 10-60 ms,
+        so neither every texture nor building the generator measures all of them)."""
+        if index not in self._gray_photos:
+            self._gray_photos[index] = _is_gray(self.photos[index])
+        return self._gray_photos[index]
 
     def render(self, seed: int | tuple[int, ...], photometric: bool | None = None) -> SyntheticStereoScene:
         """
@@ -575,8 +582,8 @@ class SyntheticStereoGenerator:
             kind = "noise"
         height, width = shape
         if kind == "photo":
-            index = rng.integers(len(self.photos))
-            texture = _photo_texture(rng, self.photos[index], shape, self.gray_photos[index])
+            index = int(rng.integers(len(self.photos)))
+            texture = _photo_texture(rng, self.photos[index], shape, self._photo_is_gray(index))
         elif kind == "noise":
             texture = _noise_texture(rng, shape)
         elif kind in ("stripes", "checkers"):
