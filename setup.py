@@ -9,10 +9,11 @@ is in pyproject.toml.
 from setuptools import find_packages, setup
 
 setup(
-    packages=[*find_packages("src"), "vitas_hf.models", "vitas_hf.examples"],
+    # `motorcycle` is named as a package of its own: setuptools warns about a data folder whose name could be a package
+    packages=[*find_packages("src"), "vitas_hf.models", "vitas_hf.examples", "vitas_hf.examples.motorcycle"],
     package_dir={"": "src", "vitas_hf.models": "models", "vitas_hf.examples": "examples/data"},
     package_data={
         "vitas_hf.models": ["vitastereo-small-synthetic/*"],
-        "vitas_hf.examples": ["motorcycle/im0.png", "motorcycle/im1.png", "motorcycle/calib.txt"],
+        "vitas_hf.examples.motorcycle": ["im0.png", "im1.png", "calib.txt"],
     },
 )

@@ -32,7 +32,8 @@ def test_an_installed_wheel_predicts_with_the_shipped_model_by_default(tmp_path)
             shutil.copy2(ROOT / name, source / name)
     wheel_dir = tmp_path / "wheels"
     build = [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", wheel_dir, source]
-    subprocess.run(build, check=True, capture_output=True)
+    built = subprocess.run(build, check=True, capture_output=True, text=True)
+    assert "BuildBackendWarning" not in built.stdout + built.stderr  # e.g. a data folder setup.py does not name
     (wheel,) = wheel_dir.glob("vitas_hf-*.whl")
     installed = tmp_path / "site"
     with zipfile.ZipFile(wheel) as archive:

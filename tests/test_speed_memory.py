@@ -22,6 +22,7 @@ from vitas_hf.backends import BACKEND_CLASSES
 from vitas_hf.backends.igev.update import ConvGRU
 from vitas_hf.cli import main
 from vitas_hf.configuration_vitastereo import BACKENDS
+from vitas_hf.hardware import auto_dtype
 from vitas_hf.memory import InsufficientMemoryError, check_inference_memory, estimate_inference_memory
 
 
@@ -102,7 +103,11 @@ def test_pipeline_refuses_a_pair_over_the_memory_limit():
     stereo = pipeline("stereo-matching", model=tiny_model())
     rng = np.random.default_rng(0)
     left, right = (rng.integers(0, 255, (64, 128, 3), dtype=np.uint8) for _ in range(2))
-    with pytest.raises(InsufficientMemoryError, match="max_size="):
+    dtype, _ = auto_dtype("cpu")  # what the pipeline computes in
+    smallest = estimate_inference_memory(stereo.model.config, (64, 64), dtype)
+    with pytest.raises(InsufficientMemoryError, match=r"max_size=64 \(--max-size 64\)"):
+        stereo((left, right), memory_limit=smallest, num_iterations=1)
+    with pytest.raises(InsufficientMemoryError, match=r"than the 9.5e-07 GiB allowed: no smaller input fits"):
         stereo((left, right), memory_limit=1024, num_iterations=1)
     result = stereo((left, right), memory_limit=float("inf"), num_iterations=1)
     assert result["predicted_disparity"].shape == (64, 128)
@@ -118,7 +123,7 @@ def test_predict_cli_reports_a_pair_over_the_memory_limit(tmp_path, capsys):
     argv += ["--right", str(tmp_path / "right.png"), "--output", str(tmp_path / "out"), "--memory-limit", "1e-6"]
     assert main(argv) == 1
     error = capsys.readouterr().err
-    assert "needs about" in error and "--max-size" in error
+    assert "needs about" in error and "more than the 1e-06 GiB allowed: no smaller input fits" in error
     assert not (tmp_path / "out" / "left_disp.pfm").exists()
 
 

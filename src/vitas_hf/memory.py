@@ -97,12 +97,22 @@ def largest_fitting_side(
     longest = max(size)
     side = longest - longest % multiple
     while side > multiple:
-        scale = side / longest
-        scaled = tuple(max(multiple, math.ceil(s * scale / multiple) * multiple) for s in size)
-        if estimate_inference_memory(config, scaled, dtype, batch_size) <= limit:
+        if estimate_inference_memory(config, _shrunk(size, side, multiple), dtype, batch_size) <= limit:
             break
         side -= multiple
     return side
+
+
+def _shrunk(size: tuple[int, int], side: int, multiple: int) -> tuple[int, int]:
+    """`size` scaled so that its longest side is `side`, each side padded up to `multiple`."""
+    scale = side / max(size)
+    return tuple(max(multiple, math.ceil(length * scale / multiple) * multiple) for length in size)
+
+
+def _gib(size: float) -> str:
+    """Bytes in GiB, to one decimal, or two significant digits below 1 GiB (a limit of 0.01 GiB is not 0.0)."""
+    gib = size / 2**30
+    return f"{gib:.1f}" if gib >= 0.95 else f"{gib:.2g}"
 
 
 class InsufficientMemoryError(MemoryError):
@@ -130,13 +140,16 @@ def check_inference_memory(
     """
     estimate = estimate_inference_memory(config, size, dtype, batch_size)
     if estimate > limit:
+        multiple = config.padding_multiple
         side = largest_fitting_side(config, size, dtype, limit, batch_size)
+        if estimate_inference_memory(config, _shrunk(size, side, multiple), dtype, batch_size) <= limit:
+            remedy = f"shrink it with max_size={side} (--max-size {side}), use a smaller batch, or raise the limit"
+        else:
+            remedy = f"no smaller input fits either ({multiple}x{multiple} is the smallest): raise the limit"
         dtype_name = str(dtype).removeprefix("torch.")
         raise InsufficientMemoryError(
             f"a {size[0]}x{size[1]} input (padded) in {dtype_name} with batch size {batch_size} needs about "
-            f"{estimate / 2**30:.1f} GiB, more than the {limit / 2**30:.1f} GiB allowed: shrink it with "
-            f"max_size={side} (--max-size {side}), use a smaller batch, or raise the limit (memory_limit / "
-            "--memory-limit)"
+            f"{_gib(estimate)} GiB, more than the {_gib(limit)} GiB allowed: {remedy} (memory_limit / --memory-limit)"
         )
     return estimate
 

@@ -78,6 +78,13 @@ def test_cli_refuses_auto_iterations_saying_why(model_dir, tmp_path, capsys):
     assert not output.exists()
 
 
+def test_the_help_says_that_auto_iterations_are_refused(capsys):
+    with pytest.raises(SystemExit):
+        main(["export", "--help"])
+    help = " ".join(capsys.readouterr().out.split())  # argparse wraps the text
+    assert "auto is refused" in help and "--tolerance)" not in help  # not predict's help
+
+
 @pytest.mark.slow  # traces the float32 graph, calibrates and checks the int8 one
 def test_cli_writes_a_checked_static_int8_onnx_graph(model_dir, tmp_path, capsys):
     import onnx

@@ -127,15 +127,20 @@ def iteration_count(text: str) -> int | str:
         raise argparse.ArgumentTypeError(f"must be a positive whole number or {AUTO_ITERATIONS}, got {text}") from None
 
 
-def add_num_iterations_argument(parser: argparse.ArgumentParser) -> None:
-    """`--num-iterations N|auto`: the back end's refinement iterations."""
-    parser.add_argument(
-        "--num-iterations",
-        type=iteration_count,
-        metavar="N|auto",
-        help="refinement iterations of the back end (default: the model's eval_iterations); auto: each pair stops "
-        "when its update has converged (--tolerance), at most eval_iterations",
-    )
+def add_num_iterations_argument(parser: argparse.ArgumentParser, fixed_count: bool = False) -> None:
+    """`--num-iterations N|auto`: the back end's refinement iterations; with `fixed_count` (an exported graph, whose
+    loop is unrolled) the help says that `auto` is refused, which the command does in its own words."""
+    if fixed_count:
+        help = (
+            "refinement iterations unrolled into the graph (default: the model's eval_iterations); auto is refused: "
+            "an exported graph runs a fixed count"
+        )
+    else:
+        help = (
+            "refinement iterations of the back end (default: the model's eval_iterations); auto: each pair stops "
+            "when its update has converged (--tolerance), at most eval_iterations"
+        )
+    parser.add_argument("--num-iterations", type=iteration_count, metavar="N|auto", help=help)
 
 
 def add_dtype_argument(parser: argparse.ArgumentParser, default: str, help: str, auto: bool = False) -> None:

@@ -74,7 +74,7 @@ def export_command_parser(subparsers: argparse._SubParsersAction) -> argparse.Ar
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     parser.add_argument("--height", type=int, default=256, help="traced padded height (checked at, and around)")
     parser.add_argument("--width", type=int, default=512, help="traced padded width (checked at, and around)")
-    add_num_iterations_argument(parser)
+    add_num_iterations_argument(parser, fixed_count=True)
     add_dtype_argument(parser, default="float32", help="dtype of the weights and inputs (fp32, fp16, bf16 too)")
     parser.add_argument("--static-shapes", action="store_true", help="fix batch, height and width")
     parser.add_argument(
