@@ -145,7 +145,10 @@ def check_inference_memory(
         if estimate_inference_memory(config, _shrunk(size, side, multiple), dtype, batch_size) <= limit:
             remedy = f"shrink it with max_size={side} (--max-size {side}), use a smaller batch, or raise the limit"
         else:
-            remedy = f"no smaller input fits either ({multiple}x{multiple} is the smallest): raise the limit"
+            smaller_batch = "use a smaller batch or " if batch_size > 1 else ""
+            remedy = (
+                f"no smaller input fits either ({multiple}x{multiple} is the smallest): {smaller_batch}raise the limit"
+            )
         dtype_name = str(dtype).removeprefix("torch.")
         raise InsufficientMemoryError(
             f"a {size[0]}x{size[1]} input (padded) in {dtype_name} with batch size {batch_size} needs about "
