@@ -81,5 +81,6 @@ def test_pipeline_lr_check_runs_one_batch_of_two_pairs_and_masks_depth(model):
     disparity = loose["predicted_disparity"]
     torch.testing.assert_close(loose["valid_mask"], (disparity > 0) & (torch.arange(90) >= disparity))
     assert "valid_mask" not in stereo((left, right), lr_check=False)
-    with pytest.raises(ValueError, match="lr_check must be True or a non-negative threshold"):
-        stereo((left, right), lr_check=-1)
+    for threshold in (-1, 0):  # 0 would keep only bit-equal disparities
+        with pytest.raises(ValueError, match="lr_check must be True or a positive threshold"):
+            stereo((left, right), lr_check=threshold)

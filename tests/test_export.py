@@ -26,6 +26,7 @@ from vitas_hf.export import (
     INPUT_NAMES,
     MIN_DYNAMIC_BLOCKS,
     ExportCheck,
+    NonFiniteReferenceError,
     check_against_eager,
     check_sizes,
     export_program,
@@ -153,6 +154,17 @@ def test_check_fails_a_wrong_export(model):
     left, right = scene_inputs(model, 1, 64, 128, seed=3)
     check = check_against_eager(lambda *views: eager(model, *views) + 0.1, model, left, right, NUM_ITERATIONS)
     assert not check.passed and check.difference == pytest.approx(0.1, abs=1e-4)
+
+
+def test_check_refuses_a_reference_that_is_not_finite():
+    """A model that overflows its dtype (the shipped model's context features in float16) leaves eager with NaN:
+    the check says so instead of reporting a NaN difference as the export's failure."""
+    model = calmed_model()
+    with torch.no_grad():
+        model.backend.update_block.disp_head.conv2.bias.fill_(float("inf"))
+    left, right = scene_inputs(model, 1, 64, 128)
+    with pytest.raises(NonFiniteReferenceError, match="eager PyTorch's float32 disparity is not finite at 100% of"):
+        check_against_eager(lambda *views: torch.zeros(1, 64, 128), model, left, right, NUM_ITERATIONS)
 
 
 @pytest.mark.parametrize(("rows", "grid"), [(8, 4), (4, 4), (24, 37), (37, 37), (80, 37)])

@@ -46,8 +46,8 @@ def left_right_consistency(
     """
     if left_disparity.shape != right_disparity.shape:
         raise ValueError(f"disparity maps of shapes {tuple(left_disparity.shape)} and {tuple(right_disparity.shape)}")
-    if not threshold >= 0:
-        raise ValueError(f"the left-right threshold must be a non-negative number of pixels, got {threshold}")
+    if not threshold > 0:  # with 0 only bit-equal disparities would agree: nearly no pixel passes
+        raise ValueError(f"the left-right threshold must be a positive number of pixels, got {threshold}")
     width = left_disparity.shape[-1]
     columns = torch.arange(width, dtype=left_disparity.dtype, device=left_disparity.device)
     finite = valid_disparity_mask(left_disparity)

@@ -56,6 +56,10 @@ NOISE_MULTIPLE = 2.0
 """`--check` passes an export whose difference from eager is within this many times eager's noise floor."""
 
 
+class NonFiniteReferenceError(ValueError):
+    """Eager PyTorch's disparity, the reference of a check, is not finite: the model overflows its dtype."""
+
+
 class ViTAStereoForExport(nn.Module):
     """
     The inference path of a [`ViTAStereoModel`] with a fixed number of refinement iterations, as a module of tensors only:
@@ -156,10 +160,21 @@ def check_against_eager(
     """
     Compares `run_export(left, right)` (an export's `(batch_size, height, width)` disparity) with eager PyTorch on
     the same pair, next to eager's noise floor (see [`ExportCheck`]).
+
+    Raises:
+        NonFiniteReferenceError: eager PyTorch's own disparity is not finite (a model whose activations overflow its dtype, e.g.
+            float16): there is nothing to compare the export with.
     """
     module = ViTAStereoForExport(model.eval(), num_iterations)
     with torch.no_grad():
         eager = module(left, right).float()
+    if not torch.isfinite(eager).all():
+        share = (~torch.isfinite(eager)).float().mean().item()
+        dtype = str(model.dtype).removeprefix("torch.")
+        raise NonFiniteReferenceError(
+            f"eager PyTorch's {dtype} disparity is not finite at {share:.0%} of the pixels: the model's activations "
+            f"overflow {dtype}, so there is no reference to check the export against (export in float32 or bfloat16)"
+        )
         exported = run_export(left, right).float()
     return ExportCheck(
         difference=(exported - eager).abs().max().item(),
@@ -374,6 +389,7 @@ __all__ = [
     "ONNX_PACKAGES",
     "OUTPUT_NAMES",
     "ExportCheck",
+    "NonFiniteReferenceError",
     "ViTAStereoForExport",
     "check_against_eager",
     "check_export",

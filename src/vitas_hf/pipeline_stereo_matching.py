@@ -155,8 +155,8 @@ class StereoMatchingPipeline(Pipeline):
         threshold = None
         if lr_check is not None and lr_check is not False:
             threshold = DEFAULT_LR_THRESHOLD if lr_check is True else float(lr_check)
-            if not threshold >= 0:
-                raise ValueError(f"lr_check must be True or a non-negative threshold in pixels, got {lr_check}")
+            if not threshold > 0:
+                raise ValueError(f"lr_check must be True or a positive threshold in pixels, got {lr_check}")
         forward_params = {
             name: value
             for name, value in (

@@ -42,6 +42,17 @@ def test_a_slanted_plane_stays_planar_and_the_mask_and_max_depth_drop_points():
     assert 0 < len(near) < 90 * 120 - 1 and near[:, 2].max() <= 2.0
 
 
+def test_inputs_of_another_size_than_the_disparity_are_named():
+    disparity = np.full((90, 120), 10.0, np.float32)
+    colours = np.zeros((90, 120, 3), np.uint8)
+    with pytest.raises(
+        ValueError, match=r"colors must be \(H, W, 3\) uint8 of the disparity's 10x120, got \(90, 120, 3\)"
+    ):
+        disparity_to_points(disparity[:10], CAMERA, colors=colours)
+    with pytest.raises(ValueError, match=r"valid_mask has shape \(10, 120\), the disparity \(90, 120\)"):
+        CAMERA.depth(disparity, np.ones((10, 120), bool))
+
+
 def test_points_through_q_equal_points_through_the_camera():
     disparity = np.random.default_rng(1).uniform(5, 40, (90, 120)).astype(np.float32)
     np.testing.assert_array_equal(

@@ -4,6 +4,7 @@ nothing."""
 from __future__ import annotations
 
 import importlib.util
+import shutil
 
 import pytest
 import torch
@@ -49,7 +50,21 @@ def test_cli_refuses_to_overwrite(model_dir, tmp_path, capsys):
 def test_cli_reports_an_unloadable_model(tmp_path, capsys):
     argv = ["export", "--model", str(tmp_path / "missing"), "--format", "onnx", "--output", str(tmp_path / "x.onnx")]
     assert main(argv) == 2
+    assert "missing: no such local folder" in capsys.readouterr().err
+    (tmp_path / "missing").mkdir()  # a folder without a model
+    assert main(argv) == 2
     assert "cannot load a model" in capsys.readouterr().err
+
+
+def test_cli_names_a_mistyped_local_model_folder_at_once(model_dir, tmp_path, capsys, monkeypatch):
+    """'models/name' is also shaped like a Hub id; next to a local models/ it is a mistyped path, refused before the
+    Hub client's retries (tens of seconds offline)."""
+    (tmp_path / "models").mkdir()
+    shutil.copytree(model_dir, tmp_path / "models" / "tiny")
+    monkeypatch.chdir(tmp_path)
+    assert main(["export", "--model", "models/tin", "--format", "onnx", "--output", "x.onnx"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--model models/tin: no such local folder (model folders in models/: tiny)" in err
 
 
 def test_cli_names_the_export_extra_when_onnxscript_is_missing(model_dir, tmp_path, capsys, monkeypatch):
@@ -111,6 +126,12 @@ def test_cli_writes_a_checked_static_int8_onnx_graph(model_dir, tmp_path, capsys
         ),
         (["--format", "onnx", "--quantize", "int8", "--dtype", "bf16"], "quantizes the float32 graph"),
         (["--format", "onnx", "--quantize", "int8", "--max-mean-change", "0"], "--max-mean-change must be a positive"),
+        (["--format", "onnx", "--opset", "5"], "--opset 5: torch.onnx translates to opset 18 or later"),
+        (["--format", "onnx", "--check", "--tolerance", "-1"], "argument --tolerance: must be non-negative, got -1"),
+        (
+            ["--format", "onnx", "--noise-multiple", "-0.5"],
+            "argument --noise-multiple: must be non-negative, got -0.5",
+        ),
     ],
 )
 def test_cli_refuses_an_int8_export_it_cannot_make_in_one_line(model_dir, tmp_path, capsys, flags, message):

@@ -126,6 +126,7 @@ def test_confidence_is_saved_and_blanks_depth_points_and_colours_with_the_lr_che
         (("--calibration", "MISSING"), "MISSING: no such calibration file"),
         (("--min-confidence", "1.5"), "--min-confidence must lie in [0, 1], got 1.5"),
         (("--min-confidence", "-0.1"), "--min-confidence must lie in [0, 1], got -0.1"),
+        (("--lr-check", "0"), "argument --lr-check: must be positive, got 0"),  # 0 px keeps nearly nothing
     ],
 )
 def test_bad_camera_flags_are_refused_before_anything_runs(model_dir, pair, tmp_path, capsys, flags, message):

@@ -188,7 +188,10 @@ class RectifiedCalibration:
             np.asarray(disparity, dtype=np.float64), self.focal_length, self.baseline, self.doffs
         )
         if valid_mask is not None:
-            depth = np.where(np.asarray(valid_mask, dtype=bool), depth, 0.0)
+            valid_mask = np.asarray(valid_mask, dtype=bool)
+            if valid_mask.shape != depth.shape:
+                raise ValueError(f"valid_mask has shape {valid_mask.shape}, the disparity {depth.shape}")
+            depth = np.where(valid_mask, depth, 0.0)
         return depth.astype(np.float32)
 
     def to_dict(self) -> dict:

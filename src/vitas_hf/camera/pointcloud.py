@@ -79,7 +79,9 @@ def disparity_to_points(
         return points.astype(np.float32), None
     colors = np.asarray(colors)
     if colors.shape[:2] != (height, width) or colors.ndim != 3 or colors.shape[2] < 3 or colors.dtype != np.uint8:
-        raise ValueError(f"colors must be (H, W, 3) uint8 like the disparity, got {colors.shape} {colors.dtype}")
+        raise ValueError(
+            f"colors must be (H, W, 3) uint8 of the disparity's {height}x{width}, got {colors.shape} {colors.dtype}"
+        )
     return points.astype(np.float32), colors[rows, columns, :3]
 
 

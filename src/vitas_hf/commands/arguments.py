@@ -45,13 +45,14 @@ def log_progress() -> None:
     logging.getLogger("vitas_hf").setLevel(logging.INFO)
 
 
-def positive(kind: type[int] | type[float]) -> Callable[[str], int | float]:
-    """An argument type: a finite number of `kind` above 0 (argparse names a malformed one as `invalid int value`)."""
+def positive(kind: type[int] | type[float], zero: bool = False) -> Callable[[str], int | float]:
+    """An argument type: a finite number of `kind` above 0 (or from 0 with `zero`); argparse names a malformed one
+    as `invalid int value`."""
 
     def parse(text: str) -> int | float:
         value = kind(text)  # a ValueError: argparse's "invalid <kind> value: ..."
-        if not (math.isfinite(value) and value > 0):
-            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+        if not (math.isfinite(value) and (value >= 0 if zero else value > 0)):
+            raise argparse.ArgumentTypeError(f"must be {'non-negative' if zero else 'positive'}, got {text}")
         return value
 
     parse.__name__ = kind.__name__
@@ -60,6 +61,7 @@ def positive(kind: type[int] | type[float]) -> Callable[[str], int | float]:
 
 positive_int = positive(int)
 positive_float = positive(float)
+non_negative_float = positive(float, zero=True)
 
 
 def dtype_name(text: str) -> str:
@@ -156,8 +158,15 @@ def check_model_source(model: str, flag: str) -> None:
         raise UsageError(
             f"{flag} {model} is a file; give the folder saved with save_pretrained (config.json, weights)"
         )
-    if not path.exists() and not HUB_ID.fullmatch(model):
+    if path.exists():
+        return
+    if not HUB_ID.fullmatch(model):
         raise UsageError(f"{flag} {model}: no such local folder (and not a Hub id, 'name' or 'namespace/name')")
+    if path.parent != Path(".") and path.parent.is_dir():  # 'models/name' next to a local models/: a mistyped path
+        present = sorted(child.name for child in path.parent.iterdir() if (child / "config.json").is_file())
+        raise UsageError(
+            f"{flag} {model}: no such local folder (model folders in {path.parent}/: {', '.join(present) or 'none'})"
+        )
 
 
 @contextlib.contextmanager
@@ -188,6 +197,7 @@ __all__ = [
     "check_model_source",
     "dtype_name",
     "iteration_count",
+    "non_negative_float",
     "positive",
     "positive_float",
     "positive_int",

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 import tempfile
 from functools import partial
 from pathlib import Path
@@ -40,6 +41,7 @@ from ..export import (
     FORMATS,
     NOISE_MULTIPLE,
     ONNX_PACKAGES,
+    NonFiniteReferenceError,
     check_export,
     check_export_options,
     check_sizes,
@@ -60,9 +62,20 @@ from ..quantization import (
     check_quantized,
     quantize_onnx_int8,
 )
-from .arguments import add_dtype_argument, add_num_iterations_argument, log_progress, positive_int, refused_input
+from .arguments import (
+    add_dtype_argument,
+    add_num_iterations_argument,
+    check_model_source,
+    log_progress,
+    non_negative_float,
+    positive_int,
+    refused_input,
+)
 
 logger = logging.getLogger(__name__)
+
+MIN_ONNX_OPSET = 18
+"""The oldest ONNX opset torch.onnx's exporter translates to; asked for an older one, it warns and writes this one."""
 
 
 def export_command_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -87,10 +100,12 @@ def export_command_parser(subparsers: argparse._SubParsersAction) -> argparse.Ar
         help="compare the export with eager PyTorch on synthetic scenes at H x W and (dynamic graphs) at a smaller "
         "and a larger size of another aspect ratio",
     )
-    parser.add_argument("--tolerance", type=float, default=1e-3, help="--check difference always accepted, in pixels")
+    parser.add_argument(
+        "--tolerance", type=non_negative_float, default=1e-3, help="--check difference always accepted, in pixels"
+    )
     parser.add_argument(
         "--noise-multiple",
-        type=float,
+        type=non_negative_float,
         default=NOISE_MULTIPLE,
         help="--check difference accepted as a multiple of eager's noise floor (0: the tolerance only)",
     )
@@ -117,6 +132,12 @@ def export_command_parser(subparsers: argparse._SubParsersAction) -> argparse.Ar
 
 def check_arguments(args: argparse.Namespace) -> None:
     """Refuses, with a [`UsageError`], what cannot give a checked export, before the model is loaded."""
+    check_model_source(args.model, "--model")
+    if args.opset is not None and not args.opset >= MIN_ONNX_OPSET:
+        raise UsageError(
+            f"--opset {args.opset}: torch.onnx translates to opset {MIN_ONNX_OPSET} or later (it would write "
+            f"{MIN_ONNX_OPSET} instead)"
+        )
     if args.output.exists() and not args.overwrite:
         raise UsageError(f"refusing to overwrite {args.output} (pass --overwrite)")
     if args.output.exists() and not args.output.is_file():
@@ -204,9 +225,13 @@ def export_command(args: argparse.Namespace) -> int:
                 + ("PASSED" if check.passed else "FAILED")
             )
     else:
-        checks = check_export(
-            run_export, model, sizes, args.batch_size, args.num_iterations, args.tolerance, args.noise_multiple
-        )
+        try:
+            checks = check_export(
+                run_export, model, sizes, args.batch_size, args.num_iterations, args.tolerance, args.noise_multiple
+            )
+        except NonFiniteReferenceError as error:  # eager's own answer overflows the dtype: nothing to compare with
+            print(f"check: FAILED: {error}; {args.output} is written but unchecked", file=sys.stderr)
+            return 1
         for (height, width), check in checks:
             print(
                 f"check on a synthetic scene at {args.batch_size}x3x{height}x{width}: "

@@ -148,7 +148,7 @@ def add_camera_arguments(parser: argparse.ArgumentParser) -> None:
     )
     camera.add_argument(
         "--lr-check",
-        type=float,
+        type=positive_float,
         nargs="?",
         const=DEFAULT_LR_THRESHOLD,
         metavar="PX",
@@ -228,8 +228,6 @@ def camera_from_arguments(args: argparse.Namespace) -> PredictCamera:
     if args.min_confidence is not None:
         with refused_input():
             check_min_confidence(args.min_confidence, "--min-confidence")
-    if args.lr_check is not None and not args.lr_check >= 0:
-        raise UsageError(f"--lr-check must be a non-negative number of pixels, got {args.lr_check}")
     rectifier = None
     if args.calibration is not None:
         rectifier = StereoRectifier(read_calibration_arguments(args))
