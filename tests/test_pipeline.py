@@ -9,6 +9,7 @@ import pytest
 import torch
 from transformers import AutoConfig, AutoImageProcessor, AutoModel, BertConfig, BertModel, pipeline
 
+from tests.helpers import tiny_model
 from tests.helpers.dataset_writers import write_image
 from vitas_hf import (
     StereoMatchingPipeline,
@@ -243,3 +244,18 @@ def test_auto_classes_from_one_folder_in_the_transformers_idiom(model_dir, stere
     with torch.no_grad():
         as_tuple = model(**inputs, return_dict=False)
     assert isinstance(as_tuple, tuple) and torch.equal(as_tuple[0], outputs.predicted_disparity)
+
+
+@pytest.mark.slow  # float16 on the CPU is PyTorch's emulation
+def test_a_float16_pass_that_overflows_is_warned_about(caplog):
+    """The shipped model's context features exceed float16's 65,504 (NaN at 80% of a Motorcycle crop's pixels): a
+    float16 pass whose disparity is not finite says so and names the dtypes that hold it."""
+    model = tiny_model()
+    with torch.no_grad():
+        model.backend.update_block.disp_head.conv2.bias.fill_(float("inf"))  # stands in for the overflow
+    rng = np.random.default_rng(0)
+    left, right = (rng.integers(0, 255, (64, 128, 3), dtype=np.uint8) for _ in range(2))
+    with caplog.at_level("WARNING"):
+        StereoMatchingPipeline(model=model, device="cpu")((left, right), num_iterations=1, dtype="float16")
+    assert "the float16 disparity is not finite at 100% of the pixels" in caplog.text
+    assert "use dtype='bfloat16'" in caplog.text

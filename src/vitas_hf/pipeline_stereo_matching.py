@@ -25,6 +25,17 @@ from .visualization import DEFAULT_COLORMAP, colorize_disparity
 
 logger = logging.get_logger(__name__)
 
+
+def warn_if_overflowed(disparity: torch.Tensor) -> None:
+    """Warns when a float16 pass gave a disparity that is not finite somewhere: the model's activations overflowed
+    float16 (the shipped model's context features do; docs/deployment.md, "Known limits")."""
+    share = (~torch.isfinite(disparity)).float().mean().item()
+    if share:
+        logger.warning(
+            f"the float16 disparity is not finite at {share:.0%} of the pixels: this model's activations overflow "
+            "float16; use dtype='bfloat16' (the same range as float32) or 'float32'"
+        )
+
 ImageSource = str | os.PathLike | PIL.Image.Image | np.ndarray | torch.Tensor
 """One view for the pipeline: an image file path, or anything [`ViTAStereoImageProcessor`] takes."""
 
@@ -333,6 +344,8 @@ class StereoMatchingPipeline(Pipeline):
                 tolerance=tolerance,
                 output_confidence=True,
             )
+        if compute_dtype == torch.float16:  # float16's range ends at 65,504; bfloat16 and float32 reach 3e38
+            warn_if_overflowed(outputs.predicted_disparity)
         return {
             "predicted_disparity": outputs.predicted_disparity.float(),
             "confidence": outputs.confidence,
