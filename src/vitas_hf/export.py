@@ -162,19 +162,20 @@ def check_against_eager(
     the same pair, next to eager's noise floor (see [`ExportCheck`]).
 
     Raises:
-        NonFiniteReferenceError: eager PyTorch's own disparity is not finite (a model whose activations overflow its dtype, e.g.
-            float16): there is nothing to compare the export with.
+        NonFiniteReferenceError: eager PyTorch's own disparity is not finite (a model whose activations overflow
+            its dtype, e.g. float16): there is nothing to compare the export with.
     """
     module = ViTAStereoForExport(model.eval(), num_iterations)
     with torch.no_grad():
         eager = module(left, right).float()
-    if not torch.isfinite(eager).all():
-        share = (~torch.isfinite(eager)).float().mean().item()
-        dtype = str(model.dtype).removeprefix("torch.")
-        raise NonFiniteReferenceError(
-            f"eager PyTorch's {dtype} disparity is not finite at {share:.0%} of the pixels: the model's activations "
-            f"overflow {dtype}, so there is no reference to check the export against (export in float32 or bfloat16)"
-        )
+        if not torch.isfinite(eager).all():
+            share = (~torch.isfinite(eager)).float().mean().item()
+            dtype = str(model.dtype).removeprefix("torch.")
+            raise NonFiniteReferenceError(
+                f"eager PyTorch's {dtype} disparity is not finite at {share:.0%} of the pixels: the model's "
+                f"activations overflow {dtype}, so there is no reference to check the export against (export in "
+                "float32 or bfloat16)"
+            )
         exported = run_export(left, right).float()
     return ExportCheck(
         difference=(exported - eager).abs().max().item(),
