@@ -168,8 +168,9 @@ def check_against_eager(
     module = ViTAStereoForExport(model.eval(), num_iterations)
     with torch.no_grad():
         eager = module(left, right).float()
-        if not torch.isfinite(eager).all():
-            share = (~torch.isfinite(eager)).float().mean().item()
+        non_finite = ~torch.isfinite(eager)
+        if non_finite.any():
+            share = non_finite.float().mean().item()
             dtype = str(model.dtype).removeprefix("torch.")
             raise NonFiniteReferenceError(
                 f"eager PyTorch's {dtype} disparity is not finite at {share:.0%} of the pixels: the model's "

@@ -408,7 +408,8 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         patch_size = self.config.backbone_config.patch_size
         images = torch.cat((pixel_values_left, pixel_values_right), dim=0)
         # whole tokens per 16 pixels, counted per padding multiple: under torch.export every size downstream is then
-        # a multiple of `height // padding_multiple`, which the symbolic shapes simplify at once (a trace 35% faster)
+        # a multiple of `height // padding_multiple`, which the symbolic shapes simplify at once (a dynamic trace
+        # 1.6-2x faster, docs/deployment.md)
         blocks = self.config.padding_multiple // BACKBONE_STRIDE
         tokens = (blocks * (height // self.config.padding_multiple), blocks * (width // self.config.padding_multiple))
         images = resize_bilinear(images, (tokens[0] * patch_size, tokens[1] * patch_size))
