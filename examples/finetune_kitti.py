@@ -89,6 +89,17 @@ def positive_number(text: str) -> float:
     return value
 
 
+def non_negative_number(text: str) -> float:
+    """An argument that must be a finite number, 0 or above (0 switches off what a model's config has on)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text!r}")
+    return value
+
+
 def probability_below_one(text: str) -> float:
     """An argument that must be a number in [0, 1)."""
     try:
@@ -148,11 +159,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     model.add_argument(
         "--igev_refinement_start_noise",
-        type=positive_number,
+        type=non_negative_number,
         metavar="PX",
         help="IGEV: start the refinement of half the training pairs from the initial estimate plus a smooth random "
         "offset of this standard deviation (full-resolution px), so that the updates learn to correct large errors "
-        "(default: the config's, 0: none, as released)",
+        "(default: the config's, 0 as released; 0 switches off a model's own)",
     )
     model.add_argument(
         "--igev_lookup_volume_dropout",

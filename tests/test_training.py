@@ -400,18 +400,24 @@ def test_the_refinement_start_noise_flag_reaches_the_back_end_and_the_saved_conf
     assert noisy.backend.start_noise == 6.0
     noisy.save_pretrained(tmp_path / "saved")
     assert json.loads((tmp_path / "saved" / "config.json").read_text())["igev_refinement_start_noise"] == 6.0
+    # training that continues from it keeps the noise unless told otherwise, and 0 switches it off
+    continued = finetune_args(tmp_path, tmp_path / "saved", tmp_path / "again")
+    assert script.load_model(script.parse_args(continued)).backend.start_noise == 6.0
+    quiet = script.load_model(script.parse_args([*continued, "--igev_refinement_start_noise", "0"]))
+    assert quiet.backend.start_noise == 0.0 and quiet.config.igev_refinement_start_noise == 0.0
     assert script.load_model(script.parse_args(arguments)).backend.volume_dropout == 0.0  # released
     dropping = script.load_model(script.parse_args([*arguments, "--igev_lookup_volume_dropout", "0.5"]))
     assert dropping.backend.volume_dropout == 0.5 and dropping.config.igev_lookup_volume_dropout == 0.5
 
 
 @pytest.mark.parametrize(
-    ("flag", "value"),
-    [("--loss_robust_scale", "0"), ("--loss_robust_scale", "inf"), ("--loss_robust_scale", "px"),
-     ("--loss_edge_weight", "-1"), ("--loss_thin_weight", "nan"), ("--max_train_minutes", "0"),
-     ("--igev_refinement_start_noise", "-2")],
+    ("flag", "value", "kind"),
+    [("--loss_robust_scale", "0", "positive"), ("--loss_robust_scale", "inf", "positive"),
+     ("--loss_robust_scale", "px", "positive"), ("--loss_edge_weight", "-1", "positive"),
+     ("--loss_thin_weight", "nan", "positive"), ("--max_train_minutes", "0", "positive"),
+     ("--igev_refinement_start_noise", "-2", "non-negative"), ("--igev_refinement_start_noise", "inf", "non-negative")],
 )  # fmt: skip
-def test_a_bad_positive_flag_is_one_line_before_anything_runs(tmp_path, tiny_model_dir, capsys, flag, value):
+def test_a_bad_positive_flag_is_one_line_before_anything_runs(tmp_path, tiny_model_dir, capsys, flag, value, kind):
     script = load_finetune_script()
     with pytest.raises(SystemExit) as stopped:
         script.parse_args([*finetune_args(tmp_path, tiny_model_dir, tmp_path / "out"), flag, value])
@@ -419,7 +425,7 @@ def test_a_bad_positive_flag_is_one_line_before_anything_runs(tmp_path, tiny_mod
     assert (
         capsys.readouterr()
         .err.splitlines()[-1]
-        .endswith(f"error: argument {flag}: must be a positive number, got {value!r}")
+        .endswith(f"error: argument {flag}: must be a {kind} number, got {value!r}")
     )
 
 
