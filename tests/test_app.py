@@ -20,6 +20,7 @@ import pytest
 if importlib.util.find_spec("gradio") is None:  # not imported here: the app imports it in its temporary folder
     pytest.skip("the app needs Gradio (pip install 'vitas-hf[app]')", allow_module_level=True)
 gradio_client = pytest.importorskip("gradio_client")
+pytestmark = pytest.mark.slow  # serves the app on a port per module and drives it over HTTP: 12 s of the fast loop
 GRADIO_VERSION = importlib.metadata.version("gradio")
 
 from vitas_hf import ViTAStereoConfig  # noqa: E402

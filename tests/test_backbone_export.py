@@ -19,6 +19,7 @@ def opt_einsum_enabled(monkeypatch):
     monkeypatch.setattr(torch.backends.opt_einsum, "strategy", "auto")
 
 
+@pytest.mark.slow  # exports the backbone with torch.export
 def test_the_exported_interpolation_runs_at_sizes_other_than_the_traced_one(opt_einsum_enabled):
     embeddings = build_dinov2_backbone(tiny_config().backbone_config, "original").embeddings.eval()
     patch = embeddings.patch_embeddings.patch_size[0]

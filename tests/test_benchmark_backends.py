@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 import torch
 
 from tests.helpers import load_script, tiny_config
@@ -15,6 +16,7 @@ from vitas_hf.configuration_vitastereo import BACKENDS
 BENCHMARK = Path(__file__).resolve().parents[1] / "benchmarks" / "benchmark_backends.py"
 
 
+@pytest.mark.slow  # the benchmark end to end on every back end
 def test_the_benchmark_counts_every_backend(tmp_path, capsys):
     tiny_config().save_pretrained(tmp_path)
     load_script(BENCHMARK).main(["--config", str(tmp_path), "--height", "64", "--width", "128"])

@@ -7,11 +7,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from tests.helpers import load_script, tiny_model
 
 BENCHMARK = Path(__file__).resolve().parents[1] / "benchmarks" / "benchmark_iterations.py"
 
 
+@pytest.mark.slow  # every part of the benchmark end to end, 6-8 s
 def test_the_benchmark_runs_on_a_tiny_model_and_caps_auto_at_its_eval_iterations(tmp_path):
     tiny_model(max_disparity=32, eval_iterations=3).save_pretrained(tmp_path / "model")
     load_script(BENCHMARK).main(

@@ -264,6 +264,7 @@ def test_cuda_graph_replays_start_a_step_and_clone_their_outputs(monkeypatch):
     assert len(steps) == 1 + model.config.backbone_config.num_hidden_layers + 2  # layers, then one per iteration
 
 
+@pytest.mark.slow  # compiles the repeated blocks with TorchInductor (C++ code generation)
 def test_compiled_repeated_blocks_give_the_same_disparity_and_keep_the_weight_names(tmp_path):
     model = tiny_model().eval()
     left, right = random_pair()

@@ -35,6 +35,7 @@ def test_shipped_model_loads_in_float32_through_the_auto_classes(shipped):
     assert (SHIPPED_MODEL / "README.md").is_file()  # the model card
 
 
+@pytest.mark.slow  # the shipped model's 16 iterations on two held-out scenes, about 6 s
 def test_shipped_model_is_accurate_on_held_out_synthetic_scenes(shipped):
     # The evaluation split (seeds never used in training) at the size of the training run's validation.
     records = load_stereo_records("synthetic", None, "eval", num_samples=2, height=192, width=448, max_disparity=96)
