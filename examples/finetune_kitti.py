@@ -571,6 +571,13 @@ def build_model_and_optimizer(args: argparse.Namespace, max_steps: int):
     model.freeze_backbone(len(model.backbone.encoder.layer) if trainable == -1 else trainable)
     if args.train_refinement_only:
         model.freeze_initial_estimate()
+    if model.freeze_confidence_head():
+        logger.warning(
+            "the model's learned confidence head is not trained by the disparity loss and stays as it is; it reads the "
+            "final disparity, so refit it on the trained model: python scripts/train_confidence_head.py --model "
+            f"{Path(args.output_dir) / 'final'} --overwrite (docs/inference.md)",
+            main_process_only=True,
+        )
     if not args.train_batch_norm:
         model.freeze_batch_norm()
     model.train()

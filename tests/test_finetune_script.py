@@ -43,7 +43,9 @@ STEPS_PER_EPOCH = 3  # 6 KITTI Train frames, 2 processes x batch 1 (or 1 process
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory):
     root = tmp_path_factory.mktemp("finetune")
-    tiny_model(pafm_drop_path=0.0).save_pretrained(root / "model")
+    # with a learned confidence head, as the shipped model has: the loss never reaches it, which DDP refuses unless
+    # it is frozen
+    tiny_model(pafm_drop_path=0.0, igev_confidence_head=True).save_pretrained(root / "model")
     tiny_model().save_pretrained(root / "recipe_model")  # the config's stochastic depth, as users train
     # KITTI Train: 000001-000004, 000006, 000007; KITTI Eval: 000000, 000005
     write_kitti(root / "kitti", num_frames=8, density=1.0)

@@ -7,6 +7,7 @@ truth without a valid pixel, how the script starts afresh over an earlier run, a
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import re
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from accelerate import PartialState
 from transformers import AutoImageProcessor
 
 from tests.helpers import load_script, tiny_model
@@ -474,6 +476,21 @@ def test_a_prefix_named_like_the_unscaled_group_gets_its_own_rate():
         ("rest", pytest.approx(1e-4), 2),
     ]
     assert groups[1]["params"][0] is module["rest"].weight
+
+
+def test_a_learned_confidence_head_is_left_out_of_training_and_named_for_refitting(
+    tmp_path, fresh_accelerate_state, caplog
+):
+    tiny_model(igev_confidence_head=True).save_pretrained(tmp_path / "model")
+    PartialState(cpu=True)  # the script's logger needs it, as main() creates its Accelerator first
+    script = load_finetune_script()
+    arguments = finetune_args(tmp_path, tmp_path / "model", tmp_path / "out")
+    with caplog.at_level(logging.WARNING):
+        model, optimizer, _ = script.build_model_and_optimizer(script.parse_args(arguments), max_steps=2)
+    head = {id(parameter) for parameter in model.backend.confidence_head.parameters()}
+    optimised = {id(parameter) for group in optimizer.param_groups for parameter in group["params"]}
+    assert head and not head & optimised  # under DDP a trainable parameter without a gradient fails the step
+    assert f"train_confidence_head.py --model {tmp_path / 'out' / 'final'} --overwrite" in caplog.text
 
 
 def test_train_refinement_only_gives_the_optimiser_the_refinement_alone(tmp_path, tiny_model_dir):

@@ -222,6 +222,17 @@ class ViTAStereoModel(ViTAStereoPreTrainedModel):
         for module in self.backend.refinement_modules().values():
             module.requires_grad_(True)
 
+    def freeze_confidence_head(self) -> bool:
+        """
+        Stops training the back end's learned confidence head, if it has one (`config.igev_confidence_head`): the
+        disparity loss does not reach it (it is fitted afterwards, by `scripts/train_confidence_head.py`), and under
+        DistributedDataParallel a trainable parameter without a gradient fails the step. Returns whether there was one.
+        """
+        head = getattr(self.backend, "confidence_head", None)
+        if head is not None:
+            head.requires_grad_(False)
+        return head is not None
+
     def to_channels_last(self, channels_last: bool = True) -> "ViTAStereoModel":
         """
         Stores every 2D convolution weight channels-last and every 3D one channels-last-3d (oneDNN's preferred
