@@ -21,19 +21,26 @@ from accelerate import Accelerator
 
 from vitas_hf import ViTAStereoModel
 from vitas_hf.cli import UsageError, check_model_source, refused_input, run_script
+from vitas_hf.commands.arguments import (
+    ArgumentParser,
+    add_dataset_reader_arguments,
+    dataset_reader_options,
+    positive_float,
+    positive_int,
+)
 from vitas_hf.data.datasets import (
     DATASET_READERS,
     SPLITS,
     StereoTransform,
     collate_stereo_batch,
     load_stereo_records,
-    reader_options,
     split_mismatched_files,
     split_missing_files,
 )
 from vitas_hf.evaluation import evaluate_stereo, seconds_per_pair
 from vitas_hf.metrics import StereoMetrics
 
+RESULT_FILES = ("metrics.json", "metrics.md", "per_image.jsonl")
 TABLE_COLUMNS = [
     ("EPE (px)", "epe_all"),
     ("D1-all (%)", "d1_all"),
@@ -42,22 +49,19 @@ TABLE_COLUMNS = [
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model_name_or_path", required=True, help="a folder saved with save_pretrained")
     parser.add_argument("--dataset", required=True, choices=sorted(DATASET_READERS))
-    parser.add_argument("--data_root", required=True)
+    parser.add_argument("--data_root", help="the dataset's root folder (not for 'synthetic': its scenes are rendered)")
     parser.add_argument("--split", default="eval", choices=SPLITS, help="the paper's evaluation split by default")
-    parser.add_argument("--sceneflow_pass", default="finalpass", choices=("finalpass", "cleanpass"))
-    parser.add_argument("--middlebury_resolution", default="F", choices=("F", "H", "Q"))
+    add_dataset_reader_arguments(parser)
+    parser.add_argument("--max_samples", type=positive_int, help="evaluate the first N pairs only")
     parser.add_argument(
-        "--val_fraction", type=float, help="'folder': the held-out share, where there is no split.json"
+        "--num_iterations", type=positive_int, help="refinement iterations (default: the model's eval_iterations)"
     )
     parser.add_argument(
-        "--disparity_scale", type=float, default=256.0, help="'folder': 16-bit PNGs hold disparity x this"
+        "--max_disparity", type=positive_float, help="ground truth limit (default: the model's max_disparity)"
     )
-    parser.add_argument("--max_samples", type=int, help="evaluate the first N pairs only")
-    parser.add_argument("--num_iterations", type=int, help="GRU iterations (default: config.eval_iterations, 32)")
-    parser.add_argument("--max_disparity", type=float, help="ground truth limit (default: config.max_disparity)")
     parser.add_argument(
         "--inclusive_thresholds",
         action="store_true",
@@ -65,13 +69,27 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--skip_bad_samples", action="store_true", help="skip and count missing or corrupt pairs")
     parser.add_argument("--mixed_precision", choices=("no", "fp16", "bf16"))
-    parser.add_argument("--output_dir", required=True)
+    parser.add_argument("--output_dir", required=True, help=f"where {', '.join(RESULT_FILES)} are written")
+    parser.add_argument("--overwrite", action="store_true", help="replace the results of an earlier evaluation there")
     args = parser.parse_args(argv)
-    try:
-        check_model_source(args.model_name_or_path, "--model_name_or_path")
-    except ValueError as error:
-        parser.error(str(error))
+    check_model_source(args.model_name_or_path, "--model_name_or_path")
+    if args.data_root is None and args.dataset != "synthetic":
+        parser.error("--data_root is required for datasets other than 'synthetic'")
+    check_output_dir(Path(args.output_dir), args.overwrite)
     return args
+
+
+def check_output_dir(output_dir: Path, overwrite: bool) -> None:
+    """Refuses, before anything runs, an `--output_dir` that is not a folder, or one holding an earlier evaluation's
+    results (unless `--overwrite`)."""
+    if output_dir.exists() and not output_dir.is_dir():
+        raise UsageError(f"--output_dir {output_dir} is a file; give a folder for {', '.join(RESULT_FILES)}")
+    earlier = [name for name in RESULT_FILES if (output_dir / name).exists()]
+    if earlier and not overwrite:
+        raise UsageError(
+            f"--output_dir {output_dir} holds an earlier evaluation ({', '.join(earlier)}); pass --overwrite to "
+            "replace it, or choose another folder"
+        )
 
 
 def markdown_table(name: str, results: dict) -> str:
@@ -87,13 +105,7 @@ def markdown_table(name: str, results: dict) -> str:
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     accelerator = Accelerator(**({} if args.mixed_precision is None else {"mixed_precision": args.mixed_precision}))
-    options = reader_options(
-        args.dataset,
-        args.sceneflow_pass,
-        args.middlebury_resolution,
-        val_fraction=args.val_fraction,
-        disparity_scale=args.disparity_scale,
-    )
+    options = dataset_reader_options(args.dataset, args)
     with refused_input():  # an unknown dataset, a missing folder, no frames: the message says which
         records = load_stereo_records(args.dataset, args.data_root, args.split, **options)
     records, missing = split_missing_files(records)
@@ -136,6 +148,7 @@ def main(argv: list[str] | None = None) -> dict:
         "num_iterations": args.num_iterations or config.eval_iterations,
         "max_disparity": metrics.max_disparity,
         "thresholds": ">=" if args.inclusive_thresholds else ">",
+        "mixed_precision": accelerator.mixed_precision,
         "device": str(accelerator.device),
         "num_processes": accelerator.num_processes,
     }

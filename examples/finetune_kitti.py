@@ -13,6 +13,7 @@ See docs/training.md for the data layouts, the flags and multi-GPU / multi-node 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import json
 import logging
@@ -26,11 +27,20 @@ import datasets
 import torch
 from accelerate import Accelerator
 from accelerate.logging import get_logger
-from accelerate.utils import send_to_device, set_seed
+from accelerate.utils import LoggerType, send_to_device, set_seed
 from tqdm.auto import tqdm
 
 from vitas_hf import ViTAStereoConfig, ViTAStereoModel
 from vitas_hf.cli import UsageError, check_model_source, refused_input, run_script
+from vitas_hf.commands.arguments import (
+    ArgumentParser,
+    add_dataset_reader_arguments,
+    dataset_reader_options,
+    non_negative_float,
+    non_negative_int,
+    positive_float,
+    positive_int,
+)
 from vitas_hf.data.augmentation import ColorJitter, StereoAugmentation
 from vitas_hf.data.datasets import (
     DATASET_READERS,
@@ -38,13 +48,11 @@ from vitas_hf.data.datasets import (
     collate_stereo_batch,
     load_stereo_records,
     mix_datasets,
-    reader_options,
     split_mismatched_files,
     split_missing_files,
     with_stereo_transform,
 )
 from vitas_hf.data.hf_datasets import StreamingStereoDataset, stream_stereo_rows
-from vitas_hf.data.synthetic import SCENE_MIXES
 from vitas_hf.evaluation import evaluate_stereo, seconds_per_pair
 from vitas_hf.ground_truth import CropWarnings, records_with_ground_truth
 from vitas_hf.metrics import StereoMetrics
@@ -76,28 +84,21 @@ LOSS_FLAGS = ("loss_edge_weight", "loss_thin_weight", "loss_robust_scale")
 CONFIG_FLAGS = (*LOSS_FLAGS, "igev_refinement_start_noise", "igev_lookup_volume_dropout")
 """The flags that set fields of the model's config (the training objective): a resumed run needs its own."""
 RUN_MODELS = ("best", "final")
-
-
-def positive_number(text: str) -> float:
-    """An argument that must be a finite number above 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return value
-
-
-def non_negative_number(text: str) -> float:
-    """An argument that must be a finite number, 0 or above (0 switches off what a model's config has on)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text!r}") from None
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"must be a non-negative number, got {text!r}")
-    return value
+RESUME_MAY_CHANGE = frozenset(
+    {
+        "output_dir",
+        "overwrite_output_dir",
+        "resume_from_checkpoint",
+        "max_train_minutes",
+        "checkpointing_steps",
+        "checkpoints_total_limit",
+        "eval_steps",
+        "report_to",
+        "dataloader_num_workers",
+    }
+)
+"""The flags a resumed run may change: where and how often it saves, evaluates and logs, and its time budget. Every
+other flag decides what the weights become, or what `best/` is chosen on, and must be the first run's."""
 
 
 def probability_below_one(text: str) -> float:
@@ -111,26 +112,47 @@ def probability_below_one(text: str) -> float:
     return value
 
 
+def tracker_name(text: str) -> str:
+    """--report_to's value: one of Accelerate's trackers, `all` or `none`."""
+    names = ["none", *(tracker.value for tracker in LoggerType)]
+    if text not in names:
+        raise argparse.ArgumentTypeError(f"must be one of {', '.join(names)}, got {text!r}")
+    return text
+
+
 def prefix_and_scale(text: str) -> tuple[str, float]:
     """--learning_rate_scale's PREFIX=S: a parameter-name prefix and a positive factor."""
     prefix, _, scale = text.rpartition("=")
-    if not prefix:
-        raise argparse.ArgumentTypeError(f"must be PREFIX=SCALE (e.g. backend.cnet.=0.02), got {text!r}")
-    return prefix, positive_number(scale)
+    with contextlib.suppress(ValueError, argparse.ArgumentTypeError):  # not a number, or not above 0
+        if prefix:
+            return prefix, positive_float(scale)
+    raise argparse.ArgumentTypeError(f"must be PREFIX=SCALE with SCALE > 0 (e.g. backend.cnet.=0.02), got {text!r}")
 
 
 def robust_scale_argument(text: str) -> float | str:
     """--loss_robust_scale's value: a positive number of px, or 'none' for the released L1 (over the config's)."""
-    return NO_ROBUST_SCALE if text.lower() == NO_ROBUST_SCALE else positive_number(text)
+    if text.lower() == NO_ROBUST_SCALE:
+        return NO_ROBUST_SCALE
+    with contextlib.suppress(ValueError, argparse.ArgumentTypeError):
+        return positive_float(text)
+    raise argparse.ArgumentTypeError(f"must be a positive number of px or '{NO_ROBUST_SCALE}', got {text!r}")
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     model = parser.add_argument_group("model")
     model.add_argument("--model_name_or_path", help="a folder saved with save_pretrained (e.g. a converted model)")
     model.add_argument("--config_name", help="a config.json (or its folder) for a randomly initialised model")
-    model.add_argument("--num_iterations", type=int, help="GRU iterations in training (default config: 22)")
-    model.add_argument("--eval_iterations", type=int, help="GRU iterations at evaluation (default config: 32)")
+    model.add_argument(
+        "--num_iterations",
+        type=positive_int,
+        help="GRU iterations in training (default: the model's train_iterations, 22 released)",
+    )
+    model.add_argument(
+        "--eval_iterations",
+        type=positive_int,
+        help="GRU iterations at evaluation (default: the model's eval_iterations, 32 released)",
+    )
     model.add_argument("--train_batch_norm", action="store_true", help="update BatchNorm (frozen by default)")
     model.add_argument(
         "--train_refinement_only",
@@ -146,7 +168,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     for region, what in (("edge", "within 2 px of a depth edge"), ("thin", "of thin near structures (up to 5 px)")):
         model.add_argument(
             f"--loss_{region}_weight",
-            type=positive_number,
+            type=positive_float,
             metavar="W",
             help=f"loss weight of the ground-truth pixels {what}, against 1 (default: the config's, 1.0 as released)",
         )
@@ -159,7 +181,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     model.add_argument(
         "--igev_refinement_start_noise",
-        type=non_negative_number,
+        type=non_negative_float,
         metavar="PX",
         help="IGEV: start the refinement of half the training pairs from the initial estimate plus a smooth random "
         "offset of this standard deviation (full-resolution px), so that the updates learn to correct large errors "
@@ -204,37 +226,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="evaluation dataset (default: the first --dataset, if it has an eval split)",
     )
     data.add_argument("--eval_data_root", help="its root (default: the first --data_root)")
-    data.add_argument("--max_eval_samples", type=int, help="evaluate on the first N pairs only")
-    data.add_argument("--sceneflow_pass", default="finalpass", choices=("finalpass", "cleanpass"))
-    data.add_argument("--middlebury_resolution", default="F", choices=("F", "H", "Q"))
-    data.add_argument(
-        "--synthetic_size",
-        nargs=2,
-        type=int,
-        default=(320, 640),
-        metavar=("HEIGHT", "WIDTH"),
-        help="size of the rendered synthetic scenes (before augmentation and cropping)",
-    )
-    data.add_argument("--synthetic_num_samples", type=int, help="synthetic scenes per split (default 200000 / 48)")
-    data.add_argument("--synthetic_max_disparity", type=float, default=128.0, help="largest synthetic disparity")
-    data.add_argument(
-        "--synthetic_scene_mix",
-        default="layers",
-        choices=sorted(SCENE_MIXES),
-        help="synthetic scenes: 'layers' (planar layers) or 'kinds' (also curved, thin, edge, untextured scenes)",
-    )
-    data.add_argument(
-        "--val_fraction",
-        type=float,
-        help="'folder': the share of stems held out for evaluation (every 1/f-th), where there is no split.json",
-    )
-    data.add_argument(
-        "--disparity_scale", type=float, default=256.0, help="'folder': 16-bit PNG disparities hold disparity x this"
-    )
+    data.add_argument("--max_eval_samples", type=positive_int, help="evaluate on the first N pairs only")
+    add_dataset_reader_arguments(data)
     data.add_argument(
         "--crop_size",
         nargs=2,
-        type=int,
+        type=positive_int,
         default=(320, 720),
         metavar=("HEIGHT", "WIDTH"),
         help="random crop (padded to the model's padding_multiple for the forward pass)",
@@ -245,27 +242,35 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         action="store_true",
         help="skip and count missing or corrupt samples instead of stopping with an error",
     )
-    data.add_argument("--dataloader_num_workers", type=int, default=0)
+    data.add_argument("--dataloader_num_workers", type=non_negative_int, default=0)
     data.add_argument(
         "--streaming",
         action="store_true",
         help="--dataset hf: stream the training rows (a save_to_disk or parquet folder, or a Hub id) instead of "
         "loading them; needs --max_steps",
     )
-    data.add_argument("--shuffle_buffer", type=int, default=1000, help="--streaming: rows in the shuffle buffer")
+    data.add_argument(
+        "--shuffle_buffer", type=positive_int, default=1000, help="--streaming: rows in the shuffle buffer"
+    )
 
     optimization = parser.add_argument_group("optimisation")
-    optimization.add_argument("--max_steps", type=int, help="optimisation steps (default: from --num_train_epochs)")
-    optimization.add_argument("--num_train_epochs", type=float, default=200, help="paper: 200 for KITTI fine-tuning")
+    optimization.add_argument(
+        "--max_steps", type=positive_int, help="optimisation steps (default: from --num_train_epochs)"
+    )
+    optimization.add_argument(
+        "--num_train_epochs", type=positive_float, default=200, help="paper: 200 for KITTI fine-tuning"
+    )
     optimization.add_argument(
         "--max_train_minutes",
-        type=positive_number,
+        type=positive_float,
         help="wall-clock budget of this process's training: at the first step past it, stop as at the last step "
         "(evaluate, checkpoint, save final/); the schedule stays that of --max_steps",
     )
-    optimization.add_argument("--per_device_train_batch_size", type=int, default=2)
-    optimization.add_argument("--gradient_accumulation_steps", type=int, default=1)
-    optimization.add_argument("--learning_rate", type=float, default=2e-4, help="peak of the one-cycle schedule")
+    optimization.add_argument("--per_device_train_batch_size", type=positive_int, default=2)
+    optimization.add_argument("--gradient_accumulation_steps", type=positive_int, default=1)
+    optimization.add_argument(
+        "--learning_rate", type=positive_float, default=2e-4, help="peak of the one-cycle schedule"
+    )
     optimization.add_argument(
         "--learning_rate_scale",
         nargs="+",
@@ -275,9 +280,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="parameters whose name starts with PREFIX learn at S x --learning_rate (the first matching PREFIX "
         "counts), e.g. backend.cnet.=0.02; a resume needs the run's own scales",
     )
-    optimization.add_argument("--weight_decay", type=float, default=1e-5)
-    optimization.add_argument("--adam_epsilon", type=float, default=1e-8)
-    optimization.add_argument("--warmup_fraction", type=float, default=0.01, help="OneCycleLR pct_start")
+    optimization.add_argument("--weight_decay", type=non_negative_float, default=1e-5)
+    optimization.add_argument("--adam_epsilon", type=positive_float, default=1e-8)
+    optimization.add_argument(
+        "--warmup_fraction", type=probability_below_one, default=0.01, help="OneCycleLR pct_start, in [0, 1)"
+    )
     optimization.add_argument("--max_grad_norm", type=float, default=1.0, help="<= 0: no clipping")
     optimization.add_argument(
         "--nan_policy",
@@ -293,13 +300,25 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     run = parser.add_argument_group("run")
     run.add_argument("--output_dir", required=True)
     run.add_argument("--overwrite_output_dir", action="store_true", help="allow starting afresh over an earlier run")
-    run.add_argument("--checkpointing_steps", type=int, default=500)
-    run.add_argument("--checkpoints_total_limit", type=int, help="keep only the N latest checkpoints")
+    run.add_argument("--checkpointing_steps", type=non_negative_int, default=500, help="0: at the last step only")
+    run.add_argument("--checkpoints_total_limit", type=positive_int, help="keep only the N latest checkpoints")
     run.add_argument("--resume_from_checkpoint", help="'latest' (in --output_dir; starts afresh if none) or a path")
-    run.add_argument("--eval_steps", type=int, default=500, help="evaluate (and keep the best model) every N steps")
-    run.add_argument("--eval_max_disparity", type=float, help="ground truth limit of the metrics (default: config)")
+    run.add_argument(
+        "--eval_steps",
+        type=non_negative_int,
+        default=500,
+        help="evaluate (and keep the best model) every N steps (0: never)",
+    )
+    run.add_argument(
+        "--eval_max_disparity", type=positive_float, help="ground truth limit of the metrics (default: config)"
+    )
     default_tracker = "tensorboard" if importlib.util.find_spec("tensorboard") else "none"
-    run.add_argument("--report_to", default=default_tracker, help=f"Accelerate tracker(s) (default {default_tracker})")
+    run.add_argument(
+        "--report_to",
+        type=tracker_name,
+        default=default_tracker,
+        help=f"an Accelerate tracker, 'all' or 'none' (default {default_tracker})",
+    )
     args = parser.parse_args(argv)
 
     if (args.model_name_or_path is None) == (args.config_name is None):
@@ -320,20 +339,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.streaming and (args.dataset != ["hf"] or args.max_steps is None or args.dataloader_num_workers):
         parser.error("--streaming streams one --dataset hf and needs --max_steps (and --dataloader_num_workers 0)")
     return args
-
-
-def dataset_options(name: str, args: argparse.Namespace) -> dict:
-    return reader_options(
-        name,
-        args.sceneflow_pass,
-        args.middlebury_resolution,
-        synthetic_size=tuple(args.synthetic_size),
-        synthetic_num_samples=args.synthetic_num_samples,
-        synthetic_max_disparity=args.synthetic_max_disparity,
-        val_fraction=args.val_fraction,
-        disparity_scale=args.disparity_scale,
-        synthetic_scene_mix=args.synthetic_scene_mix,
-    )
 
 
 def without_bad_samples(records: datasets.Dataset, use: str, args: argparse.Namespace) -> tuple[datasets.Dataset, int]:
@@ -358,7 +363,8 @@ def load_records(
     """The records of each dataset's split, mixed, without bad samples (see `without_bad_samples`), and their count."""
     with refused_input():  # an unknown dataset, a missing folder, no frames, pixels mixed with files: it says which
         parts = [
-            load_stereo_records(n, r, split, **dataset_options(n, args)) for n, r in zip(names, roots, strict=True)
+            load_stereo_records(n, r, split, **dataset_reader_options(n, args))
+            for n, r in zip(names, roots, strict=True)
         ]
         records = parts[0] if len(parts) == 1 else mix_datasets(parts, args.dataset_weights, seed=args.seed)
     records, bad = without_bad_samples(records, "training", args)
@@ -382,18 +388,36 @@ def config_overrides(args: argparse.Namespace) -> dict:
     return options
 
 
-def check_resumed_loss(checkpoint: Path, args: argparse.Namespace) -> None:
-    """A resumed run must train the objective it started with: its [`CONFIG_FLAGS`] must be those in its
-    training_args.json."""
+def flag_text(name: str, value) -> str:
+    """A flag as given on the command line, from its value in training_args.json (a switch: set or not; None: not
+    given)."""
+    if isinstance(value, bool) or value is None:
+        return f"--{name}" if value else f"without --{name}"
+    if isinstance(value, list):
+        value = " ".join("=".join(map(str, item)) if isinstance(item, list) else str(item) for item in value)
+    return f"--{name} {value}"
+
+
+def check_resumed_flags(checkpoint: Path, args: argparse.Namespace) -> None:
+    """
+    A resumed run continues the run it resumes: every flag but [`RESUME_MAY_CHANGE`] must be as in that run's
+    training_args.json. (The restored scheduler would silently override a new learning rate, a changed set of
+    trained parameters fails to load the optimiser's state, and the rest change what the weights become.) Flags the
+    file does not have (a run of an older version) are not compared.
+    """
     saved_args = checkpoint.parent / TRAINING_ARGS_NAME
     if not saved_args.is_file():
         return
     saved = json.loads(saved_args.read_text())
-    changed = [name for name in CONFIG_FLAGS if saved.get(name) != getattr(args, name)]
+    given = json.loads(json.dumps(vars(args)))  # tuples as lists, as the file has them
+    changed = [
+        name for name in saved if name in given and name not in RESUME_MAY_CHANGE and saved[name] != given[name]
+    ]
     if changed:
-        given = ", ".join(f"--{name} {saved.get(name)} (now {getattr(args, name)})" for name in changed)
+        listed = ", ".join(f"{flag_text(name, saved[name])} (now {flag_text(name, given[name])})" for name in changed)
         raise UsageError(
-            f"{checkpoint} was trained with {given}; resume with the loss and refinement flags of that run"
+            f"{checkpoint} was trained with other flags: {listed}; resume with the flags of that run ({saved_args}): only "
+            "where and how often it saves, evaluates and logs, and its time budget may change"
         )
 
 
@@ -545,7 +569,7 @@ def build_eval_loader(
         return None
     name, root = args.eval_dataset or args.dataset[0], args.eval_data_root or args.data_root[0]
     try:
-        records = load_stereo_records(name, root, "eval", **dataset_options(name, args))
+        records = load_stereo_records(name, root, "eval", **dataset_reader_options(name, args))
     except ValueError as error:
         if args.eval_dataset:
             raise
@@ -688,7 +712,7 @@ def main(argv: list[str] | None = None) -> None:
     if checkpoint is None:
         prepare_fresh_start(output_dir, args, accelerator)
     else:
-        check_resumed_loss(checkpoint, args)
+        check_resumed_flags(checkpoint, args)
 
     config = load_config(args)
     if args.streaming:  # one endless pass over the stream, resumed by counting samples
@@ -722,7 +746,7 @@ def main(argv: list[str] | None = None) -> None:
         logger.info(f"resumed from {checkpoint} at step {state.global_step}", main_process_only=True)
     if accelerator.is_main_process:
         output_dir.mkdir(parents=True, exist_ok=True)
-        if checkpoint is None:
+        if checkpoint is None or not (output_dir / TRAINING_ARGS_NAME).exists():  # a fresh run, or resumed elsewhere
             (output_dir / TRAINING_ARGS_NAME).write_text(json.dumps(vars(args), indent=2) + "\n")
         keep_log_until(log_path, state.global_step)
     accelerator.init_trackers(

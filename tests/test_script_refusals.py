@@ -62,5 +62,17 @@ def test_evaluating_a_folder_without_a_model_is_refused(workspace, tmp_path):
         EVALUATE, "--model_name_or_path", str(workspace / "kitti"), "--dataset", "kitti2015",
         "--data_root", str(workspace / "kitti"), "--output_dir", str(tmp_path / "results"),
     )  # fmt: skip
-    assert message.startswith(f"evaluate.py: error: cannot load a model from {workspace / 'kitti'}: ")
+    assert message.startswith(f"evaluate.py: error: --model_name_or_path {workspace / 'kitti'} is not a model folder")
     assert not (tmp_path / "results").exists()
+
+
+@pytest.mark.parametrize("script", [FINETUNE, EVALUATE], ids=["finetune", "evaluate"])
+def test_a_malformed_flag_is_one_line_without_the_usage_block(workspace, tmp_path, script):
+    done = subprocess.run(
+        command(script, "--model_name_or_path", str(workspace / "model"), "--dataset", "kitty",
+                "--output_dir", str(tmp_path / "out")),
+        env=environment(), capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 2
+    (line,) = done.stderr.splitlines()  # argparse's usage block is not printed before it
+    assert line.startswith(f"{script.name}: error: argument --dataset: invalid choice: 'kitty'")

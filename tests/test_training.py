@@ -12,6 +12,7 @@ import math
 import os
 import re
 import stat
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +25,7 @@ from tests.helpers import load_script, tiny_model
 from tests.helpers.dataset_writers import write_kitti
 from tests.helpers.training import guarded_step, make_batch, stack_batches
 from vitas_hf import ViTAStereoImageProcessor
-from vitas_hf.cli import UsageError
+from vitas_hf.cli import UsageError, run_script
 from vitas_hf.data.io import write_kitti_disparity
 from vitas_hf.evaluation import evaluate_stereo
 from vitas_hf.image_processing_vitastereo import pad_to_multiple
@@ -183,18 +184,21 @@ def test_a_missing_model_or_checkpoint_is_refused_in_one_line(
     write_kitti(tmp_path / "kitti", num_frames=3)
     script = load_finetune_script()
     with pytest.raises(SystemExit) as stopped:
-        script.main(finetune_args(tmp_path / "kitti", tmp_path / "no_model", tmp_path / "out"))
+        run_script(lambda: script.main(finetune_args(tmp_path / "kitti", tmp_path / "no_model", tmp_path / "out")))
     assert stopped.value.code == 2
-    assert (
-        capsys.readouterr()
-        .err.splitlines()[-1]
-        .endswith(
-            f"error: --model_name_or_path {tmp_path / 'no_model'}: no such local folder (and not a Hub id, 'name' or "
-            "'namespace/name')"
-        )
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.endswith(
+        f"error: --model_name_or_path {tmp_path / 'no_model'}: no such local folder (and not a Hub id, 'name' or "
+        "'namespace/name')"
     )
-    with pytest.raises(UsageError, match=re.escape(f"cannot load a model from {tmp_path / 'kitti'}: ")) as refused:
+    with pytest.raises(UsageError, match=re.escape(f"{tmp_path / 'kitti'} is not a model folder (no config.json)")):
         script.main(finetune_args(tmp_path / "kitti", tmp_path / "kitti", tmp_path / "out"))  # a folder, no model
+    (tmp_path / "config_only").mkdir()
+    (tmp_path / "config_only" / "config.json").write_text((tiny_model_dir / "config.json").read_text())
+    with pytest.raises(
+        UsageError, match=re.escape(f"cannot load a model from {tmp_path / 'config_only'}: ")
+    ) as refused:
+        script.main(finetune_args(tmp_path / "kitti", tmp_path / "config_only", tmp_path / "out"))  # no weights
     assert "\n" not in str(refused.value)
     (tmp_path / "half").mkdir()
     arguments = finetune_args(tmp_path / "kitti", tiny_model_dir, tmp_path / "out", "--resume_from_checkpoint")
@@ -303,6 +307,46 @@ def test_evaluating_a_split_with_nothing_measurable_is_refused_in_one_line(
     assert not (tmp_path / "eval").exists()
 
 
+def test_evaluating_keeps_earlier_results_unless_told_and_refuses_before_it_runs(
+    tmp_path, tiny_model_dir, fresh_accelerate_state
+):
+    kitti = write_kitti(tmp_path / "kitti", num_frames=6)
+    evaluate = load_script(EXAMPLES / "evaluate.py")
+    output_dir = tmp_path / "eval"
+    arguments = ["--model_name_or_path", str(tiny_model_dir), "--dataset", "kitti2015", "--data_root", str(kitti),
+                 "--num_iterations", "1", "--output_dir", str(output_dir)]  # fmt: skip
+    evaluate.main(arguments)
+    first = (output_dir / "metrics.json").read_text()
+    with pytest.raises(UsageError, match=r"holds an earlier evaluation \(metrics.json, metrics.md, per_image.jsonl\)"):
+        evaluate.parse_args(arguments)  # refused by the arguments, before the model or the data load
+    assert (output_dir / "metrics.json").read_text() == first
+    evaluate.main([*arguments, "--overwrite"])
+    (tmp_path / "afile").write_text("mine")
+    with pytest.raises(UsageError, match="--output_dir .*afile is a file"):
+        evaluate.parse_args([*arguments[:-1], str(tmp_path / "afile")])
+    assert (tmp_path / "afile").read_text() == "mine"
+    checkpoint = tmp_path / "run" / "checkpoint-2"
+    checkpoint.mkdir(parents=True)
+    with pytest.raises(UsageError, match=r"checkpoint-2 is not a model folder \(no config.json\); .* best/ or final/"):
+        evaluate.parse_args(["--model_name_or_path", str(checkpoint), *arguments[2:]])
+    for flag, value in (("--max_disparity", "0"), ("--num_iterations", "0"), ("--max_samples", "-1")):
+        with pytest.raises(UsageError, match=f"argument {flag}: must be positive, got {value}"):
+            evaluate.parse_args([*arguments, flag, value])
+
+
+def test_evaluating_the_synthetic_split_needs_no_data_folder(tmp_path, tiny_model_dir, fresh_accelerate_state):
+    evaluate = load_script(EXAMPLES / "evaluate.py")
+    results = evaluate.main(
+        ["--model_name_or_path", str(tiny_model_dir), "--dataset", "synthetic", "--synthetic_size", "64", "128",
+         "--synthetic_max_disparity", "24", "--synthetic_scene_mix", "kinds", "--max_samples", "2",
+         "--num_iterations", "1", "--output_dir", str(tmp_path / "eval")]
+    )  # fmt: skip
+    assert results["num_images"] == 2 and math.isfinite(results["epe_all"])
+    with pytest.raises(UsageError, match="--data_root is required for datasets other than 'synthetic'"):
+        evaluate.parse_args(["--model_name_or_path", str(tiny_model_dir), "--dataset", "kitti2015",
+                             "--output_dir", str(tmp_path / "other")])  # fmt: skip
+
+
 def test_best_is_chosen_on_a_finite_evaluation_epe_only(
     tmp_path, tiny_model_dir, fresh_accelerate_state, caplog, monkeypatch
 ):
@@ -364,12 +408,25 @@ def test_resume_latest_without_a_checkpoint_starts_afresh(tmp_path, tiny_model_d
     assert "--resume_from_checkpoint latest found no checkpoint: starting afresh" in caplog.text
     assert [entry["frames"] for entry in training_log(output_dir)] == [["000001_10"]]
 
-    # a resume must train the loss the run started with
+    # a resume continues the run: the loss, the optimiser, the data and what trains must be that run's; every
+    # changed flag is named in one line, before anything loads
+    resume = [*arguments, "--resume_from_checkpoint", "latest"]
     with pytest.raises(
-        UsageError,
-        match=r"trained with --loss_robust_scale None \(now 3.0\); resume with the loss and refinement flags",
+        UsageError, match=r"other flags: without --loss_robust_scale \(now --loss_robust_scale 3.0\); resume"
     ):
-        script.main([*arguments, "--resume_from_checkpoint", "latest", "--loss_robust_scale", "3"])
+        script.main([*resume, "--loss_robust_scale", "3"])
+    with pytest.raises(UsageError) as refused:
+        script.main([*resume, "--learning_rate", "1e-3", "--crop_size", "32", "64", "--train_refinement_only"])
+    message = str(refused.value)
+    assert "\n" not in message and "--crop_size 64 128 (now --crop_size 32 64)" in message
+    assert (
+        "(now --learning_rate 0.001)" in message
+        and "without --train_refinement_only (now --train_refinement_only)" in message
+    )
+    with pytest.raises(UsageError, match=r"--learning_rate_scale backend.cnet.=0.5\)"):
+        script.main([*resume, "--learning_rate_scale", "backend.cnet.=0.5"])
+    # where and how often it saves and evaluates, and its time budget, may change
+    script.main([*resume, "--checkpointing_steps", "7", "--max_train_minutes", "5", "--eval_steps", "3"])
 
     (output_dir / "checkpoint-1" / "training_state.json").unlink()  # now incomplete, beside a model in final/
     with pytest.raises(UsageError, match="no complete checkpoint to continue from; pass --overwrite_output_dir"):
@@ -413,36 +470,54 @@ def test_the_refinement_start_noise_flag_reaches_the_back_end_and_the_saved_conf
 
 
 @pytest.mark.parametrize(
-    ("flag", "value", "kind"),
-    [("--loss_robust_scale", "0", "positive"), ("--loss_robust_scale", "inf", "positive"),
-     ("--loss_robust_scale", "px", "positive"), ("--loss_edge_weight", "-1", "positive"),
-     ("--loss_thin_weight", "nan", "positive"), ("--max_train_minutes", "0", "positive"),
-     ("--igev_refinement_start_noise", "-2", "non-negative"), ("--igev_refinement_start_noise", "inf", "non-negative")],
+    ("flag", "value", "expected"),
+    [("--loss_robust_scale", "0", "must be a positive number of px or 'none', got '0'"),
+     ("--loss_robust_scale", "px", "must be a positive number of px or 'none', got 'px'"),
+     ("--loss_edge_weight", "-1", "must be positive, got -1"), ("--loss_thin_weight", "nan", "must be positive, got nan"),
+     ("--max_train_minutes", "0", "must be positive, got 0"),
+     ("--igev_refinement_start_noise", "-2", "must be non-negative, got -2"),
+     ("--igev_refinement_start_noise", "inf", "must be non-negative, got inf"),
+     ("--max_steps", "-1", "must be positive, got -1"), ("--max_steps", "ten", "invalid int value: 'ten'"),
+     ("--per_device_train_batch_size", "0", "must be positive, got 0"),
+     ("--learning_rate", "-1", "must be positive, got -1"),
+     ("--gradient_accumulation_steps", "0", "must be positive, got 0"),
+     ("--warmup_fraction", "2", "must be a probability in [0, 1), got '2'"),
+     ("--num_iterations", "0", "must be positive, got 0"), ("--max_eval_samples", "0", "must be positive, got 0"),
+     ("--eval_steps", "-5", "must be non-negative, got -5"), ("--synthetic_num_samples", "0", "must be positive, got 0"),
+     ("--report_to", "tensorbord", "must be one of none, all, aim, tensorboard"),
+     ("--learning_rate_scale", "backend.cnet.=-1", "must be PREFIX=SCALE with SCALE > 0")],
 )  # fmt: skip
-def test_a_bad_positive_flag_is_one_line_before_anything_runs(tmp_path, tiny_model_dir, capsys, flag, value, kind):
+def test_a_bad_number_or_name_is_refused_before_anything_runs(tmp_path, tiny_model_dir, flag, value, expected):
     script = load_finetune_script()
-    with pytest.raises(SystemExit) as stopped:
+    with pytest.raises(UsageError) as refused:
         script.parse_args([*finetune_args(tmp_path, tiny_model_dir, tmp_path / "out"), flag, value])
+    assert f"argument {flag}: {expected}" in str(refused.value)
+
+
+def test_a_refused_flag_is_one_line_on_the_command_line(tmp_path, tiny_model_dir, capsys):
+    script = load_finetune_script()
+    arguments = [*finetune_args(tmp_path, tiny_model_dir, tmp_path / "out"), "--max_steps", "ten"]
+    with pytest.raises(SystemExit) as stopped:
+        run_script(lambda: script.main(arguments))
     assert stopped.value.code == 2
-    assert (
-        capsys.readouterr()
-        .err.splitlines()[-1]
-        .endswith(f"error: argument {flag}: must be a {kind} number, got {value!r}")
-    )
+    assert capsys.readouterr().err.splitlines() == [
+        f"{Path(sys.argv[0]).name}: error: argument --max_steps: invalid int value: 'ten'"
+    ]  # not argparse's usage block before it
 
 
 @pytest.mark.parametrize("value", ["1", "-0.5", "half"])
-def test_a_bad_lookup_volume_dropout_is_one_line(tmp_path, tiny_model_dir, capsys, value):
+def test_a_bad_lookup_volume_dropout_is_one_line(tmp_path, tiny_model_dir, value):
     script = load_finetune_script()
-    with pytest.raises(SystemExit):
+    with pytest.raises(UsageError) as refused:
         script.parse_args(
             [*finetune_args(tmp_path, tiny_model_dir, tmp_path / "out"), "--igev_lookup_volume_dropout", value]
         )
-    expected = f"error: argument --igev_lookup_volume_dropout: must be a probability in [0, 1), got {value!r}"
-    assert capsys.readouterr().err.splitlines()[-1].endswith(expected)
+    assert (
+        str(refused.value) == f"argument --igev_lookup_volume_dropout: must be a probability in [0, 1), got {value!r}"
+    )
 
 
-def test_learning_rate_scales_give_a_part_its_own_peak_rate(tmp_path, tiny_model_dir, capsys):
+def test_learning_rate_scales_give_a_part_its_own_peak_rate(tmp_path, tiny_model_dir):
     script = load_finetune_script()
     arguments = finetune_args(tmp_path, tiny_model_dir, tmp_path / "out")
     scales = ["--learning_rate", "1e-3", "--learning_rate_scale", "backend.cnet.=0.02", "backend.update_block.=0.5"]
@@ -463,9 +538,6 @@ def test_learning_rate_scales_give_a_part_its_own_peak_rate(tmp_path, tiny_model
         script.build_model_and_optimizer(
             script.parse_args([*arguments, "--learning_rate_scale", "backbone.nothing=2"]), 10
         )
-    with pytest.raises(SystemExit):
-        script.parse_args([*arguments, "--learning_rate_scale", "backend.cnet.=-1"])
-    assert "must be a positive number, got '-1'" in capsys.readouterr().err
 
 
 def test_a_prefix_named_like_the_unscaled_group_gets_its_own_rate():

@@ -53,6 +53,9 @@ def test_cli_reports_an_unloadable_model(tmp_path, capsys):
     assert "missing: no such local folder" in capsys.readouterr().err
     (tmp_path / "missing").mkdir()  # a folder without a model
     assert main(argv) == 2
+    assert "missing is not a model folder (no config.json)" in capsys.readouterr().err
+    (tmp_path / "missing" / "config.json").write_text("{}")  # a config, no weights
+    assert main(argv) == 2
     assert "cannot load a model" in capsys.readouterr().err
 
 

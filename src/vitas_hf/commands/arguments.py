@@ -61,7 +61,65 @@ def positive(kind: type[int] | type[float], zero: bool = False) -> Callable[[str
 
 positive_int = positive(int)
 positive_float = positive(float)
+non_negative_int = positive(int, zero=True)
 non_negative_float = positive(float, zero=True)
+
+
+def add_dataset_reader_arguments(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """The flags of the dataset readers' options ([`~vitas_hf.data.layouts.reader_options`]), as the training and
+    evaluation scripts name them; [`dataset_reader_options`] reads them back."""
+    from ..data.synthetic import SCENE_MIXES  # the data stack (datasets, OpenCV) only for the scripts that read data
+
+    parser.add_argument("--sceneflow_pass", default="finalpass", choices=("finalpass", "cleanpass"))
+    parser.add_argument("--middlebury_resolution", default="F", choices=("F", "H", "Q"))
+    parser.add_argument(
+        "--synthetic_size",
+        nargs=2,
+        type=positive_int,
+        default=(320, 640),
+        metavar=("HEIGHT", "WIDTH"),
+        help="size of the rendered synthetic scenes (before augmentation and cropping)",
+    )
+    parser.add_argument(
+        "--synthetic_num_samples", type=positive_int, help="synthetic scenes per split (default 200000 / 48)"
+    )
+    parser.add_argument(
+        "--synthetic_max_disparity", type=positive_float, default=128.0, help="largest synthetic disparity"
+    )
+    parser.add_argument(
+        "--synthetic_scene_mix",
+        default="layers",
+        choices=sorted(SCENE_MIXES),
+        help="synthetic scenes: 'layers' (planar layers) or 'kinds' (also curved, thin, edge, untextured scenes)",
+    )
+    parser.add_argument(
+        "--val_fraction",
+        type=positive_float,
+        help="'folder': the share of stems held out for evaluation (every 1/f-th), where there is no split.json",
+    )
+    parser.add_argument(
+        "--disparity_scale",
+        type=positive_float,
+        default=256.0,
+        help="'folder': 16-bit PNG disparities hold disparity x this",
+    )
+
+
+def dataset_reader_options(name: str, args: argparse.Namespace) -> dict:
+    """The reader options of dataset `name` from the flags of [`add_dataset_reader_arguments`]."""
+    from ..data.layouts import reader_options
+
+    return reader_options(
+        name,
+        args.sceneflow_pass,
+        args.middlebury_resolution,
+        synthetic_size=tuple(args.synthetic_size),
+        synthetic_num_samples=args.synthetic_num_samples,
+        synthetic_max_disparity=args.synthetic_max_disparity,
+        synthetic_scene_mix=args.synthetic_scene_mix,
+        val_fraction=args.val_fraction,
+        disparity_scale=args.disparity_scale,
+    )
 
 
 def dtype_name(text: str) -> str:
@@ -152,11 +210,17 @@ def add_dtype_argument(parser: argparse.ArgumentParser, default: str, help: str,
 
 
 def check_model_source(model: str, flag: str) -> None:
-    """Refuses a model (given by `flag`) that is neither a local folder nor shaped like a Hub id, saying which."""
+    """Refuses a model (given by `flag`) that is neither a local model folder (with its config.json) nor shaped like a
+    Hub id, saying which."""
     path = Path(model)
     if path.is_file():
         raise UsageError(
             f"{flag} {model} is a file; give the folder saved with save_pretrained (config.json, weights)"
+        )
+    if path.is_dir() and not (path / "config.json").is_file():
+        raise UsageError(
+            f"{flag} {model} is not a model folder (no config.json); give a folder saved with save_pretrained, such "
+            "as a training run's best/ or final/ (its checkpoint-N folders hold the training state)"
         )
     if path.exists():
         return
@@ -191,13 +255,16 @@ __all__ = [
     "HUB_ID",
     "ArgumentParser",
     "add_calibration_arguments",
+    "add_dataset_reader_arguments",
     "add_dtype_argument",
     "add_num_iterations_argument",
     "add_pair_arguments",
     "check_model_source",
+    "dataset_reader_options",
     "dtype_name",
     "iteration_count",
     "non_negative_float",
+    "non_negative_int",
     "positive",
     "positive_float",
     "positive_int",
