@@ -44,8 +44,10 @@ from vitas_hf.commands.arguments import (
 from vitas_hf.data.augmentation import ColorJitter, StereoAugmentation
 from vitas_hf.data.datasets import (
     DATASET_READERS,
+    StereoSampleError,
     StereoTransform,
     collate_stereo_batch,
+    decode_record,
     load_stereo_records,
     mix_datasets,
     split_mismatched_files,
@@ -501,6 +503,23 @@ def keep_log_until(path: Path, step: int) -> None:
         path.write_text("".join(line + "\n" for line in lines))
 
 
+def warn_if_smaller_than_the_crop(records: datasets.Dataset, crop_size: tuple[int, int]) -> None:
+    """Warns, from the first training sample, when the samples are smaller than `crop_size`: the augmentation then
+    enlarges each one to fit the crop (its disparities alike), beyond its own random scaling."""
+    try:
+        height, width = decode_record(records[0]).size
+    except StereoSampleError:  # the transform reports it (or skips it) where it is used
+        return
+    factor = max(crop_size[0] / height, crop_size[1] / width)
+    if factor > 1:
+        logger.warning(
+            f"{records[0]['dataset']} {records[0]['frame_id']} is {height}x{width}, smaller than --crop_size "
+            f"{crop_size[0]} {crop_size[1]}: samples that size are enlarged (up to {factor:.2f}x) to fit the crop (their "
+            "disparities alike) before they are cropped; a --crop_size within the images trains at their own scale",
+            main_process_only=True,
+        )
+
+
 def build_train_loader(
     args: argparse.Namespace, config: ViTAStereoConfig, accelerator: Accelerator
 ) -> tuple[torch.utils.data.DataLoader, StereoTransform, int, int]:
@@ -512,6 +531,7 @@ def build_train_loader(
     records, no_ground_truth = records_with_ground_truth(records, config.max_disparity, "training", accelerator)
     if len(records) == 0:
         raise UsageError(f"no training sample of {args.dataset} has a valid ground-truth pixel")
+    warn_if_smaller_than_the_crop(records, args.crop_size)
     transform = StereoTransform(training_augmentation(args), seed=args.seed, skip_bad_samples=args.skip_bad_samples)
     dataset = with_stereo_transform(records, transform)
     loader = torch.utils.data.DataLoader(

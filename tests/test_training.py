@@ -209,6 +209,23 @@ def test_a_missing_model_or_checkpoint_is_refused_in_one_line(
     assert not (tmp_path / "out").exists()
 
 
+def test_a_crop_larger_than_the_images_is_warned_about_once(tmp_path, tiny_model_dir, fresh_accelerate_state, caplog):
+    kitti = write_kitti(tmp_path / "kitti", num_frames=3)  # 96 x 160 views
+    arguments = finetune_args(kitti, tiny_model_dir, tmp_path / "out", "--max_steps", "1", "--num_iterations", "1")
+    arguments[arguments.index("--crop_size") + 1 : arguments.index("--crop_size") + 3] = ["128", "192"]
+    with caplog.at_level("WARNING"):
+        load_finetune_script().main(arguments)
+    warned = [record.message for record in caplog.records if "smaller than --crop_size" in record.message]
+    assert (
+        len(warned) == 1
+        and "is 96x160, smaller than --crop_size 128 192: samples that size are enlarged (up to 1.33x)" in warned[0]
+    )
+    caplog.clear()
+    with caplog.at_level("WARNING"):  # within the images: nothing to say
+        load_finetune_script().main([*finetune_args(kitti, tiny_model_dir, tmp_path / "fits", "--max_steps", "1")])
+    assert "smaller than --crop_size" not in caplog.text
+
+
 def test_script_skips_and_counts_bad_samples(tmp_path, tiny_model_dir, fresh_accelerate_state, caplog):
     write_kitti(tmp_path / "kitti", num_frames=4)
     (tmp_path / "kitti/training/image_3/000001_10.png").unlink()  # missing: dropped at start
