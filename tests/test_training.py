@@ -206,6 +206,8 @@ def test_a_missing_model_or_checkpoint_is_refused_in_one_line(
         UsageError, match=re.escape(f"--resume_from_checkpoint: {tmp_path / 'half'} is not a complete checkpoint")
     ):
         script.main([*arguments, str(tmp_path / "half")])
+    with pytest.raises(UsageError, match=r"--resume_from_checkpoint: last: no such checkpoint folder \(give 'latest'"):
+        script.main([*arguments, "last"])
     assert not (tmp_path / "out").exists()
 
 

@@ -151,6 +151,10 @@ def resolve_checkpoint(output_dir: str | os.PathLike, resume_from_checkpoint: st
     if resume_from_checkpoint == "latest":
         return find_latest_checkpoint(output_dir)
     path = Path(resume_from_checkpoint)
+    if not path.exists():
+        raise FileNotFoundError(
+            f"{path}: no such checkpoint folder (give 'latest' or a run's checkpoint-<step> folder)"
+        )
     if not (path / TRAINING_STATE_NAME).is_file():
         raise FileNotFoundError(f"{path} is not a complete checkpoint (no {TRAINING_STATE_NAME} in it)")
     return path
