@@ -238,7 +238,9 @@ def _middlebury_records(root: Path, split: str, resolution: str = "F") -> list[d
 
 def _eth3d_records(root: Path, split: str) -> list[dict]:
     if split == "train":
-        raise ValueError("ETH3D is used for evaluation only in the paper; ask for split 'eval' (or 'all')")
+        raise ValueError(
+            "ETH3D is used for evaluation only in the paper; ask for split 'eval' or 'all' (to train on it: --train_split all)"
+        )
     return _middlebury_layout("eth3d", f"two_view_training/*/{SCENE_VIEWS[0]}", _eth3d_ground_truth).records(root)
 
 
