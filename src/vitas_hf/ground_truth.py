@@ -36,8 +36,15 @@ def records_with_ground_truth(
         except StereoSampleError:
             return False
 
+    # rendered scenes have ground truth everywhere: only the other records are read (200,000 synthetic records
+    # took 8 s of row reads at every start)
+    formats = (
+        records.select_columns(["disparity_format"]).to_dict()["disparity_format"]  # one read, not one per row
+        if "disparity_format" in records.column_names
+        else [None] * len(records)
+    )
     shard = range(accelerator.process_index, len(records), accelerator.num_processes)
-    empty = set(gather_object([index for index in shard if is_empty(index)]))
+    empty = set(gather_object([index for index in shard if formats[index] != "synthetic" and is_empty(index)]))
     if not empty:
         return records, 0
     names, frame_ids = records["dataset"], records["frame_id"]
