@@ -27,6 +27,7 @@ import datasets
 import torch
 from accelerate import Accelerator
 from accelerate.logging import get_logger
+from accelerate.tracking import get_available_trackers
 from accelerate.utils import LoggerType, send_to_device, set_seed
 from tqdm.auto import tqdm
 
@@ -115,10 +116,12 @@ def probability_below_one(text: str) -> float:
 
 
 def tracker_name(text: str) -> str:
-    """--report_to's value: one of Accelerate's trackers, `all` or `none`."""
+    """--report_to's value: one of Accelerate's trackers that is installed, `all` or `none`."""
     names = ["none", *(tracker.value for tracker in LoggerType)]
     if text not in names:
         raise argparse.ArgumentTypeError(f"must be one of {', '.join(names)}, got {text!r}")
+    if text not in ("none", "all") and text not in get_available_trackers():
+        raise argparse.ArgumentTypeError(f"{text} is not installed here (pip install {text}), or give none")
     return text
 
 

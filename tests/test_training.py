@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import torch
 from accelerate import PartialState
+from accelerate.tracking import get_available_trackers
 from transformers import AutoImageProcessor
 
 from tests.helpers import load_script, tiny_model
@@ -150,6 +151,10 @@ def test_a_nan_loss_stops_training_under_the_stop_policy(accelerator):
     _, step = guarded_step(accelerator, "stop")
     with pytest.raises(NonFiniteLossError, match=r"step 7: non-finite training loss .*frames \['frame'\]"):
         step.micro_batch(make_batch(nan=True), step=7)
+
+
+UNINSTALLED_TRACKER = next(name for name in ("mlflow", "aim", "clearml", "dvclive", "swanlab", "trackio")
+                           if name not in get_available_trackers())  # fmt: skip
 
 
 def finetune_args(data_root, model_dir, output_dir, *extra):
@@ -504,6 +509,7 @@ def test_the_refinement_start_noise_flag_reaches_the_back_end_and_the_saved_conf
      ("--num_iterations", "0", "must be positive, got 0"), ("--max_eval_samples", "0", "must be positive, got 0"),
      ("--eval_steps", "-5", "must be non-negative, got -5"), ("--synthetic_num_samples", "0", "must be positive, got 0"),
      ("--report_to", "tensorbord", "must be one of none, all, aim, tensorboard"),
+     ("--report_to", UNINSTALLED_TRACKER, f"{UNINSTALLED_TRACKER} is not installed here (pip install"),
      ("--learning_rate_scale", "backend.cnet.=-1", "must be PREFIX=SCALE with SCALE > 0")],
 )  # fmt: skip
 def test_a_bad_number_or_name_is_refused_before_anything_runs(tmp_path, tiny_model_dir, flag, value, expected):
