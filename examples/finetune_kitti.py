@@ -85,7 +85,7 @@ RUN_LOGS = (TRAIN_LOG_NAME, TRAINING_ARGS_NAME, TRACKER_PROJECT)
 NO_ROBUST_SCALE = "none"  # --loss_robust_scale none: the released L1, whatever the model's config says
 LOSS_FLAGS = ("loss_edge_weight", "loss_thin_weight", "loss_robust_scale")
 CONFIG_FLAGS = (*LOSS_FLAGS, "igev_refinement_start_noise", "igev_lookup_volume_dropout")
-"""The flags that set fields of the model's config (the training objective): a resumed run needs its own."""
+"""The flags that set fields of the model's config (the training objective), over the model's own."""
 RUN_MODELS = ("best", "final")
 RESUME_MAY_CHANGE = frozenset(
     {
@@ -329,10 +329,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if (args.model_name_or_path is None) == (args.config_name is None):
         parser.error("give exactly one of --model_name_or_path and --config_name")
     if args.model_name_or_path is not None:
-        try:
-            check_model_source(args.model_name_or_path, "--model_name_or_path")
-        except ValueError as error:
-            parser.error(str(error))
+        check_model_source(args.model_name_or_path, "--model_name_or_path")
     if args.data_root is None:
         if set(args.dataset) != {"synthetic"}:
             parser.error("--data_root is required for datasets other than 'synthetic'")
